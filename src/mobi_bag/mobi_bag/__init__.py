@@ -1,0 +1,1 @@
+"""Record, replay and inspect runs as rosbag2 MCAP bags."""

@@ -1,0 +1,1 @@
+"""Onboard base of Mobi: kinematics, odometry with covariance, trajectories, trajectory following, e-stop."""

@@ -1,0 +1,23 @@
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = "mobi_base"
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=find_packages(exclude=["test"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml"]),
+        ("share/" + package_name + "/config", glob("config/*")),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=True,
+    maintainer="Mobi developers",
+    maintainer_email="mobi@example.com",
+    description="Onboard base of Mobi: kinematics, odometry with covariance, trajectories, trajectory following, e-stop.",
+    license="Apache-2.0",
+    entry_points={"console_scripts": []},
+)

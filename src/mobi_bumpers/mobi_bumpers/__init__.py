@@ -1,0 +1,1 @@
+"""Bumper interpretation: contacts to Gaussian contact features."""

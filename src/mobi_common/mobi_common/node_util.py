@@ -1,0 +1,144 @@
+"""Helpers every Mobi node shares: parameters from a frozen settings dataclass, QoS profiles,
+counted rejections on /diagnostics, and the Jazzy ``main`` shape.
+
+Settings convention (STYLE.md 3-4): each component has one frozen dataclass whose fields carry
+``metadata={"description": ...}``; :func:`declare_settings` declares one ROS parameter per field
+(name = field name, default = field default, with the description) and builds the instance.
+"""
+from __future__ import annotations
+
+import dataclasses
+import sys
+from typing import Any, Callable, Type, TypeVar
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
+from rclpy.node import Node
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
+
+T = TypeVar("T")
+
+#: Sensor streams as consumed (REP-2003): best effort, keep last 10.
+SENSOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                        reliability=ReliabilityPolicy.BEST_EFFORT,
+                        durability=DurabilityPolicy.VOLATILE)
+#: Sensor streams as published: reliable so a reliable recorder gets everything; a best-effort
+#: subscriber still matches a reliable publisher.
+SENSOR_PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                            reliability=ReliabilityPolicy.RELIABLE,
+                            durability=DurabilityPolicy.VOLATILE)
+#: Commands and ordinary state.
+RELIABLE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                          reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.VOLATILE)
+#: Maps and latched state (REP-2003): reliable + transient local, last one kept.
+LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def declare_settings(node: Node, cls: Type[T], prefix: str = "", **overrides: Any) -> T:
+    """Declare one parameter per field of the frozen dataclass ``cls`` and return an instance.
+
+    Tuples/lists are declared as arrays. ``overrides`` replace dataclass defaults (not user values).
+    Raises ValueError (naming the parameter) when the dataclass's ``__post_init__`` rejects a value.
+    """
+    values = {}
+    for f in dataclasses.fields(cls):
+        if f.default is not dataclasses.MISSING:
+            default = f.default
+        elif f.default_factory is not dataclasses.MISSING:  # type: ignore[misc]
+            default = f.default_factory()  # type: ignore[misc]
+        else:
+            raise TypeError(f"{cls.__name__}.{f.name} needs a default to be a parameter")
+        default = overrides.get(f.name, default)
+        if isinstance(default, tuple):
+            default = list(default)
+        desc = ParameterDescriptor(description=f.metadata.get("description", ""))
+        name = prefix + f.name
+        value = node.declare_parameter(name, default, desc).value
+        if isinstance(f.default, tuple) or isinstance(overrides.get(f.name), tuple):
+            value = tuple(value)
+        values[f.name] = value
+    try:
+        return cls(**values)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"node {node.get_name()}: bad parameters: {e}") from None
+
+
+class Diagnostics:
+    """Counted rejections and health, published on /diagnostics at ``period`` seconds.
+
+    ``reject(reason, detail)`` logs (throttled) and counts; the counts are published as
+    key/values of one DiagnosticStatus named ``<node>: <title>`` (level WARN once anything was
+    rejected). ``set_value(key, value)`` adds health figures (rates, link state).
+    """
+
+    def __init__(self, node: Node, title: str = "inputs", period: float = 1.0):
+        self._node = node
+        self._title = title
+        self.counts: dict[str, int] = {}
+        self.values: dict[str, str] = {}
+        self._level = DiagnosticStatus.OK
+        self._message = "ok"
+        self._pub = node.create_publisher(DiagnosticArray, "/diagnostics", RELIABLE_QOS)
+        self._timer = node.create_timer(period, self.publish)
+
+    def reject(self, reason: str, detail: str = "") -> None:
+        self.counts[reason] = self.counts.get(reason, 0) + 1
+        self._node.get_logger().warning(
+            f"rejected input ({reason}): {detail} [count {self.counts[reason]}]",
+            throttle_duration_sec=1.0)
+
+    def set_value(self, key: str, value: Any) -> None:
+        self.values[key] = str(value)
+
+    def set_status(self, level: int, message: str) -> None:
+        self._level, self._message = level, message
+
+    def status(self) -> DiagnosticStatus:
+        level = self._level
+        if self.counts and level == DiagnosticStatus.OK:
+            level = DiagnosticStatus.WARN
+        st = DiagnosticStatus(level=bytes([level]) if isinstance(level, int) else level,
+                              name=f"{self._node.get_name()}: {self._title}",
+                              hardware_id=self._node.get_fully_qualified_name(),
+                              message=self._message if not self.counts else
+                              f"{sum(self.counts.values())} inputs rejected")
+        st.values = [KeyValue(key=f"rejected.{k}", value=str(v)) for k, v in sorted(self.counts.items())]
+        st.values += [KeyValue(key=k, value=v) for k, v in sorted(self.values.items())]
+        return st
+
+    def publish(self) -> None:
+        msg = DiagnosticArray()
+        msg.header.stamp = self._node.get_clock().now().to_msg()
+        msg.status = [self.status()]
+        self._pub.publish(msg)
+
+
+def run_node(factory: Callable[[], Node], args: list[str] | None = None, multithreaded: bool = False) -> int:
+    """The Jazzy main shape: init, build, spin, and always destroy + try_shutdown.
+
+    Returns a process exit code: 0 on a clean stop (SIGINT/SIGTERM), 1 when the node raised,
+    2 when its parameters were rejected at construction.
+    """
+    rclpy.init(args=args if args is not None else sys.argv)
+    node = None
+    code = 0
+    try:
+        node = factory()
+        executor = MultiThreadedExecutor() if multithreaded else SingleThreadedExecutor()
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        code = 0
+    except ValueError as e:  # bad parameters / description: a clear message, no traceback
+        print(f"[fatal] {e}", file=sys.stderr)
+        code = 2
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code

@@ -1,0 +1,130 @@
+"""Headless test helpers: isolated DDS domains, a probe node on a private context, bounded waits.
+
+Used by unit tests of single nodes (with the collaborator faked in the test) and by the
+integration tests under ``test/`` (with the real launcher). No sleeps: every wait is
+``wait_for(predicate, timeout)`` on a condition variable that the probe's callbacks notify.
+"""
+from __future__ import annotations
+
+import os
+import threading
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+
+FAST_DISCOVERY_XML = Path(__file__).resolve().parent.parent / "config" / "fastdds_fast_discovery.xml"
+
+
+def isolated_ros_env(domain_id: int, base: dict | None = None) -> dict:
+    """Environment for a process on its own ROS domain with localhost-only discovery."""
+    env = dict(os.environ if base is None else base)
+    env["ROS_DOMAIN_ID"] = str(domain_id)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env.pop("ROS_STATIC_PEERS", None)
+    env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(FAST_DISCOVERY_XML)
+    env["RMW_IMPLEMENTATION"] = "rmw_fastrtps_cpp"
+    env.setdefault("AMENT_PREFIX_PATH", os.environ.get("VIRTUAL_ENV", ""))
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+def pick_domain_id(worker: str = "") -> int:
+    """A domain id for this test session: distinct per pytest-xdist worker and per process.
+
+    Valid ROS domain ids for localhost are 0..101 (and 215..232); use 1..100 spread by pid.
+    """
+    w = 0
+    if worker.startswith("gw"):
+        w = int(worker[2:]) + 1
+    return 1 + (os.getpid() * 7 + w * 13) % 100
+
+
+class Probe:
+    """A node on a private context spun in a background thread.
+
+    ``probe.node`` is an ordinary rclpy Node; ``subscribe(topic, type)`` records every message
+    into ``probe.messages[topic]`` and wakes waiters. Always ``close()`` (or use as a context
+    manager): try_shutdown, then join the thread.
+    """
+
+    def __init__(self, name: str = "probe", use_sim_time: bool = False, domain_id: int | None = None):
+        self.context = Context()
+        kwargs = {}
+        if domain_id is not None:
+            kwargs["domain_id"] = domain_id
+        rclpy.init(context=self.context, **kwargs)
+        self.node = Node(name, context=self.context,
+                         parameter_overrides=[rclpy.parameter.Parameter(
+                             "use_sim_time", rclpy.parameter.Parameter.Type.BOOL, use_sim_time)])
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.messages: dict[str, list[Any]] = {}
+        self._cond = threading.Condition()
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        try:
+            while self.context.ok():
+                self.executor.spin_once(timeout_sec=0.05)
+                with self._cond:
+                    self._cond.notify_all()
+        except Exception:  # noqa: BLE001 - context shut down under us
+            pass
+
+    def subscribe(self, topic: str, msg_type: Any, qos: Any = 10, keep: int = 100000):
+        self.messages.setdefault(topic, [])
+
+        def cb(msg, _topic=topic):
+            with self._cond:
+                buf = self.messages[_topic]
+                buf.append(msg)
+                if len(buf) > keep:
+                    del buf[: len(buf) - keep]
+                self._cond.notify_all()
+
+        return self.node.create_subscription(msg_type, topic, cb, qos)
+
+    def last(self, topic: str):
+        buf = self.messages.get(topic) or []
+        return buf[-1] if buf else None
+
+    def wait_for(self, predicate: Callable[[], Any], timeout: float, what: str = "condition") -> Any:
+        """Wait until ``predicate()`` is truthy (re-checked on every callback); raise on timeout."""
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while True:
+                value = predicate()
+                if value:
+                    return value
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    raise TimeoutError(f"timed out after {timeout:.1f} s waiting for {what}")
+                self._cond.wait(min(remaining, 0.1))
+
+    def wait_for_messages(self, topic: str, count: int = 1, timeout: float = 10.0) -> list:
+        self.wait_for(lambda: len(self.messages.get(topic, [])) >= count, timeout,
+                      f"{count} message(s) on {topic}")
+        return self.messages[topic]
+
+    def wait_for_future(self, future, timeout: float, what: str = "future"):
+        self.wait_for(future.done, timeout, what)
+        return future.result()
+
+    def close(self) -> None:
+        try:
+            self.node.destroy_node()
+        finally:
+            rclpy.try_shutdown(context=self.context)
+            self._thread.join(timeout=5.0)
+
+    def __enter__(self) -> "Probe":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

@@ -1,0 +1,2 @@
+std_msgs/Header header     # frame_id: base_link
+Contact[] contacts

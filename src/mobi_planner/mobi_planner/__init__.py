@@ -1,0 +1,1 @@
+"""Hierarchical route search, paths and missions."""

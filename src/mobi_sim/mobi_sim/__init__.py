@@ -1,0 +1,1 @@
+"""Simulated building and robot hardware for Mobi: world file, omni base physics, encoders, sonar, bumpers, cameras."""

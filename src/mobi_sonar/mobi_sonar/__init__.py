@@ -1,0 +1,1 @@
+"""Sonar interpretation: scans to lines, corners, free space, specularities, patches."""

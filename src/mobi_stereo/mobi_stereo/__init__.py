@@ -1,0 +1,1 @@
+"""Stereo vision of vertical edges with a covariance per point."""

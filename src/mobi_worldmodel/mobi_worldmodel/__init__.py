@@ -1,0 +1,1 @@
+"""Relational world model: frames, uncertain transforms, Kalman merging, hierarchy, map store."""
