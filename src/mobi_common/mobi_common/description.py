@@ -106,3 +106,21 @@ class RobotGeometry:
             sonar_min_range=float(s["min_range"]),
             sonar_max_range=float(s["max_range"]),
         )
+
+
+def bumper_polygon(d: dict) -> np.ndarray:
+    """Vertices (12, 2) [m] of the bumper dodecagon in base_link, counter-clockwise.
+
+    Bumper k is the edge from vertex k to vertex k+1 (mod 12), centred on angle k*30 deg;
+    even bumpers span +-half_span_even, odd ones +-half_span_odd (a nonregular dodecagon whose
+    spans add up to 360 deg). Vertex k sits at angle k*30 deg - half_span_k on the circumradius.
+    """
+    b = d["bumpers"]
+    n = int(b["count"])
+    rc = float(b["circumradius"])
+    he, ho = float(b["half_span_even"]), float(b["half_span_odd"])
+    if not math.isclose((n // 2) * 2.0 * (he + ho), 2.0 * math.pi, rel_tol=1e-9):
+        raise DescriptionError(f"{d.get('_path', 'robot description')}: bumpers: half spans do not close the dodecagon")
+    step = 2.0 * math.pi / n
+    start = np.array([k * step - (he if k % 2 == 0 else ho) for k in range(n)])
+    return np.column_stack([rc * np.cos(start), rc * np.sin(start)])

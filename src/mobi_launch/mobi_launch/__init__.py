@@ -1,0 +1,1 @@
+"""The Mobi launcher: profiles of nodes as processes, supervision, clean shutdown; the command line."""
