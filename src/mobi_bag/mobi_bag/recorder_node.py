@@ -1,0 +1,177 @@
+"""``bag_recorder`` node: subscribes raw (no deserialization) to the selected topics and writes a
+rosbag2 MCAP bag.
+
+Graph polling (``discovery_period``) picks up topics that appear later. Each subscription takes
+the QoS that matches all the topic's publishers (:func:`mobi_bag.recorder.adapt_qos`), keep last
+``queue_depth``; the publishers' offered profiles are stored in the bag for playback. The log time
+of a message is the middleware's receive time (system clock) or, with ``stamp: sim``, the node's
+sim time (/clock) when it was taken; messages that arrive before the first /clock get its value.
+Counts and losses are published on /diagnostics and printed at the end (:meth:`summary`).
+"""
+from __future__ import annotations
+
+import json
+import time
+from datetime import datetime
+from pathlib import Path
+
+from rclpy.event_handler import SubscriptionEventCallbacks
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from mobi_common.node_util import Diagnostics, declare_settings
+
+from .recorder import RELIABLE, RecorderSettings, TopicFilter, TopicStats, adapt_qos, format_summary
+from .ros_qos import message_class, to_bag_qos
+from .storage import BagError, BagWriter
+
+
+def default_bag_name() -> str:
+    return datetime.now().strftime("rosbag2_%Y_%m_%d-%H_%M_%S")
+
+
+class RecorderNode(Node):
+    """Records topics into ``settings.output``. Call :meth:`close` to finish the bag."""
+
+    def __init__(self, node_name: str = "bag_recorder", **kwargs):
+        super().__init__(node_name, **kwargs)
+        s = declare_settings(self, RecorderSettings, topics=("",))
+        self.settings = s
+        self.bag_path = Path(s.output or default_bag_name())
+        # BagError (a ValueError) when the directory exists or cannot be created
+        self.writer = BagWriter(self.bag_path, compression=s.compression, max_bytes=s.max_bag_size,
+                                max_duration=s.max_bag_duration, chunk_size=s.chunk_size)
+        self.filter = TopicFilter([self._resolve(t) for t in s.topics], s.regex, s.exclude,
+                                  s.all_topics, s.include_hidden)
+        self.stats: dict[str, TopicStats] = {}
+        self._subs: dict[str, object] = {}
+        self._handles: dict[str, object] = {}
+        self._skipped: dict[str, str] = {}
+        self._pending: list[tuple[object, TopicStats, bytes, int | None]] = []
+        self.last_message_time = time.monotonic()
+        self.started = time.monotonic()
+        self.closed = False
+        self.diag = Diagnostics(self, "recording", period=s.status_period if s.status_period > 0 else 1.0)
+        self.diag.set_value("bag", str(self.bag_path))
+        self._discovery = self.create_timer(s.discovery_period, self.discover)
+        self._flusher = self.create_timer(s.chunk_interval, self.writer.flush)
+        self._status = self.create_timer(1.0, self._update_status)
+        self.get_logger().info(f"recording into {self.bag_path}")
+
+    def _resolve(self, topic: str) -> str:
+        try:
+            return self.resolve_topic_name(topic)
+        except Exception:  # noqa: BLE001 - invalid name: keep as given, never matches a graph name
+            return topic
+
+    # -- discovery ---------------------------------------------------------------------------
+    def discover(self) -> None:
+        """Subscribe to every selected topic that has a publisher and no subscription yet."""
+        for name, types in self.get_topic_names_and_types():
+            if name in self._subs or name in self._skipped or not self.filter.matches(name):
+                if name in self.stats:
+                    self.stats[name].set_publishers(self.count_publishers(name))
+                continue
+            pubs = self.get_publishers_info_by_topic(name)
+            if not pubs:
+                continue  # only subscribers so far: the QoS to match is unknown
+            msgtype = types[0]
+            if len(types) > 1:
+                self.get_logger().warning(f"{name} has several types {types}; recording {msgtype}")
+            self._subscribe(name, msgtype, pubs)
+
+    def _subscribe(self, name: str, msgtype: str, pubs) -> None:
+        s = self.settings
+        try:
+            cls = message_class(msgtype)
+        except (ImportError, AttributeError, ValueError) as e:
+            self._skip(name, f"type {msgtype} not importable here ({e})")
+            return
+        offered = [p.qos_profile for p in pubs]
+        rel, dur = adapt_qos([(int(q.reliability), int(q.durability)) for q in offered])
+        graph_hash = str(pubs[0].topic_type_hash)
+        try:
+            handle = self.writer.add_topic(name, msgtype, [to_bag_qos(q) for q in offered],
+                                           rihs01=graph_hash if graph_hash.startswith("RIHS01_") else None)
+        except BagError as e:
+            self._skip(name, str(e))
+            return
+        computed = self.writer.registry.definition(msgtype)[1]
+        if graph_hash.startswith("RIHS01_") and graph_hash != computed:
+            self.get_logger().warning(f"{name}: type hash from the graph {graph_hash} differs from the "
+                                      f".msg definition's {computed}; the embedded definition may be stale")
+        st = TopicStats(name, msgtype, reliability=rel)
+        st.set_publishers(len(pubs))
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=s.queue_depth,
+                         reliability=ReliabilityPolicy(rel), durability=DurabilityPolicy(dur))
+
+        def on_lost(info, _st=st):
+            _st.lost_events += int(info.total_count_change)
+
+        def cb(data, info, _h=handle, _st=st):
+            self._on_message(_h, _st, data, info)
+
+        try:
+            sub = self.create_subscription(cls, name, cb, qos, raw=True,
+                                           event_callbacks=SubscriptionEventCallbacks(message_lost=on_lost))
+        except Exception as e:  # noqa: BLE001 - unsupported event type in this rmw
+            self.get_logger().warning(f"{name}: no 'message lost' events ({e}); sequence gaps only")
+            sub = self.create_subscription(cls, name, cb, qos, raw=True)
+        self._subs[name] = sub
+        self.stats[name] = st
+        self.get_logger().info(f"subscribed to {name} [{msgtype}] "
+                               f"{'reliable' if rel == RELIABLE else 'best_effort'}"
+                               f"{', transient_local' if dur == 1 else ''}")
+
+    def _skip(self, name: str, why: str) -> None:
+        self._skipped[name] = why
+        self.diag.reject("topic_skipped", f"{name}: {why}")
+
+    # -- messages ----------------------------------------------------------------------------
+    def _stamp(self, info) -> int:
+        if self.settings.stamp == "receive":
+            return int(info["received_timestamp"])
+        return self.get_clock().now().nanoseconds
+
+    def _on_message(self, handle, st: TopicStats, data: bytes, info) -> None:
+        self.last_message_time = time.monotonic()
+        seq = info.get("publication_sequence_number") if isinstance(info, dict) else None
+        st.received(len(data), seq)
+        t = self._stamp(info)
+        if t <= 0:  # sim time before the first /clock: hold until time is known
+            self._pending.append((handle, data))
+            return
+        if self._pending:
+            for h, d in self._pending:
+                self.writer.write(h, t, d)
+            self._pending.clear()
+        self.writer.write(handle, t, data)
+
+    def _update_status(self) -> None:
+        for name, st in self.stats.items():
+            self.diag.set_value(f"{name}.messages", st.messages)
+            self.diag.set_value(f"{name}.lost", st.lost)
+        self.diag.set_value("messages", sum(st.messages for st in self.stats.values()))
+
+    # -- end ---------------------------------------------------------------------------------
+    def stop_discovery(self) -> None:
+        self._discovery.cancel()
+
+    def close(self) -> str:
+        """Finish the bag (metadata.yaml) and return the summary text."""
+        if self.closed:
+            return ""
+        self.closed = True
+        for name, why in self._skipped.items():
+            self.get_logger().warning(f"not recorded: {name}: {why}")
+        if self._pending:  # sim time never arrived: keep them at time 1 ns rather than lose them
+            for h, d in self._pending:
+                self.writer.write(h, 1, d)
+            self._pending.clear()
+        duration = time.monotonic() - self.started
+        summary = format_summary(list(self.stats.values()), duration, str(self.bag_path))
+        self.writer.set_custom_data("mobi_bag.record_summary", json.dumps(
+            {n: {"messages": s.messages, "bytes": s.bytes, "lost": s.lost, "lost_events": s.lost_events,
+                 "sequence_gaps": s.seq_gaps} for n, s in sorted(self.stats.items())}))
+        self.writer.close()
+        return summary

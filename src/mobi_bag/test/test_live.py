@@ -1,0 +1,332 @@
+"""Live recording and playback over DDS: a real recorder process, a probe publisher/subscriber.
+
+Every wait is bounded and event driven (Probe.wait_for, proc.wait with timeouts).
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+import zlib
+from pathlib import Path
+
+import pytest
+import rclpy
+import yaml
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import Image
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+
+from mobi_bag import cli
+from mobi_bag.mcap_io import scan_mcap
+from mobi_bag.player_node import PlayerNode
+from mobi_bag.storage import BagWriter, open_bag
+from mobi_common.node_util import SENSOR_PUB_QOS
+from mobi_common.testing import Probe
+
+T0 = 1_700_000_000_000_000_000
+DT = 10_000_000
+RELIABLE_10 = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def start_recorder(out: Path, *args: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "mobi_bag.record", "-o", str(out), *args],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ))
+
+
+def stop_recorder(proc: subprocess.Popen, sig=signal.SIGINT, timeout=30.0) -> tuple[str, str]:
+    if proc.poll() is None:
+        proc.send_signal(sig)
+    try:
+        out, err = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, err = proc.communicate()
+        raise AssertionError(f"recorder did not stop: {err[-2000:]}")
+    return out, err
+
+
+def raw_collector(probe: Probe, cls, topic: str, qos=RELIABLE_10) -> list:
+    got: list = []
+    probe.node.create_subscription(cls, topic, lambda data, info: got.append((time.monotonic(), data)),
+                                   qos, raw=True)
+    return got
+
+
+class PlayerHarness:
+    """A PlayerNode on a private context, its executor spun in a thread; play() in another."""
+
+    def __init__(self, **params):
+        params.setdefault("keyboard", False)
+        params.setdefault("wait_for_matched", 5.0)
+        self.context = Context()
+        rclpy.init(context=self.context)
+        self.node = PlayerNode(context=self.context, parameter_overrides=cli._params(params))
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self._spin = threading.Thread(target=self._run, daemon=True)
+        self._spin.start()
+        self.result = None
+        self._play = threading.Thread(target=self._do_play, daemon=True)
+
+    def _run(self):
+        while self.context.ok():
+            try:
+                self.executor.spin_once(timeout_sec=0.05)
+            except Exception:  # noqa: BLE001 - context shut down
+                return
+
+    def _do_play(self):
+        self.result = self.node.play()
+
+    def start(self) -> "PlayerHarness":
+        self._play.start()
+        return self
+
+    def join(self, timeout: float) -> int:
+        self._play.join(timeout)
+        assert not self._play.is_alive(), "player did not finish in time"
+        return self.result
+
+    def close(self):
+        self.node.stop()
+        if self._play.is_alive():
+            self._play.join(10)
+        rclpy.try_shutdown(context=self.context)
+        self._spin.join(5)
+        self.node.destroy_node()
+
+
+@pytest.fixture
+def probe():
+    p = Probe("bag_test_probe")
+    yield p
+    p.close()
+
+
+@pytest.fixture
+def small_bag(tmp_path, msgs) -> Path:
+    d = tmp_path / "small"
+    with BagWriter(d, chunk_size=8_000) as w:
+        from mobi_bag.ros_qos import to_bag_qos
+        from mobi_common.node_util import LATCHED_QOS, SENSOR_QOS
+        hs = {}
+        for topic, typ, t, _m, data in msgs:
+            if topic not in hs:
+                qos = SENSOR_QOS if "image" in topic else (LATCHED_QOS if topic == "/odom" else RELIABLE_10)
+                hs[topic] = w.add_topic(topic, typ, [to_bag_qos(qos)])
+            w.write(hs[topic], t, data)
+    return d
+
+
+# ---------------------------------------------------------------------------------------------
+
+
+def test_live_recording_keeps_every_message(tmp_path, probe):
+    """Camera frames (640x480 mono8) and a small message as fast as the probe publishes them:
+    the bag holds every one (counted by the publisher and in the bag), byte-identical, in order."""
+    n_img, n_small = 150, 600
+    bag_dir = tmp_path / "live"
+    rec = start_recorder(bag_dir, "-e", "^/live/", "--chunk-interval", "0.2")
+    try:
+        node = probe.node
+        img_pub = node.create_publisher(Image, "live/camera/image_raw", SENSOR_PUB_QOS)
+        small_pub = node.create_publisher(String, "live/small", RELIABLE_10)
+        probe.wait_for(lambda: img_pub.get_subscription_count() >= 1 and small_pub.get_subscription_count() >= 1,
+                       30.0, "recorder to subscribe to the late topics")
+        base = bytes(range(256)) * (640 * 480 // 256)
+        sent = {"img": [], "small": []}
+        lock = threading.Lock()
+
+        def publish_image():
+            with lock:
+                i = len(sent["img"])
+                if i >= n_img:
+                    return
+                m = Image(height=480, width=640, encoding="mono8", step=640)
+                m.header.frame_id = f"frame_{i}"
+                m.data = i.to_bytes(4, "little") + base[4:]
+                img_pub.publish(m)
+                sent["img"].append(zlib.crc32(serialize_message(m)))
+
+        def publish_small():
+            with lock:
+                for _ in range(4):
+                    i = len(sent["small"])
+                    if i >= n_small:
+                        return
+                    m = String(data=f"small {i}")
+                    small_pub.publish(m)
+                    sent["small"].append(serialize_message(m))
+
+        t1 = node.create_timer(1 / 100, publish_image)
+        t2 = node.create_timer(1 / 100, publish_small)
+        probe.wait_for(lambda: len(sent["img"]) >= n_img and len(sent["small"]) >= n_small, 60.0,
+                       "all messages published")
+        t1.cancel()
+        t2.cancel()
+        assert img_pub.wait_for_all_acked(rclpy.duration.Duration(seconds=20))
+        assert small_pub.wait_for_all_acked(rclpy.duration.Duration(seconds=20))
+    finally:
+        out, err = stop_recorder(rec)
+    assert rec.returncode == 0, err[-3000:]
+    assert "Traceback" not in err
+    bag = open_bag(bag_dir)
+    assert not bag.problems
+    assert bag.topics["/live/camera/image_raw"].count == n_img
+    assert bag.topics["/live/small"].count == n_small
+    imgs = [d for t, _, d in bag.messages(["/live/camera/image_raw"])]
+    assert [zlib.crc32(d) for d in imgs] == sent["img"]
+    assert [d for t, _, d in bag.messages(["/live/small"])] == sent["small"]
+    meta = yaml.safe_load((bag_dir / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    summary = json.loads(meta["custom_data"]["mobi_bag.record_summary"])
+    assert summary["/live/camera/image_raw"] == {"messages": n_img, "bytes": sum(len(d) for d in imgs),
+                                                 "lost": 0, "lost_events": 0, "sequence_gaps": 0}
+    assert summary["/live/small"]["messages"] == n_small and summary["/live/small"]["lost"] == 0
+    assert "/live/camera/image_raw" in out and "0 lost" in out
+    # the recorded QoS is the publisher's, and the type hash is the graph's
+    tm = {t["topic_metadata"]["name"]: t["topic_metadata"] for t in meta["topics_with_message_count"]}
+    assert tm["/live/camera/image_raw"]["offered_qos_profiles"][0]["reliability"] == "reliable"
+    info = probe.node.get_publishers_info_by_topic("/live/small")
+    assert tm["/live/small"]["type_description_hash"] == str(info[0].topic_type_hash)
+
+
+def test_sigkilled_recorder_leaves_a_readable_bag(tmp_path, probe):
+    n = 300
+    bag_dir = tmp_path / "killed"
+    rec = start_recorder(bag_dir, "/kill/small", "--chunk-interval", "0.2")
+    try:
+        pub = probe.node.create_publisher(String, "kill/small", RELIABLE_10)
+        probe.wait_for(lambda: pub.get_subscription_count() >= 1, 30.0, "recorder subscribed")
+        sent = [serialize_message(String(data=f"m{i}")) for i in range(n)]
+        for i in range(n):
+            pub.publish(String(data=f"m{i}"))
+        assert pub.wait_for_all_acked(rclpy.duration.Duration(seconds=10))
+        mcap = bag_dir / "killed_0.mcap"
+
+        def flushed():
+            if not mcap.exists():
+                return False
+            s = scan_mcap(mcap)
+            return sum(sum(c.counts.values()) for c in s.chunks) >= n
+
+        probe.wait_for(flushed, 15.0, "recorder to write its chunks")
+    finally:
+        rec.kill()                       # SIGKILL: no chance to close the bag
+        rec.communicate(timeout=10)
+    assert rec.returncode == -signal.SIGKILL
+    assert not (bag_dir / "metadata.yaml").exists()
+    bag = open_bag(bag_dir)
+    assert bag.message_count == n
+    assert [d for _, _, d in bag.messages()] == sent
+    assert [p.kind for p in bag.problems] == ["truncated"]
+    assert "without the MCAP footer" in str(bag.problems[0]) and str(mcap) in str(bag.problems[0])
+    r = subprocess.run([sys.executable, "-m", "mobi_bag.info", str(bag_dir)], capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 1 and "Traceback" not in r.stdout + r.stderr
+    assert "readable part ends at offset" in r.stdout and "/kill/small" in r.stdout
+    # play reads it too
+    got = raw_collector(probe, String, "/replayed")
+    pl = PlayerHarness(bag=str(bag_dir), rate=10.0, remap=["/kill/small:=/replayed"])
+    try:
+        assert pl.start().join(30.0) == n
+        probe.wait_for(lambda: len(got) >= n, 10.0, "replayed messages")
+    finally:
+        pl.close()
+    assert [d for _, d in got] == sent
+
+
+def test_play_republishes_bytes_with_recorded_qos(small_bag, msgs, probe):
+    topics = ["/stereo/left/image_raw", "/chatter", "/sonar/scan"]
+    from mobi_interfaces.msg import SonarScan
+    got = {t: raw_collector(probe, c, t, QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT
+                                                     if "image" in t else ReliabilityPolicy.RELIABLE))
+           for t, c in zip(topics, (Image, String, SonarScan))}
+    pl = PlayerHarness(bag=str(small_bag), rate=2.0, topics=topics + ["/odom"])
+    try:
+        qos = {t: p.qos_profile for t, p in pl.node.pubs.items()}
+        assert qos["/stereo/left/image_raw"].reliability == ReliabilityPolicy.BEST_EFFORT
+        assert qos["/chatter"].reliability == ReliabilityPolicy.RELIABLE
+        assert qos["/odom"].durability == DurabilityPolicy.TRANSIENT_LOCAL
+        assert pl.start().join(30.0) == len(msgs)
+        probe.wait_for(lambda: all(len(got[t]) >= 15 for t in topics if "image" not in t), 10.0, "playback")
+        for t in topics[1:]:
+            assert [d for _, d in got[t]] == [m[4] for m in msgs if m[0] == t]
+        # best effort on loopback: allow none lost (order and bytes still exact)
+        assert [d for _, d in got[topics[0]]] == [m[4] for m in msgs if m[0] == topics[0]][:len(got[topics[0]])]
+        # timing: 0.59 s of bag at 2x -> about 0.295 s between first and last
+        span = got["/chatter"][-1][0] - got["/chatter"][0][0]
+        bag_span = (msgs[-3][2] - msgs[1][2]) / 1e9
+        assert span >= bag_span / 2 - 0.02
+        assert span <= bag_span / 2 + 0.5
+        # transient local: a subscriber that comes after the end still gets the last odometry
+        late = raw_collector(probe, __import__("nav_msgs.msg", fromlist=["Odometry"]).Odometry, "/odom",
+                             QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                                        durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        probe.wait_for(lambda: late, 10.0, "latched odometry")
+        assert late[-1][1] == [m[4] for m in msgs if m[0] == "/odom"][-1]
+    finally:
+        pl.close()
+
+
+def test_play_window_remap_and_clock(small_bag, msgs, probe):
+    got = raw_collector(probe, String, "/echo")
+    clock = []
+    probe.node.create_subscription(Clock, "/clock", lambda m: clock.append(m.clock.sec * 10**9 + m.clock.nanosec),
+                                   RELIABLE_10)
+    pl = PlayerHarness(bag=str(small_bag), rate=1.0, start_offset=0.1, duration=0.2, topics=["chatter"],
+                       remap=["chatter:=echo"], clock=200.0)
+    try:
+        expected = [m[4] for m in msgs if m[0] == "/chatter" and T0 + 10 * DT <= m[2] < T0 + 30 * DT]
+        assert len(expected) == 5
+        assert pl.start().join(30.0) == 5
+        probe.wait_for(lambda: len(got) >= 5 and clock and clock[-1] == T0 + 29 * DT, 10.0, "window + clock")
+    finally:
+        pl.close()
+    assert [d for _, d in got] == expected
+    assert all(T0 + 10 * DT <= c <= T0 + 29 * DT for c in clock)
+    assert clock == sorted(clock) and len(clock) >= 10
+
+
+def test_start_paused_and_step(small_bag, msgs, probe):
+    got = raw_collector(probe, String, "/chatter")
+    pl = PlayerHarness(bag=str(small_bag), start_paused=True, topics=["/chatter"], rate=1.0)
+    try:
+        pl.start()
+        client = probe.node.create_client(Trigger, "bag/step")
+        probe.wait_for(client.service_is_ready, 20.0, "bag/step service")
+        chat = [m for m in msgs if m[0] == "/chatter"]
+        for k in range(3):
+            res = probe.wait_for_future(client.call_async(Trigger.Request()), 10.0, "step")
+            assert res.success and res.message.startswith("/chatter at ")
+            assert abs(float(res.message.split(" at ")[1]) - chat[k][2] / 1e9) < 1e-6
+            probe.wait_for(lambda: len(got) >= k + 1, 10.0, "stepped message")
+        assert len(got) == 3                       # paused: nothing but the steps
+        resume = probe.node.create_client(Trigger, "bag/resume")
+        probe.wait_for(resume.service_is_ready, 20.0, "bag/resume service")
+        assert probe.wait_for_future(resume.call_async(Trigger.Request()), 10.0, "resume").success
+        assert pl.join(30.0) == 15
+        probe.wait_for(lambda: len(got) >= 15, 10.0, "the rest")
+    finally:
+        pl.close()
+    assert [d for _, d in got] == [m[4] for m in chat]
+
+
+def test_play_cli_subprocess(small_bag, msgs, probe):
+    got = raw_collector(probe, String, "/cli_echo")
+    r = subprocess.run([sys.executable, "-m", "mobi_bag.play", str(small_bag), "--rate", "4",
+                        "--topics", "/chatter", "--remap", "/chatter:=/cli_echo", "--no-keyboard"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "played 15 messages" in r.stdout
+    probe.wait_for(lambda: len(got) >= 15, 10.0, "cli playback")
+    assert [d for _, d in got] == [m[4] for m in msgs if m[0] == "/chatter"]

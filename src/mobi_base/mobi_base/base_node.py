@@ -1,0 +1,304 @@
+"""The onboard base node (node name ``base``): wheels, odometry, cmd_vel, new frames.
+
+Conversions only; the math is in :mod:`mobi_base.kinematics`, :mod:`mobi_base.odometry` and
+:mod:`mobi_base.velocity_limits`. Runs on sim time (``use_sim_time: true`` in config/base.yaml).
+
+Inputs
+  ``wheels/state``  sensor_msgs/JointState — encoder angles [rad] of the wheels named in robot.yaml
+                    (any order, extra joints ignored). Rejected (counted on /diagnostics): missing
+                    wheel names, positions shorter than names, non-finite angles, a stamp not newer
+                    than the previous one, an implausible jump (> 2 · wheel_max_speed · dt + 0.1 rad;
+                    the reference is then reset and that motion is lost).
+  ``cmd_vel``       geometry_msgs/TwistStamped in base_link (empty frame_id accepted) — rejected when
+                    non-finite or in another frame. The watchdog runs on arrival time (sim clock).
+Outputs
+  ``wheels/command`` sensor_msgs/JointState velocities [rad/s] at ``control_rate`` (sim time).
+  ``odom``           nav_msgs/Odometry odom -> base_link at up to ``odom_rate``; pose covariance 6x6
+                     from the 3x3 (x, y, yaw -> indices 0, 1, 5; z, roll, pitch get ``planar_variance``),
+                     twist in base_link with covariance (see Odometry.twist).
+  (no /tf broadcast: tf2_msgs is not in this environment; consumers use ``odom``.)
+  ``/diagnostics``   counted rejections, watchdog state, active twist source.
+Service
+  ``base/new_frame`` mobi_interfaces/srv/NewFrame: T_{i-1,i} (x, y, theta, 3x3 covariance) since the
+                     previous call, then restarts the accumulation. parent = previous frame name
+                     (``first_frame`` initially), child = request name or ``F_<n>``.
+
+Extension points (for the trajectory follower, e-stop, guarded moves, link watchdog):
+  * ``set_twist_source(source)`` / ``clear_twist_source()``: a :class:`TwistSource` that replaces
+    cmd_vel while it is active; the control timer asks it for the body twist each period.
+  * ``add_twist_filter(fn)``: ``fn(twist (3,), now) -> twist (3,)`` applied after the source, in order
+    (an e-stop gate returns zeros); wheel saturation comes last.
+  * ``on_odometry(fn)``: ``fn(pose (3,), cov (3, 3), twist (3,), stamp_s)`` after each accepted encoder step.
+"""
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import dataclass, field
+from typing import Callable, List, Optional, Protocol
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticStatus
+from geometry_msgs.msg import TwistStamped
+from nav_msgs.msg import Odometry as OdometryMsg
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+
+from mobi_common.description import DescriptionError, RobotGeometry, load_robot
+from mobi_common.node_util import Diagnostics, declare_settings, run_node
+from mobi_interfaces.msg import FrameTransform
+from mobi_interfaces.srv import NewFrame
+
+from mobi_base import kinematics, topics
+from mobi_base.odometry import Odometry, OdometrySettings
+from mobi_base.velocity_limits import TwistLimiter, VelocityLimits
+
+
+@dataclass(frozen=True)
+class BaseSettings:
+    """Node-level settings of ``base`` (the odometry model is ``odometry.*``, limits ``limits.*``)."""
+
+    robot_description: str = field(default="", metadata={
+        "description": "path of robot.yaml; empty = the shipped mobi_common/config/robot.yaml"})
+    control_rate: float = field(default=100.0, metadata={
+        "description": "rate of the control loop publishing wheels/command [Hz, sim time]"})
+    odom_rate: float = field(default=50.0, metadata={
+        "description": "maximum rate of odom messages [Hz, sim time]; 0 = one per wheels/state"})
+    odom_frame: str = field(default="odom", metadata={"description": "frame id of the odometry origin"})
+    base_frame: str = field(default="base_link", metadata={"description": "frame id of the robot body"})
+    first_frame: str = field(default="F_0", metadata={
+        "description": "name of the frame the first base/new_frame call is relative to"})
+    planar_variance: float = field(default=1e-6, metadata={
+        "description": "variance given to z, roll, pitch in the 6x6 covariances (flat floor) [m^2, rad^2]"})
+
+    def __post_init__(self):
+        if not (math.isfinite(self.control_rate) and self.control_rate > 0):
+            raise ValueError(f"control_rate must be positive, got {self.control_rate}")
+        if not (math.isfinite(self.odom_rate) and self.odom_rate >= 0):
+            raise ValueError(f"odom_rate must be >= 0, got {self.odom_rate}")
+        for name in ("odom_frame", "base_frame", "first_frame"):
+            if not getattr(self, name):
+                raise ValueError(f"{name} must not be empty")
+        if not (math.isfinite(self.planar_variance) and self.planar_variance > 0):
+            raise ValueError(f"planar_variance must be positive, got {self.planar_variance}")
+
+
+class TwistSource(Protocol):
+    """Something that drives the base instead of cmd_vel (e.g. the path follower)."""
+
+    name: str
+
+    def twist(self, now: float, dt: float) -> Optional[np.ndarray]:
+        """Body twist (3,) [m/s, m/s, rad/s] in base_link for this control period; None = finished
+        (the node falls back to cmd_vel, which starts stopped)."""
+
+
+def yaw_to_quaternion(yaw: float):
+    """(x, y, z, w) of a rotation by yaw [rad] about z."""
+    return 0.0, 0.0, math.sin(0.5 * yaw), math.cos(0.5 * yaw)
+
+
+def pose_cov_6x6(c3: np.ndarray, planar_variance: float) -> List[float]:
+    """Row-major 6x6 (x, y, z, roll, pitch, yaw) from the 3x3 over (x, y, yaw)."""
+    c6 = np.zeros((6, 6))
+    idx = [0, 1, 5]
+    c6[np.ix_(idx, idx)] = c3
+    for k in (2, 3, 4):
+        c6[k, k] = planar_variance
+    return [float(v) for v in c6.reshape(-1)]
+
+
+def _stamp_s(stamp) -> float:
+    return stamp.sec + 1e-9 * stamp.nanosec
+
+
+class BaseNode(Node):
+    """Node ``base``; see the module docstring for its interface."""
+
+    def __init__(self, **kwargs):
+        super().__init__("base", **kwargs)
+        self.settings = declare_settings(self, BaseSettings)
+        self.odom_settings = declare_settings(self, OdometrySettings, prefix="odometry.")
+        self.limits = declare_settings(self, VelocityLimits, prefix="limits.")
+        try:
+            robot = load_robot(self.settings.robot_description or None)
+        except DescriptionError as e:
+            raise ValueError(str(e)) from None
+        self.geom = RobotGeometry.from_description(robot)
+        self.wheel_names = list(robot["wheels"]["names"])
+        self.odometry = Odometry(self.geom, self.odom_settings)
+        self.limiter = TwistLimiter(self.limits)
+        self.diag = Diagnostics(self, "base")
+
+        self._source: Optional[TwistSource] = None
+        self._filters: List[Callable[[np.ndarray, float], np.ndarray]] = []
+        self._odom_listeners: List[Callable] = []
+        self._last_wheel_stamp: Optional[float] = None
+        self._last_odom_pub: Optional[float] = None
+        self._last_control: Optional[float] = None
+        self._frame_parent = self.settings.first_frame
+        self._frame_count = 0
+        self.last_twist = np.zeros(3)          # body twist last sent (after filters, saturation)
+        self.last_wheel_command = np.zeros(3)
+
+        self.cmd_pub = self.create_publisher(JointState, topics.WHEELS_COMMAND, topics.WHEELS_COMMAND_QOS)
+        self.odom_pub = self.create_publisher(OdometryMsg, topics.ODOM, topics.ODOM_QOS)
+        self.create_subscription(JointState, topics.WHEELS_STATE, self._on_wheels, topics.WHEELS_STATE_QOS)
+        self.create_subscription(TwistStamped, topics.CMD_VEL, self._on_cmd_vel, topics.CMD_VEL_QOS)
+        self.create_service(NewFrame, topics.NEW_FRAME, self._on_new_frame)
+        self.create_timer(1.0 / self.settings.control_rate, self._control)
+        self.diag.set_value("twist_source", "cmd_vel")
+        self.get_logger().info(
+            f"base up: wheels {self.wheel_names}, control {self.settings.control_rate:g} Hz, "
+            f"odometry k_r={self.odom_settings.k_r:g} q={self.odom_settings.q:g} k_phi={self.odom_settings.k_phi:g}")
+
+    # ---- extension points ------------------------------------------------------------------
+    def set_twist_source(self, source: TwistSource) -> None:
+        """Let ``source`` drive the base (replacing cmd_vel) until it returns None or is cleared."""
+        self._source = source
+        self.diag.set_value("twist_source", getattr(source, "name", type(source).__name__))
+
+    def clear_twist_source(self) -> None:
+        """Back to cmd_vel; the limiter starts from the last twist sent and, without fresh
+        commands, the watchdog ramps it down."""
+        self._source = None
+        self.limiter.output = self.last_twist.copy()
+        self.diag.set_value("twist_source", "cmd_vel")
+
+    def add_twist_filter(self, fn: Callable[[np.ndarray, float], np.ndarray]) -> None:
+        self._filters.append(fn)
+
+    def on_odometry(self, fn: Callable) -> None:
+        self._odom_listeners.append(fn)
+
+    # ---- inputs ------------------------------------------------------------------------------
+    def _now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _on_cmd_vel(self, msg: TwistStamped) -> None:
+        t = msg.twist
+        v = np.array([t.linear.x, t.linear.y, t.angular.z], dtype=float)
+        if not np.all(np.isfinite([t.linear.x, t.linear.y, t.linear.z,
+                                   t.angular.x, t.angular.y, t.angular.z])):
+            self.diag.reject("cmd_vel_non_finite", f"twist {v}")
+            return
+        if msg.header.frame_id not in ("", self.settings.base_frame):
+            self.diag.reject("cmd_vel_frame", f"frame_id '{msg.header.frame_id}' is not "
+                             f"'{self.settings.base_frame}'")
+            return
+        self.limiter.command(v, self._now())
+
+    def _on_wheels(self, msg: JointState) -> None:
+        try:
+            idx = [list(msg.name).index(n) for n in self.wheel_names]
+        except ValueError:
+            self.diag.reject("wheels_names", f"names {list(msg.name)} lack {self.wheel_names}")
+            return
+        if len(msg.position) != len(msg.name):
+            self.diag.reject("wheels_length", f"{len(msg.position)} positions for {len(msg.name)} names")
+            return
+        angles = np.array([msg.position[i] for i in idx], dtype=float)
+        if not np.all(np.isfinite(angles)):
+            self.diag.reject("wheels_non_finite", f"angles {angles}")
+            return
+        stamp = _stamp_s(msg.header.stamp)
+        if self._last_wheel_stamp is not None and stamp <= self._last_wheel_stamp:
+            self.diag.reject("wheels_out_of_order",
+                             f"stamp {stamp:.6f} not after {self._last_wheel_stamp:.6f}")
+            return
+        dt = None if self._last_wheel_stamp is None else stamp - self._last_wheel_stamp
+        if dt is not None and self.odometry.initialized:
+            jump = float(np.max(np.abs(angles - self.odometry.last_angles)))
+            if jump > 2.0 * self.geom.wheel_max_speed * dt + 0.1:
+                self.diag.reject("wheels_jump", f"wheel angle jump {jump:.3f} rad in {dt:.4f} s; re-referenced")
+                self.odometry.last_angles = angles.copy()
+                self._last_wheel_stamp = stamp
+                return
+        self._last_wheel_stamp = stamp
+        self.odometry.update(angles)
+        if dt is None:
+            return
+        twist, twist_cov = self.odometry.twist(dt)
+        for fn in self._odom_listeners:
+            fn(self.odometry.pose.copy(), self.odometry.cov.copy(), twist, stamp)
+        rate = self.settings.odom_rate
+        if rate == 0 or self._last_odom_pub is None or stamp - self._last_odom_pub >= 1.0 / rate - 1e-9:
+            self._last_odom_pub = stamp
+            self._publish_odom(msg.header.stamp, twist, twist_cov)
+
+    def _publish_odom(self, stamp, twist: np.ndarray, twist_cov: np.ndarray) -> None:
+        s = self.settings
+        p, c = self.odometry.pose, self.odometry.cov
+        m = OdometryMsg()
+        m.header.stamp = stamp
+        m.header.frame_id = s.odom_frame
+        m.child_frame_id = s.base_frame
+        m.pose.pose.position.x = float(p[0])
+        m.pose.pose.position.y = float(p[1])
+        q = yaw_to_quaternion(float(p[2]))
+        (m.pose.pose.orientation.x, m.pose.pose.orientation.y,
+         m.pose.pose.orientation.z, m.pose.pose.orientation.w) = q
+        m.pose.covariance = pose_cov_6x6(c, s.planar_variance)
+        m.twist.twist.linear.x = float(twist[0])
+        m.twist.twist.linear.y = float(twist[1])
+        m.twist.twist.angular.z = float(twist[2])
+        m.twist.covariance = pose_cov_6x6(twist_cov, s.planar_variance)
+        self.odom_pub.publish(m)
+
+    # ---- control loop ------------------------------------------------------------------------
+    def _control(self) -> None:
+        now = self._now()
+        dt = 1.0 / self.settings.control_rate if self._last_control is None else now - self._last_control
+        if dt <= 0:
+            return
+        self._last_control = now
+        twist, timed_out = self._twist_from_sources(now, dt)
+        for fn in self._filters:
+            twist = np.asarray(fn(twist, now), dtype=float).reshape(3)
+        if not np.all(np.isfinite(twist)):
+            self.diag.reject("control_non_finite", f"twist {twist} from the active source; stopping")
+            twist = np.zeros(3)
+        twist = np.array(kinematics.saturate_twist(*twist, self.geom))
+        self.last_twist = twist
+        self.last_wheel_command = kinematics.inverse(*twist, self.geom)
+        self.diag.set_value("cmd_vel_timed_out", timed_out)
+        cmd = JointState()
+        cmd.header.stamp = self.get_clock().now().to_msg()
+        cmd.name = list(self.wheel_names)
+        cmd.velocity = [float(v) for v in self.last_wheel_command]
+        self.cmd_pub.publish(cmd)
+
+    def _twist_from_sources(self, now: float, dt: float):
+        """The body twist (3,) of the active source: a TwistSource if one is set, else cmd_vel through
+        the limiter and watchdog. Returns (twist, cmd_vel_timed_out)."""
+        if self._source is not None:
+            t = self._source.twist(now, dt)
+            if t is not None:
+                return np.asarray(t, dtype=float).reshape(3), False
+            self.clear_twist_source()
+        return self.limiter.step(now, dt)
+
+    # ---- service -----------------------------------------------------------------------------
+    def _on_new_frame(self, request: NewFrame.Request, response: NewFrame.Response) -> NewFrame.Response:
+        if not self.odometry.initialized:
+            response.success = False
+            response.message = "no wheels/state received yet: odometry not started"
+            return response
+        rel, cov = self.odometry.new_frame()
+        self._frame_count += 1
+        child = request.name or f"F_{self._frame_count}"
+        response.transform = FrameTransform(
+            parent=self._frame_parent, child=child, x=float(rel[0]), y=float(rel[1]),
+            theta=float(rel[2]), covariance=[float(v) for v in cov.reshape(-1)])
+        response.success = True
+        response.message = f"{self._frame_parent} -> {child}"
+        self._frame_parent = child
+        return response
+
+
+def main(args=None) -> None:
+    sys.exit(run_node(BaseNode, args=args))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,23 @@
+"""Topic and service names of mobi_base (relative; remap freely) and the QoS each uses.
+
+Only ``/clock``, ``/tf`` and ``/diagnostics`` are absolute (ARCHITECTURE.md §4).
+"""
+from mobi_common.node_util import RELIABLE_QOS, SENSOR_PUB_QOS, SENSOR_QOS
+
+#: sensor_msgs/JointState from the simulator (or hardware): wheel_0..2 encoder angle [rad], rate [rad/s]
+WHEELS_STATE = "wheels/state"
+#: sensor_msgs/JointState to the wheels: velocity set-points [rad/s] for wheel_0..2
+WHEELS_COMMAND = "wheels/command"
+#: geometry_msgs/TwistStamped body velocity command in base_link
+CMD_VEL = "cmd_vel"
+#: nav_msgs/Odometry, odom -> base_link, pose and twist with covariance
+ODOM = "odom"
+#: mobi_interfaces/srv/NewFrame: motion since the previous frame with its covariance
+NEW_FRAME = "base/new_frame"
+
+#: inputs: best effort so that a reliable or a best-effort publisher both match
+WHEELS_STATE_QOS = SENSOR_QOS
+CMD_VEL_QOS = SENSOR_QOS
+#: outputs
+WHEELS_COMMAND_QOS = RELIABLE_QOS
+ODOM_QOS = SENSOR_PUB_QOS

@@ -1,0 +1,233 @@
+"""Mobi's command line: ``mobi launch PROFILE``, ``mobi demo``, ``mobi bag record|play|info``.
+
+``launch`` is implemented here (profiles: :mod:`mobi_launch.profile`, supervision:
+:mod:`mobi_launch.launcher`); ``demo`` dispatches to ``mobi_launch.demo:main(argv)`` and ``bag``
+to ``mobi_bag.cli:main(argv)``. Exit codes: 0 success, 1 a node failed, 2 a usage or profile error.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import datetime as _dt
+import importlib
+import os
+import sys
+from pathlib import Path
+from typing import Callable
+
+from .launcher import EXIT_USAGE, Launcher
+from .profile import (NodeSpec, Profile, ProfileError, ResolvedNode, find_profile, load_profile,
+                      module_exists, parse_set, resolve_profile)
+
+RECORDER_MODULE = "mobi_bag.record"
+
+SUBCOMMANDS: dict[str, tuple[str, str]] = {
+    "demo": ("mobi_launch.demo", "run the main job: the robot profile driving the default hallway"),
+    "bag": ("mobi_bag.cli", "record, play and inspect MCAP bags (bag record|play|info --help)"),
+}
+
+
+class UsageError(Exception):
+    """A bad command line; the message says which option and why."""
+
+
+def _domain(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if not (0 <= n <= 101 or 215 <= n <= 232):
+        raise argparse.ArgumentTypeError(f"{n}: a ROS domain id on one host is 0..101 or 215..232")
+    return n
+
+
+def _nonneg_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not v >= 0.0 or v == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
+    return v
+
+
+def _pos_float(text: str) -> float:
+    v = _nonneg_float(text)
+    if v <= 0.0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    return v
+
+
+def launch_parser(prog: str = "mobi launch") -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog=prog,
+        description="Start the nodes of a profile, each its own process; supervise them; "
+                    "stop them all on SIGINT/SIGTERM (SIGINT, then SIGTERM, then SIGKILL).",
+        epilog="Exit code: 0 when no node failed, 1 when one did (the summary names it), "
+               "2 for a bad command line or profile. The run directory holds <node>.log, "
+               "launcher.log and run.yaml (nodes, pids, exit codes, restarts).")
+    p.add_argument("profile", help="profile name (robot, sim) or path to a profile YAML file")
+    p.add_argument("--world", metavar="FILE", help="world file for the simulator (its parameter 'world')")
+    p.add_argument("--rate", metavar="R", type=_nonneg_float,
+                   help="real-time factor of the simulator (its parameter 'rate'); 0 = as fast as possible")
+    p.add_argument("--domain", metavar="N", type=_domain,
+                   help="ROS_DOMAIN_ID for every node, with localhost-only discovery and the "
+                        "fast-discovery Fast DDS profile")
+    p.add_argument("--set", metavar="NODE.PARAM=VALUE", action="append", default=[], dest="sets",
+                   help="set a parameter of one node (VALUE parsed as YAML: 0.5, 3, true, [1, 2], text); "
+                        "repeatable; wins over the parameter files")
+    p.add_argument("--run-dir", metavar="DIR", help="run directory (default runs/<UTC timestamp>/)")
+    p.add_argument("--record", action="store_true",
+                   help="record every topic into <run-dir>/bag with mobi_bag's recorder")
+    p.add_argument("--duration", metavar="S", type=_pos_float,
+                   help="stop everything after S wall-clock seconds")
+    p.add_argument("--host", choices=("robot", "offboard"),
+                   help="start only the nodes of this host side of the profile")
+    p.add_argument("--dry-run", action="store_true",
+                   help="print each node's command line and exit without starting anything")
+    return p
+
+
+@dataclasses.dataclass
+class LaunchPlan:
+    profile: Profile
+    nodes: list[ResolvedNode]
+    env: dict[str, str]
+    run_dir: Path
+    duration: float | None
+
+
+def default_run_dir(base: Path | None = None) -> Path:
+    base = Path("runs") if base is None else base
+    stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+    cand = base / stamp
+    i = 1
+    while cand.exists():
+        cand = base / f"{stamp}-{i}"
+        i += 1
+    return cand
+
+
+def plan_launch(args: argparse.Namespace, environ: dict[str, str] | None = None) -> LaunchPlan:
+    """Everything ``launch`` does short of starting processes; raises ProfileError/UsageError."""
+    environ = dict(os.environ if environ is None else environ)
+    profile = load_profile(find_profile(args.profile))
+    overrides: dict[str, dict] = {}
+    if args.world is not None or args.rate is not None:
+        if profile.sim_node is None:
+            raise UsageError(f"--world/--rate: profile {profile.path} has no simulator node "
+                             f"(set sim_node, or name a node 'sim')")
+        sim = overrides.setdefault(profile.sim_node, {})
+        if args.world is not None:
+            world = Path(args.world).expanduser()
+            if not world.is_file():
+                raise UsageError(f"--world {args.world}: no such file")
+            sim["world"] = str(world.resolve())
+        if args.rate is not None:
+            sim["rate"] = float(args.rate)
+    for expr in args.sets:
+        node, param, value = parse_set(expr, profile)
+        overrides.setdefault(node, {})[param] = value
+    specs: list[NodeSpec] = []
+    for n in profile.nodes:
+        if args.host is not None and n.host != args.host:
+            continue
+        specs.append(n.with_parameters(overrides[n.name]) if n.name in overrides else n)
+    if not specs:
+        raise UsageError(f"--host {args.host}: profile {profile.path} has no node on that side")
+    run_dir = Path(args.run_dir).expanduser() if args.run_dir else default_run_dir()
+    run_dir = run_dir.resolve()
+    if args.record:
+        if not module_exists(RECORDER_MODULE):
+            raise UsageError(f"--record: the bag recorder ({RECORDER_MODULE}) is not installed yet; "
+                             f"launch without --record")
+        specs.insert(0, recorder_spec(run_dir / "bag", sim_time=profile.sim_node is not None))
+    profile = dataclasses.replace(profile, nodes=tuple(specs))
+    nodes = resolve_profile(profile, check_modules=not args.dry_run)
+    if args.domain is not None:
+        from mobi_common.testing import isolated_ros_env
+        env = isolated_ros_env(args.domain, base=environ)
+    else:
+        env = environ
+    return LaunchPlan(profile=profile, nodes=nodes, env=env, run_dir=run_dir, duration=args.duration)
+
+
+RECORDER_NODE = "bag_recorder"
+
+
+def recorder_spec(bag_dir: Path, sim_time: bool) -> NodeSpec:
+    """The recorder (``python -m mobi_bag.record -o BAG_DIR``, all topics) as one more supervised
+    process: started first and so stopped last, stamping with /clock when a simulator runs."""
+    args = ["-o", str(bag_dir), "--node-name", RECORDER_NODE]
+    if sim_time:
+        args.append("--use-sim-time")
+    return NodeSpec(name="recorder", module=RECORDER_MODULE, host="robot", use_sim_time=sim_time,
+                    args=tuple(args), ros_args=False, restart="never")
+
+
+def cmd_launch(argv: list[str]) -> int:
+    parser = launch_parser()
+    args = parser.parse_args(argv)
+    try:
+        plan = plan_launch(args)
+    except (ProfileError, UsageError) as e:
+        print(f"mobi launch: error: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    if args.dry_run:
+        from .profile import node_command
+        for rn in plan.nodes:
+            print(f"[{rn.spec.name}] " + " ".join(node_command(sys.executable, rn)))
+        return 0
+    meta = {"profile": plan.profile.name, "profile_file": str(plan.profile.path),
+            "argv": ["mobi", "launch", *argv],
+            "domain": int(plan.env["ROS_DOMAIN_ID"]) if plan.env.get("ROS_DOMAIN_ID", "").isdigit() else None,
+            "started": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")}
+    launcher = Launcher(plan.nodes, plan.run_dir, plan.env, stop=plan.profile.stop,
+                        duration=plan.duration, meta=meta)
+    return launcher.run()
+
+
+def dispatch(command: str, argv: list[str],
+             importer: Callable[[str], object] = importlib.import_module) -> int:
+    """Hand ``argv`` to ``<module>:main(argv)`` of a subcommand; a clear error if it is missing."""
+    module_name, _ = SUBCOMMANDS[command]
+    if not module_exists(module_name):
+        print(f"mobi {command}: not available: {module_name} is not installed yet", file=sys.stderr)
+        return EXIT_USAGE
+    module = importer(module_name)
+    main = getattr(module, "main", None)
+    if not callable(main):
+        print(f"mobi {command}: {module_name} has no main(argv)", file=sys.stderr)
+        return EXIT_USAGE
+    code = main(argv)
+    return int(code or 0)
+
+
+def top_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="mobi", description="The Mobi robot stack's command line.")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+    sub.add_parser("launch", help="start a profile of nodes and supervise them (launch --help)",
+                   add_help=False)
+    for name, (_, text) in SUBCOMMANDS.items():
+        sub.add_parser(name, help=text, add_help=False)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = top_parser()
+    if not argv or argv[0] in ("-h", "--help"):
+        parser.print_help()
+        return 0 if argv else EXIT_USAGE
+    command, rest = argv[0], argv[1:]
+    if command == "launch":
+        return cmd_launch(rest)
+    if command in SUBCOMMANDS:
+        return dispatch(command, rest)
+    parser.print_usage(sys.stderr)
+    print(f"mobi: error: unknown command {command!r} (launch, {', '.join(SUBCOMMANDS)})", file=sys.stderr)
+    return EXIT_USAGE
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,21 @@
+# Every node of the stack on one host. Nodes are added here as their modules arrive; a node
+# whose module does not exist yet is simply not listed (the launcher refuses unknown modules).
+format: mobi_profile/1
+description: the whole stack on one host - sim, base and every offboard node that exists
+sim_node: sim
+stop: {sigint_timeout: 5.0, sigterm_timeout: 3.0, sigkill_timeout: 2.0}
+nodes:
+  - name: sim
+    module: mobi_sim.sim_node
+    host: robot
+    params: [pkg://mobi_sim/config/sim.yaml]
+    use_sim_time: false
+    restart: never
+    required: true
+  - name: base
+    module: mobi_base.base_node
+    host: robot
+    params: [pkg://mobi_base/config/base.yaml]
+    restart: on-failure
+    max_restarts: 3
+    restart_delay: 0.5

@@ -1,0 +1,92 @@
+"""The bumper ring as a sim Device (SIM_CONTRACT.md).
+
+After every physics step the bumper state is computed from the body pose (bumper_model). It is
+published on ``bumpers`` (mobi_interfaces/BumperState, frame ``bumpers.frame_id`` = base_link,
+RELIABLE_QOS) at ``bumpers.rate`` Hz of sim time (>= 50 Hz) and at once whenever any switch
+changes. With every BumperState the truth goes out on ``sim/truth/contacts`` (std_msgs/String,
+compact JSON, same stamp): ``{"stamp": t, "frame_id": "map", "pose": [x, y, yaw],
+"pressed": [k, ...], "contacts": [{"bumper": k, "point": [x, y], "penetration": d, "owner": id},
+...]}`` with one entry per pressed bumper, its deepest obstacle point in ``map`` [m], how far that
+point is inside the bumper edge [m], and the world face or post touched.
+
+Parameters (prefix ``bumpers.``): :class:`BumperDeviceSettings`.
+"""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from std_msgs.msg import String
+
+from mobi_common.node_util import RELIABLE_QOS, declare_settings
+from mobi_interfaces.msg import BumperState
+
+from .bumper_model import BumperModel, BumperRing
+from .sonar_device import sim_time_msg
+
+TOPIC_BUMPERS = "bumpers"
+TOPIC_TRUTH_CONTACTS = "sim/truth/contacts"
+PARAM_PREFIX = "bumpers."
+
+
+@dataclass(frozen=True)
+class BumperDeviceSettings:
+    """Publication of the simulated bumper switches."""
+
+    rate: float = field(default=50.0, metadata={"description": "BumperState rate [Hz] of sim time (>= 50); plus one on every change"})
+    frame_id: str = field(default="base_link", metadata={"description": "frame id of BumperState"})
+    map_frame: str = field(default="map", metadata={"description": "frame of the truth contact points"})
+    publish_truth: bool = field(default=True, metadata={"description": "publish sim/truth/contacts"})
+
+    def __post_init__(self):
+        if not (isinstance(self.rate, (int, float)) and math.isfinite(self.rate) and self.rate >= 50.0):
+            raise ValueError(f"bumpers.rate: must be >= 50 Hz, got {self.rate!r}")
+        for name in ("frame_id", "map_frame"):
+            if not isinstance(getattr(self, name), str) or not getattr(self, name):
+                raise ValueError(f"bumpers.{name}: must be a non-empty string")
+
+
+class BumperDevice:
+    """Device protocol: ``BumperDevice(node, world, robot, rng)``, ``step(t, body)``."""
+
+    def __init__(self, node, world, robot: dict, rng: np.random.Generator):
+        self.node = node
+        self.settings = declare_settings(node, BumperDeviceSettings, prefix=PARAM_PREFIX)
+        self.ring = BumperRing.from_robot(robot)
+        self.model = BumperModel.from_world(self.ring, world)
+        self._pub = node.create_publisher(BumperState, TOPIC_BUMPERS, RELIABLE_QOS)
+        self._truth = (node.create_publisher(String, TOPIC_TRUTH_CONTACTS, RELIABLE_QOS)
+                       if self.settings.publish_truth else None)
+        self._period = 1.0 / float(self.settings.rate)
+        self._next: float | None = None
+        self._last: np.ndarray | None = None
+        self.published = 0
+
+    def step(self, t: float, body) -> None:
+        """Compute the switches at ``body.pose``; publish when due or when any switch changed."""
+        pose = np.asarray(body.pose, dtype=float)
+        res = self.model.press(pose)
+        changed = self._last is None or bool(np.any(res.pressed != self._last))
+        if self._next is None or t - self._next > 1.0:
+            self._next = float(t)
+        due = t + 1e-9 >= self._next
+        if not (changed or due):
+            return
+        if due:
+            while self._next <= t + 1e-9:
+                self._next += self._period
+        self._last = res.pressed.copy()
+        stamp = sim_time_msg(t)
+        msg = BumperState()
+        msg.header.stamp = stamp
+        msg.header.frame_id = self.settings.frame_id
+        msg.pressed = [bool(p) for p in res.pressed]
+        self._pub.publish(msg)
+        self.published += 1
+        if self._truth is not None:
+            d = {"stamp": round(float(t), 9), "frame_id": self.settings.map_frame,
+                 "pose": [round(float(v), 6) for v in pose],
+                 "pressed": [int(k) for k in np.nonzero(res.pressed)[0]], "contacts": res.contacts()}
+            self._truth.publish(String(data=json.dumps(d, separators=(",", ":"))))

@@ -1,0 +1,134 @@
+"""The sonar and bumper devices on a minimal in-process node (a Probe-spun node on a private
+context): correctly typed, stamped messages at the right rates, truth that matches."""
+import json
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from sensor_msgs.msg import Range
+from std_msgs.msg import String
+
+from mobi_common.description import load_robot
+from mobi_common.node_util import SENSOR_QOS
+from mobi_common.testing import Probe
+from mobi_interfaces.msg import BumperState
+from mobi_sim.bumper_device import BumperDevice, BumperDeviceSettings
+from mobi_sim.bumper_model import BumperRing
+from mobi_sim.sonar_device import SonarDevice, SonarDeviceSettings
+from mobi_sim.world import load_world
+
+WORLD = load_world()
+ROBOT = load_robot()
+
+
+def stamp_s(h):
+    return h.stamp.sec + 1e-9 * h.stamp.nanosec
+
+
+@pytest.fixture
+def probe():
+    p = Probe("sim_devices_probe")
+    try:
+        yield p
+    finally:
+        p.close()
+
+
+def _matched(probe, pub):
+    probe.wait_for(lambda: pub.get_subscription_count() >= 1, 10.0, f"subscriber on {pub.topic_name}")
+
+
+def test_sonar_device_publishes_ranges_and_truth(probe):
+    probe.subscribe("sonar/range", Range, qos=SENSOR_QOS)
+    probe.subscribe("sim/truth/sonar", String)
+    dev = SonarDevice(probe.node, WORLD, ROBOT, np.random.default_rng(3))
+    _matched(probe, dev._pub)
+    _matched(probe, dev._truth)
+    body = SimpleNamespace(pose=np.array([5.0, 0.0, 0.0]))
+    for i in range(201):                       # 0.2 s of sim time at 1 kHz physics
+        dev.step(i * 1e-3, body)
+    # 3 slots of 4 sensors at 10 Hz per sensor: a slot every 1/30 s, due at 0, 1/30, ..., 6/30
+    n = 7 * 4
+    assert dev.fired == n
+    msgs = probe.wait_for_messages("sonar/range", n, timeout=10.0)
+    truth = probe.wait_for_messages("sim/truth/sonar", n, timeout=10.0)
+    assert len(msgs) == n
+    fov = ROBOT["sonar"]["field_of_view"]
+    by_sensor = {}
+    for m in msgs:
+        assert isinstance(m, Range)
+        assert m.radiation_type == Range.ULTRASOUND
+        assert m.field_of_view == pytest.approx(fov, rel=1e-6)
+        assert m.min_range == pytest.approx(0.15, rel=1e-6) and m.max_range == pytest.approx(10.7, rel=1e-6)
+        assert m.header.frame_id.startswith("sonar_")
+        assert math.isinf(m.range) or m.min_range <= m.range <= m.max_range
+        by_sensor.setdefault(int(m.header.frame_id[6:]), []).append(stamp_s(m.header))
+    assert sorted(by_sensor) == list(range(12))
+    # sensor 0 is in the first slot: fired at 0, 0.1, 0.2 s of sim time (10 Hz)
+    np.testing.assert_allclose(sorted(by_sensor[0]), [0.0, 0.1, 0.2], atol=1e-9)
+    slot_of = {k: i for i, sl in enumerate(dev.slots) for k in sl}
+    for k, st in by_sensor.items():
+        np.testing.assert_allclose(np.diff(sorted(st)), 0.1, atol=1e-6)
+        assert min(st) == pytest.approx(slot_of[k] / 30.0, abs=1e-6)
+    # the truth label of each reading: same frame, stamp and range
+    labels = [json.loads(t.data) for t in truth]
+    for m, lab in zip(msgs, labels):
+        assert lab["frame_id"] == m.header.frame_id
+        assert lab["stamp"] == pytest.approx(stamp_s(m.header), abs=1e-9)
+        r = lab["range"]
+        assert (float(r) == m.range) if isinstance(r, str) else r == pytest.approx(m.range, rel=1e-6)
+        assert lab["mechanism"] in ("plane", "diffuse", "dihedral", "edge", "post", "multipath", "crosstalk", "none")
+    # sensor 3 looks north at the plaster wall y = 1 from y = 0.325: a plane echo at 0.675 m
+    north = [lab for lab in labels if lab["sensor"] == 3]
+    assert north and all(lab["mechanism"] == "plane" and lab["owner"] == "corridor_north" for lab in north)
+    for lab in north:
+        assert lab["true_range"] == pytest.approx(1.0 - 0.325, abs=1e-9)
+        assert lab["range"] == pytest.approx(0.675, rel=0.05)
+
+
+def test_bumper_device_publishes_at_rate_and_on_change(probe):
+    probe.subscribe("bumpers", BumperState)
+    probe.subscribe("sim/truth/contacts", String)
+    dev = BumperDevice(probe.node, WORLD, ROBOT, np.random.default_rng(0))
+    _matched(probe, dev._pub)
+    _matched(probe, dev._truth)
+    ring = BumperRing.from_robot(ROBOT)
+    apo3 = ring.edges((0, 0, 0))[4][3]
+    body = SimpleNamespace(pose=np.array([5.0, 0.0, 0.0]))
+    for i in range(200):                            # free for 0.2 s: 50 Hz -> due at 0, 0.02, ..., 0.18
+        dev.step(i * 1e-3, body)
+    body.pose = np.array([5.0, 1.0 - apo3 + 0.015, 0.0])  # bumper 3 (north) 15 mm into corridor_north
+    dev.step(0.2005, body)                           # a change: published at once, off the 50 Hz grid
+    msgs = probe.wait_for_messages("bumpers", 11, timeout=10.0)
+    truth = probe.wait_for_messages("sim/truth/contacts", 11, timeout=10.0)
+    assert len(msgs) == 11 == dev.published
+    stamps = [stamp_s(m.header) for m in msgs]
+    np.testing.assert_allclose(stamps[:10], np.arange(10) * 0.02, atol=1e-9)
+    assert stamps[10] == pytest.approx(0.2005, abs=1e-9)
+    for m in msgs:
+        assert isinstance(m, BumperState) and m.header.frame_id == "base_link" and len(m.pressed) == 12
+    assert not any(any(m.pressed) for m in msgs[:10])
+    assert [k for k, p in enumerate(msgs[10].pressed) if p] == [2, 3, 4]   # planar contact
+    lab = json.loads(truth[10].data)
+    assert lab["pressed"] == [2, 3, 4] and lab["frame_id"] == "map"
+    assert lab["stamp"] == pytest.approx(0.2005, abs=1e-9)
+    for c in lab["contacts"]:
+        assert c["owner"] == "corridor_north" and c["point"][1] == pytest.approx(1.0, abs=1e-9)
+    centre = [c for c in lab["contacts"] if c["bumper"] == 3][0]
+    assert centre["penetration"] == pytest.approx(0.015, abs=1e-6)
+    assert centre["point"][0] == pytest.approx(5.0, abs=1e-6)
+
+
+def test_device_settings_are_checked():
+    with pytest.raises(ValueError, match="crosstalk_guard"):
+        SonarDeviceSettings(firing_order=tuple(range(12)), sensors_per_slot=4, crosstalk_guard=3).slots(12)
+    with pytest.raises(ValueError, match="divide"):
+        SonarDeviceSettings(sensors_per_slot=5)
+    with pytest.raises(ValueError, match="permutation"):
+        SonarDeviceSettings(firing_order=(0, 1, 2), sensors_per_slot=1).slots(12)
+    with pytest.raises(ValueError, match="repeats"):
+        SonarDeviceSettings(firing_order=(0, 0, 1), sensors_per_slot=1)
+    assert SonarDeviceSettings().slots(12) == [[0, 3, 6, 9], [1, 4, 7, 10], [2, 5, 8, 11]]
+    with pytest.raises(ValueError, match="50"):
+        BumperDeviceSettings(rate=20.0)

@@ -1,0 +1,213 @@
+"""Vertical edges in one (level) grey image, with their characteristics and sub-pixel sigma.
+
+Pure module (numpy + OpenCV). Pipeline, for an image I (H, W) in grey levels:
+
+1. horizontal gradient: g = Sobel_x(I) / 8 (grey/px), smoothed over ``smooth_rows`` rows;
+2. non-maximum suppression along each row: |g(c)| >= |g(c-1)|, |g(c)| > |g(c+1)|, |g| >= threshold
+   with threshold = max(``min_contrast`` / 4, ``noise_k`` * sigma_g) (a step of contrast C peaks at C/2);
+3. vertical support: per polarity, the maxima are widened by one column (sub-pixel jitter) and
+   closed over gaps of ``max_gap`` rows; runs of at least ``min_run`` consecutive rows in a column
+   are candidate edges;
+4. sub-pixel column: over the rows of the run, the mean central difference
+   m(c) = mean_r (I(r, c+1) - I(r, c-1)) / 2 is fitted by a parabola through its peak
+   (a, b, c) = (m(p-1), m(p), m(p+1)):  x = p + (a - c) / (2 (a - 2b + c))
+   (exact for an area-sampled step edge); a shorter run within ``dedup_px`` of a longer one (the
+   same edge against another background, perhaps of the other polarity) widens its extent;
+5. sigma of the column (px): the fit's noise propagated from the pixel noise s_n (estimated from
+   the image unless set): var(m) = s_n^2 / (2N), cov(m(p-1), m(p+1)) = -s_n^2 / (4N),
+   grad x = ((c - b), (a - c), (b - a)) / (a - 2b + c)^2; sigma^2 = grad^T C grad + ``sigma_floor``^2
+   (the floor stands for systematic sub-pixel error: sampling, resampling, lens).
+
+Characteristics per edge: contrast (grey right - grey left, from the image means over the run at
+2..4 px either side), grey levels either side, polarity (+1 dark-to-bright left to right), vertical
+extent (first and last row of the run), the peak gradient and whether another edge lies within
+``min_separation`` px over overlapping rows (``crowded``: its fit is biased, sigma is inflated).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+
+@dataclass(frozen=True)
+class EdgeSettings:
+    min_contrast: float = field(default=4.0, metadata={"description": "least grey step of an edge"})
+    noise_k: float = field(default=3.0, metadata={"description": "threshold on the smoothed gradient in its noise sigmas"})
+    smooth_rows: int = field(default=5, metadata={"description": "rows of vertical box smoothing of the gradient (odd)"})
+    min_run: int = field(default=20, metadata={"description": "least vertical support of an edge [rows]"})
+    max_gap: int = field(default=2, metadata={"description": "gaps in the support bridged [rows]"})
+    min_sharpness: float = field(default=0.2, metadata={"description": "least peak sharpness (b - (a + c)/2) / b of the profile (a step: 0.5)"})
+    dedup_px: float = field(default=1.5, metadata={"description": "runs closer than this [px] are one edge"})
+    min_separation: float = field(default=3.0, metadata={"description": "an edge closer than this [px] to another is crowded"})
+    crowded_sigma: float = field(default=0.5, metadata={"description": "sigma added in quadrature to a crowded edge [px]"})
+    sigma_floor: float = field(default=0.08, metadata={"description": "systematic sub-pixel sigma added in quadrature [px]"})
+    pixel_noise: float = field(default=-1.0, metadata={"description": "image noise sigma [grey]; < 0: estimate from the image"})
+    border_px: int = field(default=3, metadata={"description": "columns ignored at the image sides and the invalid area"})
+
+    def __post_init__(self):
+        if self.min_contrast <= 0 or self.noise_k < 0:
+            raise ValueError("min_contrast must be > 0 and noise_k >= 0")
+        if self.smooth_rows < 1 or self.smooth_rows % 2 == 0:
+            raise ValueError(f"smooth_rows must be odd and >= 1, got {self.smooth_rows}")
+        if self.min_run < 3 or self.max_gap < 0 or self.border_px < 2:
+            raise ValueError("min_run >= 3, max_gap >= 0, border_px >= 2 required")
+        if self.dedup_px <= 0 or self.min_separation < 0 or self.sigma_floor < 0 or self.crowded_sigma < 0:
+            raise ValueError("dedup_px > 0; min_separation, sigma_floor, crowded_sigma >= 0")
+
+
+@dataclass
+class Edges:
+    """Edges of one image, arrays of length n. Columns/rows are image pixel coordinates."""
+
+    column: np.ndarray       # sub-pixel column u [px]
+    sigma: np.ndarray        # column sigma [px]
+    row_top: np.ndarray      # first row of the run
+    row_bottom: np.ndarray   # last row of the run
+    polarity: np.ndarray     # +1 dark-to-bright (left to right), -1 bright-to-dark
+    contrast: np.ndarray     # grey right - grey left
+    grey_left: np.ndarray
+    grey_right: np.ndarray
+    strength: np.ndarray     # |peak of the mean central difference| [grey/px]
+    crowded: np.ndarray      # bool
+    noise: float = 0.0       # pixel noise sigma used
+
+    def __len__(self) -> int:
+        return len(self.column)
+
+    @classmethod
+    def empty(cls, noise: float = 0.0) -> "Edges":
+        z = np.zeros(0)
+        return cls(z, z, z, z, z.astype(np.int8), z, z, z, z, z.astype(bool), noise)
+
+
+def estimate_noise(img: np.ndarray, valid: np.ndarray | None = None) -> float:
+    """Pixel noise sigma [grey] from vertical differences (robust: 1.4826 MAD / sqrt 2).
+
+    In a 2.5-D scene seen by a level camera most vertical neighbours see the same surface, so the
+    median absolute vertical difference measures the noise alone.
+    """
+    dv = np.abs(np.diff(img.astype(np.float32), axis=0))
+    if valid is not None:
+        dv = dv[valid[1:] & valid[:-1]]
+    if dv.size == 0:
+        return 0.0
+    med = float(np.median(dv))
+    if med == 0.0:  # quantised noiseless image: fall back to the mean
+        return float(np.mean(dv)) / np.sqrt(2.0)
+    return 1.4826 * med / np.sqrt(2.0)
+
+
+def _runs(mask: np.ndarray, min_run: int):
+    """Vertical runs of True in each column: (col, start_row, end_row_exclusive) arrays."""
+    H, W = mask.shape
+    m = np.zeros((W, H + 2), dtype=np.int8)
+    m[:, 1:-1] = mask.T
+    d = np.diff(m, axis=1)
+    sc, sr = np.nonzero(d == 1)
+    ec, er = np.nonzero(d == -1)
+    keep = (er - sr) >= min_run
+    return sc[keep], sr[keep], er[keep]
+
+
+def detect_edges(img: np.ndarray, settings: EdgeSettings = EdgeSettings(),
+                 valid: np.ndarray | None = None) -> Edges:
+    """Vertical edges of a grey image ``img`` (H, W) (uint8 or float); ``valid`` (H, W) bool mask."""
+    I = img.astype(np.float32)
+    H, W = I.shape
+    s = settings
+    vmask = np.ones((H, W), dtype=bool) if valid is None else valid.astype(bool)
+    noise = s.pixel_noise if s.pixel_noise >= 0 else estimate_noise(I, vmask)
+    g = cv2.Sobel(I, cv2.CV_32F, 1, 0, ksize=3) / 8.0
+    if s.smooth_rows > 1:
+        g = cv2.blur(g, (1, s.smooth_rows))
+    # the smoothed gradient's noise: Sobel/8 has squared weights summing to 12/64; its [1 2 1]/4
+    # row weights are then averaged over smooth_rows rows
+    rows_w = np.convolve(np.array([1.0, 2.0, 1.0]) / 4.0, np.ones(s.smooth_rows) / s.smooth_rows)
+    sigma_g = noise * np.sqrt(np.sum(rows_w ** 2) / 2.0)   # weights (rows_w / 2) x [-1, 0, 1]
+    thr = max(s.min_contrast / 4.0, s.noise_k * sigma_g)
+    # invalid area and image sides
+    bad = ~vmask
+    if valid is not None:
+        bad = cv2.dilate(bad.astype(np.uint8), np.ones((1, 2 * s.border_px + 1), np.uint8)).astype(bool)
+    bad[:, : s.border_px] = True
+    bad[:, W - s.border_px:] = True
+    a = np.abs(g)
+    peak = np.zeros((H, W), dtype=bool)
+    peak[:, 1:-1] = (a[:, 1:-1] >= a[:, :-2]) & (a[:, 1:-1] > a[:, 2:]) & (a[:, 1:-1] >= thr)
+    peak &= ~bad
+    # raw mean central difference, by cumulative sums over rows
+    cd = np.zeros_like(I)
+    cd[:, 1:-1] = (I[:, 2:] - I[:, :-2]) / 2.0
+    cdc = np.zeros((H + 1, W), dtype=np.float64)
+    np.cumsum(cd, axis=0, out=cdc[1:])
+    Ic = np.zeros((H + 1, W), dtype=np.float64)
+    np.cumsum(I, axis=0, out=Ic[1:])
+    cand = []
+    kh = np.ones((1, 3), np.uint8)
+    kv = np.ones((2 * s.max_gap + 1, 1), np.uint8) if s.max_gap > 0 else None
+    for pol in (1, -1):
+        m = (peak & ((g > 0) if pol > 0 else (g < 0))).astype(np.uint8)
+        m = cv2.dilate(m, kh)
+        if kv is not None:
+            m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, kv)
+        m = m.astype(bool) & ~bad
+        c, r0, r1 = _runs(m, s.min_run)
+        for ci, a0, a1 in zip(c, r0, r1):
+            cand.append((pol, int(ci), int(a0), int(a1)))
+    if not cand:
+        return Edges.empty(noise)
+    cand.sort(key=lambda t: -(t[3] - t[2]))
+    out = []
+    for pol, ci, r0, r1 in cand:
+        n = r1 - r0
+        lo, hi = max(ci - 3, 1), min(ci + 4, W - 1)
+        prof = (cdc[r1, lo:hi] - cdc[r0, lo:hi]) / n * pol
+        # the peak among ci-1..ci+1, a local maximum of the profile
+        j0 = ci - 1 - lo
+        win = prof[max(j0, 0): j0 + 3]
+        if len(win) == 0:
+            continue
+        j = max(j0, 0) + int(np.argmax(win))
+        if j <= 0 or j >= len(prof) - 1:
+            continue
+        am, b, cp = prof[j - 1], prof[j], prof[j + 1]
+        den = am - 2.0 * b + cp
+        if not (b > am and b >= cp and den < 0) or b * 2.0 < s.min_contrast * 0.5:
+            continue
+        if -0.5 * den < s.min_sharpness * b:      # a smooth shading ramp, not a step
+            continue
+        p = lo + j
+        x = p + (am - cp) / (2.0 * den)
+        dup = [e for e in out if abs(x - e[1]) < s.dedup_px]
+        if dup:   # another piece of an edge already found (its background changed): widen its extent
+            e = dup[0]
+            e[2], e[3] = min(e[2], r0), max(e[3], r1)
+            continue
+        grad = np.array([(cp - b), (am - cp), (b - am)]) / den ** 2
+        C = (noise ** 2 / n) * np.array([[0.5, 0.0, -0.25], [0.0, 0.5, 0.0], [-0.25, 0.0, 0.5]])
+        var_fit = float(grad @ C @ grad)
+        pr = int(round(x))
+        gl = (Ic[r1, max(pr - 4, 0): max(pr - 1, 1)] - Ic[r0, max(pr - 4, 0): max(pr - 1, 1)]).mean() / n
+        gr = (Ic[r1, min(pr + 2, W - 1): min(pr + 5, W)] - Ic[r0, min(pr + 2, W - 1): min(pr + 5, W)]).mean() / n
+        out.append([pol, x, r0, r1, var_fit, float(gl), float(gr), float(b)])
+    if not out:
+        return Edges.empty(noise)
+    out.sort(key=lambda e: e[1])
+    pol = np.array([e[0] for e in out], dtype=np.int8)
+    col = np.array([e[1] for e in out])
+    r0 = np.array([e[2] for e in out], dtype=float)
+    r1 = np.array([e[3] for e in out], dtype=float) - 1.0
+    var = np.array([e[4] for e in out])
+    gl = np.array([e[5] for e in out])
+    gr = np.array([e[6] for e in out])
+    strength = np.array([e[7] for e in out])
+    crowded = np.zeros(len(out), dtype=bool)
+    for i in range(len(out)):
+        near = (np.abs(col - col[i]) < s.min_separation) & (r0 <= r1[i]) & (r0[i] <= r1)
+        near[i] = False
+        crowded[i] = bool(np.any(near))
+    sigma = np.sqrt(var + s.sigma_floor ** 2 + np.where(crowded, s.crowded_sigma ** 2, 0.0))
+    return Edges(column=col, sigma=sigma, row_top=r0, row_bottom=r1, polarity=pol, contrast=gr - gl,
+                 grey_left=gl, grey_right=gr, strength=strength, crowded=crowded, noise=float(noise))

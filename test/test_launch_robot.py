@@ -1,0 +1,179 @@
+"""The robot profile through the real launcher and real processes (sim + base over DDS).
+
+A probe publishes cmd_vel (geometry_msgs/TwistStamped) on a sim-time timer; ``odom`` and
+``sim/ground_truth`` must move as commanded; silence must stop the robot; a base killed with
+SIGKILL must be reported by the launcher with its exit code (and restarted, as the profile says);
+shutdown must leave no process behind. All waits are bounded and event-driven (Probe.wait_for,
+LaunchedRun.wait_for on launcher events).
+"""
+from __future__ import annotations
+
+import math
+import signal
+
+import numpy as np
+import pytest
+
+from mobi_launch.harness import process_alive
+from mobi_launch.profile import module_exists
+
+pytestmark = [
+    pytest.mark.integration,
+    pytest.mark.skipif(not (module_exists("mobi_sim.sim_node") and module_exists("mobi_base.base_node")),
+                       reason="needs mobi_sim.sim_node and mobi_base.base_node (not written yet)"),
+]
+
+RATE = 2.0        # real-time factor: fast, yet the probe's 20 Hz (sim time) cmd_vel keeps up
+WAIT = 60.0       # [s] wall bound on any single wait (loaded 2-core machine)
+CMD_PERIOD = 0.05  # [s] sim time between cmd_vel messages (watchdog: base.limits.cmd_timeout 0.15 s)
+
+
+def stamp_s(stamp) -> float:
+    return stamp.sec + 1e-9 * stamp.nanosec
+
+
+def pose_of(msg) -> np.ndarray:
+    """(x, y, yaw) of a nav_msgs/Odometry pose (planar)."""
+    q = msg.pose.pose.orientation
+    yaw = math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+    return np.array([msg.pose.pose.position.x, msg.pose.pose.position.y, yaw])
+
+
+def wrap(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+class CmdVel:
+    """Publishes ``twist`` (vx, vy, wz) on cmd_vel every CMD_PERIOD of sim time; None = silence."""
+
+    def __init__(self, probe):
+        from geometry_msgs.msg import TwistStamped
+        from mobi_common.node_util import RELIABLE_QOS
+        self.msg_type = TwistStamped
+        self.probe = probe
+        self.twist: tuple[float, float, float] | None = None
+        self.pub = probe.node.create_publisher(TwistStamped, "cmd_vel", RELIABLE_QOS)
+        self.timer = probe.node.create_timer(CMD_PERIOD, self._tick)
+
+    def _tick(self) -> None:
+        if self.twist is None:
+            return
+        m = self.msg_type()
+        m.header.stamp = self.probe.node.get_clock().now().to_msg()
+        m.header.frame_id = "base_link"
+        m.twist.linear.x, m.twist.linear.y, m.twist.angular.z = map(float, self.twist)
+        self.pub.publish(m)
+
+
+def sim_now(probe) -> float:
+    return probe.node.get_clock().now().nanoseconds * 1e-9
+
+
+def at_or_after(msgs, t: float):
+    for m in msgs:
+        if stamp_s(m.header.stamp) >= t:
+            return m
+    return None
+
+
+def wait_sim_time(probe, topic: str, t: float, what: str):
+    probe.wait_for(lambda: at_or_after(probe.messages.get(topic, []), t) is not None, WAIT, what)
+    return at_or_after(probe.messages[topic], t)
+
+
+def body_velocity(m0, m1) -> np.ndarray:
+    """Mean (vx, vy, wz) between two Odometry messages, in the body frame at m0."""
+    p0, p1 = pose_of(m0), pose_of(m1)
+    dt = stamp_s(m1.header.stamp) - stamp_s(m0.header.stamp)
+    c, s = math.cos(p0[2]), math.sin(p0[2])
+    d = p1[:2] - p0[:2]
+    return np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1], wrap(p1[2] - p0[2])]) / dt
+
+
+@pytest.fixture
+def robot(launched):
+    from mobi_common.node_util import SENSOR_QOS
+    from nav_msgs.msg import Odometry
+    stack = launched("robot", rate=RATE)
+    stack.probe.subscribe("odom", Odometry, SENSOR_QOS)
+    stack.probe.subscribe("sim/ground_truth", Odometry, SENSOR_QOS)
+    stack.probe.wait_for_messages("odom", 1, WAIT)
+    stack.probe.wait_for_messages("sim/ground_truth", 1, WAIT)
+    return stack
+
+
+def test_cmd_vel_moves_odom_and_ground_truth_and_silence_stops(robot):
+    probe = robot.probe
+    cmd = CmdVel(probe)
+    probe.wait_for(lambda: cmd.pub.get_subscription_count() > 0, WAIT, "base subscribed to cmd_vel")
+    gt, od = "sim/ground_truth", "odom"
+
+    # translation (vx, vy) within the base's limits; measure once the acceleration ramp is over
+    cmd.twist = (0.30, 0.10, 0.0)
+    t0 = sim_now(probe)
+    a_gt, a_od = wait_sim_time(probe, gt, t0 + 1.5, "gt"), wait_sim_time(probe, od, t0 + 1.5, "odom")
+    b_gt, b_od = wait_sim_time(probe, gt, t0 + 3.0, "gt"), wait_sim_time(probe, od, t0 + 3.0, "odom")
+    v_gt, v_od = body_velocity(a_gt, b_gt), body_velocity(a_od, b_od)
+    np.testing.assert_allclose(v_gt, [0.30, 0.10, 0.0], atol=0.015)   # wheel radius error, slip
+    np.testing.assert_allclose(v_od, [0.30, 0.10, 0.0], atol=0.015)
+    np.testing.assert_allclose(v_od, v_gt, atol=0.01)
+
+    # rotation in place
+    cmd.twist = (0.0, 0.0, 0.5)
+    t1 = sim_now(probe)
+    a_gt = wait_sim_time(probe, gt, t1 + 1.5, "gt")
+    b_gt = wait_sim_time(probe, gt, t1 + 2.5, "gt")
+    v_gt = body_velocity(a_gt, b_gt)
+    np.testing.assert_allclose(v_gt, [0.0, 0.0, 0.5], atol=0.02)
+
+    # silence: the watchdog stops the robot within 0.5 s (sim time)
+    cmd.twist = None
+    ts = sim_now(probe)
+    s0_gt, s0_od = wait_sim_time(probe, gt, ts + 0.5, "gt"), wait_sim_time(probe, od, ts + 0.5, "odom")
+    s1_gt, s1_od = wait_sim_time(probe, gt, ts + 1.5, "gt"), wait_sim_time(probe, od, ts + 1.5, "odom")
+    for s0, s1 in ((s0_gt, s1_gt), (s0_od, s1_od)):
+        d = pose_of(s1) - pose_of(s0)
+        assert math.hypot(d[0], d[1]) < 0.003 and abs(wrap(d[2])) < 0.005, d   # moving: 0.5 rad/s
+    tw = s1_gt.twist.twist
+    assert math.hypot(tw.linear.x, tw.linear.y) < 0.01 and abs(tw.angular.z) < 0.01
+    assert robot.stop() == 0
+
+
+def test_killed_base_is_reported_and_restarted(robot):
+    old = robot.node_pid("base")
+    robot.kill_node("base", signal.SIGKILL)
+    robot.wait_for(lambda: robot.node("base").get("exits"), WAIT, "the launcher to report the base's exit")
+    ex = robot.node("base")["exits"][0]
+    assert ex["pid"] == old and ex["exit_code"] == -9 and ex["signal"] == "SIGKILL"
+    assert ex["during"] == "run" and ex["failed"]
+    assert any(f"base (pid {old}) FAILED: killed by signal 9 (SIGKILL), exit code -9" in ln
+               for ln in robot.lines)
+    # restart: on-failure in the robot profile -> a new base process that publishes odom again
+    robot.wait_for(lambda: robot.node("base").get("starts") == 2, WAIT, "the base restarted")
+    new = robot.node_pid("base")
+    assert new != old and not process_alive(old)
+    probe = robot.probe
+    probe.wait_for(lambda: len(probe.node.get_publishers_info_by_topic("odom")) > 0, WAIT, "odom publisher")
+    n = len(probe.messages["odom"])
+    probe.wait_for_messages("odom", n + 5, WAIT)
+    assert robot.stop() == 1                 # a node failed during the run
+    final = robot.run_yaml()
+    assert final["failed"] == ["base"]
+    assert final["nodes"]["sim"]["exits"][-1]["stopped_by"] == "SIGINT"
+
+
+def test_shutdown_stops_every_node_cleanly_and_leaves_nothing(robot):
+    summary = robot.run_yaml()
+    pids = {n: rec["pid"] for n, rec in summary["nodes"].items()}
+    assert set(pids) == {"sim", "base"} and all(process_alive(p) for p in pids.values())
+    assert robot.stop() == 0
+    final = robot.run_yaml()
+    assert final["state"] == "stopped" and final["failed"] == []
+    for name, rec in final["nodes"].items():
+        assert rec["exits"][-1]["stopped_by"] == "SIGINT", (name, rec["exits"])
+        assert rec["exits"][-1]["exit_code"] == 0, (name, rec["exits"])
+        assert not process_alive(pids[name])
+    assert robot.leftovers() == []
+    log = (robot.run_dir / "launcher.log").read_text()
+    assert log.index("sim (pid") < log.index("base (pid")               # started in order
+    assert log.rindex("base (pid") < log.rindex("sim (pid")             # stopped in reverse
