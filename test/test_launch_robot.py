@@ -114,9 +114,11 @@ def test_cmd_vel_moves_odom_and_ground_truth_and_silence_stops(robot):
     a_gt, a_od = wait_sim_time(probe, gt, t0 + 1.5, "gt"), wait_sim_time(probe, od, t0 + 1.5, "odom")
     b_gt, b_od = wait_sim_time(probe, gt, t0 + 3.0, "gt"), wait_sim_time(probe, od, t0 + 3.0, "odom")
     v_gt, v_od = body_velocity(a_gt, b_gt), body_velocity(a_od, b_od)
-    np.testing.assert_allclose(v_gt, [0.30, 0.10, 0.0], atol=0.015)   # wheel radius error, slip
-    np.testing.assert_allclose(v_od, [0.30, 0.10, 0.0], atol=0.015)
-    np.testing.assert_allclose(v_od, v_gt, atol=0.01)
+    # 5 % of the speed for the true motion (wheel radius error, slip); odometry sees the commanded
+    # wheel motion, so it agrees with the command closely and with the truth to the same 5 %
+    np.testing.assert_allclose(v_gt, [0.30, 0.10, 0.0], atol=0.015)
+    np.testing.assert_allclose(v_od, [0.30, 0.10, 0.0], atol=0.005)
+    np.testing.assert_allclose(v_od, v_gt, atol=0.015)
 
     # rotation in place
     cmd.twist = (0.0, 0.0, 0.5)
@@ -131,11 +133,13 @@ def test_cmd_vel_moves_odom_and_ground_truth_and_silence_stops(robot):
     ts = sim_now(probe)
     s0_gt, s0_od = wait_sim_time(probe, gt, ts + 0.5, "gt"), wait_sim_time(probe, od, ts + 0.5, "odom")
     s1_gt, s1_od = wait_sim_time(probe, gt, ts + 1.5, "gt"), wait_sim_time(probe, od, ts + 1.5, "odom")
-    for s0, s1 in ((s0_gt, s1_gt), (s0_od, s1_od)):
+    tw = s0_gt.twist.twist        # 0.5 s after the last command: (nearly) stopped already
+    assert math.hypot(tw.linear.x, tw.linear.y) < 0.01 and abs(tw.angular.z) < 0.05, tw
+    for s0, s1 in ((s0_gt, s1_gt), (s0_od, s1_od)):     # and then it stays put
         d = pose_of(s1) - pose_of(s0)
         assert math.hypot(d[0], d[1]) < 0.003 and abs(wrap(d[2])) < 0.005, d   # moving: 0.5 rad/s
     tw = s1_gt.twist.twist
-    assert math.hypot(tw.linear.x, tw.linear.y) < 0.01 and abs(tw.angular.z) < 0.01
+    assert math.hypot(tw.linear.x, tw.linear.y) < 0.005 and abs(tw.angular.z) < 0.005, tw
     assert robot.stop() == 0
 
 
@@ -162,18 +166,43 @@ def test_killed_base_is_reported_and_restarted(robot):
     assert final["nodes"]["sim"]["exits"][-1]["stopped_by"] == "SIGINT"
 
 
-def test_shutdown_stops_every_node_cleanly_and_leaves_nothing(robot):
-    summary = robot.run_yaml()
+@pytest.mark.parametrize("profile", ["robot", "sim"])
+def test_shutdown_stops_every_node_cleanly_and_leaves_nothing(launched, profile):
+    from mobi_launch.profile import find_profile, load_profile
+    stack = launched(profile, rate=RATE)
+    summary = stack.run_yaml()
     pids = {n: rec["pid"] for n, rec in summary["nodes"].items()}
-    assert set(pids) == {"sim", "base"} and all(process_alive(p) for p in pids.values())
-    assert robot.stop() == 0
-    final = robot.run_yaml()
+    assert list(pids) == load_profile(find_profile(profile)).names()
+    assert all(process_alive(p) for p in pids.values())
+    assert stack.stop() == 0
+    final = stack.run_yaml()
     assert final["state"] == "stopped" and final["failed"] == []
     for name, rec in final["nodes"].items():
         assert rec["exits"][-1]["stopped_by"] == "SIGINT", (name, rec["exits"])
         assert rec["exits"][-1]["exit_code"] == 0, (name, rec["exits"])
         assert not process_alive(pids[name])
-    assert robot.leftovers() == []
-    log = (robot.run_dir / "launcher.log").read_text()
-    assert log.index("sim (pid") < log.index("base (pid")               # started in order
-    assert log.rindex("base (pid") < log.rindex("sim (pid")             # stopped in reverse
+    assert stack.leftovers() == []
+    log = (stack.run_dir / "launcher.log").read_text().splitlines()
+    started = [ln.split()[2] for ln in log if " started " in ln and "(pid" in ln and "all " not in ln]
+    stopped = [ln.split()[1] for ln in log if ") stopped" in ln]
+    assert started == list(pids) and stopped == list(reversed(pids))     # stopped in reverse order
+
+
+def test_world_and_set_reach_the_simulator(launched, tmp_path):
+    """--world FILE becomes the sim's `world` (its robot_start is where the truth starts) and
+    --set sim.start_pose=... overrides it again (later wins)."""
+    import yaml
+    from mobi_common.node_util import SENSOR_QOS
+    from mobi_sim.world import default_world_path
+    from nav_msgs.msg import Odometry
+    world = yaml.safe_load(open(default_world_path()))
+    world["robot_start"] = [2.5, 0.25, 0.3]
+    path = tmp_path / "moved_start.yaml"
+    path.write_text(yaml.safe_dump(world, sort_keys=False))
+    for sets, expect in (((), [2.5, 0.25, 0.3]), (("sim.start_pose=[3, 0.5, -0.2]",), [3.0, 0.5, -0.2])):
+        stack = launched("robot", world=path, rate=RATE, sets=sets)
+        assert f"world:={path.resolve()}" in stack.node("sim")["command"]
+        stack.probe.subscribe("sim/ground_truth", Odometry, SENSOR_QOS)
+        first = stack.probe.wait_for_messages("sim/ground_truth", 1, WAIT)[0]
+        np.testing.assert_allclose(pose_of(first), expect, atol=1e-6)
+        assert stack.stop() == 0

@@ -11,8 +11,10 @@ The end-pose errors e (estimate - truth, heading wrapped) of all runs give the G
 log-likelihood  Σ_n [log det Σ_n(θ) + e_nᵀ Σ_n(θ)⁻¹ e_n], minimised over log θ (scipy). At the optimum
 the mean NEES over the fit set is exactly 3 (stationarity of a covariance linear in θ).
 
-Usage:  python tools/fit_odometry.py [--runs 60] [--seed 1000] [--dt 0.01]
-Prints the fitted values and the mean NEES per route on a fresh set of seeds.
+Usage:  python tools/fit_odometry.py [--runs 150] [--seed 2000] [--dt 0.02]
+Prints the fitted values and the mean NEES per route on the fit set and on a fresh set of seeds.
+The shipped values (OdometrySettings defaults, config/base.yaml) come from ``--runs 150 --seed 2000``
+(about 3 min of one core per set); ``--runs 30`` gives a quick, noisier answer.
 """
 from __future__ import annotations
 
@@ -154,8 +156,8 @@ def evaluate(data, s: OdometrySettings):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--runs", type=int, default=60, help="runs per route for the fit (and again for the check)")
-    ap.add_argument("--seed", type=int, default=1000, help="first seed of the fit set")
+    ap.add_argument("--runs", type=int, default=150, help="runs per route for the fit (and again for the check)")
+    ap.add_argument("--seed", type=int, default=2000, help="first seed of the fit set")
     ap.add_argument("--dt", type=float, default=0.02, help="physics step [s]")
     ap.add_argument("--odom-every", type=int, default=1, help="encoder reading every n physics steps")
     ap.add_argument("--routes", default="straight_x,straight_y,diagonal,square,spin,arc")

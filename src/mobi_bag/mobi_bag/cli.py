@@ -39,7 +39,7 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--chunk-interval", type=float, default=0.5,
                    help="write the pending chunk at least this often [s]")
     r.add_argument("--discovery-period", type=float, default=0.2, help="graph polling period [s]")
-    r.add_argument("--queue-depth", type=int, default=1000, help="subscription depth")
+    r.add_argument("--queue-depth", type=int, default=0, help="subscription depth; 0 = keep all")
     r.add_argument("--node-name", default="bag_recorder")
 
     pl = sub.add_parser("play", help="republish a bag")
@@ -54,9 +54,11 @@ def _parser() -> argparse.ArgumentParser:
                     help="publish /clock from bag time (default 100 Hz when given)")
     pl.add_argument("-p", "--start-paused", action="store_true",
                     help="start paused (step: bag/step service or 's'; resume: bag/resume or space)")
-    pl.add_argument("--queue-depth", type=int, default=100)
+    pl.add_argument("--queue-depth", type=int, default=1000)
     pl.add_argument("--wait-for-matched", type=float, default=2.0,
                     help="wait up to this long for subscribers to match before playing [s]")
+    pl.add_argument("--delay", type=float, default=0.0,
+                    help="wait this long before playing (discovery of subscribers) [s]")
     pl.add_argument("--no-keyboard", action="store_true", help="ignore the terminal's keys")
     pl.add_argument("--node-name", default="bag_player")
 
@@ -93,7 +95,8 @@ def _info(args) -> int:
     return 1 if bag.damaged else 0
 
 
-def _params(values: dict):
+def ros_parameters(values: dict) -> list:
+    """ROS parameters from a dict (lists as string arrays; empty lists left out)."""
     from rclpy.parameter import Parameter
     out = []
     for k, v in values.items():
@@ -146,7 +149,7 @@ def _record(args) -> int:
     node = None
     try:
         try:
-            node = RecorderNode(args.node_name, parameter_overrides=_params(values))
+            node = RecorderNode(args.node_name, parameter_overrides=ros_parameters(values))
         except BagError as e:
             print(f"bag record: error: {e}", file=sys.stderr)
             return 1
@@ -208,7 +211,8 @@ def _play(args) -> int:
               "start_offset": float(args.start_offset), "duration": float(args.duration),
               "topics": list(args.topics), "remap": list(args.remap), "clock": float(args.clock),
               "start_paused": args.start_paused, "queue_depth": args.queue_depth,
-              "wait_for_matched": float(args.wait_for_matched), "keyboard": not args.no_keyboard}
+              "wait_for_matched": float(args.wait_for_matched), "delay": float(args.delay),
+              "keyboard": not args.no_keyboard}
     stop = _Stop()
     rclpy = _init_ros()
     from rclpy.executors import SingleThreadedExecutor
@@ -218,7 +222,7 @@ def _play(args) -> int:
     spin = None
     try:
         try:
-            node = PlayerNode(args.node_name, parameter_overrides=_params(values))
+            node = PlayerNode(args.node_name, parameter_overrides=ros_parameters(values))
         except BagError as e:
             print(f"bag play: error: {e}", file=sys.stderr)
             return 1

@@ -34,10 +34,12 @@ class PlayerSettings:
         "publish /clock from bag time at this rate [Hz] (the bag's own /clock is then not played); 0 = off"))
     start_paused: bool = field(default=False, metadata=_desc(
         "start paused; step with the bag/step service (or 's' on a terminal), resume with bag/resume"))
-    queue_depth: int = field(default=100, metadata=_desc("publisher history depth (keep last)"))
+    queue_depth: int = field(default=1000, metadata=_desc("publisher history depth (keep last)"))
     wait_for_matched: float = field(default=2.0, metadata=_desc(
         "before playing, wait up to this long until each publisher matched the subscribers the graph "
         "shows on its topic [s]"))
+    delay: float = field(default=0.0, metadata=_desc(
+        "wait this long before playing, so a fresh process discovers its subscribers [s]"))
     keyboard: bool = field(default=True, metadata=_desc(
         "on a terminal: space pauses/resumes, s steps, q quits"))
 
@@ -49,7 +51,7 @@ class PlayerSettings:
             raise ValueError("bag: a bag directory is required")
         if not self.rate > 0:
             raise ValueError(f"rate: must be > 0, got {self.rate}")
-        for name in ("start_offset", "duration", "clock", "wait_for_matched"):
+        for name in ("start_offset", "duration", "clock", "wait_for_matched", "delay"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name}: must be >= 0, got {getattr(self, name)}")
         if self.queue_depth <= 0:

@@ -118,6 +118,9 @@ class PlayerNode(Node):
             self.clock_pub.publish(m)
 
     def wait_matched(self) -> None:
+        """Sleep ``delay`` (interruptible), then wait up to ``wait_for_matched`` for matching."""
+        with self._cond:
+            self._cond.wait_for(lambda: self._stop, timeout=self.settings.delay)
         deadline = time.monotonic() + self.settings.wait_for_matched
         pubs = list(self.pubs.items())
         if self.clock_pub is not None:

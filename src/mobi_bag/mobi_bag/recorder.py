@@ -52,7 +52,13 @@ class RecorderSettings:
         " set use_sim_time true)"))
     discovery_period: float = field(default=0.2, metadata=_desc(
         "poll the graph for new topics this often [s]"))
-    queue_depth: int = field(default=1000, metadata=_desc("subscription history depth (keep last)"))
+    queue_depth: int = field(default=0, metadata=_desc(
+        "subscription history: keep last this many; 0 = keep all (reliable publishers are then held"
+        " back instead of the recorder's queue overwriting messages it has not taken yet)"))
+    poll_period: float = field(default=0.01, metadata=_desc(
+        "take queued messages this often [s] (receive stamps come from the middleware, not the poll)"))
+    drain_batch: int = field(default=1000, metadata=_desc(
+        "per poll, take at most this many messages of one topic before serving the next"))
     drain_time: float = field(default=0.3, metadata=_desc(
         "on stop, keep taking queued messages until none arrived for this long [s]"))
     status_period: float = field(default=1.0, metadata=_desc(
@@ -65,10 +71,11 @@ class RecorderSettings:
             raise ValueError(f"compression: expected none or zstd, got {self.compression!r}")
         if self.stamp not in ("receive", "sim"):
             raise ValueError(f"stamp: expected receive or sim, got {self.stamp!r}")
-        for name in ("max_bag_size", "max_bag_duration", "drain_time", "status_period"):
+        for name in ("max_bag_size", "max_bag_duration", "drain_time", "queue_depth"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name}: must be >= 0, got {getattr(self, name)}")
-        for name in ("chunk_size", "chunk_interval", "discovery_period", "queue_depth"):
+        for name in ("chunk_size", "chunk_interval", "discovery_period", "drain_batch", "status_period",
+                     "poll_period"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name}: must be > 0, got {getattr(self, name)}")
         for name in ("regex", "exclude"):
@@ -132,6 +139,7 @@ class TopicStats:
     bytes: int = 0
     lost_events: int = 0         # sum of "message lost" QoS event counts
     seq_gaps: int = 0            # messages missing from the single publisher's sequence
+    first_seq: int | None = None
     last_seq: int | None = None
     single_publisher: bool = True
 
@@ -140,6 +148,8 @@ class TopicStats:
         self.bytes += nbytes
         if seq is None or not self.single_publisher:
             return
+        if self.first_seq is None:
+            self.first_seq = seq
         if self.last_seq is not None and seq > self.last_seq + 1:
             self.seq_gaps += seq - self.last_seq - 1
         if self.last_seq is None or seq > self.last_seq:

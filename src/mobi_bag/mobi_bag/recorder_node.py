@@ -15,7 +15,9 @@ import time
 from datetime import datetime
 from pathlib import Path
 
+from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks
+from rclpy.exceptions import InvalidHandle
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -28,6 +30,24 @@ from .storage import BagError, BagWriter
 
 def default_bag_name() -> str:
     return datetime.now().strftime("rosbag2_%Y_%m_%d-%H_%M_%S")
+
+
+def _take_lost(handler) -> int:
+    """Messages lost since the last call, from a subscription's message-lost event handler.
+
+    The handler's node is never spun, so the event is taken directly (rclpy 7.1's EventHandler:
+    mark it ready, then ``take_data()`` returns the rmw status or None when nothing happened).
+    """
+    try:
+        handler._ready_to_take_data = True
+        info = handler.take_data()
+    except (AttributeError, InvalidHandle):
+        return 0
+    return int(getattr(info, "total_count_change", 0) or 0)
+
+
+def _never_called(msg) -> None:  # the subscription node is never spun; poll() takes the messages
+    raise AssertionError("unreachable")
 
 
 class RecorderNode(Node):
@@ -45,17 +65,24 @@ class RecorderNode(Node):
                                   s.all_topics, s.include_hidden)
         self.stats: dict[str, TopicStats] = {}
         self._subs: dict[str, object] = {}
+        self._polled: list[tuple] = []
+        # subscriptions go on a second node that is never spun (see poll())
+        self._sub_node = Node(f"{node_name}_subscriptions", context=self.context,
+                              start_parameter_services=False, enable_rosout=False)
         self._handles: dict[str, object] = {}
         self._skipped: dict[str, str] = {}
         self._pending: list[tuple[object, TopicStats, bytes, int | None]] = []
         self.last_message_time = time.monotonic()
         self.started = time.monotonic()
         self.closed = False
-        self.diag = Diagnostics(self, "recording", period=s.status_period if s.status_period > 0 else 1.0)
+        self.diag = Diagnostics(self, "recording", period=s.status_period)
         self.diag.set_value("bag", str(self.bag_path))
-        self._discovery = self.create_timer(s.discovery_period, self.discover)
-        self._flusher = self.create_timer(s.chunk_interval, self.writer.flush)
-        self._status = self.create_timer(1.0, self._update_status)
+        # wall-clock timers: with use_sim_time the node clock stands still until /clock arrives
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._discovery = self.create_timer(s.discovery_period, self.discover, clock=steady)
+        self._poller = self.create_timer(s.poll_period, self.poll, clock=steady)
+        self._flusher = self.create_timer(s.chunk_interval, self.writer.flush, clock=steady)
+        self._status = self.create_timer(1.0, self._update_status, clock=steady)
         self.get_logger().info(f"recording into {self.bag_path}")
 
     def _resolve(self, topic: str) -> str:
@@ -102,21 +129,26 @@ class RecorderNode(Node):
                                       f".msg definition's {computed}; the embedded definition may be stale")
         st = TopicStats(name, msgtype, reliability=rel)
         st.set_publishers(len(pubs))
-        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=s.queue_depth,
-                         reliability=ReliabilityPolicy(rel), durability=DurabilityPolicy(dur))
+        if s.queue_depth > 0:
+            qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=s.queue_depth,
+                             reliability=ReliabilityPolicy(rel), durability=DurabilityPolicy(dur))
+        else:
+            qos = QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=0,
+                             reliability=ReliabilityPolicy(rel), durability=DurabilityPolicy(dur))
 
         def on_lost(info, _st=st):
             _st.lost_events += int(info.total_count_change)
 
-        def cb(data, info, _h=handle, _st=st):
-            self._on_message(_h, _st, data, info)
-
         try:
-            sub = self.create_subscription(cls, name, cb, qos, raw=True,
-                                           event_callbacks=SubscriptionEventCallbacks(message_lost=on_lost))
+            sub = self._sub_node.create_subscription(
+                cls, name, _never_called, qos, raw=True,
+                event_callbacks=SubscriptionEventCallbacks(message_lost=on_lost, use_default_callbacks=False))
         except Exception as e:  # noqa: BLE001 - unsupported event type in this rmw
             self.get_logger().warning(f"{name}: no 'message lost' events ({e}); sequence gaps only")
-            sub = self.create_subscription(cls, name, cb, qos, raw=True)
+            sub = self._sub_node.create_subscription(cls, name, _never_called, qos, raw=True,
+                                                     event_callbacks=SubscriptionEventCallbacks(
+                                                         use_default_callbacks=False))
+        self._polled.append((name, sub, cls, handle, st))
         self._subs[name] = sub
         self.stats[name] = st
         self.get_logger().info(f"subscribed to {name} [{msgtype}] "
@@ -147,7 +179,36 @@ class RecorderNode(Node):
             self._pending.clear()
         self.writer.write(handle, t, data)
 
+    def poll(self) -> int:
+        """Take every queued message of every subscription; returns how many were taken.
+
+        The subscriptions live on a node that no executor spins, so a message costs one
+        ``take`` here instead of a wait-set rebuild per message (the receive stamp comes from the
+        middleware's message info, so polling late does not change it).
+        """
+        n = 0
+        batch = self.settings.drain_batch
+        for name, sub, cls, handle, st in self._polled:
+            try:
+                with sub.handle:
+                    for _ in range(batch):
+                        r = sub.handle.take_message(cls, True)
+                        if r is None:
+                            break
+                        self._on_message(handle, st, r[0], r[1])
+                        n += 1
+            except InvalidHandle:
+                continue
+        return n
+
+    def poll_events(self) -> None:
+        """Collect 'message lost' QoS events of every subscription (taken here, not by an executor)."""
+        for _name, sub, _cls, _handle, st in self._polled:
+            for h in sub.event_handlers:
+                st.lost_events += _take_lost(h)
+
     def _update_status(self) -> None:
+        self.poll_events()
         for name, st in self.stats.items():
             self.diag.set_value(f"{name}.messages", st.messages)
             self.diag.set_value(f"{name}.lost", st.lost)
@@ -157,11 +218,18 @@ class RecorderNode(Node):
     def stop_discovery(self) -> None:
         self._discovery.cancel()
 
+    def destroy_node(self) -> None:
+        self._polled.clear()
+        self._sub_node.destroy_node()
+        super().destroy_node()
+
     def close(self) -> str:
         """Finish the bag (metadata.yaml) and return the summary text."""
         if self.closed:
             return ""
         self.closed = True
+        self.poll()
+        self.poll_events()
         for name, why in self._skipped.items():
             self.get_logger().warning(f"not recorded: {name}: {why}")
         if self._pending:  # sim time never arrived: keep them at time 1 ns rather than lose them
@@ -172,6 +240,8 @@ class RecorderNode(Node):
         summary = format_summary(list(self.stats.values()), duration, str(self.bag_path))
         self.writer.set_custom_data("mobi_bag.record_summary", json.dumps(
             {n: {"messages": s.messages, "bytes": s.bytes, "lost": s.lost, "lost_events": s.lost_events,
-                 "sequence_gaps": s.seq_gaps} for n, s in sorted(self.stats.items())}))
+                 "sequence_gaps": s.seq_gaps, "first_seq": s.first_seq, "last_seq": s.last_seq,
+                 "reliability": "reliable" if s.reliability == RELIABLE else "best_effort"}
+             for n, s in sorted(self.stats.items())}))
         self.writer.close()
         return summary

@@ -5,6 +5,8 @@ import math
 
 import numpy as np
 import pytest
+
+from mobi_common.testing import Probe
 from rclpy.serialization import serialize_message
 
 T0 = 1_700_000_000_000_000_000  # [ns] first log time
@@ -72,3 +74,10 @@ def msgs():
 @pytest.fixture(scope="session")
 def grid():
     return T0, DT
+
+
+@pytest.fixture
+def probe():
+    p = Probe("bag_test_probe")
+    yield p
+    p.close()

@@ -5,7 +5,6 @@ Every wait is bounded and event driven (Probe.wait_for, proc.wait with timeouts)
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -17,100 +16,31 @@ from pathlib import Path
 import pytest
 import rclpy
 import yaml
-from rclpy.context import Context
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.serialization import serialize_message
+from rclpy.serialization import deserialize_message
+from nav_msgs.msg import Odometry
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from mobi_bag import cli
 from mobi_bag.mcap_io import scan_mcap
-from mobi_bag.player_node import PlayerNode
 from mobi_bag.storage import BagWriter, open_bag
-from mobi_common.node_util import SENSOR_PUB_QOS
+from mobi_bag.testing import PlayerHarness, same_cdr, start_recorder, stop_recorder
+from mobi_common.node_util import LATCHED_QOS, SENSOR_PUB_QOS, SENSOR_QOS
 from mobi_common.testing import Probe
 
 T0 = 1_700_000_000_000_000_000
 DT = 10_000_000
 RELIABLE_10 = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+DEEP = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 
 
-def start_recorder(out: Path, *args: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "mobi_bag.record", "-o", str(out), *args],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ))
-
-
-def stop_recorder(proc: subprocess.Popen, sig=signal.SIGINT, timeout=30.0) -> tuple[str, str]:
-    if proc.poll() is None:
-        proc.send_signal(sig)
-    try:
-        out, err = proc.communicate(timeout=timeout)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        out, err = proc.communicate()
-        raise AssertionError(f"recorder did not stop: {err[-2000:]}")
-    return out, err
-
-
-def raw_collector(probe: Probe, cls, topic: str, qos=RELIABLE_10) -> list:
+def raw_collector(probe: Probe, cls, topic: str, qos=DEEP) -> list:
     got: list = []
     probe.node.create_subscription(cls, topic, lambda data, info: got.append((time.monotonic(), data)),
                                    qos, raw=True)
     return got
-
-
-class PlayerHarness:
-    """A PlayerNode on a private context, its executor spun in a thread; play() in another."""
-
-    def __init__(self, **params):
-        params.setdefault("keyboard", False)
-        params.setdefault("wait_for_matched", 5.0)
-        self.context = Context()
-        rclpy.init(context=self.context)
-        self.node = PlayerNode(context=self.context, parameter_overrides=cli._params(params))
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self._spin = threading.Thread(target=self._run, daemon=True)
-        self._spin.start()
-        self.result = None
-        self._play = threading.Thread(target=self._do_play, daemon=True)
-
-    def _run(self):
-        while self.context.ok():
-            try:
-                self.executor.spin_once(timeout_sec=0.05)
-            except Exception:  # noqa: BLE001 - context shut down
-                return
-
-    def _do_play(self):
-        self.result = self.node.play()
-
-    def start(self) -> "PlayerHarness":
-        self._play.start()
-        return self
-
-    def join(self, timeout: float) -> int:
-        self._play.join(timeout)
-        assert not self._play.is_alive(), "player did not finish in time"
-        return self.result
-
-    def close(self):
-        self.node.stop()
-        if self._play.is_alive():
-            self._play.join(10)
-        rclpy.try_shutdown(context=self.context)
-        self._spin.join(5)
-        self.node.destroy_node()
-
-
-@pytest.fixture
-def probe():
-    p = Probe("bag_test_probe")
-    yield p
-    p.close()
 
 
 @pytest.fixture
@@ -156,7 +86,7 @@ def test_live_recording_keeps_every_message(tmp_path, probe):
                 m.header.frame_id = f"frame_{i}"
                 m.data = i.to_bytes(4, "little") + base[4:]
                 img_pub.publish(m)
-                sent["img"].append(zlib.crc32(serialize_message(m)))
+                sent["img"].append((m.header.frame_id, zlib.crc32(m.data.tobytes())))
 
         def publish_small():
             with lock:
@@ -166,7 +96,7 @@ def test_live_recording_keeps_every_message(tmp_path, probe):
                         return
                     m = String(data=f"small {i}")
                     small_pub.publish(m)
-                    sent["small"].append(serialize_message(m))
+                    sent["small"].append(m.data)
 
         t1 = node.create_timer(1 / 100, publish_image)
         t2 = node.create_timer(1 / 100, publish_small)
@@ -184,13 +114,17 @@ def test_live_recording_keeps_every_message(tmp_path, probe):
     assert not bag.problems
     assert bag.topics["/live/camera/image_raw"].count == n_img
     assert bag.topics["/live/small"].count == n_small
+    # (re-serializing is not byte-stable: CDR alignment padding is not zeroed, so compare content)
     imgs = [d for t, _, d in bag.messages(["/live/camera/image_raw"])]
-    assert [zlib.crc32(d) for d in imgs] == sent["img"]
-    assert [d for t, _, d in bag.messages(["/live/small"])] == sent["small"]
+    decoded = [deserialize_message(d, Image) for d in imgs]
+    assert [(m.header.frame_id, zlib.crc32(m.data.tobytes())) for m in decoded] == sent["img"]
+    assert [deserialize_message(d, String).data for t, _, d in bag.messages(["/live/small"])] == sent["small"]
     meta = yaml.safe_load((bag_dir / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     summary = json.loads(meta["custom_data"]["mobi_bag.record_summary"])
-    assert summary["/live/camera/image_raw"] == {"messages": n_img, "bytes": sum(len(d) for d in imgs),
-                                                 "lost": 0, "lost_events": 0, "sequence_gaps": 0}
+    cam = summary["/live/camera/image_raw"]
+    assert {k: cam[k] for k in ("messages", "bytes", "lost", "lost_events", "sequence_gaps")} == \
+        {"messages": n_img, "bytes": sum(len(d) for d in imgs), "lost": 0, "lost_events": 0, "sequence_gaps": 0}
+    assert (cam["first_seq"], cam["last_seq"]) == (1, n_img)
     assert summary["/live/small"]["messages"] == n_small and summary["/live/small"]["lost"] == 0
     assert "/live/camera/image_raw" in out and "0 lost" in out
     # the recorded QoS is the publisher's, and the type hash is the graph's
@@ -200,6 +134,49 @@ def test_live_recording_keeps_every_message(tmp_path, probe):
     assert tm["/live/small"]["type_description_hash"] == str(info[0].topic_type_hash)
 
 
+def test_recorder_matches_publisher_qos_and_counts_losses(tmp_path, probe):
+    """A latched (transient local) topic published before the recorder starts is still recorded;
+    a best-effort burst into a depth-1 subscription loses messages and the summary counts exactly
+    how many (publication sequence gaps): received + lost = published."""
+    n = 3000
+    latched = probe.node.create_publisher(String, "qos/latched", LATCHED_QOS)
+    latched.publish(String(data="state"))
+    burst = probe.node.create_publisher(String, "qos/burst", SENSOR_QOS)
+    bag_dir = tmp_path / "qos"
+    rec = start_recorder(bag_dir, "-e", "^/qos/", "--queue-depth", "1")
+    try:
+        probe.wait_for(lambda: burst.get_subscription_count() >= 1 and latched.get_subscription_count() >= 1,
+                       30.0, "recorder subscribed")
+        for i in range(n):
+            burst.publish(String(data=str(i)))
+        # the newest sample always survives a keep-last history: wait until the recorder logged it
+        done = bag_dir / "qos_0.mcap"
+        probe.wait_for(lambda: _has_payload(done, b"2999"), 20.0, "last burst message recorded")
+    finally:
+        out, err = stop_recorder(rec)
+    assert rec.returncode == 0, err[-2000:]
+    bag = open_bag(bag_dir)
+    meta = yaml.safe_load((bag_dir / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    summary = json.loads(meta["custom_data"]["mobi_bag.record_summary"])
+    tm = {t["topic_metadata"]["name"]: t["topic_metadata"] for t in meta["topics_with_message_count"]}
+    assert tm["/qos/latched"]["offered_qos_profiles"][0]["durability"] == "transient_local"
+    assert summary["/qos/latched"]["messages"] == 1 and bag.topics["/qos/latched"].count == 1
+    assert tm["/qos/burst"]["offered_qos_profiles"][0]["reliability"] == "best_effort"
+    b = summary["/qos/burst"]
+    assert b["reliability"] == "best_effort"
+    assert b["messages"] == bag.topics["/qos/burst"].count
+    assert b["last_seq"] == n
+    assert b["messages"] + b["sequence_gaps"] + (b["first_seq"] - 1) == n
+    assert b["lost"] >= b["sequence_gaps"] > 0
+
+
+def _has_payload(mcap: Path, needle: bytes) -> bool:
+    if not mcap.exists():
+        return False
+    from mobi_bag.mcap_io import read_chunk_messages
+    return any(needle in d for c in scan_mcap(mcap).chunks for _, _, _, d in read_chunk_messages(c))
+
+
 def test_sigkilled_recorder_leaves_a_readable_bag(tmp_path, probe):
     n = 300
     bag_dir = tmp_path / "killed"
@@ -207,7 +184,7 @@ def test_sigkilled_recorder_leaves_a_readable_bag(tmp_path, probe):
     try:
         pub = probe.node.create_publisher(String, "kill/small", RELIABLE_10)
         probe.wait_for(lambda: pub.get_subscription_count() >= 1, 30.0, "recorder subscribed")
-        sent = [serialize_message(String(data=f"m{i}")) for i in range(n)]
+        sent = [f"m{i}" for i in range(n)]
         for i in range(n):
             pub.publish(String(data=f"m{i}"))
         assert pub.wait_for_all_acked(rclpy.duration.Duration(seconds=10))
@@ -227,7 +204,8 @@ def test_sigkilled_recorder_leaves_a_readable_bag(tmp_path, probe):
     assert not (bag_dir / "metadata.yaml").exists()
     bag = open_bag(bag_dir)
     assert bag.message_count == n
-    assert [d for _, _, d in bag.messages()] == sent
+    recorded = [d for _, _, d in bag.messages()]
+    assert [deserialize_message(d, String).data for d in recorded] == sent
     assert [p.kind for p in bag.problems] == ["truncated"]
     assert "without the MCAP footer" in str(bag.problems[0]) and str(mcap) in str(bag.problems[0])
     r = subprocess.run([sys.executable, "-m", "mobi_bag.info", str(bag_dir)], capture_output=True, text=True,
@@ -238,11 +216,11 @@ def test_sigkilled_recorder_leaves_a_readable_bag(tmp_path, probe):
     got = raw_collector(probe, String, "/replayed")
     pl = PlayerHarness(bag=str(bag_dir), rate=10.0, remap=["/kill/small:=/replayed"])
     try:
-        assert pl.start().join(30.0) == n
+        assert pl.start(probe, ["/kill/small"]).join(30.0) == n
         probe.wait_for(lambda: len(got) >= n, 10.0, "replayed messages")
     finally:
         pl.close()
-    assert [d for _, d in got] == sent
+    assert same_cdr([d for _, d in got], recorded)       # replayed bytes are the recorded bytes
 
 
 def test_play_republishes_bytes_with_recorded_qos(small_bag, msgs, probe):
@@ -257,23 +235,24 @@ def test_play_republishes_bytes_with_recorded_qos(small_bag, msgs, probe):
         assert qos["/stereo/left/image_raw"].reliability == ReliabilityPolicy.BEST_EFFORT
         assert qos["/chatter"].reliability == ReliabilityPolicy.RELIABLE
         assert qos["/odom"].durability == DurabilityPolicy.TRANSIENT_LOCAL
-        assert pl.start().join(30.0) == len(msgs)
+        assert pl.start(probe, topics).join(30.0) == len(msgs)
         probe.wait_for(lambda: all(len(got[t]) >= 15 for t in topics if "image" not in t), 10.0, "playback")
         for t in topics[1:]:
-            assert [d for _, d in got[t]] == [m[4] for m in msgs if m[0] == t]
+            assert same_cdr([d for _, d in got[t]], [m[4] for m in msgs if m[0] == t])
         # best effort on loopback: allow none lost (order and bytes still exact)
-        assert [d for _, d in got[topics[0]]] == [m[4] for m in msgs if m[0] == topics[0]][:len(got[topics[0]])]
+        assert same_cdr([d for _, d in got[topics[0]]],
+                        [m[4] for m in msgs if m[0] == topics[0]][:len(got[topics[0]])])
         # timing: 0.59 s of bag at 2x -> about 0.295 s between first and last
         span = got["/chatter"][-1][0] - got["/chatter"][0][0]
         bag_span = (msgs[-3][2] - msgs[1][2]) / 1e9
         assert span >= bag_span / 2 - 0.02
         assert span <= bag_span / 2 + 0.5
         # transient local: a subscriber that comes after the end still gets the last odometry
-        late = raw_collector(probe, __import__("nav_msgs.msg", fromlist=["Odometry"]).Odometry, "/odom",
+        late = raw_collector(probe, Odometry, "/odom",
                              QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                                         durability=DurabilityPolicy.TRANSIENT_LOCAL))
         probe.wait_for(lambda: late, 10.0, "latched odometry")
-        assert late[-1][1] == [m[4] for m in msgs if m[0] == "/odom"][-1]
+        assert same_cdr([late[-1][1]], [[m[4] for m in msgs if m[0] == "/odom"][-1]])
     finally:
         pl.close()
 
@@ -288,11 +267,11 @@ def test_play_window_remap_and_clock(small_bag, msgs, probe):
     try:
         expected = [m[4] for m in msgs if m[0] == "/chatter" and T0 + 10 * DT <= m[2] < T0 + 30 * DT]
         assert len(expected) == 5
-        assert pl.start().join(30.0) == 5
+        assert pl.start(probe, ["/chatter"]).join(30.0) == 5
         probe.wait_for(lambda: len(got) >= 5 and clock and clock[-1] == T0 + 29 * DT, 10.0, "window + clock")
     finally:
         pl.close()
-    assert [d for _, d in got] == expected
+    assert same_cdr([d for _, d in got], expected)
     assert all(T0 + 10 * DT <= c <= T0 + 29 * DT for c in clock)
     assert clock == sorted(clock) and len(clock) >= 10
 
@@ -301,7 +280,7 @@ def test_start_paused_and_step(small_bag, msgs, probe):
     got = raw_collector(probe, String, "/chatter")
     pl = PlayerHarness(bag=str(small_bag), start_paused=True, topics=["/chatter"], rate=1.0)
     try:
-        pl.start()
+        pl.start(probe, ["/chatter"])
         client = probe.node.create_client(Trigger, "bag/step")
         probe.wait_for(client.service_is_ready, 20.0, "bag/step service")
         chat = [m for m in msgs if m[0] == "/chatter"]
@@ -318,15 +297,16 @@ def test_start_paused_and_step(small_bag, msgs, probe):
         probe.wait_for(lambda: len(got) >= 15, 10.0, "the rest")
     finally:
         pl.close()
-    assert [d for _, d in got] == [m[4] for m in chat]
+    assert same_cdr([d for _, d in got], [m[4] for m in chat])
 
 
 def test_play_cli_subprocess(small_bag, msgs, probe):
     got = raw_collector(probe, String, "/cli_echo")
     r = subprocess.run([sys.executable, "-m", "mobi_bag.play", str(small_bag), "--rate", "4",
-                        "--topics", "/chatter", "--remap", "/chatter:=/cli_echo", "--no-keyboard"],
+                        "--topics", "/chatter", "--remap", "/chatter:=/cli_echo", "--no-keyboard",
+                        "--delay", "1.5"],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr[-2000:]
     assert "played 15 messages" in r.stdout
     probe.wait_for(lambda: len(got) >= 15, 10.0, "cli playback")
-    assert [d for _, d in got] == [m[4] for m in msgs if m[0] == "/chatter"]
+    assert same_cdr([d for _, d in got], [m[4] for m in msgs if m[0] == "/chatter"])

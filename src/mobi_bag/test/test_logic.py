@@ -65,7 +65,8 @@ def test_summary_lists_every_topic():
 
 
 @pytest.mark.parametrize("bad", [dict(compression="lz4"), dict(stamp="header"), dict(chunk_interval=0),
-                                 dict(max_bag_size=-1), dict(regex="("), dict(queue_depth=0)])
+                                 dict(max_bag_size=-1), dict(regex="("), dict(queue_depth=-1),
+                                 dict(drain_batch=0)])
 def test_recorder_settings_reject_bad_values(bad):
     with pytest.raises(ValueError):
         RecorderSettings(**bad)

@@ -9,14 +9,15 @@ base:
     base_frame: base_link
     first_frame: F_0
     planar_variance: 1.0e-6
-    odometry:                    # SCIENCE.md §2 model fitted to mobi_sim (tools/fit_odometry.py)
-      k_r: 2.0e-6                # [m^2/m]
-      q: 1.5e-5                  # [rad^2/m]
-      k_phi: 2.0e-5              # [rad^2/rad]
+    odometry:                    # SCIENCE.md §2 model fitted to mobi_sim (tools/fit_odometry.py, docs/base.md)
+      k_r: 7.0e-5                # [m^2/m]   along-track variance per metre
+      q: 3.21e-4                 # [rad^2/m] heading random walk per metre
+      k_phi: 1.46e-4             # [rad^2/rad] heading variance per radian turned
+      k_xy_phi: 1.69e-5          # [m^2/rad] position variance per axis per radian turned
     limits:
-      max_speed: 0.5             # [m/s]
+      max_speed: 0.4             # [m/s]
       max_accel: 0.5             # [m/s^2]
-      max_yaw_rate: 0.8          # [rad/s]
+      max_yaw_rate: 0.6          # [rad/s]
       max_yaw_accel: 1.5         # [rad/s^2]
-      cmd_timeout: 0.15          # [s] silence before the watchdog fires
-      stop_time: 0.25            # [s] ramp to zero after it fires
+      cmd_timeout: 0.1           # [s] silence before the watchdog fires (publish cmd_vel at >= 20 Hz)
+      stop_time: 0.15            # [s] ramp to zero after it fires

@@ -38,7 +38,6 @@ from dataclasses import dataclass, field
 from typing import Callable, List, Optional, Protocol
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry as OdometryMsg
 from rclpy.node import Node
@@ -51,7 +50,7 @@ from mobi_interfaces.srv import NewFrame
 
 from mobi_base import kinematics, topics
 from mobi_base.odometry import Odometry, OdometrySettings
-from mobi_base.velocity_limits import TwistLimiter, VelocityLimits
+from mobi_base.velocity_limits import TwistLimiter, VelocityLimits, stop_latency_bound
 
 
 @dataclass(frozen=True)
@@ -125,6 +124,7 @@ class BaseNode(Node):
         except DescriptionError as e:
             raise ValueError(str(e)) from None
         self.geom = RobotGeometry.from_description(robot)
+        self._k_inv = kinematics.inverse_matrix(self.geom)
         self.wheel_names = list(robot["wheels"]["names"])
         self.odometry = Odometry(self.geom, self.odom_settings)
         self.limiter = TwistLimiter(self.limits)
@@ -148,9 +148,15 @@ class BaseNode(Node):
         self.create_service(NewFrame, topics.NEW_FRAME, self._on_new_frame)
         self.create_timer(1.0 / self.settings.control_rate, self._control)
         self.diag.set_value("twist_source", "cmd_vel")
+        bound = stop_latency_bound(self.limits, self.geom)
+        self.diag.set_value("stop_latency_bound_s", f"{bound:.3f}")
+        if bound > 0.5:
+            self.get_logger().warning(f"limits.*: the robot may need {bound:.2f} s > 0.5 s to stop after "
+                                      f"cmd_vel falls silent (lower max_speed/max_yaw_rate or cmd_timeout)")
         self.get_logger().info(
             f"base up: wheels {self.wheel_names}, control {self.settings.control_rate:g} Hz, "
-            f"odometry k_r={self.odom_settings.k_r:g} q={self.odom_settings.q:g} k_phi={self.odom_settings.k_phi:g}")
+            f"odometry k_r={self.odom_settings.k_r:g} q={self.odom_settings.q:g} k_phi={self.odom_settings.k_phi:g} "
+            f"k_xy_phi={self.odom_settings.k_xy_phi:g}")
 
     # ---- extension points ------------------------------------------------------------------
     def set_twist_source(self, source: TwistSource) -> None:
@@ -258,9 +264,10 @@ class BaseNode(Node):
         if not np.all(np.isfinite(twist)):
             self.diag.reject("control_non_finite", f"twist {twist} from the active source; stopping")
             twist = np.zeros(3)
-        twist = np.array(kinematics.saturate_twist(*twist, self.geom))
-        self.last_twist = twist
-        self.last_wheel_command = kinematics.inverse(*twist, self.geom)
+        wheels = self._k_inv @ twist
+        scale = kinematics.saturation_scale(wheels, self.geom.wheel_max_speed)   # no wheel beyond its limit
+        self.last_twist = twist * scale
+        self.last_wheel_command = wheels * scale
         self.diag.set_value("cmd_vel_timed_out", timed_out)
         cmd = JointState()
         cmd.header.stamp = self.get_clock().now().to_msg()

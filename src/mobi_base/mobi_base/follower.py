@@ -21,8 +21,9 @@ Time scaling. The wheel rates are linear in the twist, phi_dot = K_inv twist (ki
 phi_dot(sigma) = sigma a + b with a = K_inv ff(1), b = K_inv fb. The follower takes the largest
 sigma <= sigma_wanted with |phi_dot_i| <= margin * wheel_max_speed for every wheel: when the wheels
 would saturate the reference time advances more slowly, so the robot slows down *along* the path
-instead of leaving it. sigma recovers towards 1 at ``scale_recovery_rate`` [1/s]. If the feedback
-alone saturates (sigma = 0 infeasible) the whole twist is scaled down uniformly.
+instead of leaving it. Optional caps on the body speed and yaw rate are met the same way. sigma
+recovers towards 1 at ``scale_recovery_rate`` [1/s]. If the feedback alone saturates (sigma = 0
+infeasible) the whole twist is scaled down uniformly.
 """
 from __future__ import annotations
 
@@ -93,13 +94,22 @@ class Follower:
     """Follows one :class:`Trajectory` (make a new one per goal).
 
     ``geom``: mobi_common.description.RobotGeometry (wheel layout and speed limit).
+    ``max_speed`` [m/s] / ``max_yaw_rate`` [rad/s]: optional caps on the commanded body twist
+    (e.g. the base's own velocity limits, so that a later clamp never bites); they are met by the
+    same time scaling as the wheel limit (|sigma a + b| <= m: a quadratic in sigma for the speed).
     """
 
-    def __init__(self, trajectory: Trajectory, geom, settings: FollowerSettings = FollowerSettings()):
+    def __init__(self, trajectory: Trajectory, geom, settings: FollowerSettings = FollowerSettings(),
+                 max_speed: float | None = None, max_yaw_rate: float | None = None):
         self.traj = trajectory
         self.settings = settings
         self.K_inv = kinematics.inverse_matrix(geom)
         self.wheel_limit = settings.wheel_speed_margin * float(geom.wheel_max_speed)
+        for name, v in (("max_speed", max_speed), ("max_yaw_rate", max_yaw_rate)):
+            if v is not None and not (math.isfinite(v) and v > 0):
+                raise ValueError(f"follower: {name} must be a finite number > 0, got {v!r}")
+        self.max_speed = max_speed
+        self.max_yaw_rate = max_yaw_rate
         self.tau = 0.0
         self.sigma = 1.0
         self.time = 0.0
@@ -115,9 +125,9 @@ class Follower:
         """RMS of the position error over the cycles run so far [m]."""
         return math.sqrt(self._sq / self._n) if self._n else 0.0
 
-    def _max_scale(self, a: np.ndarray, b: np.ndarray, hi: float) -> float:
-        """Largest sigma in [0, hi] with |sigma a_i + b_i| <= limit for all i (0 if none)."""
-        m = self.wheel_limit
+    @staticmethod
+    def _max_scale(a: np.ndarray, b: np.ndarray, m: float, hi: float) -> float:
+        """Largest sigma in [0, hi] with |sigma a_i + b_i| <= m for all i (0 if none)."""
         if np.any(np.abs(b) > m):
             return 0.0
         s = hi
@@ -127,6 +137,18 @@ class Follower:
             elif ai < -1e-12:
                 s = min(s, (m + bi) / -ai)
         return max(s, 0.0)
+
+    @staticmethod
+    def _max_scale_norm(a: np.ndarray, b: np.ndarray, m: float, hi: float) -> float:
+        """Largest sigma in [0, hi] with |sigma a + b| <= m (vectors (2,)): the larger root of
+        |a|^2 s^2 + 2 a.b s + |b|^2 - m^2 = 0 (0 if |b| > m)."""
+        bb = float(b @ b)
+        if bb > m * m:
+            return 0.0
+        aa, ab = float(a @ a), float(a @ b)
+        if aa < 1e-24:
+            return hi
+        return min(hi, max((-ab + math.sqrt(max(ab * ab - aa * (bb - m * m), 0.0))) / aa, 0.0))
 
     def step(self, pose, dt: float) -> FollowerOutput:
         """One control cycle: measured pose (3,) [m, m, rad] in the trajectory frame, cycle dt [s]."""
@@ -172,7 +194,12 @@ class Follower:
         ffb1 = np.array([cm * ff1[0] + sm * ff1[1], -sm * ff1[0] + cm * ff1[1], ff1[2]]) / want
         a = self.K_inv @ ffb1
         b = self.K_inv @ np.array([fb[0], fb[1], fbw])
-        sigma = self._max_scale(a, b, want)
+        sigma = self._max_scale(a, b, self.wheel_limit, want)
+        fbv = np.array([fb[0], fb[1], fbw])
+        if self.max_speed is not None:
+            sigma = self._max_scale_norm(ffb1[:2], fbv[:2], self.max_speed, sigma)
+        if self.max_yaw_rate is not None:
+            sigma = self._max_scale(ffb1[2:], fbv[2:], self.max_yaw_rate, sigma)
         saturated = sigma < want - 1e-12
         self.sigma = sigma
         tau_new = min(self.tau + sigma * dt, T) if self.tau < T else self.tau
@@ -182,11 +209,14 @@ class Follower:
         cm, sm = math.cos(thm), math.sin(thm)
         twist = np.array([cm * ff[0] + sm * ff[1] + fb[0], -sm * ff[0] + cm * ff[1] + fb[1], ff[2] + fbw])
         self.tau = tau_new
-        # final guard: never command beyond the wheel limit (uniform scaling keeps the direction)
-        w = self.K_inv @ twist
-        peak = float(np.max(np.abs(w)))
-        if peak > self.wheel_limit:
-            twist *= self.wheel_limit / peak
+        # final guard: never command beyond the limits (uniform scaling keeps the direction)
+        f = float(np.max(np.abs(self.K_inv @ twist))) / self.wheel_limit
+        if self.max_speed is not None:
+            f = max(f, math.hypot(twist[0], twist[1]) / self.max_speed)
+        if self.max_yaw_rate is not None:
+            f = max(f, abs(twist[2]) / self.max_yaw_rate)
+        if f > 1.0:
+            twist /= f
             saturated = True
         return self._output(twist, eb, eth, err, saturated)
 

@@ -59,14 +59,14 @@ def _nonneg(name: str, v: float) -> None:
 class OdometrySettings:
     """Covariance model of the encoder odometry (SCIENCE.md §2), fitted to mobi_sim (docs/base.md)."""
 
-    k_r: float = field(default=2.0e-6, metadata={
+    k_r: float = field(default=7.0e-5, metadata={
         "description": "along-track variance per metre travelled [m^2/m] (sigma_along^2 = k_r * dr)"})
-    q: float = field(default=1.5e-5, metadata={
+    q: float = field(default=3.21e-4, metadata={
         "description": "heading random walk per metre travelled [rad^2/m] (sigma_phi^2 = q dr, "
                        "sigma_cross^2 = q dr^3/3, sigma_cross_phi = q dr^2/2)"})
-    k_phi: float = field(default=2.0e-5, metadata={
+    k_phi: float = field(default=1.46e-4, metadata={
         "description": "heading variance per radian turned [rad^2/rad] (sigma_phi^2 += k_phi |dphi|)"})
-    k_xy_phi: float = field(default=0.0, metadata={
+    k_xy_phi: float = field(default=1.69e-5, metadata={
         "description": "position variance per axis per radian turned [m^2/rad] (centre wander when "
                        "turning; sigma_along^2 and sigma_cross^2 += k_xy_phi |dphi|)"})
 

@@ -90,7 +90,9 @@ def sharpest(v: float, delta: float, limits: Limits, tangent_heading: bool) -> f
 
 @dataclass(frozen=True)
 class Corner:
-    """One planned corner: at goal point ``index`` with signed deflection ``delta`` [rad]."""
+    """One planned corner: at goal point ``index`` with signed deflection ``delta`` [rad], sharpness
+    ``c`` [1/m^2], ``speed`` [m/s] as planned from its own room (the trajectory may go slower where a
+    straight is too short to change speed, or the heading's yaw rate needs it)."""
 
     index: int
     delta: float

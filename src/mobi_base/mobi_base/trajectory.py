@@ -401,8 +401,16 @@ def plan(mode: int, points, limits: Limits, heading_mode: int = HEADING_TANGENT,
     """Build the trajectory of one FollowPath goal. Raises ValueError with the reason when invalid.
 
     ``mode``: MODE_BSPLINE, MODE_SMOOTH_DRIVER or MODE_ROTATE (which turns ``start_pose``, default
-    ``points[0]``, by ``rotate_angle``). Extra keyword arguments go to the mode's builder.
+    ``points[0]``, by ``rotate_angle``). ``start_pose`` (3,), the robot's pose at the start, also
+    gives the start heading of HEADING_FIXED and HEADING_INTERPOLATE (else ``points[0]``'s theta).
+    Extra keyword arguments go to the mode's builder.
     """
+    if (mode in (MODE_BSPLINE, MODE_SMOOTH_DRIVER) and start_pose is not None
+            and heading_mode != HEADING_TANGENT and "start_heading" not in kwargs):
+        sp = np.asarray(start_pose, dtype=float).reshape(-1)
+        if sp.shape != (3,) or not np.isfinite(sp).all():
+            raise ValueError(f"start pose must be 3 finite numbers, got {sp.tolist()}")
+        kwargs["start_heading"] = float(sp[2])
     if mode == MODE_BSPLINE:
         from mobi_base.bspline import bspline_trajectory
         return bspline_trajectory(points, limits, heading_mode, dt=dt, **kwargs)

@@ -10,8 +10,11 @@ part is limited as a vector (its direction kept), the yaw part on its own:
   the twist ramps down uniformly (all three components scaled by the same factor, so the robot
   stops along its current path) to zero within stop_time seconds — decelerating at
   max(max_accel, |v0| / stop_time) and max(max_yaw_accel, |w0| / stop_time) from the twist
-  (v0, w0) held when the watchdog fired. With the defaults the command is zero 0.15 + 0.25 = 0.4 s
-  after the last message, leaving 0.1 s for the motors to follow (stopped within 0.5 s of silence).
+  (v0, w0) held when the watchdog fired. With the defaults the command is zero 0.1 + 0.15 = 0.25 s
+  after the last message. The motors then need up to peak wheel rate / wheel_max_accel
+  ((0.4 + 0.25 * 0.6) / 0.05 = 11 rad/s at 40 rad/s^2: 0.275 s) plus their lag:
+  :func:`stop_latency_bound` gives the bound; measured on mobi_sim's OmniBody (tau = 0.05 s) the
+  robot is below 1 cm/s and 0.02 rad/s within 0.45 s of silence in the worst direction.
 
 Wheel-speed saturation (no wheel beyond its motor limit) is :func:`mobi_base.kinematics.saturate_twist`.
 """
@@ -23,24 +26,24 @@ from typing import Optional, Tuple
 
 import numpy as np
 
-__all__ = ["VelocityLimits", "TwistLimiter", "clamp_twist", "ramp_towards"]
+__all__ = ["VelocityLimits", "TwistLimiter", "clamp_twist", "ramp_towards", "stop_latency_bound"]
 
 
 @dataclass(frozen=True)
 class VelocityLimits:
     """Limits applied to every body twist the base sends to its wheels."""
 
-    max_speed: float = field(default=0.5, metadata={
+    max_speed: float = field(default=0.4, metadata={
         "description": "maximum linear speed |(vx, vy)| [m/s]"})
     max_accel: float = field(default=0.5, metadata={
         "description": "maximum linear acceleration magnitude [m/s^2]"})
-    max_yaw_rate: float = field(default=0.8, metadata={
+    max_yaw_rate: float = field(default=0.6, metadata={
         "description": "maximum yaw rate |w| [rad/s]"})
     max_yaw_accel: float = field(default=1.5, metadata={
         "description": "maximum yaw acceleration [rad/s^2]"})
-    cmd_timeout: float = field(default=0.15, metadata={
+    cmd_timeout: float = field(default=0.1, metadata={
         "description": "silence on cmd_vel after which the watchdog stops the robot [s]"})
-    stop_time: float = field(default=0.25, metadata={
+    stop_time: float = field(default=0.15, metadata={
         "description": "time within which the watchdog ramps the twist to zero after it fires [s]"})
 
     def __post_init__(self):
@@ -48,6 +51,16 @@ class VelocityLimits:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"VelocityLimits.{name} must be a positive finite number, got {v!r}")
+
+
+def stop_latency_bound(lim: VelocityLimits, geom, motor_tau: float = 0.05) -> float:
+    """Upper bound [s] on the time from the last cmd_vel to a stopped robot (to within ~1 % of speed).
+
+    cmd_timeout + max(stop_time, peak wheel rate / wheel_max_accel) + 2 motor_tau, where the peak
+    wheel rate at the limits is (max_speed + R max_yaw_rate) / r. geom: RobotGeometry.
+    """
+    peak = (lim.max_speed + geom.base_radius * lim.max_yaw_rate) / geom.wheel_radius
+    return lim.cmd_timeout + max(lim.stop_time, peak / geom.wheel_max_accel) + 2.0 * motor_tau
 
 
 def clamp_twist(twist, lim: VelocityLimits) -> np.ndarray:
@@ -96,8 +109,12 @@ class TwistLimiter:
         return self.target
 
     def timed_out(self, now: float) -> bool:
-        """True when no command arrived yet or the last is older than cmd_timeout."""
-        return self.last_command_time is None or (now - self.last_command_time) > self.limits.cmd_timeout
+        """True when no command arrived yet, the last is older than cmd_timeout, or the clock went
+        back past it (a reset sim clock counts as silence, never as a fresh command)."""
+        if self.last_command_time is None:
+            return True
+        age = now - self.last_command_time
+        return age > self.limits.cmd_timeout or age < 0.0
 
     def stop(self) -> None:
         """Immediate stop (e-stop): output and target zero, watchdog re-armed."""

@@ -27,6 +27,7 @@ from mobi_common.testing import Probe
 from mobi_interfaces.srv import NewFrame
 from mobi_base import kinematics as kin
 from mobi_base.base_node import BaseNode, pose_cov_6x6, yaw_to_quaternion
+from mobi_base.odometry import step_relation
 
 STEP_NS = 10_000_000
 DT = STEP_NS * 1e-9
@@ -124,7 +125,6 @@ class FakeSim:
         self.angle = self.angle + mean_rate * DT
         self.rate = new_rate
         vx, vy, w = kin.forward(mean_rate, self.geom)
-        from mobi_base.odometry import step_relation
         self.pose = se2.compose(self.pose, step_relation([vx * DT, vy * DT, w * DT]))
         return cmd
 
@@ -193,6 +193,7 @@ def test_drive_silence_and_new_frame(setup):
         if stopped is None and np.all(sim.rate == 0.0):
             stopped = sim.ns
     assert stopped is not None, "never stopped"
+    print(f"fake sim: wheels stopped {(stopped - t_last) * 1e-9:.2f} s after the last cmd_vel")
     assert (stopped - t_last) * 1e-9 <= 0.5
     pose_stop = sim.pose.copy()
 
@@ -241,6 +242,37 @@ def test_bad_inputs_are_counted_and_ignored(setup):
                 return True
         return False
     probe.wait_for(has_counts, 5.0, "rejections on /diagnostics")
+
+
+def test_twist_source_extension_point(setup):
+    """A source registered with set_twist_source drives the wheels; returning None hands back to
+    cmd_vel (silent here), so the base stops; a twist filter (an e-stop gate) overrides the source."""
+    sim, base, probe, geom = setup
+
+    class Constant:
+        name = "constant"
+
+        def __init__(self, twist, periods):
+            self.t, self.left = np.array(twist), periods
+
+        def twist(self, now, dt):
+            self.left -= 1
+            return self.t if self.left >= 0 else None
+
+    base.set_twist_source(Constant([0.0, 0.2, 0.3], 30))
+    cmds = [sim.step() for _ in range(25)]
+    np.testing.assert_allclose(cmds[-1].velocity, kin.inverse(0.0, 0.2, 0.3, geom), atol=1e-9)
+    cmds = [sim.step() for _ in range(60)]           # source finished -> cmd_vel path, silent -> stop
+    assert np.allclose(cmds[-1].velocity, 0.0) and np.all(sim.rate == 0.0)
+    gate = {"on": True}
+    base.add_twist_filter(lambda tw, now: np.zeros(3) if gate["on"] else tw)
+    try:
+        base.set_twist_source(Constant([0.3, 0.0, 0.0], 20))
+        cmds = [sim.step() for _ in range(10)]
+        assert all(np.allclose(c.velocity, 0.0) for c in cmds)
+    finally:
+        gate["on"] = False
+        base.clear_twist_source()
 
 
 def test_message_helpers():

@@ -129,6 +129,22 @@ def test_saturated_wheels_slow_along_the_path_instead_of_leaving_it():
     assert log[-1][1].converged
 
 
+def test_body_twist_caps_met_by_time_scaling():
+    # the base clamps every twist to its own velocity limits: the follower meets them by slowing the
+    # reference, so the clamp never bites and the robot stays on the path
+    tr = smooth_driver_trajectory(L_HALL, LIM, HEADING_TANGENT, dt=DT)
+    f = Follower(tr, GEOM, max_speed=0.3, max_yaw_rate=0.4)
+    p, log = run(f, tr.pose[0] + np.array([0.0, 0.01, 0.0]))
+    tw = np.array([o.twist for _, o in log])
+    assert np.hypot(tw[:, 0], tw[:, 1]).max() <= 0.3 * (1 + 1e-9)
+    assert np.abs(tw[:, 2]).max() <= 0.4 * (1 + 1e-9)
+    assert len(log) * DT > tr.duration + 10.0                 # 0.5 m/s asked, 0.3 m/s allowed
+    assert max(o.position_error for _, o in log[100:]) < 1e-3  # once the 1 cm start offset is gone
+    assert log[-1][1].converged
+    with pytest.raises(ValueError, match="max_speed must be a finite number > 0"):
+        Follower(tr, GEOM, max_speed=0.0)
+
+
 def test_heading_profile_followed_independently():
     pts = np.array([[0.0, 0.0, 0.0], [4.0, 0.0, math.pi / 2], [4.0, 3.0, -math.pi / 2]])
     tr = smooth_driver_trajectory(pts, LIM, HEADING_INTERPOLATE, dt=DT)

@@ -159,6 +159,9 @@ def test_heading_profile_independent_of_the_tangent():
 def test_start_heading_overrides_fixed_heading():
     tr = smooth_driver_trajectory(L_PATH, LIM, HEADING_FIXED, start_heading=1.25)
     np.testing.assert_allclose(tr.pose[:, 2], 1.25)
+    # plan(): "keep the start heading" = the robot's heading at the start pose
+    tr = plan(MODE_SMOOTH_DRIVER, L_PATH, LIM, HEADING_FIXED, start_pose=[0.0, 0.0, -0.4])
+    np.testing.assert_allclose(tr.pose[:, 2], -0.4)
 
 
 def test_collinear_point_is_not_a_corner():
@@ -178,7 +181,8 @@ def test_two_points_rest_to_rest_trapezoid_closed_form():
 def test_corner_that_does_not_fit_is_rejected_with_reason():
     with pytest.raises(ValueError, match=r"corner at point 1 .* does not fit between its segments"):
         smooth_driver_trajectory([[0, 0], [0.05, 0], [0.05, 0.05], [1, 1]],
-                                 Limits(max_lat_jerk=0.05, max_lat_accel=0.05), settings=SmoothDriverSettings(min_corner_speed=0.2))
+                                 Limits(max_lat_jerk=0.05, max_lat_accel=0.05),
+                                 settings=SmoothDriverSettings(min_corner_speed=0.2))
     with pytest.raises(ValueError, match="reverses direction"):
         smooth_driver_trajectory([[0, 0], [1, 0], [0.5, 0]], LIM)
 

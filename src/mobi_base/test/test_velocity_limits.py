@@ -84,6 +84,13 @@ def test_silence_stops_within_half_a_second(cmd):
     assert not timed_out and out[0] == pytest.approx(LIM.max_accel * DT)
 
 
+def test_clock_going_back_counts_as_silence():
+    lim = TwistLimiter(LIM)
+    lim.command([0.3, 0.0, 0.0], 10.0)
+    assert not lim.timed_out(10.05)
+    assert lim.timed_out(9.0)
+
+
 def test_no_command_ever_is_stopped():
     lim = TwistLimiter(LIM)
     out, timed_out = lim.step(5.0, DT)
@@ -106,3 +113,66 @@ def test_stop_and_bad_input():
         VelocityLimits(max_speed=0.0)
     with pytest.raises(ValueError, match="cmd_timeout"):
         VelocityLimits(cmd_timeout=float("nan"))
+
+
+def test_stop_latency_bound_of_defaults():
+    from mobi_common.description import RobotGeometry, load_robot
+    from mobi_base.velocity_limits import stop_latency_bound
+    geom = RobotGeometry.from_description(load_robot())
+    b = stop_latency_bound(LIM, geom)
+    # 0.1 + max(0.15, (0.4 + 0.25 * 0.6) / 0.05 / 40) + 0.1 = 0.475
+    assert b == pytest.approx(0.1 + 0.275 + 0.1, abs=1e-12)
+    assert b <= 0.5
+    assert stop_latency_bound(VelocityLimits(max_speed=1.2, max_yaw_rate=2.0), geom) > 0.5
+
+
+@pytest.mark.parametrize("cmd", [[0.4, 0.0, 0.0], [0.0, -0.4, 0.0], [0.0, 0.0, 0.6],
+                                 [0.28, 0.28, 0.6], [-0.4, 0.0, -0.6], [0.2, -0.35, 0.6]])
+def test_simulated_body_stops_within_half_a_second(cmd):
+    """Through mobi_sim's OmniBody (first-order motors with their acceleration limit): once cmd_vel
+    falls silent, body speed < 1 cm/s and yaw rate < 0.02 rad/s within 0.5 s."""
+    omni_body = pytest.importorskip("mobi_sim.omni_body")
+    from mobi_common.description import RobotGeometry, load_robot
+    from mobi_base import kinematics as kin
+    robot = load_robot()
+    geom = RobotGeometry.from_description(robot)
+    body = omni_body.OmniBody(robot, None, np.zeros(3), omni_body.BodySettings(slip_sigma=0.0, radius_sigma=0.0))
+    lim = TwistLimiter(LIM)
+    t = 0.0
+    for _ in range(300):
+        lim.command(cmd, t)
+        v, _ = lim.step(t, DT)
+        body.step(DT, kin.inverse(*v, geom))
+        t += DT
+    assert np.linalg.norm(body.twist) > 0.3          # really moving
+    t_last = t - DT
+    while t - t_last <= 0.5 + 1e-9:
+        v, _ = lim.step(t, DT)
+        body.step(DT, kin.inverse(*v, geom))
+        t += DT
+    assert math.hypot(body.twist[0], body.twist[1]) < 0.01 and abs(body.twist[2]) < 0.02, body.twist
+
+
+def test_base_yaml_matches_settings():
+    """config/base.yaml: node name 'base', sim time, and exactly the settings' fields with their defaults."""
+    import dataclasses
+    from pathlib import Path
+
+    import yaml
+
+    from mobi_base.odometry import OdometrySettings
+
+    path = Path(__file__).resolve().parents[1] / "config" / "base.yaml"
+    params = yaml.safe_load(path.read_text())["base"]["ros__parameters"]
+    assert params.pop("use_sim_time") is True
+    for key, cls in (("limits", VelocityLimits), ("odometry", OdometrySettings)):
+        sub = params.pop(key)
+        assert set(sub) == {f.name for f in dataclasses.fields(cls)}, key
+        for f in dataclasses.fields(cls):
+            assert sub[f.name] == pytest.approx(f.default, rel=1e-12), f"{key}.{f.name}"
+    import importlib
+    base_node = importlib.import_module("mobi_base.base_node")
+    fields = {f.name: f.default for f in dataclasses.fields(base_node.BaseSettings)}
+    assert set(params) == set(fields)
+    for k, v in params.items():
+        assert v == fields[k], k

@@ -37,7 +37,7 @@ from typing import IO, Any
 
 import yaml
 
-from .profile import ResolvedNode, StopSettings, node_command
+from .profile import ResolvedNode, StopSettings, node_command, unused_param_files
 
 EXIT_OK = 0
 EXIT_NODE_FAILED = 1
@@ -518,7 +518,10 @@ class Launcher:
 
     def _run(self) -> int:
         self.say(f"run directory {self.run_dir}")
-        self.write_summary()
+        for c in self.children:
+            for f in unused_param_files(c.rn):
+                self.say(f"warning: {c.name}: parameter file {f} has no section '{c.name}:' or '/**:' "
+                         f"(its parameters do not reach this node)")
         for c in self.children:
             if self.stopping:
                 break

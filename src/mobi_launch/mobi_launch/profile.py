@@ -359,6 +359,20 @@ def file_parameters(files: list[Path], node_name: str) -> dict[str, Any]:
     return flat
 
 
+def unused_param_files(rn: ResolvedNode) -> list[Path]:
+    """Parameter files with no section for this node (``<name>:``, ``/<name>:`` or ``/**:``):
+    rcl silently ignores them, which is almost always a renamed node or a wrong file."""
+    out = []
+    for f in rn.param_files:
+        try:
+            data = yaml.safe_load(Path(f).read_text()) or {}
+        except (OSError, yaml.YAMLError):
+            continue
+        if isinstance(data, dict) and not any(k in data for k in ("/**", rn.spec.name, "/" + rn.spec.name)):
+            out.append(Path(f))
+    return out
+
+
 def _match_file_types(n: NodeSpec, files: list[Path]) -> NodeSpec:
     """Integers given where the parameter file holds a double become doubles (``--set sim.rate=2``
     must not turn a double parameter into an integer one, which the node would refuse)."""

@@ -272,3 +272,12 @@ def test_integers_become_doubles_where_the_params_file_has_doubles(tmp_path):
     assert got == {"max_speed": 1.0, "gains": [3.0, 4.0], "limits.accel": 2.0, "count": 4, "other": 5}
     assert type(got["max_speed"]) is float and type(got["count"]) is int and type(got["other"]) is int
     assert node_command("py", resolve_profile(prof)[1])[-12:-8] == ["-p", "max_speed:=1.0", "-p", "gains:=[3.0, 4.0]"]
+
+
+def test_param_files_without_a_section_for_the_node_are_found(tmp_path):
+    from mobi_launch.profile import unused_param_files
+    a = write(tmp_path, "base:\n  ros__parameters: {x: 1}\n", "a.yaml")
+    b = write(tmp_path, "/**:\n  ros__parameters: {x: 1}\n", "b.yaml")
+    c = write(tmp_path, "sim:\n  ros__parameters: {x: 1}\n", "c.yaml")
+    rn = ResolvedNode(NodeSpec(name="base", module="json"), (a, b, c))
+    assert unused_param_files(rn) == [c]

@@ -2,7 +2,7 @@
 
 After every physics step the bumper state is computed from the body pose (bumper_model). It is
 published on ``bumpers`` (mobi_interfaces/BumperState, frame ``bumpers.frame_id`` = base_link,
-RELIABLE_QOS) at ``bumpers.rate`` Hz of sim time (>= 50 Hz) and at once whenever any switch
+SENSOR_PUB_QOS) at ``bumpers.rate`` Hz of sim time (>= 50 Hz) and at once whenever any switch
 changes. With every BumperState the truth goes out on ``sim/truth/contacts`` (std_msgs/String,
 compact JSON, same stamp): ``{"stamp": t, "frame_id": "map", "pose": [x, y, yaw],
 "pressed": [k, ...], "contacts": [{"bumper": k, "point": [x, y], "penetration": d, "owner": id},
@@ -20,14 +20,13 @@ from dataclasses import dataclass, field
 import numpy as np
 from std_msgs.msg import String
 
-from mobi_common.node_util import RELIABLE_QOS, declare_settings
+from mobi_common.node_util import RELIABLE_QOS, SENSOR_PUB_QOS, declare_settings
 from mobi_interfaces.msg import BumperState
 
-from .bumper_model import BumperModel, BumperRing
+from .bumper_model import BumperModel, BumperResult, BumperRing
 from .sonar_device import sim_time_msg
-
-TOPIC_BUMPERS = "bumpers"
-TOPIC_TRUTH_CONTACTS = "sim/truth/contacts"
+from .topics import BUMPERS as TOPIC_BUMPERS
+from .topics import TRUTH_CONTACTS as TOPIC_TRUTH_CONTACTS
 PARAM_PREFIX = "bumpers."
 
 
@@ -56,18 +55,28 @@ class BumperDevice:
         self.settings = declare_settings(node, BumperDeviceSettings, prefix=PARAM_PREFIX)
         self.ring = BumperRing.from_robot(robot)
         self.model = BumperModel.from_world(self.ring, world)
-        self._pub = node.create_publisher(BumperState, TOPIC_BUMPERS, RELIABLE_QOS)
+        self._pub = node.create_publisher(BumperState, TOPIC_BUMPERS, SENSOR_PUB_QOS)
         self._truth = (node.create_publisher(String, TOPIC_TRUTH_CONTACTS, RELIABLE_QOS)
                        if self.settings.publish_truth else None)
         self._period = 1.0 / float(self.settings.rate)
         self._next: float | None = None
         self._last: np.ndarray | None = None
+        self._clear, self._clear_pose = -1.0, None
+        n = self.ring.count
+        self._free = BumperResult(pressed=np.zeros(n, bool), penetration=np.full(n, -np.inf),
+                                  point=np.full((n, 2), np.nan), owner=[""] * n)
         self.published = 0
 
     def step(self, t: float, body) -> None:
         """Compute the switches at ``body.pose``; publish when due or when any switch changed."""
         pose = np.asarray(body.pose, dtype=float)
-        res = self.model.press(pose)
+        # the circumscribed circle is free by `clearance` at `_clear_pose`: until the body has moved
+        # that far nothing can touch it (rotation does not matter), so the contact test is skipped
+        if self._clear_pose is not None and np.hypot(*(pose[:2] - self._clear_pose)) < self._clear:
+            res = self._free
+        else:
+            res = self.model.press(pose)
+            self._clear, self._clear_pose = res.clearance, pose[:2].copy()
         changed = self._last is None or bool(np.any(res.pressed != self._last))
         if self._next is None or t - self._next > 1.0:
             self._next = float(t)

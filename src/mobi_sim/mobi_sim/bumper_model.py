@@ -90,6 +90,7 @@ class BumperResult:
     penetration: np.ndarray
     point: np.ndarray
     owner: list
+    clearance: float = math.inf   # [m] distance from the circumscribed circle to the nearest obstacle (<= 0: touching it)
 
     def contacts(self) -> list[dict]:
         """Truth contacts of the pressed bumpers: bumper, point [x, y] (map), penetration, owner."""
@@ -127,7 +128,16 @@ class BumperModel:
         if len(self.segments):   # only faces within the circumradius can touch
             P0, W = self.segments[:, :2], self.segments[:, 2:] - self.segments[:, :2]
             lam = np.clip(np.einsum("ij,ij->i", ctr - P0, W) / np.einsum("ij,ij->i", W, W), 0.0, 1.0)
-            near = np.nonzero(np.hypot(*(P0 + lam[:, None] * W - ctr).T) <= reach)[0]
+            dist = np.hypot(*(P0 + lam[:, None] * W - ctr).T)
+            near = np.nonzero(dist <= reach)[0]
+            clearance = float(dist.min()) - reach
+        else:
+            clearance = math.inf
+        post_near = np.zeros(0, int)
+        if len(self.posts):
+            pd = np.hypot(*(self.posts[:, :2] - ctr).T) - self.posts[:, 2]
+            post_near = np.nonzero(pd <= reach)[0]
+            clearance = min(clearance, float(pd.min()) - reach)
         if len(near):
             P0, P1 = self.segments[near, :2], self.segments[near, 2:]
             W = P1 - P0
@@ -159,8 +169,8 @@ class BumperModel:
             point = P0[j] + lam[kk, j][:, None] * W[j]
             owner = [self.seg_owner[int(near[j[k]])] if np.isfinite(best[k]) else "" for k in range(K)]
             point[~np.isfinite(best)] = np.nan
-        if len(self.posts):
-            C, c = self.posts[:, :2], self.posts[:, 2]
+        if len(post_near):
+            C, c = self.posts[post_near, :2], self.posts[post_near, 2]
             rel = C[None] - A[:, None]
             sc = np.einsum("knj,kj->kn", rel, t)                      # (K, P)
             dc = -np.einsum("knj,kj->kn", rel, n)
@@ -180,6 +190,6 @@ class BumperModel:
                 if cand[k, j[k]] > best[k]:
                     best[k] = cand[k, j[k]]
                     point[k] = cpt[k, j[k]]
-                    owner[k] = self.post_owner[int(j[k])]
+                    owner[k] = self.post_owner[int(post_near[j[k]])]
         pressed = best >= self.ring.travel - 1e-12
-        return BumperResult(pressed=pressed, penetration=best, point=point, owner=owner)
+        return BumperResult(pressed=pressed, penetration=best, point=point, owner=owner, clearance=clearance)

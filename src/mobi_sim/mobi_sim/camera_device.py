@@ -23,21 +23,22 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from builtin_interfaces.msg import Time
 from sensor_msgs.msg import CameraInfo, Image, JointState
 
 from mobi_common.node_util import LATCHED_QOS, RELIABLE_QOS, SENSOR_PUB_QOS, Diagnostics, declare_settings
 from mobi_interfaces.msg import VerticalEdge, VerticalEdgeArray
 
-from .camera_model import RenderSettings, Rig, Scene, render_camera, add_noise, truth_verticals
+from .camera_model import RenderSettings, Rig, Scene, add_noise, render_camera, truth_verticals
+from .clock import stamp as _stamp
+from .topics import PAN_TILT_COMMAND as TOPIC_PAN_TILT_COMMAND
+from .topics import PAN_TILT_STATE as TOPIC_PAN_TILT_STATE
+from .topics import STEREO_LEFT_IMAGE as TOPIC_LEFT_IMAGE
+from .topics import STEREO_LEFT_INFO as TOPIC_LEFT_INFO
+from .topics import STEREO_RIGHT_IMAGE as TOPIC_RIGHT_IMAGE
+from .topics import STEREO_RIGHT_INFO as TOPIC_RIGHT_INFO
+from .topics import TRUTH_VERTICALS as TOPIC_TRUTH_VERTICALS
 
-TOPIC_PAN_TILT_COMMAND = "pan_tilt/command"
-TOPIC_PAN_TILT_STATE = "pan_tilt/state"
-TOPIC_LEFT_IMAGE = "stereo/left/image_raw"
-TOPIC_RIGHT_IMAGE = "stereo/right/image_raw"
-TOPIC_LEFT_INFO = "stereo/left/camera_info"
-TOPIC_RIGHT_INFO = "stereo/right/camera_info"
-TOPIC_TRUTH_VERTICALS = "sim/truth/verticals"
+PARAM_PREFIX = "cameras."
 
 
 @dataclass(frozen=True)
@@ -95,17 +96,12 @@ class PanTilt:
         self.rate = dq / dt if dt > 0 else np.zeros(2)
 
 
-def _stamp(t: float) -> Time:
-    sec = math.floor(t)
-    return Time(sec=int(sec), nanosec=int(round((t - sec) * 1e9)) % 1000000000)
-
-
 class CameraDevice:
     """Device ``cameras``: pan/tilt head and the stereo pair (see module docstring)."""
 
     def __init__(self, node, world, robot: dict, rng: np.random.Generator):
         self.node = node
-        self.s = declare_settings(node, CameraDeviceSettings, prefix="cameras.")
+        self.s = declare_settings(node, CameraDeviceSettings, prefix=PARAM_PREFIX)
         self.rig = Rig.from_description(robot)
         self.render = self.s.render_settings()
         self.scene = Scene.from_world(world)

@@ -99,6 +99,7 @@ def se2_step(pose: np.ndarray, d: np.ndarray) -> np.ndarray:
     V(w) = [[sin w / w, -(1 - cos w) / w], [(1 - cos w) / w, sin w / w]] (V(0) = I).
     """
     dx, dy, dth = float(d[0]), float(d[1]), float(d[2])
+    x, y, th0 = pose.tolist() if isinstance(pose, np.ndarray) else (float(v) for v in pose)
     if abs(dth) < 1e-9:
         a = 1.0 - dth * dth / 6.0
         b = dth / 2.0
@@ -107,10 +108,11 @@ def se2_step(pose: np.ndarray, d: np.ndarray) -> np.ndarray:
         b = (1.0 - math.cos(dth)) / dth
     lx = a * dx - b * dy
     ly = b * dx + a * dy
-    c, s = math.cos(pose[2]), math.sin(pose[2])
-    th = pose[2] + dth
-    th = (th + math.pi) % (2.0 * math.pi) - math.pi
-    return np.array([pose[0] + c * lx - s * ly, pose[1] + s * lx + c * ly, th])
+    c, s = math.cos(th0), math.sin(th0)
+    th = th0 + dth
+    if not -math.pi <= th < math.pi:
+        th = (th + math.pi) % (2.0 * math.pi) - math.pi
+    return np.array([x + c * lx - s * ly, y + s * lx + c * ly, th])
 
 
 def outline_in_map(outline: np.ndarray, pose: np.ndarray) -> np.ndarray:
@@ -286,6 +288,9 @@ class OmniBody:
         self.eps = self.rng.normal(0.0, self.settings.radius_sigma, 3) if self.settings.radius_sigma > 0 \
             else np.zeros(3)
         self.true_radii = self.geom.wheel_radius * (1.0 + self.eps)   # (3,) [m]
+        self._eps = tuple(float(e) for e in self.eps)
+        self._K = tuple(float(k) for k in self.K_fwd.reshape(-1))
+        self._has_obstacles = bool(self._obs.segs.size or self._obs.posts.size)
         self.pose = np.array(start, dtype=float).reshape(3)
         if not np.all(np.isfinite(self.pose)):
             raise ValueError(f"start pose must be finite, got {self.pose}")
@@ -315,50 +320,66 @@ class OmniBody:
         return outline_in_map(self.outline, self.pose)
 
     # ------------------------------------------------------------------
-    def _motor(self, dt: float, cmd: np.ndarray) -> np.ndarray:
-        target = np.minimum(np.maximum(cmd, -self.max_speed), self.max_speed)
-        tau = self.settings.motor_tau
-        gain = 1.0 if tau <= 0 else -math.expm1(-dt / tau)
-        change = (target - self.wheel_rate) * gain
-        peak = float(np.max(np.abs(change)))
-        a = self.max_accel * dt
-        if peak > a:
-            change = change * (a / peak)   # shared limit: keeps the direction of the change
-        return self.wheel_rate + change
-
     def step(self, dt: float, wheel_cmd) -> None:
-        """Advance by ``dt`` [s] > 0 with wheel rate set-points ``wheel_cmd`` (3,) [rad/s]."""
-        cmd = np.asarray(wheel_cmd, dtype=float).reshape(3)
+        """Advance by ``dt`` [s] > 0 with wheel rate set-points ``wheel_cmd`` (3,) [rad/s].
+
+        The hot path is written on Python floats (3-vectors are cheaper that way than in numpy);
+        it implements exactly the equations of the module docstring.
+        """
+        c0, c1, c2 = float(wheel_cmd[0]), float(wheel_cmd[1]), float(wheel_cmd[2])
         if not (dt > 0 and math.isfinite(dt)):
             raise ValueError(f"step: dt must be positive, got {dt}")
-        if not np.all(np.isfinite(cmd)):
-            raise ValueError(f"step: wheel command must be finite, got {cmd}")
-        new_rate = self._motor(dt, cmd)
-        dphi = 0.5 * (self.wheel_rate + new_rate) * dt
-        s = (1.0 + self.eps) * dphi
+        if not (math.isfinite(c0) and math.isfinite(c1) and math.isfinite(c2)):
+            raise ValueError(f"step: wheel command must be finite, got {[c0, c1, c2]}")
+        r0, r1, r2 = self.wheel_rate.tolist()
+        # motor: first order towards the clipped set-point, shared acceleration limit
+        ms = self.max_speed
+        tau = self.settings.motor_tau
+        gain = 1.0 if tau <= 0 else -math.expm1(-dt / tau)
+        h0 = (min(max(c0, -ms), ms) - r0) * gain
+        h1 = (min(max(c1, -ms), ms) - r1) * gain
+        h2 = (min(max(c2, -ms), ms) - r2) * gain
+        peak = max(abs(h0), abs(h1), abs(h2))
+        amax = self.max_accel * dt
+        if peak > amax:
+            k = amax / peak
+            h0, h1, h2 = h0 * k, h1 * k, h2 * k
+        n0, n1, n2 = r0 + h0, r1 + h1, r2 + h2
+        # shaft increments (trapezoid) and effective rolling angles
+        d0, d1, d2 = 0.5 * (r0 + n0) * dt, 0.5 * (r1 + n1) * dt, 0.5 * (r2 + n2) * dt
+        e0, e1, e2 = self._eps
+        s0, s1, s2 = (1.0 + e0) * d0, (1.0 + e1) * d1, (1.0 + e2) * d2
         sig = self.settings.slip_sigma
         if sig > 0:
-            s = s + self.rng.standard_normal(3) * (sig * np.sqrt(np.abs(dphi)))
-        disp = self.K_fwd @ s                                        # (dx, dy, dth) in base_link
+            z0, z1, z2 = self.rng.standard_normal(3).tolist()
+            s0 += z0 * sig * math.sqrt(abs(d0))
+            s1 += z1 * sig * math.sqrt(abs(d1))
+            s2 += z2 * sig * math.sqrt(abs(d2))
+        k00, k01, k02, k10, k11, k12, k20, k21, k22 = self._K
+        disp = (k00 * s0 + k01 * s1 + k02 * s2,              # (dx, dy, dth) in base_link
+                k10 * s0 + k11 * s1 + k12 * s2,
+                k20 * s0 + k21 * s1 + k22 * s2)
         new_pose = se2_step(self.pose, disp)
         frac = 1.0
         self.in_contact = False
         self.contact_owner = None
-        if self._obs.segs.size or self._obs.posts.size:
+        if self._has_obstacles:
             frac, new_pose = self._clip(disp, new_pose)
         if frac < 1.0:
             # motors stall: the wheels turn only as far as the body went
-            dphi = dphi * frac
-            new_rate = dphi / dt
-            disp = disp * frac
-        self.wheel_angle = self.wheel_angle + dphi
-        self.wheel_rate = new_rate
-        self.twist = disp / dt
+            d0, d1, d2 = d0 * frac, d1 * frac, d2 * frac
+            n0, n1, n2 = d0 / dt, d1 / dt, d2 / dt
+            disp = (disp[0] * frac, disp[1] * frac, disp[2] * frac)
+        a0, a1, a2 = self.wheel_angle.tolist()
+        self.wheel_angle = np.array([a0 + d0, a1 + d1, a2 + d2])
+        self.wheel_rate = np.array([n0, n1, n2])
+        self.twist = np.array([disp[0] / dt, disp[1] / dt, disp[2] / dt])
         self.distance += math.hypot(disp[0], disp[1])
         self.pose = new_pose
 
     def _clip(self, disp: np.ndarray, new_pose: np.ndarray):
         """Largest fraction of the step's displacement that keeps penetration <= contact_depth."""
+        disp = np.asarray(disp, dtype=float)
         lim = self.contact_depth + 1e-12
         margin = math.hypot(disp[0], disp[1]) + abs(disp[2]) * self._obs.reach + 1e-9
         si, pi = self._obs.candidates(self.pose[:2], margin)

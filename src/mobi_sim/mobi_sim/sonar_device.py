@@ -35,10 +35,10 @@ from std_msgs.msg import String
 
 from mobi_common.node_util import RELIABLE_QOS, SENSOR_PUB_QOS, declare_settings
 
+from .clock import stamp
 from .sonar_model import SonarModel, SonarModelSettings, SonarRing, SonarScene
-
-TOPIC_SONAR_RANGE = "sonar/range"
-TOPIC_TRUTH_SONAR = "sim/truth/sonar"
+from .topics import SONAR_RANGE as TOPIC_SONAR_RANGE
+from .topics import TRUTH_SONAR as TOPIC_TRUTH_SONAR
 PARAM_PREFIX = "sonar."
 
 
@@ -93,9 +93,8 @@ class SonarDeviceSettings:
 
 
 def sim_time_msg(t: float) -> Time:
-    """builtin_interfaces/Time for sim time ``t`` [s] (t >= 0)."""
-    ns = int(round(t * 1e9))
-    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+    """builtin_interfaces/Time for sim time ``t`` [s] (the sim's one conversion, mobi_sim.clock)."""
+    return stamp(t)
 
 
 class SonarDevice:

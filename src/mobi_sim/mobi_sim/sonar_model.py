@@ -52,7 +52,8 @@ from typing import Sequence
 import numpy as np
 
 __all__ = ["SonarModelSettings", "SonarScene", "SonarRing", "SonarModel", "SonarReading", "MECHANISMS",
-           "beam_gain", "post_max_off_axis", "rotational_scan"]
+           "beam_gain", "post_max_off_axis", "rotational_scan", "scan_phenomena",
+           "plot_rotational_scan", "wall_of"]
 
 MECHANISMS = ("none", "plane", "diffuse", "dihedral", "edge", "post", "multipath", "crosstalk")
 _NONE, _PLANE, _DIFFUSE, _DIHEDRAL, _EDGE, _POST, _MULTI, _CROSS = range(8)
@@ -300,6 +301,75 @@ class SonarModel:
         self.scene = scene
         self.ring = ring
         self.s = settings or SonarModelSettings()
+        sc = scene
+        nan2 = np.full((0, 2), np.nan)
+        cw = sc.concave_wedge if len(sc.concave) else np.zeros((0, 2, 2))
+        vw = sc.convex_wedge if sc.convex_wedge is not None else np.full((len(sc.convex), 2, 2), np.nan)
+        kind = np.concatenate([np.full(len(sc.concave), _DIHEDRAL), np.full(len(sc.convex), _EDGE),
+                               np.full(len(sc.posts), _POST)]).astype(int)
+        Tp = np.concatenate([sc.concave, sc.convex, sc.posts[:, :2]]).reshape(-1, 2)
+        da = np.concatenate([cw[:, 0].reshape(-1, 2), vw[:, 0].reshape(-1, 2), np.full((len(sc.posts), 2), np.nan), nan2])
+        db = np.concatenate([cw[:, 1].reshape(-1, 2), vw[:, 1].reshape(-1, 2), np.full((len(sc.posts), 2), np.nan), nan2])
+        prad = np.concatenate([np.zeros(len(sc.concave) + len(sc.convex)), sc.posts[:, 2]])
+        tidx = np.concatenate([np.arange(len(sc.concave)), np.arange(len(sc.convex)), np.arange(len(sc.posts))]).astype(int)
+        self._points = (kind, Tp, da, db, prad, tidx)
+        # edges and posts switched off by a zero reflectivity never become candidates
+        self._point_on = ((kind == _DIHEDRAL) | ((kind == _EDGE) & (self.s.rho_edge > 0))
+                          | ((kind == _POST) & (self.s.rho_post > 0)))[None]
+        self._mirror_pairs = self._static_mirror_pairs()
+        #: drop faces hidden behind one other face before the mirror and diffuse stages (same result)
+        self.cull_hidden = True
+        self.cull_above = 20      # faces per cone (on average) above which the cull pays off
+        mj, mt = self._mirror_pairs
+        A, D, L2, n = sc.geometry()
+        Nf = len(A)
+        isp = mt < Nf
+        ti = np.where(isp, mt, 0) if Nf else mt
+        vi = np.where(isp, 0, mt - Nf)
+        Vc = sc.concave[vi] if len(sc.concave) else np.full((len(mt), 2), np.nan)
+        Wc = sc.concave_wedge[vi] if len(sc.concave) else np.full((len(mt), 2, 2), np.nan)
+        rho_plane = np.where(sc.seg_specular, self.s.rho_specular_plane, self.s.rho_rough_plane)
+        self._mp_const = (np.column_stack([A[mj], n[mj], D[mj], L2[mj], A[ti], D[ti], L2[ti], Vc, Wc[:, 0], Wc[:, 1],
+                                           isp.astype(float), np.where(isp, rho_plane[ti], self.s.rho_dihedral)])
+                          if len(mj) else np.zeros((0, 20)))
+
+    def _static_mirror_pairs(self):
+        """(mirror j, target t) pairs that some sensor position could use for a double bounce,
+        independent of the sensor: t < N a face i whose normal slab (the strip its perpendiculars
+        sweep) crosses face j, t = N + m a dihedral whose free-space wedge reaches face j."""
+        sc = self.scene
+        A, D, L2, n = sc.geometry()
+        N = len(A)
+        if N == 0:
+            return np.zeros(0, int), np.zeros(0, int)
+        d = D / np.sqrt(L2)[:, None]
+        spec = np.nonzero(sc.seg_specular)[0]
+        js, ts = [], []
+        # faces: project mirror j's ends on face i's direction; overlap with [0, L_i] and not along n_i
+        p0 = np.einsum("jik,ik->ji", A[spec][:, None] - A[None], d)            # (Js, N)
+        p1 = np.einsum("jik,ik->ji", (A + D)[spec][:, None] - A[None], d)
+        Li = np.sqrt(L2)[None]
+        overlap = (np.maximum(p0, p1) >= -1e-9) & (np.minimum(p0, p1) <= Li + 1e-9)
+        transverse = np.abs(d[spec] @ d.T) > 1e-9                              # j not parallel to n_i
+        ok = overlap & transverse & (spec[:, None] != np.arange(N)[None])
+        jj, ii = np.nonzero(ok)
+        js.append(spec[jj])
+        ts.append(ii)
+        M = len(sc.concave)
+        if M:
+            # dihedral m: the mirror face must meet its free-space wedge (d_a -> d_b counter-clockwise)
+            V = sc.concave
+            da, db = sc.concave_wedge[:, 0], sc.concave_wedge[:, 1]
+            a_rel = A[spec][:, None] - V[None]                                  # (Js, M, 2)
+            Dd = D[spec][:, None]
+            lo1, hi1 = _interval(_cross(da[None], a_rel), _cross(da[None], Dd))
+            lo2, hi2 = _interval(_cross(a_rel, db[None]), _cross(Dd, db[None]))
+            meet = np.maximum(0, np.maximum(lo1, lo2)) <= np.minimum(1, np.minimum(hi1, hi2))
+            meet |= np.isnan(da[None, :, 0])
+            jj, mm = np.nonzero(meet)
+            js.append(spec[jj])
+            ts.append(N + mm)
+        return np.concatenate(js).astype(int), np.concatenate(ts).astype(int)
 
     def fire(self, body_pose, sensors: Sequence[int], rng: np.random.Generator,
              simultaneous: bool = True) -> list[SonarReading]:
@@ -351,6 +421,10 @@ class SonarModel:
             ulo = np.maximum(0.0, np.maximum(lo1, lo2))
             uhi = np.minimum(1.0, np.minimum(hi1, hi2))
             in_cone = ulo <= uhi
+            # many faces in the cones (looking down a hall past offices): first drop the hidden ones
+            if (self.cull_hidden and (st.multipath or st.rho_diffuse > 0)
+                    and int(in_cone.sum()) > self.cull_above * B):
+                in_cone &= ~self._hidden(S, ulo, uhi, in_cone)
             # --- plane: perpendicular foot
             uf = _dot(-AS, D[None]) / L2[None]
             F = A[None] + uf[..., None] * D[None]
@@ -381,101 +455,75 @@ class SonarModel:
                 ii = np.repeat(si, K + 1)
                 add(bb, r, s_, _DIFFUSE, ii, np.full(len(bb), -1), P,
                     np.concatenate([np.repeat(S[bi], K + 1, 0), P.reshape(-1, 2)], 1))
-        # --- dihedral
-        if len(sc.concave):
-            V = sc.concave
-            w = V[None] - Sb
-            r = _norm(w)
-            a = self._off_axis(u[:, None], w)
-            da, db = sc.concave_wedge[:, 0], sc.concave_wedge[:, 1]
-            back = -w
-            ap = np.where(np.isnan(da[None, :, 0]), True,
-                          (_cross(da[None], back) >= -_EPS) & (_cross(back, db[None]) >= -_EPS))
-            ok = (a <= h * (1 + 1e-9)) & ap & (r > _EPS)
-            bi, vi = np.nonzero(ok)
-            if len(bi):
-                s_ = st.rho_dihedral * self._gain(a[bi, vi]) * st.ref_range / r[bi, vi]
-                add(bi, r[bi, vi], s_, _DIHEDRAL, vi, np.full(len(bi), -1), V[vi],
-                    np.concatenate([S[bi], V[vi]], 1))
-        # --- convex edge
-        if len(sc.convex) and st.rho_edge > 0:
-            E = sc.convex
-            w = E[None] - Sb
-            r = _norm(w)
-            a = self._off_axis(u[:, None], w)
-            ok = (a <= h * (1 + 1e-9)) & (r > _EPS)
-            if sc.convex_wedge is not None:
-                da, db = sc.convex_wedge[:, 0], sc.convex_wedge[:, 1]
-                back = -w
-                ok &= ~((_cross(db[None], back) > _EPS) & (_cross(back, da[None]) > _EPS))
-            bi, ei = np.nonzero(ok)
-            if len(bi):
-                s_ = st.rho_edge * self._gain(a[bi, ei]) * (st.ref_range / r[bi, ei]) ** 2
-                add(bi, r[bi, ei], s_, _EDGE, ei, np.full(len(bi), -1), E[ei], np.concatenate([S[bi], E[ei]], 1))
-        # --- round posts
-        if len(sc.posts) and st.rho_post > 0:
-            C, c = sc.posts[:, :2], sc.posts[:, 2]
-            w = C[None] - Sb
+        # --- point targets: dihedrals, convex edges, round posts, in one pass
+        kind, Tp, da, db, prad, tidx = self._points
+        if len(Tp):
+            w = Tp[None] - Sb                                    # (B, T, 2) sensor -> point (post: centre)
             dc = _norm(w)
+            r = np.where(kind == _POST, dc - prad, dc)
             a = self._off_axis(u[:, None], w)
-            ok = (dc > c[None] + _EPS) & (a <= h * (1 + 1e-9))
-            bi, pi = np.nonzero(ok)
+            back = -w
+            c1 = _cross(da[None], back)
+            c2 = _cross(back, db[None])
+            inside = np.isnan(da[None, :, 0]) | ((c1 >= -_EPS) & (c2 >= -_EPS))      # dihedral aperture
+            outside = np.isnan(da[None, :, 0]) | ~((_cross(db[None], back) > _EPS) & (_cross(back, da[None]) > _EPS))
+            ap = np.where(kind == _DIHEDRAL, inside, np.where(kind == _EDGE, outside, True))
+            ok = (a <= h * (1 + 1e-9)) & ap & (r > _EPS) & self._point_on
+            bi, ti = np.nonzero(ok)
             if len(bi):
-                r = dc[bi, pi] - c[pi]
-                P = C[pi] - c[pi, None] * w[bi, pi] / dc[bi, pi, None]
-                s_ = st.rho_post * self._gain(a[bi, pi]) * np.sqrt(c[pi] / (2 * r)) * st.ref_range / r
-                add(bi, r, s_, _POST, pi, np.full(len(bi), -1), P, np.concatenate([S[bi], P], 1))
-        # --- multipath: mirror j (specular, inside the cone), then plane i at normal incidence or dihedral
-        if N and st.multipath:
-            bj, jj = np.nonzero(in_cone & sc.seg_specular[None])
-            if len(bj):
-                Sj = S[bj]                                           # (Q, 2)
-                nj, Aj, Dj = n[jj], A[jj], D[jj]
-                sside = _dot(Sj - Aj, nj)                            # signed distance of S to mirror line
-                Sp = Sj - 2 * sside[:, None] * nj                    # image source (Q, 2)
-                lo_q, hi_q = ulo[bj, jj], uhi[bj, jj]
-
-                def via_mirror(T, extra_ok):
-                    """T (Q, X, 2) targets; returns ok, Q-points, off-axis of the emission."""
-                    tside = _dot(T - Aj[:, None], nj[:, None])
-                    same = (np.sign(tside) == np.sign(sside)[:, None]) & (np.abs(tside) > 1e-7)
-                    vST = T - Sp[:, None]
-                    with np.errstate(divide="ignore", invalid="ignore"):
-                        tq = _dot(Aj[:, None] - Sp[:, None], nj[:, None]) / _dot(vST, nj[:, None])
-                        Qp = Sp[:, None] + tq[..., None] * vST
-                        uq = _dot(Qp - Aj[:, None], Dj[:, None]) / _dot(Dj, Dj)[:, None]
-                        okk = (extra_ok & same & (tq > 0) & (tq < 1) & (uq >= lo_q[:, None] - 1e-9)
-                               & (uq <= hi_q[:, None] + 1e-9))
-                    aa = self._off_axis(u[bj][:, None], Qp - Sj[:, None])
-                    return okk & (aa <= h * (1 + 1e-9)), Qp, aa
-
-                # plane targets
-                ASp = A[None] - Sp[:, None]                          # (Q, N, 2)
-                uf2 = _dot(-ASp, D[None]) / L2[None]
-                F2 = A[None] + uf2[..., None] * D[None]
-                okp = (uf2 >= -_EPS) & (uf2 <= 1 + _EPS) & (jj[:, None] != np.arange(N)[None])
-                okp, Qp, aa = via_mirror(F2, okp)
-                qi, ti = np.nonzero(okp)
-                if len(qi):
-                    r = _norm(F2[qi, ti] - Sp[qi])
-                    s_ = st.rho_mirror * rho_plane[ti] * self._gain(aa[qi, ti]) * st.ref_range / r
-                    add(bj[qi], r, s_, _MULTI, ti, jj[qi], F2[qi, ti], np.concatenate([Sj[qi], Qp[qi, ti]], 1),
-                        np.concatenate([Qp[qi, ti], F2[qi, ti]], 1))
-                # dihedral targets
-                if len(sc.concave):
-                    V = sc.concave
-                    Vt = np.broadcast_to(V[None], (len(bj), len(V), 2))
-                    back = Sp[:, None] - V[None]
-                    da, db = sc.concave_wedge[:, 0], sc.concave_wedge[:, 1]
-                    ap = np.where(np.isnan(da[None, :, 0]), True,
-                                  (_cross(da[None], back) >= -_EPS) & (_cross(back, db[None]) >= -_EPS))
-                    okd, Qd, ad = via_mirror(Vt, ap)
-                    qi, vi = np.nonzero(okd)
-                    if len(qi):
-                        r = _norm(V[vi] - Sp[qi])
-                        s_ = st.rho_mirror * st.rho_dihedral * self._gain(ad[qi, vi]) * st.ref_range / r
-                        add(bj[qi], r, s_, _MULTI, -1 - vi, jj[qi], V[vi], np.concatenate([Sj[qi], Qd[qi, vi]], 1),
-                            np.concatenate([Qd[qi, vi], V[vi]], 1))
+                rr, aa, kk = r[bi, ti], a[bi, ti], kind[ti]
+                g = self._gain(aa)
+                s_ = np.where(kk == _DIHEDRAL, st.rho_dihedral * st.ref_range / rr,
+                              np.where(kk == _EDGE, st.rho_edge * (st.ref_range / rr) ** 2,
+                                       st.rho_post * np.sqrt(prad[ti] / (2 * rr)) * st.ref_range / rr)) * g
+                hit = Tp[ti] - (prad[ti] / dc[bi, ti])[:, None] * w[bi, ti]
+                for mech in (_DIHEDRAL, _EDGE, _POST):
+                    sel = kk == mech
+                    if sel.any():
+                        add(bi[sel], rr[sel], s_[sel], mech, tidx[ti[sel]], np.full(int(sel.sum()), -1), hit[sel],
+                            np.concatenate([S[bi[sel]], hit[sel]], 1))
+        # --- multipath: mirror j (specular, inside the cone), then face i at normal incidence or a dihedral
+        mp_j, mp_t = self._mirror_pairs
+        if N and st.multipath and len(mp_j):
+            active = in_cone & sc.seg_specular[None]                 # (B, N) mirrors seen by each cone
+            bq, pq = np.nonzero(active[:, mp_j])
+            if len(bq):
+                j, tt = mp_j[pq], mp_t[pq]
+                C = self._mp_const[pq]                               # per-pair constants, one gather
+                Aj, nj, Dj, L2j = C[:, 0:2], C[:, 2:4], C[:, 4:6], C[:, 6]
+                At, Dt, L2t, V = C[:, 7:9], C[:, 9:11], C[:, 11], C[:, 12:14]
+                cda, cdb = C[:, 14:16], C[:, 16:18]
+                is_plane = C[:, 18] > 0.5
+                rho2 = C[:, 19]
+                ti = np.where(is_plane, tt, 0)
+                vi = np.where(is_plane, 0, tt - N)
+                Sj = S[bq]
+                sside = _dot(Sj - Aj, nj)                            # signed distance of S to the mirror line
+                Sp = Sj - 2 * sside[:, None] * nj                    # image source
+                uf2 = _dot(Sp - At, Dt) / L2t
+                F2 = At + uf2[:, None] * Dt
+                back = Sp - V
+                ap = np.isnan(cda[:, 0]) | ((_cross(cda, back) >= -_EPS) & (_cross(back, cdb) >= -_EPS))
+                T = np.where(is_plane[:, None], F2, V)
+                ok = np.where(is_plane, (uf2 >= -_EPS) & (uf2 <= 1 + _EPS), ap)
+                tside = _dot(T - Aj, nj)
+                vST = T - Sp
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    tq = _dot(Aj - Sp, nj) / _dot(vST, nj)
+                    Qs = Sp + tq[:, None] * vST
+                    uq = _dot(Qs - Aj, Dj) / L2j
+                    ok &= ((np.sign(tside) == np.sign(sside)) & (np.abs(tside) > 1e-7) & (tq > 0) & (tq < 1)
+                           & (uq >= ulo[bq, j] - 1e-9) & (uq <= uhi[bq, j] + 1e-9))
+                k = np.nonzero(ok)[0]
+                if len(k):
+                    aa = self._off_axis(u[bq[k]], Qs[k] - Sj[k])
+                    k = k[aa <= h * (1 + 1e-9)]
+                    aa = aa[aa <= h * (1 + 1e-9)]
+                    r = _norm(vST[k])
+                    s_ = st.rho_mirror * rho2[k] * self._gain(aa) * st.ref_range / r
+                    idx = np.where(is_plane[k], ti[k], -1 - vi[k])
+                    add(bq[k], r, s_, _MULTI, idx, j[k], T[k], np.concatenate([Sj[k], Qs[k]], 1),
+                        np.concatenate([Qs[k], T[k]], 1))
         # --- crosstalk between sensors fired together
         if N and st.crosstalk and group is not None and B > 1:
             g = np.asarray(group).reshape(-1)
@@ -507,6 +555,32 @@ class SonarModel:
         cols = list(zip(*parts))
         keys = ("b", "r", "s", "mech", "idx", "via", "hit", "legs")
         return {k: np.concatenate(c) for k, c in zip(keys, cols)}
+
+    def _hidden(self, S, ulo, uhi, in_cone) -> np.ndarray:
+        """(B, N) True where the part [ulo, uhi] of face j inside cone b is entirely hidden from the
+        sensor by one other face: a segment that crosses both sides S-P_lo and S-P_hi of the triangle
+        (S, P_lo, P_hi) strictly between their ends separates S from the whole side P_lo-P_hi.
+        Conservative (never hides a visible part); used to drop mirrors and rough faces early."""
+        A, D, _, _ = self.scene.geometry()
+        lo = np.where(in_cone, ulo, 0.0)
+        hi = np.where(in_cone, uhi, 0.0)
+        Sb = S[:, None, None, :]
+        r_lo = (A + lo[..., None] * D)[:, :, None, :] - Sb          # (B, N, 1, 2) legs to the part's ends
+        r_hi = (A + hi[..., None] * D)[:, :, None, :] - Sb
+        qp = A[None, None] - Sb                                      # (B, 1, N, 2) to the occluders
+        Dk = D[None, None]
+        c_qd = _cross(qp, Dk)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            out = np.zeros(in_cone.shape, bool)
+            hit = None
+            for r in (r_lo, r_hi):
+                den = _cross(r, Dk)                                  # (B, N, N)
+                tt = c_qd / den
+                uu = _cross(qp, r) / den
+                h_ = (tt > 1e-6) & (tt < 1 - 1e-6) & (uu > 1e-9) & (uu < 1 - 1e-9)
+                hit = h_ if hit is None else hit & h_
+            out = hit.any(2) & in_cone
+        return out
 
     def blocked(self, legs: np.ndarray) -> np.ndarray:
         """(C,) True where any leg of a path (C, 2, 4) crosses a face or round post strictly
@@ -617,3 +691,211 @@ def rotational_scan(model: SonarModel, position, start_yaw: float, steps: int, s
                 out.append({"step": i, "repeat": rep, "yaw": yaw,
                             "bearing": (th[k] + math.pi) % (2 * math.pi) - math.pi, "reading": rd})
     return out
+
+
+def _group_scan(rows: list[dict]) -> list[dict]:
+    """Readings of a rotational scan grouped per bearing, in bearing order: bearing, origin (2,),
+    axis, readings (list of SonarReading), ranges (n,), label (majority (mechanism, owner, via))."""
+    groups: dict[tuple, dict] = {}
+    for r in rows:
+        g = groups.setdefault((r["step"], r["reading"].sensor), {"bearing": r["bearing"], "readings": []})
+        g["readings"].append(r["reading"])
+    out = []
+    for g in groups.values():
+        rd = g["readings"]
+        labels = [(x.mechanism, x.owner, x.via) for x in rd]
+        g["label"] = max(set(labels), key=labels.count)
+        g["ranges"] = np.array([x.range for x in rd])
+        g["origin"] = rd[0].origin
+        g["axis"] = rd[0].axis
+        out.append(g)
+    out.sort(key=lambda g: g["bearing"] % (2 * math.pi))
+    return out
+
+
+def wall_of(world, owner: str) -> set:
+    """The walls an owner label lies on: door parts ('door_101.panel') map to their door's wall."""
+    door_wall = {d["id"]: d["wall"] for d in getattr(world, "doors", [])}
+    out = set()
+    for part in owner.split("+"):
+        if not part:
+            continue
+        base = part.split(".")[0]
+        out.add(door_wall.get(base, base))
+    return out
+
+
+def _runs(flags: list[bool], keys: list) -> list[list[int]]:
+    """Maximal circular runs of consecutive indices with flag True and equal key."""
+    n = len(flags)
+    if all(flags) and len(set(keys)) == 1:
+        return [list(range(n))]
+    start = next((i for i in range(n) if not (flags[i] and flags[i - 1] and keys[i] == keys[i - 1])), 0)
+    runs, cur = [], []
+    for j in range(n):
+        i = (start + j) % n
+        if flags[i] and cur and keys[i] == keys[cur[-1]]:
+            cur.append(i)
+        else:
+            if cur:
+                runs.append(cur)
+            cur = [i] if flags[i] else []
+    if cur:
+        runs.append(cur)
+    return runs
+
+
+def scan_phenomena(rows: list[dict], world, noise_rel: float = 0.01) -> dict:
+    """Find the paper's Fig 7 phenomena a-f in a rotational scan from its truth labels.
+
+    Returns {"groups": per-bearing groups (see _group_scan), "a".."f": lists of group indices (runs
+    for b and f: lists of lists)}:
+    a: all-plane bearings within 5 deg of their face's normal, spread <= 3 noise_rel of the range;
+    b: runs of >= 4 consecutive bearings of plane echoes off one face (a straight-line run);
+    c: multipath bearings whose axis meets the mirror face at grazing incidence (> 15 deg off its
+       normal) and whose reading is longer than the mirror face along the axis;
+    d: multipath bearings whose mirror and second surface lie on different walls;
+    e: bearings within 20 deg of the hall's long axis (down the hall);
+    f: runs of >= 3 consecutive bearings of dihedral echoes off one closed door's corner.
+    """
+    G = _group_scan(rows)
+    segs, owners = world.segments, list(world.seg_owner)
+    A, D = segs[:, :2], segs[:, 2:] - segs[:, :2]
+    nrm = np.column_stack([-D[:, 1], D[:, 0]]) / np.hypot(D[:, 0], D[:, 1])[:, None]
+
+    def normal_off(g, owner):
+        ks = [i for i, o in enumerate(owners) if o == owner]
+        u = np.array([math.cos(g["axis"]), math.sin(g["axis"])])
+        return min(math.acos(min(1.0, abs(float(nrm[k] @ u)))) for k in ks) if ks else math.pi
+
+    def axis_hit(g, owner):
+        """Distance along the axis to the nearest face of ``owner`` (inf if the axis misses it)."""
+        S = g["origin"]
+        u = np.array([math.cos(g["axis"]), math.sin(g["axis"])])
+        best = math.inf
+        for k in (i for i, o in enumerate(owners) if o == owner):
+            den = u[0] * D[k, 1] - u[1] * D[k, 0]
+            if abs(den) < 1e-12:
+                continue
+            q = A[k] - S
+            t = (q[0] * D[k, 1] - q[1] * D[k, 0]) / den
+            s = (q[0] * u[1] - q[1] * u[0]) / den
+            if t > 0 and 0 <= s <= 1:
+                best = min(best, t)
+        return best
+
+    out = {"groups": G, "a": [], "b": [], "c": [], "d": [], "e": [], "f": []}
+    # the walls around the robot: those seen at normal incidence somewhere in the scan
+    walls_seen = set()
+    for g in G:
+        if g["label"][0] == "plane":
+            walls_seen |= wall_of(world, g["label"][1])
+    for i, g in enumerate(G):
+        mech, own, via = g["label"]
+        allsame = all((x.mechanism, x.owner) == (mech, own) for x in g["readings"])
+        fin = np.isfinite(g["ranges"])
+        if mech == "plane" and allsame and fin.all() and normal_off(g, own) <= math.radians(5):
+            if g["ranges"].std() <= 3 * noise_rel * g["ranges"].mean():
+                out["a"].append(i)
+        if mech == "multipath":
+            if normal_off(g, via) > math.radians(15) and fin.any() and \
+                    np.nanmean(np.where(fin, g["ranges"], np.nan)) > axis_hit(g, via):
+                out["c"].append(i)
+            wv, wo = wall_of(world, via), wall_of(world, own)
+            if wv <= walls_seen and (wo & walls_seen) and not (wv & wo):
+                out["d"].append(i)
+    plane = [g["label"][0] == "plane" for g in G]
+    out["b"] = [r for r in _runs(plane, [g["label"][1] for g in G]) if len(r) >= 4]
+    closed = {d["id"] for d in getattr(world, "doors", []) if d.get("state") == "closed"}
+    corner = [g["label"][0] == "dihedral" and any(p.split(".")[0] in closed for p in g["label"][1].split("+"))
+              for g in G]
+    out["f"] = [r for r in _runs(corner, [g["label"][1] for g in G]) if len(r) >= 3]
+    # the long axis of the hall the scan is in (its polygon's longest edge)
+    hall_dir = None
+    p = G[0]["origin"] if G else None
+    for poly in getattr(world, "halls", {}).values():
+        from_poly = np.asarray(poly, float)
+        xs, ys = from_poly[:, 0], from_poly[:, 1]
+        if p is not None and xs.min() <= p[0] <= xs.max() and ys.min() <= p[1] <= ys.max():
+            e = np.roll(from_poly, -1, 0) - from_poly
+            k = int(np.argmax(np.hypot(e[:, 0], e[:, 1])))
+            hall_dir = math.atan2(e[k, 1], e[k, 0])
+            break
+    if hall_dir is not None:
+        for i, g in enumerate(G):
+            d = abs((g["axis"] - hall_dir + math.pi / 2) % math.pi - math.pi / 2)
+            if d <= math.radians(20):
+                out["e"].append(i)
+    return out
+
+
+_COLOURS = {"plane": "tab:blue", "diffuse": "tab:cyan", "dihedral": "tab:red", "edge": "tab:olive",
+            "post": "tab:purple", "multipath": "tab:orange", "crosstalk": "tab:pink", "none": "lightgrey"}
+
+
+def plot_rotational_scan(rows: list[dict], world, path, phen: dict | None = None, view: float = 6.0,
+                         title: str = "Rotational sonar scan (paper Fig 7)") -> None:
+    """Draw a scan like the paper's Fig 7 into PNG ``path``: walls, each bearing's axis from the
+    sensor, a circle at every reading (colour = truth mechanism), letters a-f where they occur."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    phen = phen if phen is not None else scan_phenomena(rows, world)
+    G = phen["groups"]
+    centre = np.mean([g["origin"] for g in G], axis=0)
+    fig, ax = plt.subplots(figsize=(12, 7), dpi=110)
+    for s, o in zip(world.segments, world.seg_owner):
+        ax.plot([s[0], s[2]], [s[1], s[3]], color="saddlebrown" if "door" in o else "black", lw=1.5)
+    for c in world.posts:
+        ax.add_patch(plt.Circle(c[:2], c[2], color="black", fill=False))
+    ax.add_patch(plt.Circle(centre, float(np.hypot(*(G[0]["origin"] - centre))), color="grey", fill=False))
+    for g in G:
+        u = np.array([math.cos(g["axis"]), math.sin(g["axis"])])
+        fin = g["ranges"][np.isfinite(g["ranges"]) & (g["ranges"] > 0)]
+        r_end = float(fin.max()) if len(fin) else view
+        P0, P1 = g["origin"], g["origin"] + min(r_end, 2 * view) * u
+        ax.plot([P0[0], P1[0]], [P0[1], P1[1]], color="0.8", lw=0.5, zorder=1)
+        for x in g["readings"]:
+            if math.isfinite(x.range) and x.range > 0:
+                q = g["origin"] + x.range * u
+                ax.plot(q[0], q[1], "o", ms=3.5, mfc="none", color=_COLOURS[x.mechanism], zorder=3)
+    def med(i):
+        fin = G[i]["ranges"][np.isfinite(G[i]["ranges"])]
+        return float(np.median(fin)) if len(fin) else 0.0
+
+    def spread(i):
+        fin = G[i]["ranges"][np.isfinite(G[i]["ranges"])]
+        return float(fin.std()) if len(fin) > 1 else 0.0
+
+    taken: list[int] = []
+    pick = {  # one representative bearing per letter, distinct where possible
+        "a": lambda items: min(items, key=med),
+        "b": lambda runs: max(runs, key=len)[len(max(runs, key=len)) // 2],
+        "c": lambda items: max(items, key=lambda i: (med(i) <= 0.75 * view, med(i))),
+        "d": lambda items: min(items, key=lambda i: (i in taken, med(i) > 0.75 * view, -med(i))),
+        "e": lambda items: max(items, key=spread),
+        "f": lambda runs: max(runs, key=len)[len(max(runs, key=len)) // 2],
+    }
+    for letter in "abcdef":
+        items = phen.get(letter) or []
+        if not items:
+            continue
+        idx = pick[letter](items)
+        taken.append(idx)
+        g = G[idx]
+        q = g["origin"] + (med(idx) + 0.3) * np.array([math.cos(g["axis"]), math.sin(g["axis"])])
+        ax.annotate(letter, q, fontsize=15, fontweight="bold", color="darkgreen", ha="center", va="center")
+    for m, c in _COLOURS.items():
+        ax.plot([], [], "o", mfc="none", color=c, label=m)
+    ax.legend(loc="upper right", fontsize=8, ncol=4)
+    ax.set_xlim(centre[0] - view * 1.6, centre[0] + view * 1.6)
+    ax.set_ylim(centre[1] - view * 0.8, centre[1] + view * 0.8)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m] (map)")
+    ax.set_ylabel("y [m]")
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)

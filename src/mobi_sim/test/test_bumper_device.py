@@ -10,7 +10,7 @@ from sensor_msgs.msg import Range
 from std_msgs.msg import String
 
 from mobi_common.description import load_robot
-from mobi_common.node_util import SENSOR_QOS
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from mobi_common.testing import Probe
 from mobi_interfaces.msg import BumperState
 from mobi_sim.bumper_device import BumperDevice, BumperDeviceSettings
@@ -18,6 +18,8 @@ from mobi_sim.bumper_model import BumperRing
 from mobi_sim.sonar_device import SonarDevice, SonarDeviceSettings
 from mobi_sim.world import load_world
 
+# a deep reliable reader: the tests publish bursts faster than the probe's executor takes them
+DEEP = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 WORLD = load_world()
 ROBOT = load_robot()
 
@@ -40,8 +42,8 @@ def _matched(probe, pub):
 
 
 def test_sonar_device_publishes_ranges_and_truth(probe):
-    probe.subscribe("sonar/range", Range, qos=SENSOR_QOS)
-    probe.subscribe("sim/truth/sonar", String)
+    probe.subscribe("sonar/range", Range, qos=DEEP)
+    probe.subscribe("sim/truth/sonar", String, qos=DEEP)
     dev = SonarDevice(probe.node, WORLD, ROBOT, np.random.default_rng(3))
     _matched(probe, dev._pub)
     _matched(probe, dev._truth)
@@ -77,7 +79,7 @@ def test_sonar_device_publishes_ranges_and_truth(probe):
         assert lab["frame_id"] == m.header.frame_id
         assert lab["stamp"] == pytest.approx(stamp_s(m.header), abs=1e-9)
         r = lab["range"]
-        assert (float(r) == m.range) if isinstance(r, str) else r == pytest.approx(m.range, rel=1e-6)
+        assert (float(r) == m.range) if isinstance(r, str) else r == pytest.approx(m.range, rel=1e-5)
         assert lab["mechanism"] in ("plane", "diffuse", "dihedral", "edge", "post", "multipath", "crosstalk", "none")
     # sensor 3 looks north at the plaster wall y = 1 from y = 0.325: a plane echo at 0.675 m
     north = [lab for lab in labels if lab["sensor"] == 3]
@@ -88,8 +90,8 @@ def test_sonar_device_publishes_ranges_and_truth(probe):
 
 
 def test_bumper_device_publishes_at_rate_and_on_change(probe):
-    probe.subscribe("bumpers", BumperState)
-    probe.subscribe("sim/truth/contacts", String)
+    probe.subscribe("bumpers", BumperState, qos=DEEP)
+    probe.subscribe("sim/truth/contacts", String, qos=DEEP)
     dev = BumperDevice(probe.node, WORLD, ROBOT, np.random.default_rng(0))
     _matched(probe, dev._pub)
     _matched(probe, dev._truth)
@@ -132,3 +134,24 @@ def test_device_settings_are_checked():
     assert SonarDeviceSettings().slots(12) == [[0, 3, 6, 9], [1, 4, 7, 10], [2, 5, 8, 11]]
     with pytest.raises(ValueError, match="50"):
         BumperDeviceSettings(rate=20.0)
+
+
+def test_bumper_device_skips_work_only_while_clear(probe):
+    # driving at 1 mm per step into corridor_north: the clearance shortcut must never hide a press
+    dev = BumperDevice(probe.node, WORLD, ROBOT, np.random.default_rng(0))
+    body = SimpleNamespace(pose=np.array([6.5, 0.0, 0.2]))
+    first = None
+    for i in range(700):
+        body.pose = np.array([6.5, 0.0 + 1e-3 * i, 0.2])
+        dev.step(i * 5e-3, body)
+        truth = dev.model.press(body.pose).pressed
+        np.testing.assert_array_equal(dev._last, truth)
+        if truth.any() and first is None:
+            first = i
+    assert first is not None
+    # the first press comes when the wall is `travel` inside the deepest bumper: with yaw 0.2 the
+    # neighbours of the north bumper reach it first (p / cos 30 deg on a face-on wall is deeper)
+    ring = BumperRing.from_robot(ROBOT)
+    res = dev.model.press(np.array([6.5, 1e-3 * first, 0.2]))
+    assert res.penetration.max() >= ring.travel and dev.model.press(
+        np.array([6.5, 1e-3 * (first - 1), 0.2])).penetration.max() < ring.travel

@@ -1,6 +1,8 @@
 """Vertical edges in one (level) grey image, with their characteristics and sub-pixel sigma.
 
-Pure module (numpy + OpenCV). Pipeline, for an image I (H, W) in grey levels:
+Pure module (numpy + OpenCV). Pipeline, for an image I (H, W) in grey levels, first averaged over ``row_bin`` rows (a vertical
+edge keeps its column; the noise per binned pixel drops by sqrt(row_bin); row parameters below are
+in image rows and converted):
 
 1. horizontal gradient: g = Sobel_x(I) / 8 (grey/px), smoothed over ``smooth_rows`` rows;
 2. non-maximum suppression along each row: |g(c)| >= |g(c-1)|, |g(c)| > |g(c+1)|, |g| >= threshold
@@ -8,15 +10,19 @@ Pure module (numpy + OpenCV). Pipeline, for an image I (H, W) in grey levels:
 3. vertical support: per polarity, the maxima are widened by one column (sub-pixel jitter) and
    closed over gaps of ``max_gap`` rows; runs of at least ``min_run`` consecutive rows in a column
    are candidate edges;
-4. sub-pixel column: over the rows of the run, the mean central difference
+4. sub-pixel column: over the rows of the run (less ``trim_frac`` of it at each end, where the
+   floor and ceiling lines meet it), the mean central difference
    m(c) = mean_r (I(r, c+1) - I(r, c-1)) / 2 is fitted by a parabola through its peak
    (a, b, c) = (m(p-1), m(p), m(p+1)):  x = p + (a - c) / (2 (a - 2b + c))
    (exact for an area-sampled step edge); a shorter run within ``dedup_px`` of a longer one (the
    same edge against another background, perhaps of the other polarity) widens its extent;
 5. sigma of the column (px): the fit's noise propagated from the pixel noise s_n (estimated from
    the image unless set): var(m) = s_n^2 / (2N), cov(m(p-1), m(p+1)) = -s_n^2 / (4N),
-   grad x = ((c - b), (a - c), (b - a)) / (a - 2b + c)^2; sigma^2 = grad^T C grad + ``sigma_floor``^2
-   (the floor stands for systematic sub-pixel error: sampling, resampling, lens).
+   grad x = ((c - b), (a - c), (b - a)) / (a - 2b + c)^2; plus a shape term: (``shape_weight`` *
+   (x_c - x))^2 with x_c the centroid of the five profile taps around the peak (zero for a clean
+   step; a shading ramp, blur or a neighbouring edge makes the two disagree); plus
+   ``sigma_floor``^2 (systematic sub-pixel error: sampling, resampling, lens; default 0.072 px
+   = 1/(4 sqrt 12), measured on isolated step edges of the simulator's 4x supersampled renderer).
 
 Characteristics per edge: contrast (grey right - grey left, from the image means over the run at
 2..4 px either side), grey levels either side, polarity (+1 dark-to-bright left to right), vertical
@@ -38,12 +44,15 @@ class EdgeSettings:
     smooth_rows: int = field(default=5, metadata={"description": "rows of vertical box smoothing of the gradient (odd)"})
     min_run: int = field(default=20, metadata={"description": "least vertical support of an edge [rows]"})
     max_gap: int = field(default=2, metadata={"description": "gaps in the support bridged [rows]"})
-    min_sharpness: float = field(default=0.2, metadata={"description": "least peak sharpness (b - (a + c)/2) / b of the profile (a step: 0.5)"})
+    min_sharpness: float = field(default=0.3, metadata={"description": "least peak sharpness (b - (a + c)/2) / b of the profile (a step: 0.5)"})
+    shape_weight: float = field(default=1.0, metadata={"description": "weight of the shape term |5-tap centroid - parabola| in sigma (0: off)"})
+    trim_frac: float = field(default=0.15, metadata={"description": "fraction of the run left out at each end for the fit and the greys"})
     dedup_px: float = field(default=1.5, metadata={"description": "runs closer than this [px] are one edge"})
     min_separation: float = field(default=3.0, metadata={"description": "an edge closer than this [px] to another is crowded"})
     crowded_sigma: float = field(default=0.5, metadata={"description": "sigma added in quadrature to a crowded edge [px]"})
-    sigma_floor: float = field(default=0.08, metadata={"description": "systematic sub-pixel sigma added in quadrature [px]"})
+    sigma_floor: float = field(default=0.072, metadata={"description": "systematic sub-pixel sigma added in quadrature [px]"})
     pixel_noise: float = field(default=-1.0, metadata={"description": "image noise sigma [grey]; < 0: estimate from the image"})
+    row_bin: int = field(default=4, metadata={"description": "rows averaged into one before detection (vertical edges keep their columns; 1: off)"})
     border_px: int = field(default=3, metadata={"description": "columns ignored at the image sides and the invalid area"})
 
     def __post_init__(self):
@@ -51,8 +60,8 @@ class EdgeSettings:
             raise ValueError("min_contrast must be > 0 and noise_k >= 0")
         if self.smooth_rows < 1 or self.smooth_rows % 2 == 0:
             raise ValueError(f"smooth_rows must be odd and >= 1, got {self.smooth_rows}")
-        if self.min_run < 3 or self.max_gap < 0 or self.border_px < 2:
-            raise ValueError("min_run >= 3, max_gap >= 0, border_px >= 2 required")
+        if self.min_run < 3 or self.max_gap < 0 or self.border_px < 2 or self.row_bin < 1:
+            raise ValueError("min_run >= 3, max_gap >= 0, border_px >= 2, row_bin >= 1 required")
         if self.dedup_px <= 0 or self.min_separation < 0 or self.sigma_floor < 0 or self.crowded_sigma < 0:
             raise ValueError("dedup_px > 0; min_separation, sigma_floor, crowded_sigma >= 0")
 
@@ -83,14 +92,17 @@ class Edges:
 
 
 def estimate_noise(img: np.ndarray, valid: np.ndarray | None = None) -> float:
-    """Pixel noise sigma [grey] from vertical differences (robust: 1.4826 MAD / sqrt 2).
+    """Pixel noise sigma [grey] from vertical differences (robust: 1.4826 MAD / sqrt 2), on every
+    second row and third column (rows two apart: still one surface almost everywhere).
 
     In a 2.5-D scene seen by a level camera most vertical neighbours see the same surface, so the
     median absolute vertical difference measures the noise alone.
     """
-    dv = np.abs(np.diff(img.astype(np.float32), axis=0))
+    im = img[::2, ::3].astype(np.float32)           # a subsample is plenty for a median
+    dv = np.abs(im[1:] - im[:-1])
     if valid is not None:
-        dv = dv[valid[1:] & valid[:-1]]
+        v = valid[::2, ::3]
+        dv = dv[v[1:] & v[:-1]]
     if dv.size == 0:
         return 0.0
     med = float(np.median(dv))
@@ -114,56 +126,70 @@ def _runs(mask: np.ndarray, min_run: int):
 def detect_edges(img: np.ndarray, settings: EdgeSettings = EdgeSettings(),
                  valid: np.ndarray | None = None) -> Edges:
     """Vertical edges of a grey image ``img`` (H, W) (uint8 or float); ``valid`` (H, W) bool mask."""
-    I = img.astype(np.float32)
-    H, W = I.shape
     s = settings
-    vmask = np.ones((H, W), dtype=bool) if valid is None else valid.astype(bool)
-    noise = s.pixel_noise if s.pixel_noise >= 0 else estimate_noise(I, vmask)
-    g = cv2.Sobel(I, cv2.CV_32F, 1, 0, ksize=3) / 8.0
-    if s.smooth_rows > 1:
-        g = cv2.blur(g, (1, s.smooth_rows))
-    # the smoothed gradient's noise: Sobel/8 has squared weights summing to 12/64; its [1 2 1]/4
-    # row weights are then averaged over smooth_rows rows
-    rows_w = np.convolve(np.array([1.0, 2.0, 1.0]) / 4.0, np.ones(s.smooth_rows) / s.smooth_rows)
-    sigma_g = noise * np.sqrt(np.sum(rows_w ** 2) / 2.0)   # weights (rows_w / 2) x [-1, 0, 1]
+    rb = int(s.row_bin)
+    H0, W = img.shape
+    if rb > 1:   # vertical binning: vertical edges keep their columns, the noise drops by sqrt(b)
+        H = H0 // rb
+        I = cv2.resize(img[: H * rb].astype(np.float32), (W, H), interpolation=cv2.INTER_AREA)
+        if valid is not None:
+            valid = cv2.resize(valid[: H * rb].astype(np.float32), (W, H), interpolation=cv2.INTER_AREA) > 0.999
+    else:
+        H = H0
+        I = img if img.dtype in (np.uint8, np.float32) else img.astype(np.float32)
+    min_run = max(3, -(-s.min_run // rb))
+    max_gap = -(-s.max_gap // rb)
+    smooth = max(1, int(round(s.smooth_rows / rb)) | 1)
+    noise = s.pixel_noise if s.pixel_noise >= 0 else estimate_noise(I, valid)
+    g = cv2.Sobel(I, cv2.CV_32F, 1, 0, ksize=3, scale=0.125)
+    if smooth > 1:
+        g = cv2.blur(g, (1, smooth))
+    # the smoothed gradient's noise: Sobel/8 = (rows_w / 2) x [-1, 0, 1] with rows_w the [1 2 1]/4
+    # row weights averaged over smooth_rows rows
+    rows_w = np.convolve(np.array([1.0, 2.0, 1.0]) / 4.0, np.ones(smooth) / smooth)
+    sigma_g = noise * np.sqrt(np.sum(rows_w ** 2) / 2.0)
     thr = max(s.min_contrast / 4.0, s.noise_k * sigma_g)
-    # invalid area and image sides
-    bad = ~vmask
+    # usable pixels: not the image sides, not (near) the invalid area
+    good = np.ones((H, W), np.uint8) if valid is None else valid.astype(np.uint8)
     if valid is not None:
-        bad = cv2.dilate(bad.astype(np.uint8), np.ones((1, 2 * s.border_px + 1), np.uint8)).astype(bool)
-    bad[:, : s.border_px] = True
-    bad[:, W - s.border_px:] = True
-    a = np.abs(g)
+        good = cv2.erode(good, np.ones((1, 2 * s.border_px + 1), np.uint8), borderValue=0)
+    good[:, : s.border_px] = 0
+    good[:, W - s.border_px:] = 0
+    # non-maximum suppression along rows: |g(c)| >= |g(c-1)|, |g(c)| > |g(c+1)|, |g| >= thr
+    a = cv2.absdiff(g, np.zeros_like(g))
     peak = np.zeros((H, W), dtype=bool)
-    peak[:, 1:-1] = (a[:, 1:-1] >= a[:, :-2]) & (a[:, 1:-1] > a[:, 2:]) & (a[:, 1:-1] >= thr)
-    peak &= ~bad
-    # raw mean central difference, by cumulative sums over rows
-    cd = np.zeros_like(I)
-    cd[:, 1:-1] = (I[:, 2:] - I[:, :-2]) / 2.0
-    cdc = np.zeros((H + 1, W), dtype=np.float64)
-    np.cumsum(cd, axis=0, out=cdc[1:])
-    Ic = np.zeros((H + 1, W), dtype=np.float64)
-    np.cumsum(I, axis=0, out=Ic[1:])
+    ac = a[:, 1:-1]
+    peak[:, 1:-1] = (ac >= a[:, :-2]) & (ac > a[:, 2:]) & (ac >= thr)
+    peak &= good.astype(bool)
+    # raw central difference (I(c+1) - I(c-1)) / 2 for the fit
+    cd = cv2.filter2D(I, cv2.CV_32F, np.array([[-0.5, 0.0, 0.5]], np.float32), borderType=cv2.BORDER_REPLICATE)
     cand = []
     kh = np.ones((1, 3), np.uint8)
-    kv = np.ones((2 * s.max_gap + 1, 1), np.uint8) if s.max_gap > 0 else None
+    kv = np.ones((2 * max_gap + 1, 1), np.uint8) if max_gap > 0 else None
+    pos = g > 0
     for pol in (1, -1):
-        m = (peak & ((g > 0) if pol > 0 else (g < 0))).astype(np.uint8)
+        m = (peak & (pos if pol > 0 else ~pos)).view(np.uint8)
         m = cv2.dilate(m, kh)
         if kv is not None:
             m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, kv)
-        m = m.astype(bool) & ~bad
-        c, r0, r1 = _runs(m, s.min_run)
-        for ci, a0, a1 in zip(c, r0, r1):
+        m &= good
+        cols = np.nonzero(cv2.reduce(m, 0, cv2.REDUCE_SUM, dtype=cv2.CV_32S)[0] >= min_run)[0]
+        if len(cols) == 0:
+            continue
+        c, r0, r1 = _runs(m[:, cols].astype(bool), min_run)
+        for ci, a0, a1 in zip(cols[c], r0, r1):
             cand.append((pol, int(ci), int(a0), int(a1)))
     if not cand:
         return Edges.empty(noise)
     cand.sort(key=lambda t: -(t[3] - t[2]))
     out = []
     for pol, ci, r0, r1 in cand:
-        n = r1 - r0
+        # the fit uses the run without its ends, where floor and ceiling lines meet the edge
+        trim = max(2, int(s.trim_frac * (r1 - r0)))
+        f0, f1 = r0 + trim, r1 - trim
+        n = f1 - f0
         lo, hi = max(ci - 3, 1), min(ci + 4, W - 1)
-        prof = (cdc[r1, lo:hi] - cdc[r0, lo:hi]) / n * pol
+        prof = cd[f0:f1, lo:hi].sum(axis=0, dtype=np.float64) / n * pol
         # the peak among ci-1..ci+1, a local maximum of the profile
         j0 = ci - 1 - lo
         win = prof[max(j0, 0): j0 + 3]
@@ -174,7 +200,8 @@ def detect_edges(img: np.ndarray, settings: EdgeSettings = EdgeSettings(),
             continue
         am, b, cp = prof[j - 1], prof[j], prof[j + 1]
         den = am - 2.0 * b + cp
-        if not (b > am and b >= cp and den < 0) or b * 2.0 < s.min_contrast * 0.5:
+        # a step of contrast C peaks at b = C / 2 (a little less once resampled)
+        if not (b > am and b >= cp and den < 0) or b < 0.45 * s.min_contrast:
             continue
         if -0.5 * den < s.min_sharpness * b:      # a smooth shading ramp, not a step
             continue
@@ -188,17 +215,23 @@ def detect_edges(img: np.ndarray, settings: EdgeSettings = EdgeSettings(),
         grad = np.array([(cp - b), (am - cp), (b - am)]) / den ** 2
         C = (noise ** 2 / n) * np.array([[0.5, 0.0, -0.25], [0.0, 0.5, 0.0], [-0.25, 0.0, 0.5]])
         var_fit = float(grad @ C @ grad)
+        # shape term: a profile that is not a clean step (shading ramp, blur, a neighbour) makes
+        # the location ambiguous; measure it as the disagreement with the 5-tap centroid
+        if s.shape_weight > 0 and 2 <= j <= len(prof) - 3:
+            w5 = np.clip(prof[j - 2: j + 3], 0.0, None)
+            xc = p + float(np.dot(w5, np.arange(-2, 3)) / max(w5.sum(), 1e-9))
+            var_fit += (s.shape_weight * (xc - x)) ** 2
         pr = int(round(x))
-        gl = (Ic[r1, max(pr - 4, 0): max(pr - 1, 1)] - Ic[r0, max(pr - 4, 0): max(pr - 1, 1)]).mean() / n
-        gr = (Ic[r1, min(pr + 2, W - 1): min(pr + 5, W)] - Ic[r0, min(pr + 2, W - 1): min(pr + 5, W)]).mean() / n
+        gl = I[f0:f1, max(pr - 4, 0): max(pr - 1, 1)].mean(dtype=np.float64)
+        gr = I[f0:f1, min(pr + 2, W - 1): min(pr + 5, W)].mean(dtype=np.float64)
         out.append([pol, x, r0, r1, var_fit, float(gl), float(gr), float(b)])
     if not out:
         return Edges.empty(noise)
     out.sort(key=lambda e: e[1])
     pol = np.array([e[0] for e in out], dtype=np.int8)
     col = np.array([e[1] for e in out])
-    r0 = np.array([e[2] for e in out], dtype=float)
-    r1 = np.array([e[3] for e in out], dtype=float) - 1.0
+    r0 = np.array([e[2] for e in out], dtype=float) * rb                # image rows
+    r1 = np.array([e[3] for e in out], dtype=float) * rb - 1.0
     var = np.array([e[4] for e in out])
     gl = np.array([e[5] for e in out])
     gr = np.array([e[6] for e in out])

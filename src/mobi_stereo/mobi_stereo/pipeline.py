@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, fields
+from functools import lru_cache
 
 import cv2
 import numpy as np
@@ -82,6 +83,17 @@ class StereoEdges:
 
 
 def level_window(cam: CameraModel, tilt: float):
+    """:func:`level_window_exact` at tilt rounded to 1e-4 rad (cached; the rounding, <= 5e-5 rad,
+    is far below the head encoder's sigma)."""
+    return _level_window_cached(cam, round(float(tilt), 4))
+
+
+@lru_cache(maxsize=64)
+def _level_window_cached(cam: CameraModel, tilt: float):
+    return level_window_exact(cam, tilt)
+
+
+def level_window_exact(cam: CameraModel, tilt: float):
     """Maps (map_x, map_y) (H', W') for cv2.remap from the tilted image to a level window, and
     (x0, y0): level coordinates (relative to the principal point) of window pixel (0, 0).
 
@@ -124,8 +136,7 @@ def process_pair(left: np.ndarray, right: np.ndarray, cam: CameraModel, pan: flo
         ones = np.ones(left.shape, dtype=np.uint8)
         valid = cv2.remap(ones, mx, my, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0) > 0
         valid = cv2.erode(valid.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
-        imgs = [cv2.remap(im.astype(np.float32), mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-                for im in (left, right)]
+        imgs = [cv2.remap(im, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE) for im in (left, right)]
         height = mx.shape[0]
     else:
         sig_tilt = math.hypot(sig_tilt, tilt)

@@ -1,0 +1,409 @@
+"""base/follow_path, e-stop, guarded creep, sonar guard and link watchdog: the base node in-process
+(BaseNode + mobi_base.autonomy on a private context), the simulator faked inside the test.
+
+The fake simulator (a Probe) runs in lockstep with the base: every 10 ms of sim time it publishes
+wheels/state, the offboard heartbeat, optional bumper and sonar messages, then /clock, waits
+(bounded, event driven) for the base's wheels/command of that period and integrates it through an
+acceleration-limited motor and the exact kinematics. Its pose is the truth the assertions use.
+"""
+import math
+import threading
+import time
+
+import numpy as np
+import pytest
+import rclpy
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import Pose2D, TwistStamped
+from rclpy.action import ActionClient
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState, Range
+from std_msgs.msg import Header
+from std_srvs.srv import Trigger
+
+from mobi_common import se2
+from mobi_common.description import RobotGeometry, load_robot
+from mobi_common.node_util import LATCHED_QOS, RELIABLE_QOS
+from mobi_common.testing import Probe
+from mobi_interfaces.action import FollowPath
+from mobi_interfaces.msg import BumperState, EStop
+from mobi_base import kinematics as kin
+from mobi_base import safety as sf
+from mobi_base.autonomy import attach
+from mobi_base.base_node import BaseNode
+from mobi_base.odometry import step_relation
+
+STEP_NS = 10_000_000
+DT = STEP_NS * 1e-9
+R = FollowPath.Result
+
+
+class NodeRunner:
+    def __init__(self, factory):
+        self.context = Context()
+        rclpy.init(context=self.context)
+        self.node = factory(self.context)
+        self.autonomy = attach(self.node)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _spin(self):
+        try:
+            while self.context.ok():
+                self.executor.spin_once(timeout_sec=0.05)
+        except Exception:  # noqa: BLE001 - context shut down under us
+            pass
+
+    def close(self):
+        try:
+            self.node.destroy_node()
+        finally:
+            rclpy.try_shutdown(context=self.context)
+            self.thread.join(timeout=5.0)
+
+
+def _t(ns: int) -> Time:
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+class FakeSim:
+    """Lockstep wheels + clock + heartbeat; optional wall at x = wall_x (odom) seen by sonar_0..."""
+
+    def __init__(self, probe: Probe, geom):
+        self.p, self.geom = probe, geom
+        n = probe.node
+        self.clock_pub = n.create_publisher(Clock, "/clock", 10)
+        self.state_pub = n.create_publisher(JointState, "wheels/state", 10)
+        self.bump_pub = n.create_publisher(BumperState, "bumpers", RELIABLE_QOS)
+        self.sonar_pub = n.create_publisher(Range, "sonar/range", 10)
+        self.hb_pub = n.create_publisher(Header, "base/heartbeat", 10)
+        self.cmd_pub = n.create_publisher(TwistStamped, "cmd_vel", 10)
+        probe.subscribe("wheels/command", JointState)
+        probe.subscribe("base/estop", EStop, LATCHED_QOS)
+        self.client = ActionClient(n, FollowPath, "base/follow_path")
+        self.ns = 0
+        self.angle = np.zeros(3)
+        self.rate = np.zeros(3)
+        self.pose = np.zeros(3)
+        self.names = ["wheel_0", "wheel_1", "wheel_2"]
+        self.heartbeat = True
+        self.wall_x = None
+        self.feedback = []
+
+    def connect(self):
+        n = self.p.node
+        self.p.wait_for(lambda: all(pub.get_subscription_count() > 0 for pub in
+                                    (self.clock_pub, self.state_pub, self.bump_pub, self.sonar_pub, self.hb_pub))
+                        and n.count_publishers("wheels/command") > 0 and self.client.server_is_ready(),
+                        10.0, "base node discovery")
+
+    def _command_at(self, ns):
+        for m in reversed(self.p.messages["wheels/command"]):
+            if m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec >= ns:
+                return m
+        return None
+
+    def bumpers(self, pressed_idx):
+        m = BumperState()
+        m.header.stamp = _t(self.ns)
+        m.pressed = [k in pressed_idx for k in range(12)]
+        self.bump_pub.publish(m)
+
+    def _sonar(self):
+        if self.wall_x is None or (self.ns // STEP_NS) % 10:
+            return
+        for k, a in enumerate(self.geom.sonar_angles):
+            ang = se2.wrap(self.pose[2] + a)
+            if abs(ang) > math.radians(15):         # the wall's normal outside the cone: specular, no echo
+                continue
+            ox = self.pose[0] + self.geom.sonar_mount_radius * math.cos(ang)
+            m = Range()
+            m.header.stamp = _t(self.ns)
+            m.header.frame_id = f"sonar_{k}"
+            m.range = float(self.wall_x - ox)
+            self.sonar_pub.publish(m)
+
+    def step(self, before_clock=None):
+        self.ns += STEP_NS
+        m = JointState()
+        m.header.stamp = _t(self.ns)
+        m.name = self.names
+        m.position = [float(a) for a in self.angle]
+        m.velocity = [float(r) for r in self.rate]
+        self.state_pub.publish(m)
+        if self.heartbeat:
+            self.hb_pub.publish(Header(stamp=_t(self.ns)))
+        self._sonar()
+        if before_clock:
+            before_clock()
+        self.clock_pub.publish(Clock(clock=_t(self.ns)))
+        cmd = self.p.wait_for(lambda: self._command_at(self.ns), 5.0, f"wheels/command at {self.ns} ns")
+        self.integrate(np.array(cmd.velocity))
+        return cmd
+
+    def integrate(self, target):
+        amax = self.geom.wheel_max_accel * DT
+        new_rate = self.rate + np.clip(target - self.rate, -amax, amax)
+        mean_rate = 0.5 * (self.rate + new_rate)
+        self.angle = self.angle + mean_rate * DT
+        self.rate = new_rate
+        vx, vy, w = kin.forward(mean_rate, self.geom)
+        self.pose = se2.compose(self.pose, step_relation([vx * DT, vy * DT, w * DT]))
+
+    def send(self, goal: FollowPath.Goal):
+        fut = self.client.send_goal_async(goal, feedback_callback=lambda f: self.feedback.append(f.feedback))
+        gh = self.p.wait_for_future(fut, 5.0, "goal response")
+        assert gh.accepted
+        return gh, gh.get_result_async()
+
+    def run_until(self, fut, max_steps, before_clock=None):
+        for _ in range(max_steps):
+            if fut.done():
+                return fut.result().result
+            self.step(before_clock)
+        # the result is sent by the node's executor after the last cycle: bounded wait
+        return self.p.wait_for_future(fut, 5.0, "goal result").result
+
+    def estop(self):
+        return self.p.last("base/estop")
+
+
+def goal(points, mode=FollowPath.Goal.MODE_SMOOTH_DRIVER, speed=0.4, **kw):
+    g = FollowPath.Goal(frame_id="odom", mode=mode, heading_mode=kw.pop("heading_mode", 0),
+                        max_speed=speed, max_accel=0.5, max_lat_accel=0.5, max_lat_jerk=1.0, max_yaw_rate=0.6)
+    g.points = [Pose2D(x=float(p[0]), y=float(p[1]), theta=float(p[2]) if len(p) > 2 else 0.0) for p in points]
+    for k, v in kw.items():
+        setattr(g, k, v)
+    return g
+
+
+@pytest.fixture(scope="module")
+def setup():
+    geom = RobotGeometry.from_description(load_robot())
+    base = NodeRunner(lambda ctx: BaseNode(context=ctx, parameter_overrides=[
+        Parameter("use_sim_time", Parameter.Type.BOOL, True),
+        Parameter("safety.link_timeout", Parameter.Type.DOUBLE, 0.5)]))
+    probe = Probe("fake_sim_fp")
+    sim = FakeSim(probe, geom)
+    try:
+        sim.connect()
+        for _ in range(3):
+            sim.step()
+        yield sim, base, probe
+    finally:
+        probe.close()
+        base.close()
+
+
+def _here(sim):
+    return sim.pose.copy()
+
+
+def test_reason_codes_match_the_message():
+    assert (sf.REASON_NONE, sf.REASON_BUMPER, sf.REASON_WATCHDOG, sf.REASON_MANUAL, sf.REASON_HARD_CONTACT) == \
+        (EStop.REASON_NONE, EStop.REASON_BUMPER, EStop.REASON_WATCHDOG, EStop.REASON_MANUAL,
+         EStop.REASON_HARD_CONTACT)
+
+
+def test_straight_goal_succeeds_and_reports(setup):
+    sim, base, probe = setup
+    p0 = _here(sim)
+    sim.feedback.clear()
+    _, fut = sim.send(goal([p0, p0 + [1.0, 0.0, 0.0]]))
+    res = sim.run_until(fut, 600)
+    assert res.outcome == R.OUTCOME_SUCCEEDED, res.message
+    assert abs(res.final_pose.x - (p0[0] + 1.0)) < 0.006 and abs(res.final_pose.y - p0[1]) < 0.006
+    assert 0.0 <= res.rms_tracking_error < 0.005
+    np.testing.assert_allclose(sim.pose[:2], p0[:2] + [1.0, 0.0], atol=0.006)   # the fake's truth
+    prog = [f.progress for f in sim.feedback]
+    assert len(prog) > 10 and prog == sorted(prog) and prog[-1] > 0.95
+    assert max(f.tracking_error for f in sim.feedback) < 0.02
+
+
+@pytest.mark.parametrize("patch, reason", [
+    (dict(points=[(0, 0)]), "fewer than 2 points"),
+    (dict(points=[(0, 0), (float("nan"), 1.0)]), "NaN"),
+    (dict(max_speed=0.0), "max_speed must be"),
+    (dict(max_lat_jerk=-1.0), "max_lat_jerk must be"),
+    (dict(frame_id="map"), "not the odometry frame"),
+    (dict(mode=7), "mode must be"),
+    (dict(points=[(0, 0), (1.0, 0.0), (1.0, 0.02)]), "does not fit"),
+])
+def test_invalid_goals_are_rejected_with_the_reason(setup, patch, reason):
+    sim, base, probe = setup
+    p0 = _here(sim)
+    pts = [tuple(p0[:2] + np.array(p)) for p in patch.pop("points", [(0, 0), (1, 0)])]
+    g = goal(pts, **patch)
+    before = base.node.diag.counts.get("follow_path_goal", 0)
+    _, fut = sim.send(g)
+    res = sim.run_until(fut, 20)
+    assert res.outcome == R.OUTCOME_REJECTED and reason in res.message, res.message
+    assert base.node.diag.counts["follow_path_goal"] == before + 1
+    np.testing.assert_allclose(sim.pose, p0, atol=1e-9)      # nothing moved
+
+
+def test_bumper_estop_zeroes_in_the_callback_latches_and_resets(setup):
+    sim, base, probe = setup
+    p0 = _here(sim)
+    _, fut = sim.send(goal([p0, p0 + [2.0, 0.0, 0.0]]))
+    for _ in range(150):
+        sim.step()
+    assert np.max(np.abs(sim.rate)) > 2.0                    # driving
+    n_before = len(probe.messages["wheels/command"])
+    sim.bumpers([0])
+    # the zero command comes from the bumper callback: no clock tick in between
+    zero = probe.wait_for(lambda: next((m for m in probe.messages["wheels/command"][n_before:]
+                                        if not any(m.velocity)), None), 5.0, "zero wheels/command")
+    assert zero.header.stamp.sec * 10**9 + zero.header.stamp.nanosec == sim.ns
+    res = sim.run_until(fut, 50)
+    assert res.outcome == R.OUTCOME_ESTOPPED and "bumpers [0]" in res.message
+    e = probe.wait_for(lambda: (m := sim.estop()) is not None and m.active and m, 5.0, "estop latched")
+    assert e.reason == EStop.REASON_BUMPER and e.bumpers[0] and not any(e.bumpers[1:])
+    for _ in range(30):
+        cmd = sim.step()
+        assert not any(cmd.velocity)
+    # a new goal is rejected while latched
+    _, fut = sim.send(goal([sim.pose, sim.pose + [0.5, 0.0, 0.0]]))
+    res = sim.run_until(fut, 20)
+    assert res.outcome == R.OUTCOME_REJECTED and "e-stop active" in res.message
+    # reset while still pressed: acknowledged, motion into bumper 0 blocked, away allowed
+    client = probe.node.create_client(Trigger, "base/reset_estop")
+    probe.wait_for(client.service_is_ready, 5.0, "reset service")
+    r = probe.wait_for_future(client.call_async(Trigger.Request()), 5.0, "reset")
+    assert r.success and "acknowledged bumpers [0]" in r.message
+    probe.wait_for(lambda: not sim.estop().active, 5.0, "estop cleared")
+    assert base.autonomy.latch.gate([0.3, 0.1, 0.2]).tolist() == [0.0, 0.1, 0.2]
+    assert base.autonomy.latch.gate([-0.3, 0.1, 0.0]).tolist() == [-0.3, 0.1, 0.0]
+    sim.bumpers([])
+    for _ in range(5):
+        sim.step()
+    assert not base.autonomy.latch.ack.any()
+
+
+def test_guarded_creep_allows_brushing_and_stops_on_hard_contact(setup):
+    sim, base, probe = setup
+    p0 = _here(sim)
+    _, fut = sim.send(goal([p0, p0 + [1.5, 0.0, 0.0]], speed=0.4, allow_contact=True))
+    for _ in range(100):
+        sim.step()
+    assert base.autonomy.monitor is not None
+    v = kin.forward(sim.rate, sim.geom)
+    assert 0.05 < v[0] <= 0.1 + 1e-6                          # capped at the creep speed
+    # a door edge brushing the left side: bumper 2, vertex 2-3, bumper 3, vertex 3-4, bumper 4
+    for pressed in ([2], [2, 3], [3], [3, 4], [4]):
+        for _ in range(10):
+            sim.step(before_clock=lambda: sim.bumpers(pressed))
+    assert not base.autonomy.latch.active and fut.done() is False
+    assert sim.estop() is None or not sim.estop().active
+    for _ in range(20):
+        sim.step(before_clock=lambda: sim.bumpers([]))
+    # a wall met face-on (three bumpers): hard contact
+    sim.bumpers([2, 3, 4])
+    res = sim.run_until(fut, 50)
+    assert res.outcome == R.OUTCOME_ESTOPPED and "planar contact" in res.message
+    e = probe.wait_for(lambda: (m := sim.estop()) is not None and m.active and m, 5.0, "estop")
+    assert e.reason == EStop.REASON_HARD_CONTACT
+    sim.bumpers([])
+    client = probe.node.create_client(Trigger, "base/reset_estop")
+    probe.wait_for(client.service_is_ready, 5.0, "reset service")
+    assert probe.wait_for_future(client.call_async(Trigger.Request()), 5.0, "reset").success
+    for _ in range(5):
+        sim.step()
+
+
+def test_sonar_guard_slows_stops_and_reports_obstructed(setup):
+    sim, base, probe = setup
+    s = base.autonomy.settings
+    p0 = _here(sim)
+    sim.wall_x = p0[0] + 1.6                                   # a wall 1.6 m ahead, the goal 3 m ahead
+    body = 0.345
+    _, fut = sim.send(goal([p0, p0 + [3.0, 0.0, 0.0]], speed=0.5))
+    speeds = []
+    res = sim.run_until(fut, 800, before_clock=lambda: speeds.append(kin.forward(sim.rate, sim.geom)[0]))
+    assert res.outcome == R.OUTCOME_OBSTRUCTED and "sonar_0" in res.message, res.message
+    gap = sim.wall_x - sim.pose[0] - body
+    # stopped short of the wall, no further than the margin plus what one sonar period lets it drift
+    assert s.guard_margin - 0.02 <= gap <= s.guard_margin + 0.12, gap
+    assert max(speeds) > 0.3 and abs(speeds[-1]) < 0.02
+    sim.wall_x = None
+    for _ in range(60):                                        # readings age out
+        sim.step()
+
+
+def test_cancel_preempt_and_rotate(setup):
+    sim, base, probe = setup
+    p0 = _here(sim)
+    gh, fut = sim.send(goal([p0, p0 + [0.0, -2.0, 0.0]], heading_mode=FollowPath.Goal.HEADING_FIXED))
+    for _ in range(150):
+        sim.step()
+    cf = gh.cancel_goal_async()
+    res = sim.run_until(fut, 200)
+    assert res.outcome == R.OUTCOME_CANCELED
+    assert np.max(np.abs(sim.rate)) < 1e-9 and abs(sim.pose[2] - p0[2]) < 0.01
+    assert probe.wait_for_future(cf, 5.0, "cancel response") is not None
+    # preemption: a second goal replaces the first, which ends CANCELED
+    p1 = _here(sim)
+    _, f1 = sim.send(goal([p1, p1 + [0.0, 1.0, 0.0]], heading_mode=FollowPath.Goal.HEADING_FIXED))
+    for _ in range(50):
+        sim.step()
+    _, f2 = sim.send(goal([sim.pose, p1 + [0.5, 0.0, 0.0]], heading_mode=FollowPath.Goal.HEADING_FIXED,
+                          speed=0.3))
+    r1 = sim.run_until(f1, 20)
+    assert r1.outcome == R.OUTCOME_CANCELED and "preempted" in r1.message
+    r2 = sim.run_until(f2, 800)
+    assert r2.outcome == R.OUTCOME_SUCCEEDED, r2.message
+    np.testing.assert_allclose(sim.pose[:2], p1[:2] + [0.5, 0.0], atol=0.006)
+    # rotate in place by 90 deg
+    th0 = sim.pose[2]
+    g = goal([], mode=FollowPath.Goal.MODE_ROTATE, rotate_angle=math.pi / 2, max_speed=0.0)
+    _, f3 = sim.send(g)
+    r3 = sim.run_until(f3, 800)
+    assert r3.outcome == R.OUTCOME_SUCCEEDED, r3.message
+    assert se2.wrap(sim.pose[2] - th0 - math.pi / 2) == pytest.approx(0.0, abs=0.006)
+
+
+def test_link_watchdog_stops_and_needs_a_fresh_command(setup):
+    sim, base, probe = setup
+    timeout = base.autonomy.settings.link_timeout
+    p0 = _here(sim)
+    _, fut = sim.send(goal([p0, p0 + [3.0, 0.0, 0.0]], speed=0.4))
+    for _ in range(150):
+        sim.step()
+    assert np.max(np.abs(sim.rate)) > 2.0
+    sim.heartbeat = False
+    t_silent = sim.ns
+    stopped = None
+    for _ in range(200):
+        sim.step()
+        if stopped is None and np.max(np.abs(sim.rate)) < 1e-9:
+            stopped = sim.ns
+            break
+    res = sim.run_until(fut, 50)
+    assert res.outcome == R.OUTCOME_ESTOPPED and "link watchdog" in res.message
+    # stopped within the watchdog time plus the controlled stop from 0.4 m/s at stop_decel
+    bound = timeout + 0.4 / base.autonomy.settings.stop_decel + 0.05
+    assert stopped is not None and (stopped - t_silent) * 1e-9 <= bound
+    e = probe.wait_for(lambda: (m := sim.estop()) is not None and m.active and m, 5.0, "estop")
+    assert e.reason == EStop.REASON_WATCHDOG
+    # heartbeats alone do not move it again; a fresh cmd_vel does
+    sim.heartbeat = True
+    for _ in range(20):
+        assert not any(sim.step().velocity)
+    assert sim.estop().active
+
+    def cmd():
+        m = TwistStamped()
+        m.header.stamp = _t(sim.ns)
+        m.twist.linear.x = 0.1
+        sim.cmd_pub.publish(m)
+    for _ in range(40):
+        c = sim.step(before_clock=cmd)
+    assert any(c.velocity)
+    probe.wait_for(lambda: not sim.estop().active, 5.0, "watchdog cleared")
+    for _ in range(60):
+        sim.step()

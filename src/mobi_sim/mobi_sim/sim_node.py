@@ -1,0 +1,360 @@
+"""The ``sim`` node: Mobi's simulated building and hardware, and the source of ``/clock``.
+
+Topics (names in ``mobi_sim.topics``; relative, remap freely):
+
+* publishes ``/clock`` (rosgraph_msgs/Clock) every ``clock_every`` physics steps;
+* publishes ``wheels/state`` (sensor_msgs/JointState) at ``wheel_state_rate`` [Hz, sim time]:
+  names ``wheels.names`` of the robot description, ``position`` = encoder angle [rad] quantized to
+  ticks (``encoders.py``), ``velocity`` = difference quotient of the quantized positions over the
+  interval since the previous message [rad/s] (what a tick counter measures);
+* subscribes ``wheels/command`` (sensor_msgs/JointState): wheel velocity set-points [rad/s] by name,
+  every wheel exactly once, finite; anything else is a counted rejection on /diagnostics. Silence
+  longer than ``command_timeout`` in sim time *and* in wall time stops the motors (a watchdog for a
+  commander that is gone, not one that is merely slower than a sim at rate 0; 0 = never);
+* publishes ``sim/ground_truth`` (nav_msgs/Odometry) at ``ground_truth_rate``: the exact pose of
+  ``base_frame`` in ``map_frame`` and the twist actually made, in ``base_frame``; tests only;
+* the devices listed in ``devices`` (``devices.py``) publish their own topics after each step.
+
+Stepping. The node is the clock, so it never runs on sim time itself: a timer on the steady
+(wall) clock drives the physics. At ``rate`` R > 0 the sim time follows R x the wall time since the
+start (catching up in bounded bursts; if it cannot keep up it re-anchors and counts an overrun).
+At ``rate`` 0 every timer turn runs ``steps_per_spin`` physics steps and returns to the executor,
+so incoming commands are processed between steps (every ``steps_per_spin`` / ``physics_rate``
+seconds of sim time) and every step's time is published on /clock for nodes on sim time.
+Every stamp is sim time.
+"""
+from __future__ import annotations
+
+import math
+import sys
+import time
+import traceback
+from dataclasses import dataclass, field
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticStatus
+from nav_msgs.msg import Odometry
+from rclpy._rclpy_pybind11 import RCLError
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import JointState
+
+from mobi_common.description import load_robot
+from mobi_common.node_util import Diagnostics, declare_settings, run_node
+
+from . import topics
+from .clock import SimClock
+from .devices import build_devices
+from .encoders import EncoderSettings, Encoders
+from .omni_body import BodySettings, OmniBody
+from .world import default_world_path, load_world
+
+__all__ = ["SimSettings", "SimNode", "main"]
+
+_NAN3 = (math.nan, math.nan, math.nan)
+
+
+def _d(text: str) -> dict:
+    return {"description": text}
+
+
+@dataclass(frozen=True)
+class SimSettings:
+    """Parameters of the ``sim`` node (config/sim.yaml holds the shipped defaults)."""
+
+    world: str = field(default="", metadata=_d("world file (mobi_world/1); empty = the shipped default_hallway"))
+    robot: str = field(default="", metadata=_d("robot description file; empty = mobi_common's robot.yaml"))
+    seed: int = field(default=0, metadata=_d("seed of every random draw of the run (body, encoders, devices)"))
+    start_pose: tuple = field(default=_NAN3, metadata=_d(
+        "[x, y, yaw] of base_link in map at t = 0 [m, m, rad]; any NaN = the world's robot_start"))
+    rate: float = field(default=1.0, metadata=_d("real-time factor: sim seconds per wall second; 0 = as fast as possible"))
+    physics_rate: float = field(default=200.0, metadata=_d("physics steps per sim second [Hz]"))
+    steps_per_spin: int = field(default=10, metadata=_d(
+        "at rate 0: physics steps per executor turn (incoming messages are processed between turns)"))
+    clock_every: int = field(default=1, metadata=_d("publish /clock every this many physics steps"))
+    wheel_state_rate: float = field(default=50.0, metadata=_d("wheels/state rate [Hz, sim time]"))
+    ground_truth_rate: float = field(default=50.0, metadata=_d("sim/ground_truth rate [Hz, sim time]; 0 = every step"))
+    command_timeout: float = field(default=1.0, metadata=_d(
+        "stop the motors after this long without a valid wheels/command [s, sim and wall time]; 0 = never"))
+    radius_sigma: float = field(default=5e-4, metadata=_d("relative sigma of each wheel's true radius (per run)"))
+    slip_sigma: float = field(default=0.045, metadata=_d("wheel slip sigma per sqrt(rad) of wheel rotation [rad^0.5]"))
+    motor_tau: float = field(default=0.05, metadata=_d("motor time constant [s]"))
+    collide: bool = field(default=True, metadata=_d("stop the body at walls and posts"))
+    encoder_ticks: int = field(default=0, metadata=_d("encoder ticks per revolution; 0 = robot description's"))
+    encoder_random_phase: bool = field(default=True, metadata=_d("random tick phase per encoder and run"))
+    devices: tuple = field(default=("sonar", "bumpers", "cameras"), metadata=_d(
+        "device plug-ins: registered names (devices.REGISTRY) or 'module:Class'; 'none' = no device"))
+    map_frame: str = field(default="map", metadata=_d("frame of the world and of the ground truth pose"))
+    base_frame: str = field(default="base_link", metadata=_d("child frame of the ground truth"))
+
+    def __post_init__(self):
+        for name in ("rate", "command_timeout", "ground_truth_rate"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name}: must be a finite number >= 0, got {v!r}")
+        for name in ("physics_rate", "wheel_state_rate"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name}: must be positive, got {v!r}")
+        if self.physics_rate > 100000:
+            raise ValueError(f"physics_rate: {self.physics_rate} Hz is beyond what the node can step")
+        for name in ("steps_per_spin", "clock_every"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name}: must be >= 1, got {getattr(self, name)!r}")
+        if len(self.start_pose) != 3:
+            raise ValueError(f"start_pose: must be [x, y, yaw], got {list(self.start_pose)!r}")
+        if not self.map_frame or not self.base_frame:
+            raise ValueError("map_frame and base_frame must not be empty")
+        BodySettings(radius_sigma=self.radius_sigma, slip_sigma=self.slip_sigma, motor_tau=self.motor_tau)
+        EncoderSettings(ticks_per_rev=self.encoder_ticks, random_phase=self.encoder_random_phase)
+
+
+class SimNode(Node):
+    """Node ``sim``: steps OmniBody + Encoders (+ devices) and publishes /clock, wheels/state and
+    sim/ground_truth. Construction loads the world and robot files (errors name file and key) and
+    never blocks; stepping starts with the executor."""
+
+    def __init__(self, **kwargs):
+        super().__init__("sim", **kwargs)
+        s = self.settings = declare_settings(self, SimSettings)
+        self.robot = load_robot(s.robot or None)
+        self.world = load_world(s.world or default_world_path())
+        start = np.array(s.start_pose, dtype=float)
+        if not np.all(np.isfinite(start)):
+            start = np.array(self.world.robot_start, dtype=float)
+        body_ss, enc_ss = np.random.SeedSequence(int(s.seed)).spawn(2)
+        self.body = OmniBody(self.robot, self.world, start,
+                             BodySettings(radius_sigma=s.radius_sigma, slip_sigma=s.slip_sigma,
+                                          motor_tau=s.motor_tau, collide=s.collide),
+                             np.random.default_rng(body_ss))
+        self.encoders = Encoders(self.robot, EncoderSettings(ticks_per_rev=s.encoder_ticks,
+                                                             random_phase=s.encoder_random_phase),
+                                 np.random.default_rng(enc_ss))
+        self.wheel_names = [str(n) for n in self.robot["wheels"]["names"]]
+        self._wheel_index = {n: i for i, n in enumerate(self.wheel_names)}
+        self.clock = SimClock(s.physics_rate)
+        self._cmd = np.zeros(3)
+        self._cmd_t_ns = 0
+        self._cmd_wall = 0.0
+        self._timed_out = True
+
+        self.diag = Diagnostics(self, "simulator")
+        self._clock_pub = self.create_publisher(ClockMsg, topics.CLOCK, topics.CLOCK_QOS)
+        self._state_pub = self.create_publisher(JointState, topics.WHEELS_STATE, topics.WHEELS_STATE_QOS)
+        self._truth_pub = self.create_publisher(Odometry, topics.GROUND_TRUTH, topics.GROUND_TRUTH_QOS)
+        self._cmd_sub = self.create_subscription(JointState, topics.WHEELS_COMMAND, self._on_command,
+                                                 topics.WHEELS_COMMAND_QOS)
+        self._clock_msg = ClockMsg()
+        self._state_msg = JointState()
+        self._state_msg.name = self.wheel_names
+        self._truth_msg = Odometry()
+        self._truth_msg.header.frame_id = s.map_frame
+        self._truth_msg.child_frame_id = s.base_frame
+        self._poll_ok = True
+
+        self._ws_period_ns = int(round(1e9 / s.wheel_state_rate))
+        self._gt_period_ns = int(round(1e9 / s.ground_truth_rate)) if s.ground_truth_rate > 0 else 0
+        self._next_ws_ns = self._ws_period_ns
+        self._next_gt_ns = self._gt_period_ns
+        self._last_ws = None  # (t_ns, positions)
+
+        self.devices, errors = build_devices(s.devices, self, self.world, self.robot, int(s.seed))
+        for e in errors:
+            self.get_logger().error(f"{e}; running without it")
+        self.device_errors = list(errors)
+        self.diag.set_value("devices", ",".join(n for n, _ in self.devices) or "(none)")
+        if errors:
+            self.diag.set_status(DiagnosticStatus.WARN, "; ".join(errors))
+
+        # stepping: a steady-clock timer (the sim never waits on its own clock)
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._anchor_wall_ns = None
+        self._anchor_steps = 0
+        self.overruns = 0
+        self._rtf_mark = None
+        period = 0.0 if s.rate == 0 else max(self.clock.dt / s.rate, 1e-4)
+        self._cap = max(1, int(math.ceil(0.02 * s.rate * s.physics_rate))) if s.rate > 0 else int(s.steps_per_spin)
+        self._timer = self.create_timer(period, self._on_timer, clock=self._steady)
+        self._diag_timer = self.create_timer(1.0, self._update_diag, clock=self._steady)
+        self.get_logger().info(
+            f"world {self.world.source} ({self.world.name}), start {np.round(start, 3).tolist()}, seed {s.seed}, "
+            f"rate {'max' if s.rate == 0 else s.rate}, physics {s.physics_rate} Hz, "
+            f"devices [{', '.join(n for n, _ in self.devices)}]")
+
+    # ------------------------------------------------------------------ input
+    def _on_command(self, msg: JointState) -> None:
+        names = list(msg.name)
+        vel = list(msg.velocity)
+        if not names:
+            self.diag.reject("wheel_command_no_names", f"{len(vel)} velocities without joint names")
+            return
+        if len(vel) != len(names):
+            self.diag.reject("wheel_command_length", f"{len(names)} names but {len(vel)} velocities")
+            return
+        cmd = np.zeros(3)
+        given = [False, False, False]
+        for n, v in zip(names, vel):
+            i = self._wheel_index.get(n)
+            if i is None:
+                self.diag.reject("wheel_command_unknown_joint", f"unknown joint {n!r} (wheels: {self.wheel_names})")
+                return
+            if given[i]:
+                self.diag.reject("wheel_command_duplicate", f"joint {n!r} given twice")
+                return
+            cmd[i], given[i] = v, True
+        if not all(given):
+            missing = [self.wheel_names[i] for i in range(3) if not given[i]]
+            self.diag.reject("wheel_command_missing_wheel", f"no velocity for {missing}")
+            return
+        if not np.all(np.isfinite(cmd)):
+            self.diag.reject("wheel_command_not_finite", f"velocities {vel}")
+            return
+        self._cmd = cmd
+        self._cmd_t_ns = self.clock.t_ns
+        self._cmd_wall = time.monotonic()
+        if self._timed_out:
+            self._timed_out = False
+
+    def _poll_commands(self) -> None:
+        """Take wheel commands that arrived since the last step without a turn of the executor
+        (rclpy's own take call, as its executor makes it) and hand them to ``_on_command``."""
+        if not self._poll_ok:
+            return
+        try:
+            while True:
+                with self._cmd_sub.handle:
+                    taken = self._cmd_sub.handle.take_message(self._cmd_sub.msg_type, self._cmd_sub.raw)
+                if taken is None:
+                    return
+                self._on_command(taken[0])
+        except (AttributeError, TypeError) as e:   # a different rclpy: fall back to the executor
+            self._poll_ok = False
+            self.get_logger().warning(f"command polling unavailable ({e}); commands are taken between "
+                                      f"executor turns only")
+
+    # ------------------------------------------------------------------ stepping
+    def _on_timer(self) -> None:
+        s = self.settings
+        if s.rate == 0:
+            n = self._cap
+        else:
+            now = self._steady.now().nanoseconds
+            if self._anchor_wall_ns is None:
+                self._anchor_wall_ns, self._anchor_steps = now, self.clock.steps
+                self._publish_clock()                # t = 0 (or the re-anchor time) for late joiners
+            due = self._anchor_steps + int((now - self._anchor_wall_ns) * s.rate // self.clock.dt_ns)
+            n = due - self.clock.steps
+            if n > 10 * self._cap:                   # cannot keep up: drop the debt, count it
+                self.overruns += 1
+                self._anchor_wall_ns, self._anchor_steps = now, self.clock.steps
+                n = self._cap
+            n = min(n, self._cap)
+        try:
+            for _ in range(n):
+                if not self.context.ok():
+                    return
+                self._poll_commands()
+                self.step_once()
+        except RCLError:
+            if self.context.ok():
+                raise
+            # shutting down (SIGINT/SIGTERM) in the middle of a burst: nothing left to do
+
+    def step_once(self) -> None:
+        """One physics step: motors, body, encoders; publish what is due; run the devices."""
+        s = self.settings
+        clk = self.clock
+        if s.command_timeout > 0 and not self._timed_out and \
+                (clk.t_ns - self._cmd_t_ns) * 1e-9 > s.command_timeout and \
+                time.monotonic() - self._cmd_wall > s.command_timeout:
+            self._timed_out = True
+            self._cmd = np.zeros(3)
+            self.get_logger().info(f"no wheels/command for {s.command_timeout} s (sim and wall): motors stopped")
+        self.body.step(clk.dt, self._cmd)
+        t_ns = clk.tick()
+        if clk.steps % s.clock_every == 0:
+            self._publish_clock()
+        if t_ns >= self._next_ws_ns:                 # due at k * period (sim time)
+            self._publish_wheel_state(t_ns)
+            while self._next_ws_ns <= t_ns:
+                self._next_ws_ns += self._ws_period_ns
+        if t_ns >= self._next_gt_ns:
+            self._publish_truth(t_ns)
+            while self._next_gt_ns <= t_ns:
+                self._next_gt_ns += self._gt_period_ns or clk.dt_ns
+        if self.devices:
+            t = t_ns * 1e-9
+            for entry in list(self.devices):
+                name, dev = entry
+                try:
+                    dev.step(t, self.body)
+                except Exception as e:  # noqa: BLE001 - one broken device must not stop the sim
+                    self.get_logger().error(f"device {name!r} failed at t = {t:.3f} s and is disabled: "
+                                            f"{type(e).__name__}: {e}\n{traceback.format_exc()}")
+                    self.devices.remove(entry)
+                    self.device_errors.append(f"device {name!r}: step failed: {e}")
+                    self.diag.set_status(DiagnosticStatus.ERROR, "; ".join(self.device_errors))
+                    self.diag.set_value("devices", ",".join(n for n, _ in self.devices) or "(none)")
+
+    def _publish_clock(self) -> None:
+        sec, nsec = divmod(self.clock.t_ns, 1_000_000_000)
+        self._clock_msg.clock.sec = sec
+        self._clock_msg.clock.nanosec = nsec
+        self._clock_pub.publish(self._clock_msg)
+
+    def _publish_wheel_state(self, t_ns: int) -> None:
+        pos = self.encoders.read(self.body.wheel_angle)
+        if self._last_ws is None or t_ns <= self._last_ws[0]:
+            vel = np.zeros(3)
+        else:
+            vel = (pos - self._last_ws[1]) / ((t_ns - self._last_ws[0]) * 1e-9)
+        self._last_ws = (t_ns, pos)
+        msg = self._state_msg
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(t_ns, 1_000_000_000)
+        msg.position = pos.tolist()
+        msg.velocity = vel.tolist()
+        self._state_pub.publish(msg)
+
+    def _publish_truth(self, t_ns: int) -> None:
+        b = self.body
+        msg = self._truth_msg
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(t_ns, 1_000_000_000)
+        msg.pose.pose.position.x = float(b.pose[0])
+        msg.pose.pose.position.y = float(b.pose[1])
+        msg.pose.pose.orientation.z = math.sin(b.pose[2] / 2.0)
+        msg.pose.pose.orientation.w = math.cos(b.pose[2] / 2.0)
+        msg.twist.twist.linear.x = float(b.twist[0])
+        msg.twist.twist.linear.y = float(b.twist[1])
+        msg.twist.twist.angular.z = float(b.twist[2])
+        self._truth_pub.publish(msg)
+
+    # ------------------------------------------------------------------ health
+    def _update_diag(self) -> None:
+        now = time.monotonic()
+        if self._rtf_mark is not None:
+            w0, t0 = self._rtf_mark
+            if now > w0:
+                self.diag.set_value("real_time_factor", f"{(self.clock.t - t0) / (now - w0):.2f}")
+        self._rtf_mark = (now, self.clock.t)
+        self.diag.set_value("sim_time", f"{self.clock.t:.3f}")
+        self.diag.set_value("overruns", self.overruns)
+        self.diag.set_value("in_contact", self.body.in_contact)
+
+    def destroy_node(self):
+        for name, dev in getattr(self, "devices", []):
+            close = getattr(dev, "close", None)
+            if callable(close):
+                try:
+                    close()
+                except Exception as e:  # noqa: BLE001
+                    self.get_logger().warning(f"device {name!r}: close failed: {e}")
+        return super().destroy_node()
+
+
+def main(args=None) -> None:
+    sys.exit(run_node(SimNode, args))
+
+
+if __name__ == "__main__":
+    main()
