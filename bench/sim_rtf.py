@@ -62,7 +62,17 @@ def measure(rate: float, with_base: bool, seconds: float, domain: int, sps: int,
     if with_base:
         procs.append(start("mobi_base.base_node", [str(ROOT / "src/mobi_base/config/base.yaml")], env,
                            outdir / f"{tag}_base.log", []))
-    samples: list[tuple[float, float]] = []
+    samples: list[tuple[float, float, list]] = []
+    tick = os.sysconf("SC_CLK_TCK")
+
+    def cpu(p: subprocess.Popen) -> float:
+        """CPU seconds (user + system) the process has used so far."""
+        try:
+            f = Path(f"/proc/{p.pid}/stat").read_text().rsplit(")", 1)[1].split()
+            return (int(f[11]) + int(f[12])) / tick
+        except (OSError, IndexError, ValueError):
+            return float("nan")
+
     probe = Probe("rtf_probe", domain_id=domain)
     try:
         def on_diag(msg):
@@ -70,7 +80,7 @@ def measure(rate: float, with_base: bool, seconds: float, domain: int, sps: int,
                 if st.name.startswith("sim:"):
                     for kv in st.values:
                         if kv.key == "sim_time":
-                            samples.append((time.monotonic(), float(kv.value)))
+                            samples.append((time.monotonic(), float(kv.value), [cpu(p) for p in procs]))
 
         probe.node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 10)
         probe.wait_for(lambda: len(samples) >= 2, 30.0, f"{tag}: sim diagnostics")
@@ -83,8 +93,9 @@ def measure(rate: float, with_base: bool, seconds: float, domain: int, sps: int,
         probe.close()
         for p in reversed(procs):
             stop(p)
-    (w0, s0), (w1, s1) = samples[1], samples[-1]
-    return (s1 - s0) / (w1 - w0)
+    (w0, s0, c0), (w1, s1, c1) = samples[1], samples[-1]
+    cpu_per_sim = [(b - a) / (s1 - s0) for a, b in zip(c0, c1)]   # CPU s per sim s, per process
+    return (s1 - s0) / (w1 - w0), cpu_per_sim
 
 
 def main() -> int:
@@ -99,20 +110,24 @@ def main() -> int:
     outdir.mkdir(parents=True, exist_ok=True)
     has_base = (ROOT / "src/mobi_base/mobi_base/base_node.py").is_file()
     rows = []
-    base = measure(1.0, False, args.seconds, args.domain, args.steps_per_spin, args.physics_rate, outdir,
-                   args.clock_every)
-    rows.append(("sim, rate 1 (baseline)", base))
-    rows.append(("sim alone, rate 0", measure(0.0, False, args.seconds, args.domain, args.steps_per_spin,
-                                              args.physics_rate, outdir, args.clock_every)))
+    common = (args.seconds, args.domain, args.steps_per_spin, args.physics_rate, outdir, args.clock_every)
+    base, base_cpu = measure(1.0, False, *common)
+    rows.append(("sim, rate 1 (baseline)", base, base_cpu))
+    rows.append(("sim alone, rate 0", *measure(0.0, False, *common)))
     if has_base:
-        rows.append(("sim + base, rate 0", measure(0.0, True, args.seconds, args.domain, args.steps_per_spin,
-                                                   args.physics_rate, outdir, args.clock_every)))
+        rows.append(("sim + base, rate 0", *measure(0.0, True, *common)))
+    load = os.getloadavg()[0]
     print(f"simulator real-time factor (physics {args.physics_rate:g} Hz, steps_per_spin {args.steps_per_spin}, "
-          f"clock every {args.clock_every} step(s), "
-          f"{os.cpu_count()} cores, {args.seconds:g} s windows)")
-    print(f"{'configuration':28s} {'sim s / wall s':>15s} {'vs baseline run':>16s}")
-    for name, rtf in rows:
-        print(f"{name:28s} {rtf:14.2f}x {rtf / base:15.2f}x")
+          f"clock every {args.clock_every} step(s), {os.cpu_count()} cores, load average {load:.1f}, "
+          f"{args.seconds:g} s windows)")
+    print(f"{'configuration':24s} {'sim s / wall s':>15s} {'vs baseline':>12s} {'CPU s per sim s':>22s} "
+          f"{'CPU-bound RTF':>14s}")
+    for name, rtf, cps in rows:
+        cpu_txt = " + ".join(f"{c:.4f}" for c in cps)
+        bound = 1.0 / max(cps) if cps and max(cps) > 0 else float("nan")
+        print(f"{name:24s} {rtf:14.2f}x {rtf / base:11.2f}x {cpu_txt:>22s} {bound:13.1f}x")
+    print("CPU s per sim s: per process (sim[, base]); CPU-bound RTF = 1 / the busiest process, what the run")
+    print("would reach with a free core per process (the wall figure depends on the other load on the machine)")
     if not has_base:
         print("(mobi_base/base_node.py not found: sim + base not measured)")
     print("target: >= 20x for sim + base at rate 0")

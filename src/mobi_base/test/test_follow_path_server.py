@@ -293,7 +293,7 @@ def test_guarded_creep_allows_brushing_and_stops_on_hard_contact(setup):
         sim.step()
     assert base.autonomy.monitor is not None
     v = kin.forward(sim.rate, sim.geom)
-    assert 0.05 < v[0] <= 0.1 + 1e-6                          # capped at the creep speed
+    assert 0.05 < v[0] <= 0.1 + 0.002                         # capped at the creep speed (+ feedback)
     # a door edge brushing the left side: bumper 2, vertex 2-3, bumper 3, vertex 3-4, bumper 4
     for pressed in ([2], [2, 3], [3], [3, 4], [4]):
         for _ in range(10):

@@ -18,9 +18,10 @@ Topics (names in ``mobi_sim.topics``; relative, remap freely):
 Stepping. The node is the clock, so it never runs on sim time itself: a timer on the steady
 (wall) clock drives the physics. At ``rate`` R > 0 the sim time follows R x the wall time since the
 start (catching up in bounded bursts; if it cannot keep up it re-anchors and counts an overrun).
-At ``rate`` 0 every timer turn runs ``steps_per_spin`` physics steps and returns to the executor,
-so incoming commands are processed between steps (every ``steps_per_spin`` / ``physics_rate``
-seconds of sim time) and every step's time is published on /clock for nodes on sim time.
+At ``rate`` 0 every timer turn runs ``steps_per_spin`` physics steps and returns to the executor.
+Wheel commands are taken from the subscription between every two steps (so a command is applied
+at the next step after it arrives, whatever the burst), other callbacks (devices' subscriptions,
+parameters) between bursts; every step's time is published on /clock for the nodes on sim time.
 Every stamp is sim time.
 """
 from __future__ import annotations

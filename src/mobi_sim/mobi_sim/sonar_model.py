@@ -364,9 +364,30 @@ class SonarModel:
             Dd = D[spec][:, None]
             lo1, hi1 = _interval(_cross(da[None], a_rel), _cross(da[None], Dd))
             lo2, hi2 = _interval(_cross(a_rel, db[None]), _cross(Dd, db[None]))
-            meet = np.maximum(0, np.maximum(lo1, lo2)) <= np.minimum(1, np.minimum(hi1, hi2))
+            qlo = np.maximum(0, np.maximum(lo1, lo2))
+            qhi = np.minimum(1, np.minimum(hi1, hi2))
+            meet = qlo <= qhi
             meet |= np.isnan(da[None, :, 0])
             jj, mm = np.nonzero(meet)
+            # drop pairs where one face hides the whole wedge part of the mirror from the vertex
+            if len(jj):
+                ql = np.where(np.isfinite(qlo[jj, mm]), np.clip(qlo[jj, mm], 0, 1), 0.0)
+                qh = np.where(np.isfinite(qhi[jj, mm]), np.clip(qhi[jj, mm], 0, 1), 1.0)
+                Aj, Dj = A[spec][jj], D[spec][jj]
+                Vm = V[mm]
+                hidden = np.ones(len(jj), bool)
+                qp = A[None] - Vm[:, None]                                      # (P, N, 2)
+                c_qd = _cross(qp, D[None])
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    for q in (ql, qh):
+                        r = (Aj + q[:, None] * Dj - Vm)[:, None]                # (P, 1, 2)
+                        den = _cross(r, D[None])
+                        tt = c_qd / den
+                        uu = _cross(qp, r) / den
+                        hit = (tt > 1e-6) & (tt < 1 - 1e-6) & (uu > 1e-9) & (uu < 1 - 1e-9)
+                        hidden_k = hit if q is ql else hidden_k & hit
+                hidden = hidden_k.any(1)
+                jj, mm = jj[~hidden], mm[~hidden]
             js.append(spec[jj])
             ts.append(N + mm)
         return np.concatenate(js).astype(int), np.concatenate(ts).astype(int)

@@ -1,0 +1,73 @@
+"""CameraDevice on a node: pair stamps, camera_info, truth, pan/tilt commands (device stepped by the test)."""
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from sensor_msgs.msg import CameraInfo, Image, JointState
+
+from mobi_common.description import load_robot
+from mobi_common.node_util import SENSOR_QOS
+from mobi_common.testing import Probe
+from mobi_interfaces.msg import VerticalEdgeArray
+from mobi_sim.camera_device import CameraDevice
+from mobi_sim.world import default_world_path, load_world
+
+
+@pytest.fixture(scope="module")
+def world():
+    return load_world(default_world_path())
+
+
+def test_camera_device_publishes_pairs_infos_truth_and_moves_the_head(world):
+    robot = load_robot()
+    host = Probe("sim_host")
+    probe = Probe("camera_probe")
+    try:
+        dev = CameraDevice(host.node, world, robot, np.random.default_rng(1))
+        for t, typ in [("stereo/left/image_raw", Image), ("stereo/right/image_raw", Image),
+                       ("stereo/left/camera_info", CameraInfo), ("stereo/right/camera_info", CameraInfo),
+                       ("pan_tilt/state", JointState), ("sim/truth/verticals", VerticalEdgeArray)]:
+            probe.subscribe(t, typ, qos=SENSOR_QOS if typ is not VerticalEdgeArray else 10)
+        cmd = probe.node.create_publisher(JointState, "pan_tilt/command", 10)
+        probe.wait_for(lambda: host.node.count_subscribers("stereo/left/image_raw") >= 1
+                       and probe.node.count_subscribers("pan_tilt/command") >= 1, 10.0, "discovery")
+        body = SimpleNamespace(pose=np.array(world.robot_start, dtype=float))
+        dt = 0.005
+        dev.step(0.0, body)
+        left = probe.wait_for_messages("stereo/left/image_raw", 1)[0]
+        right = probe.wait_for_messages("stereo/right/image_raw", 1)[0]
+        truth = probe.wait_for_messages("sim/truth/verticals", 1)[0]
+        info_r = probe.wait_for_messages("stereo/right/camera_info", 1)[0]
+        assert left.encoding == right.encoding == "mono8"
+        assert (left.width, left.height) == (640, 480) and len(left.data) == 640 * 480
+        assert left.header.stamp == right.header.stamp == truth.header.stamp
+        f, b = robot["cameras"]["focal_length"], robot["cameras"]["baseline"]
+        assert info_r.p[3] == pytest.approx(-f * b) and info_r.k[0] == pytest.approx(f)
+        assert truth.header.frame_id == "base_link" and len(truth.edges) >= 8
+        assert all(e.covariance[0] == 0.0 and e.column_left > e.column_right for e in truth.edges)
+
+        # pan toward 0.6 rad: at 1.5 rad/s it takes 0.4 s; tilt beyond the limit is clamped
+        cmd.publish(JointState(name=["pan", "tilt"], position=[0.6, 1.0]))
+        probe.wait_for(lambda: dev.head.target[0] == pytest.approx(0.6), 5.0, "command taken")
+        t = 0.0
+        for _ in range(int(0.2 / dt)):
+            t += dt
+            dev.step(t, body)
+        assert dev.head.q[0] == pytest.approx(0.3, abs=1e-6)
+        for _ in range(int(0.8 / dt)):
+            t += dt
+            dev.step(t, body)
+        assert dev.head.q[0] == pytest.approx(0.6) and dev.head.q[1] == pytest.approx(robot["pan_tilt"]["tilt_limits"][1])
+        assert dev.diag.counts.get("command_clamped") == 1
+        probe.wait_for(lambda: any(abs(m.position[0] - 0.6) < 0.02 for m in probe.messages["pan_tilt/state"]), 5.0,
+                       "head state")
+        # pairs at cameras.rate (1 Hz): t = 0 and t = 1.0
+        probe.wait_for_messages("stereo/left/image_raw", 2)
+        stamps = [m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in probe.messages["stereo/left/image_raw"]]
+        assert stamps[:2] == pytest.approx([0.0, 1.0], abs=1e-6)
+        cmd.publish(JointState(name=["pan"], position=[math.nan]))
+        probe.wait_for(lambda: dev.diag.counts.get("non_finite_command") == 1, 5.0, "rejection")
+    finally:
+        probe.close()
+        host.close()
