@@ -77,7 +77,7 @@ def measure(rate: float, with_base: bool, seconds: float, domain: int, sps: int,
     try:
         def on_diag(msg):
             for st in msg.status:
-                if st.name.startswith("sim:"):
+                if st.name.startswith("sim:") and st.hardware_id == "/sim":
                     for kv in st.values:
                         if kv.key == "sim_time":
                             samples.append((time.monotonic(), float(kv.value), [cpu(p) for p in procs]))
@@ -101,10 +101,12 @@ def measure(rate: float, with_base: bool, seconds: float, domain: int, sps: int,
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=6.0, help="wall seconds measured per configuration")
-    ap.add_argument("--steps-per-spin", type=int, default=10)
+    ap.add_argument("--steps-per-spin", type=int, default=20)
     ap.add_argument("--physics-rate", type=float, default=200.0)
     ap.add_argument("--clock-every", type=int, default=1, help="publish /clock every N physics steps")
-    ap.add_argument("--domain", type=int, default=90 + os.getpid() % 10)
+    # 215..232 are valid localhost domains that the test harness (pick_domain_id: 1..100) never uses,
+    # so a concurrent test session cannot publish a second /clock into the measurement
+    ap.add_argument("--domain", type=int, default=215 + os.getpid() % 18)
     args = ap.parse_args()
     outdir = ROOT / "bench" / "out" / "sim_rtf"
     outdir.mkdir(parents=True, exist_ok=True)

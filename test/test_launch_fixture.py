@@ -89,7 +89,7 @@ def test_fixture_records_a_run(launched, talkers):
     probe = stack.probe
     probe.subscribe("chatter", String)
     for topic in ("/chatter", "/chatter_two"):
-        probe.wait_for(lambda t=topic: any(i.node_name == "bag_recorder"
+        probe.wait_for(lambda t=topic: any(i.node_name.startswith("bag_recorder")
                                            for i in probe.node.get_subscriptions_info_by_topic(t)),
                        30.0, f"the recorder subscribed to {topic}")
     n = len(probe.messages["chatter"])

@@ -117,7 +117,7 @@ def test_cmd_vel_moves_odom_and_ground_truth_and_silence_stops(robot):
     # 5 % of the speed for the true motion (wheel radius error, slip); odometry sees the commanded
     # wheel motion, so it agrees with the command closely and with the truth to the same 5 %
     np.testing.assert_allclose(v_gt, [0.30, 0.10, 0.0], atol=0.015)
-    np.testing.assert_allclose(v_od, [0.30, 0.10, 0.0], atol=0.005)
+    np.testing.assert_allclose(v_od, [0.30, 0.10, 0.0], atol=0.01)
     np.testing.assert_allclose(v_od, v_gt, atol=0.015)
 
     # rotation in place

@@ -20,5 +20,5 @@ setup(
     maintainer_email="mobi@example.com",
     description="Simulated building and robot hardware for Mobi: world file, omni base physics, encoders, sonar, bumpers, cameras.",
     license="Apache-2.0",
-    entry_points={"console_scripts": []},
+    entry_points={"console_scripts": ["sim_node = mobi_sim.sim_node:main"]},
 )

@@ -95,6 +95,20 @@ def _info(args) -> int:
     return 1 if bag.damaged else 0
 
 
+def _changed(values: dict, cls) -> dict:
+    """Only the values that differ from the settings' defaults, so a ``--ros-args --params-file``
+    (e.g. config/bag_recorder.yaml) still sets the others."""
+    import dataclasses
+    defaults = {f.name: f.default for f in dataclasses.fields(cls)}
+    out = {}
+    for k, v in values.items():
+        d = defaults.get(k, None)
+        same = (tuple(v) == tuple(d)) if isinstance(v, (list, tuple)) and isinstance(d, (list, tuple)) else v == d
+        if k not in defaults or not same:
+            out[k] = v
+    return out
+
+
 def ros_parameters(values: dict) -> list:
     """ROS parameters from a dict (lists as string arrays; empty lists left out)."""
     from rclpy.parameter import Parameter
@@ -142,6 +156,10 @@ def _record(args) -> int:
               "stamp": "sim" if args.use_sim_time else "receive",
               "discovery_period": float(args.discovery_period), "queue_depth": args.queue_depth,
               "use_sim_time": bool(args.use_sim_time)}
+    from .recorder import RecorderSettings
+    values = _changed(values, RecorderSettings)
+    if not args.use_sim_time:
+        values.pop("use_sim_time")
     stop = _Stop()
     rclpy = _init_ros()
     from rclpy.executors import SingleThreadedExecutor
@@ -213,6 +231,8 @@ def _play(args) -> int:
               "start_paused": args.start_paused, "queue_depth": args.queue_depth,
               "wait_for_matched": float(args.wait_for_matched), "delay": float(args.delay),
               "keyboard": not args.no_keyboard}
+    from .player import PlayerSettings
+    values = _changed(values, PlayerSettings)
     stop = _Stop()
     rclpy = _init_ros()
     from rclpy.executors import SingleThreadedExecutor

@@ -13,6 +13,7 @@ separable from the message info rmw gives in Jazzy, so only (a) applies).
 """
 from __future__ import annotations
 
+import bisect
 import re
 from dataclasses import dataclass, field
 from typing import Sequence
@@ -83,6 +84,44 @@ class RecorderSettings:
                 re.compile(getattr(self, name))
             except re.error as e:
                 raise ValueError(f"{name}: bad regular expression {getattr(self, name)!r}: {e}") from None
+
+
+class SimTimeline:
+    """Sim time at a reception instant: the value of the last /clock received at or before it.
+
+    ``add(recv_ns, sim_ns)`` for each /clock message (receive stamps from the middleware, system
+    clock); ``at(recv_ns)`` -> sim time [ns] or None when no /clock had arrived by then. Keeps the
+    last ``keep`` entries (older receptions fall back to the oldest kept value).
+    """
+
+    def __init__(self, keep: int = 20000):
+        self.keep = keep
+        self._recv: list[int] = []
+        self._sim: list[int] = []
+
+    def add(self, recv_ns: int, sim_ns: int) -> None:
+        if self._recv and recv_ns < self._recv[-1]:  # receive stamps from several threads: keep sorted
+            i = bisect.bisect_right(self._recv, recv_ns)
+            self._recv.insert(i, recv_ns)
+            self._sim.insert(i, sim_ns)
+        else:
+            self._recv.append(recv_ns)
+            self._sim.append(sim_ns)
+        if len(self._recv) > 2 * self.keep:
+            del self._recv[:self.keep]
+            del self._sim[:self.keep]
+
+    def at(self, recv_ns: int) -> int | None:
+        i = bisect.bisect_right(self._recv, recv_ns) - 1
+        if i < 0:
+            return None
+        return self._sim[i]
+
+    def first(self) -> int:
+        return self._sim[0]
+
+    def __len__(self) -> int:
+        return len(self._recv)
 
 
 def is_hidden(topic: str) -> bool:

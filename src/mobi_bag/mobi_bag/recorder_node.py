@@ -2,11 +2,14 @@
 rosbag2 MCAP bag.
 
 Graph polling (``discovery_period``) picks up topics that appear later. Each subscription takes
-the QoS that matches all the topic's publishers (:func:`mobi_bag.recorder.adapt_qos`), keep last
-``queue_depth``; the publishers' offered profiles are stored in the bag for playback. The log time
-of a message is the middleware's receive time (system clock) or, with ``stamp: sim``, the node's
-sim time (/clock) when it was taken; messages that arrive before the first /clock get its value.
-Counts and losses are published on /diagnostics and printed at the end (:meth:`summary`).
+the QoS that matches all the topic's publishers (:func:`mobi_bag.recorder.adapt_qos`), keep all
+(or keep last ``queue_depth``); the publishers' offered profiles are stored in the bag for playback.
+The subscriptions sit on a second node that no executor spins: :meth:`RecorderNode.poll` takes
+every queued message each ``poll_period`` (one wait-set rebuild per poll instead of per message).
+The log time of a message is the middleware's receive time (system clock) or, with ``stamp: sim``,
+the sim time at that instant: the value of the last /clock received before it
+(:class:`mobi_bag.recorder.SimTimeline`); messages received before the first /clock get the
+first value. Counts and losses go to /diagnostics and are returned by :meth:`RecorderNode.close`.
 """
 from __future__ import annotations
 
@@ -20,12 +23,15 @@ from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.exceptions import InvalidHandle
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock as Clock_
 
 from mobi_common.node_util import Diagnostics, declare_settings
 
-from .recorder import RELIABLE, RecorderSettings, TopicFilter, TopicStats, adapt_qos, format_summary
+from .recorder import (RELIABLE, RecorderSettings, SimTimeline, TopicFilter, TopicStats, adapt_qos,
+                       format_summary)
 from .ros_qos import message_class, to_bag_qos
 from .storage import BagError, BagWriter
+from .topics import CLOCK
 
 
 def default_bag_name() -> str:
@@ -77,6 +83,14 @@ class RecorderNode(Node):
         self.closed = False
         self.diag = Diagnostics(self, "recording", period=s.status_period)
         self.diag.set_value("bag", str(self.bag_path))
+        # sim-time stamps: a /clock subscription of our own, taken first in every poll
+        self._timeline = SimTimeline()
+        self._clock_sub = None
+        if s.stamp == "sim":
+            self._clock_sub = self._sub_node.create_subscription(
+                Clock_, CLOCK, _never_called,
+                QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=0, reliability=ReliabilityPolicy.BEST_EFFORT),
+                event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
         # wall-clock timers: with use_sim_time the node clock stands still until /clock arrives
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._discovery = self.create_timer(s.discovery_period, self.discover, clock=steady)
@@ -161,16 +175,34 @@ class RecorderNode(Node):
 
     # -- messages ----------------------------------------------------------------------------
     def _stamp(self, info) -> int:
+        """Log time [ns]: receive time, or the sim time (last /clock) at the reception instant."""
+        recv = int(info["received_timestamp"])
         if self.settings.stamp == "receive":
-            return int(info["received_timestamp"])
-        return self.get_clock().now().nanoseconds
+            return recv
+        t = self._timeline.at(recv)
+        return 0 if t is None else t
+
+    def _take_clock(self) -> None:
+        if self._clock_sub is None:
+            return
+        try:
+            with self._clock_sub.handle:
+                while True:
+                    r = self._clock_sub.handle.take_message(Clock_, False)
+                    if r is None:
+                        return
+                    msg, info = r
+                    self._timeline.add(int(info["received_timestamp"]),
+                                       msg.clock.sec * 1_000_000_000 + msg.clock.nanosec)
+        except InvalidHandle:
+            return
 
     def _on_message(self, handle, st: TopicStats, data: bytes, info) -> None:
         self.last_message_time = time.monotonic()
         seq = info.get("publication_sequence_number") if isinstance(info, dict) else None
         st.received(len(data), seq)
         t = self._stamp(info)
-        if t <= 0:  # sim time before the first /clock: hold until time is known
+        if t <= 0:  # received before the first /clock: hold until sim time is known
             self._pending.append((handle, data))
             return
         if self._pending:
@@ -186,6 +218,7 @@ class RecorderNode(Node):
         ``take`` here instead of a wait-set rebuild per message (the receive stamp comes from the
         middleware's message info, so polling late does not change it).
         """
+        self._take_clock()
         n = 0
         batch = self.settings.drain_batch
         for name, sub, cls, handle, st in self._polled:
@@ -232,9 +265,10 @@ class RecorderNode(Node):
         self.poll_events()
         for name, why in self._skipped.items():
             self.get_logger().warning(f"not recorded: {name}: {why}")
-        if self._pending:  # sim time never arrived: keep them at time 1 ns rather than lose them
+        if self._pending:  # no stamped message after them: first /clock value, else 1 ns
+            t0 = self._timeline.first() if len(self._timeline) else 1
             for h, d in self._pending:
-                self.writer.write(h, 1, d)
+                self.writer.write(h, t0, d)
             self._pending.clear()
         duration = time.monotonic() - self.started
         summary = format_summary(list(self.stats.values()), duration, str(self.bag_path))

@@ -62,9 +62,9 @@ def small_bag(tmp_path, msgs) -> Path:
 
 
 def test_live_recording_keeps_every_message(tmp_path, probe):
-    """Camera frames (640x480 mono8) and a small message as fast as the probe publishes them:
-    the bag holds every one (counted by the publisher and in the bag), byte-identical, in order."""
-    n_img, n_small = 150, 600
+    """Camera frames (640x480 mono8, 30 Hz: the sim sends 1 Hz) and a small message at 400 Hz:
+    the bag holds every one (counted by the publisher and in the bag), with its content, in order."""
+    n_img, n_small = 90, 600
     bag_dir = tmp_path / "live"
     rec = start_recorder(bag_dir, "-e", "^/live/", "--chunk-interval", "0.2")
     try:
@@ -98,7 +98,7 @@ def test_live_recording_keeps_every_message(tmp_path, probe):
                     small_pub.publish(m)
                     sent["small"].append(m.data)
 
-        t1 = node.create_timer(1 / 100, publish_image)
+        t1 = node.create_timer(1 / 30, publish_image)
         t2 = node.create_timer(1 / 100, publish_small)
         probe.wait_for(lambda: len(sent["img"]) >= n_img and len(sent["small"]) >= n_small, 60.0,
                        "all messages published")
@@ -112,7 +112,7 @@ def test_live_recording_keeps_every_message(tmp_path, probe):
     assert "Traceback" not in err
     bag = open_bag(bag_dir)
     assert not bag.problems
-    assert bag.topics["/live/camera/image_raw"].count == n_img
+    assert bag.topics["/live/camera/image_raw"].count == n_img, out
     assert bag.topics["/live/small"].count == n_small
     # (re-serializing is not byte-stable: CDR alignment padding is not zeroed, so compare content)
     imgs = [d for t, _, d in bag.messages(["/live/camera/image_raw"])]

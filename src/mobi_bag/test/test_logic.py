@@ -5,7 +5,7 @@ import pytest
 
 from mobi_bag.player import NS, PlaybackClock, PlayerSettings, parse_remaps, play_window
 from mobi_bag.recorder import (BEST_EFFORT, RELIABLE, TRANSIENT_LOCAL, VOLATILE, RecorderSettings,
-                               TopicFilter, TopicStats, adapt_qos, format_summary)
+                               SimTimeline, TopicFilter, TopicStats, adapt_qos, format_summary)
 
 
 def test_topic_filter_rules():
@@ -110,3 +110,56 @@ def test_playback_clock_rate_pause_step():
     assert c.bag_time(13 * NS) == 112 * NS
     with pytest.raises(ValueError):
         PlaybackClock(0.0)
+
+
+def _package_config(name: str) -> dict:
+    from pathlib import Path
+
+    import yaml
+    path = Path(__file__).resolve().parent.parent / "config" / f"{name}.yaml"
+    return yaml.safe_load(path.read_text())[name]["ros__parameters"]
+
+
+@pytest.mark.parametrize("name, cls", [("bag_recorder", RecorderSettings), ("bag_player", PlayerSettings)])
+def test_config_yaml_equals_settings_defaults(name, cls):
+    import dataclasses
+    cfg = _package_config(name)
+    fields = {f.name: f.default for f in dataclasses.fields(cls)}
+    assert set(cfg) == set(fields)
+    for k, v in cfg.items():
+        d = fields[k]
+        if isinstance(d, tuple):
+            assert [x for x in v if x] == list(d), k
+        else:
+            assert v == d, k
+
+
+def test_cli_defaults_equal_settings_defaults():
+    """Options not given on the command line are not passed as parameters (a params file rules)."""
+    from mobi_bag import cli
+    parser = cli._parser()
+    rec = parser.parse_args(["record", "-o", "out"])
+    values = {"output": rec.output, "chunk_size": rec.chunk_size, "chunk_interval": rec.chunk_interval,
+              "discovery_period": rec.discovery_period, "queue_depth": rec.queue_depth,
+              "compression": rec.compression, "max_bag_size": rec.max_bag_size,
+              "max_bag_duration": rec.max_bag_duration, "topics": rec.topics, "regex": rec.regex}
+    assert cli._changed(values, RecorderSettings) == {"output": "out"}
+    pl = parser.parse_args(["play", "b"])
+    values = {"bag": pl.bag, "rate": pl.rate, "queue_depth": pl.queue_depth, "clock": pl.clock,
+              "wait_for_matched": pl.wait_for_matched, "delay": pl.delay, "topics": pl.topics,
+              "remap": pl.remap, "start_offset": pl.start_offset, "duration": pl.duration}
+    assert cli._changed(values, PlayerSettings) == {"bag": "b"}
+    assert parser.parse_args(["play", "b", "--clock"]).clock == 100.0
+
+
+def test_sim_timeline_gives_last_clock_before_reception():
+    tl = SimTimeline(keep=3)
+    assert tl.at(100) is None
+    tl.add(100, 5_000)
+    tl.add(200, 5_010)
+    tl.add(150, 5_005)          # taken late from another thread: inserted in receive order
+    assert tl.at(99) is None
+    assert tl.at(100) == 5_000 and tl.at(149) == 5_000 and tl.at(150) == 5_005 and tl.at(10**9) == 5_010
+    for k in range(10):
+        tl.add(300 + k, 6_000 + k)
+    assert len(tl) <= 6 and tl.at(309) == 6_009 and tl.first() > 5_010   # old entries dropped

@@ -45,6 +45,8 @@ from rclpy.action import ActionServer, CancelResponse, GoalResponse
 
 from mobi_interfaces.action import FollowPath
 
+from mobi_base import bspline as _bspline  # noqa: F401 - imported now, not at the first goal (scipy)
+from mobi_base import smooth_driver as _smooth_driver  # noqa: F401
 from mobi_base import trajectory as tj
 from mobi_base.follower import Follower, FollowerSettings
 
@@ -348,6 +350,8 @@ class FollowPathServer:
                 self._finish(OBSTRUCTED, f"obstructed: {r.guard_text}", pose)
                 return None
         fol = r.follower
+        # a stalled cycle (the node blocked) must not let the reference run ahead: at most 3 periods
+        dt = min(dt, 3.0 / self.node.settings.control_rate)
         fol.max_speed = max(cap_v, 1e-4)
         fol.max_yaw_rate = max(cap_w, 1e-4)
         out = fol.step(pose, dt)

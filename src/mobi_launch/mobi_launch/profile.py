@@ -18,6 +18,8 @@ A profile is a YAML data file (``format: mobi_profile/1``)::
         max_restarts: 3           # with on-failure
         restart_delay: 0.5        # [s] before a restart
         required: true            # when it ends for good, the launcher stops everything
+        args: []                  # extra arguments before --ros-args
+        ros_args: true            # false: a plain program, no --ros-args part (e.g. a recorder)
 
 Parameter file paths: ``pkg://<package>/<path>`` is resolved in that package's directory (its
 source tree when the package is installed editable, which is always current; else its ament

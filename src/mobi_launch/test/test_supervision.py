@@ -296,3 +296,19 @@ def test_bad_profile_exits_2_with_the_key(tmp_path, env, runs):
     assert f"{prof}: nodes[0] (a).restart: must be one of never, on-failure, got 'always'" in text
     assert "Traceback" not in text
     assert not (tmp_path / "run" / "run.yaml").exists()
+
+
+def test_second_signal_skips_the_current_wait(tmp_path, env, runs):
+    prof = write_profile(tmp_path, [{"name": "deaf", "module": "stubborn_child", "parameters": {"term_ok": True}}],
+                         stop={"sigint_timeout": 60.0, "sigterm_timeout": 60.0, "sigkill_timeout": 2.0})
+    run = launch(runs, tmp_path, prof, env)
+    run.wait_started(WAIT)
+    run.wait_line("[deaf] ready deaf", WAIT)
+    run.proc.send_signal(signal.SIGINT)
+    run.wait_line("[deaf] got SIGINT, ignoring it", WAIT)
+    run.proc.send_signal(signal.SIGINT)          # impatient user: Ctrl-C again
+    assert run.wait_exit(WAIT) == 0              # it exited cleanly on the early SIGTERM
+    t = {w: s for _, w, s in notes(tmp_path)}
+    assert t["SIGTERM"] - t["SIGINT"] < 10.0     # far less than the 60 s sigint_timeout
+    assert any("received SIGINT again: escalating now" in ln for ln in run.lines)
+    assert run.run_yaml()["nodes"]["deaf"]["exits"][-1]["stopped_by"] == "SIGTERM"

@@ -7,7 +7,8 @@ changes. With every BumperState the truth goes out on ``sim/truth/contacts`` (st
 compact JSON, same stamp): ``{"stamp": t, "frame_id": "map", "pose": [x, y, yaw],
 "pressed": [k, ...], "contacts": [{"bumper": k, "point": [x, y], "penetration": d, "owner": id},
 ...]}`` with one entry per pressed bumper, its deepest obstacle point in ``map`` [m], how far that
-point is inside the bumper edge [m], and the world face or post touched.
+point is inside the bumper edge [m], and the world face or post touched (built only while
+someone subscribes).
 
 Parameters (prefix ``bumpers.``): :class:`BumperDeviceSettings`.
 """
@@ -66,10 +67,15 @@ class BumperDevice:
         self._free = BumperResult(pressed=np.zeros(n, bool), penetration=np.full(n, -np.inf),
                                   point=np.full((n, 2), np.nan), owner=[""] * n)
         self.published = 0
+        self._diag = getattr(node, "diag", None)      # the sim node's Diagnostics, when it has one
 
     def step(self, t: float, body) -> None:
         """Compute the switches at ``body.pose``; publish when due or when any switch changed."""
         pose = np.asarray(body.pose, dtype=float)
+        if pose.shape != (3,) or not np.all(np.isfinite(pose)):
+            if self._diag is not None:
+                self._diag.reject("bumpers_bad_pose", f"body pose {pose.tolist()} at t={t:.3f}: state not updated")
+            return
         # the circumscribed circle is free by `clearance` at `_clear_pose`: until the body has moved
         # that far nothing can touch it (rotation does not matter), so the contact test is skipped
         if self._clear_pose is not None and np.hypot(*(pose[:2] - self._clear_pose)) < self._clear:
@@ -86,6 +92,8 @@ class BumperDevice:
         if due:
             while self._next <= t + 1e-9:
                 self._next += self._period
+        if changed and self._diag is not None:
+            self._diag.set_value("bumpers.pressed", ",".join(str(int(k)) for k in np.nonzero(res.pressed)[0]) or "-")
         self._last = res.pressed.copy()
         stamp = sim_time_msg(t)
         msg = BumperState()
@@ -94,7 +102,7 @@ class BumperDevice:
         msg.pressed = [bool(p) for p in res.pressed]
         self._pub.publish(msg)
         self.published += 1
-        if self._truth is not None:
+        if self._truth is not None and self._truth.get_subscription_count() > 0:
             d = {"stamp": round(float(t), 9), "frame_id": self.settings.map_frame,
                  "pose": [round(float(v), 6) for v in pose],
                  "pressed": [int(k) for k in np.nonzero(res.pressed)[0]], "contacts": res.contacts()}

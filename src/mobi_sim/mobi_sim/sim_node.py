@@ -71,7 +71,7 @@ class SimSettings:
         "[x, y, yaw] of base_link in map at t = 0 [m, m, rad]; any NaN = the world's robot_start"))
     rate: float = field(default=1.0, metadata=_d("real-time factor: sim seconds per wall second; 0 = as fast as possible"))
     physics_rate: float = field(default=200.0, metadata=_d("physics steps per sim second [Hz]"))
-    steps_per_spin: int = field(default=10, metadata=_d(
+    steps_per_spin: int = field(default=20, metadata=_d(
         "at rate 0: physics steps per executor turn (incoming messages are processed between turns)"))
     clock_every: int = field(default=1, metadata=_d("publish /clock every this many physics steps"))
     wheel_state_rate: float = field(default=50.0, metadata=_d("wheels/state rate [Hz, sim time]"))
@@ -119,6 +119,7 @@ class SimNode(Node):
     def __init__(self, **kwargs):
         super().__init__("sim", **kwargs)
         s = self.settings = declare_settings(self, SimSettings)
+        self.add_on_set_parameters_callback(self._refuse_changes)
         self.robot = load_robot(s.robot or None)
         self.world = load_world(s.world or default_world_path())
         start = np.array(s.start_pose, dtype=float)
@@ -174,7 +175,9 @@ class SimNode(Node):
         self._anchor_steps = 0
         self.overruns = 0
         self._rtf_mark = None
-        period = 0.0 if s.rate == 0 else max(self.clock.dt / s.rate, 1e-4)
+        # rate > 0: wake every physics step's worth of wall time, but not more often than 100 Hz
+        # (each wake of the executor costs more CPU than a physics step)
+        period = 0.0 if s.rate == 0 else max(self.clock.dt / s.rate, 0.01)
         self._cap = max(1, int(math.ceil(0.02 * s.rate * s.physics_rate))) if s.rate > 0 else int(s.steps_per_spin)
         self._timer = self.create_timer(period, self._on_timer, clock=self._steady)
         self._diag_timer = self.create_timer(1.0, self._update_diag, clock=self._steady)
@@ -182,6 +185,16 @@ class SimNode(Node):
             f"world {self.world.source} ({self.world.name}), start {np.round(start, 3).tolist()}, seed {s.seed}, "
             f"rate {'max' if s.rate == 0 else s.rate}, physics {s.physics_rate} Hz, "
             f"devices [{', '.join(n for n, _ in self.devices)}]")
+
+    def _refuse_changes(self, params):
+        """Settings are read once at start (a frozen dataclass): refuse changes at run time."""
+        from rcl_interfaces.msg import SetParametersResult
+
+        names = [p.name for p in params if p.name != "use_sim_time"]
+        if names:
+            return SetParametersResult(successful=False,
+                                       reason=f"sim parameters are read at start only: {', '.join(names)}")
+        return SetParametersResult(successful=True)
 
     # ------------------------------------------------------------------ input
     def _on_command(self, msg: JointState) -> None:

@@ -17,7 +17,7 @@ Publishes, per firing of one sensor:
   ``{"stamp": t, "frame_id": "sonar_k", "sensor": k, "range": r, "true_range": r0, "mechanism":
   "plane|diffuse|dihedral|edge|post|multipath|crosstalk|none", "owner": surface, "via": mirror
   face or "sonar_j", "hit": [x, y] (map), "strength": s, "origin": [x, y], "axis": theta}``;
-  non-finite numbers are the strings "inf", "-inf", "nan".
+  non-finite numbers are the strings "inf", "-inf", "nan"; built only while someone subscribes.
 
 Parameters (prefix ``sonar.``): :class:`SonarDeviceSettings` and the echo model's
 :class:`~mobi_sim.sonar_model.SonarModelSettings`.
@@ -120,6 +120,7 @@ class SonarDevice:
         self._next: float | None = None
         self._slot = 0
         self.fired = 0
+        self._diag = getattr(node, "diag", None)      # the sim node's Diagnostics, when it has one
 
     def step(self, t: float, body) -> None:
         """Fire every slot due by sim time ``t`` [s] at ``body.pose`` (3,) and publish."""
@@ -128,9 +129,17 @@ class SonarDevice:
         if t - self._next > 1.0:            # far behind (a pause or a huge step): skip, do not burst
             self._next = float(t)
         pose = np.asarray(body.pose, dtype=float)
+        if pose.shape != (3,) or not np.all(np.isfinite(pose)):
+            if self._diag is not None:
+                self._diag.reject("sonar_bad_pose", f"body pose {pose.tolist()} at t={t:.3f}: no firing")
+            while self._next <= t + 1e-9:
+                self._next += self.slot_period
+            return
         while self._next <= t + 1e-9:
             self.fire_slot(self._next, pose)
             self._next += self.slot_period
+        if self._diag is not None:
+            self._diag.set_value("sonar.firings", self.fired)
 
     def fire_slot(self, stamp: float, pose) -> list:
         sensors = self.slots[self._slot]
@@ -138,6 +147,7 @@ class SonarDevice:
         readings = self.model.fire(pose, sensors, self.rng, simultaneous=True)
         st = sim_time_msg(stamp)
         fov = 2.0 * self.ring.half_angle
+        truth = self._truth is not None and self._truth.get_subscription_count() > 0   # JSON only when heard
         for rd in readings:
             frame = f"{self.settings.frame_prefix}{rd.sensor}"
             msg = Range()
@@ -150,7 +160,7 @@ class SonarDevice:
             msg.range = float(rd.range)
             msg.variance = float((self.model_settings.noise_rel * rd.range) ** 2) if math.isfinite(rd.range) else 0.0
             self._pub.publish(msg)
-            if self._truth is not None:
+            if truth:
                 d = {"stamp": round(stamp, 9), "frame_id": frame}
                 d.update(rd.as_dict())
                 self._truth.publish(String(data=json.dumps(d, separators=(",", ":"))))

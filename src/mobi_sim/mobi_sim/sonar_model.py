@@ -42,6 +42,14 @@ its ends. Reading noise: ``r_meas = r (1 + noise_rel (1 + threshold / s) n)``, n
 echo's strength: about 1 % of the reading for strong echoes, more for echoes near threshold.
 REP-117: +inf when nothing echoes within ``max_range`` (or the noisy reading exceeds it), -inf when
 the first echo is closer than ``min_range``.
+
+Implementation: every mechanism is evaluated for all sensors of a firing at once (numpy arrays over
+sensors x faces / points / mirror pairs). Two shortcuts leave the result unchanged: the (mirror,
+target) pairs that no sensor position could use are dropped once per scene (a face whose normal
+strip misses the mirror, a dihedral whose wedge misses it or is hidden from it by one face), and
+when the cones hold many faces, faces hidden behind a single other face are dropped before the
+mirror and diffuse stages. ``reference_first_echo`` is the same physics written one face at a time
+in plain Python; the tests and the benchmark check the two agree.
 """
 from __future__ import annotations
 
@@ -52,7 +60,7 @@ from typing import Sequence
 import numpy as np
 
 __all__ = ["SonarModelSettings", "SonarScene", "SonarRing", "SonarModel", "SonarReading", "MECHANISMS",
-           "beam_gain", "post_max_off_axis", "rotational_scan", "scan_phenomena",
+           "beam_gain", "post_max_off_axis", "rotational_scan", "reference_first_echo", "scan_phenomena",
            "plot_rotational_scan", "wall_of"]
 
 MECHANISMS = ("none", "plane", "diffuse", "dihedral", "edge", "post", "multipath", "crosstalk")
@@ -712,6 +720,154 @@ def rotational_scan(model: SonarModel, position, start_yaw: float, steps: int, s
                 out.append({"step": i, "repeat": rep, "yaw": yaw,
                             "bearing": (th[k] + math.pi) % (2 * math.pi) - math.pi, "reading": rd})
     return out
+
+
+# ----------------------------------------------------------------------------------------------
+# reference implementation (plain Python)
+
+def _seg_hit(p0, p1, a, b):
+    r = (p1[0] - p0[0], p1[1] - p0[1])
+    s = (b[0] - a[0], b[1] - a[1])
+    den = r[0] * s[1] - r[1] * s[0]
+    if abs(den) <= 1e-12:
+        return False
+    q = (a[0] - p0[0], a[1] - p0[1])
+    t = (q[0] * s[1] - q[1] * s[0]) / den
+    u = (q[0] * r[1] - q[1] * r[0]) / den
+    dt = 1e-7 / math.hypot(*r)
+    return dt < t < 1 - dt and -1e-9 <= u <= 1 + 1e-9
+
+
+def _blocked(scene, legs):
+    for p0, p1 in legs:
+        for s in scene.segments:
+            if _seg_hit(p0, p1, s[:2], s[2:]):
+                return True
+        for c in scene.posts:
+            r = (p1[0] - p0[0], p1[1] - p0[1])
+            L2 = r[0] ** 2 + r[1] ** 2
+            t = min(1.0, max(0.0, ((c[0] - p0[0]) * r[0] + (c[1] - p0[1]) * r[1]) / L2))
+            if math.hypot(p0[0] + t * r[0] - c[0], p0[1] + t * r[1] - c[1]) < c[2] - 1e-7:
+                return True
+    return False
+
+
+def reference_first_echo(scene: SonarScene, ring: SonarRing, st: SonarModelSettings, S, th):
+    """Reference implementation: (true range, mechanism) of the first echo above threshold for one
+    sensor at S (2,) with axis th, no fading and no noise, written one face / vertex / post at a
+    time in plain Python (slow; for validating SonarModel and as the benchmark's baseline).
+    Crosstalk is not modelled here (a single sensor)."""
+    h = ring.half_angle
+    u = (math.cos(th), math.sin(th))
+
+    def off(v):
+        n = math.hypot(*v)
+        return math.acos(max(-1.0, min(1.0, (u[0] * v[0] + u[1] * v[1]) / n)))
+
+    def gain(a):
+        return float(beam_gain(a, h, st.beam_falloff))
+
+    cands = []
+    segs = scene.segments
+    for i, s in enumerate(segs):
+        a, d = s[:2], s[2:] - s[:2]
+        L2 = d @ d
+        rho = st.rho_specular_plane if scene.seg_specular[i] else st.rho_rough_plane
+        uf = ((S - a) @ d) / L2
+        F = a + uf * d
+        r = math.hypot(*(F - S))
+        if -1e-9 <= uf <= 1 + 1e-9 and r > 1e-9 and off(F - S) <= h * (1 + 1e-9):
+            cands.append((r, rho * gain(off(F - S)) / r * st.ref_range, "plane", [(S, F)]))
+        if not scene.seg_specular[i]:
+            # the face part inside the cone, sampled like the model
+            def in_cone(x):
+                return off(a + x * d - S) <= h
+
+            inside = [k / 200 for k in range(201) if in_cone(k / 200)]
+            if inside:
+                lo, hi = min(inside), max(inside)
+                for edge in ("lo", "hi"):               # refine the cone's edges by bisection
+                    x_in = lo if edge == "lo" else hi
+                    x_out = x_in - 0.005 if edge == "lo" else x_in + 0.005
+                    if not 0.0 <= x_out <= 1.0:
+                        continue
+                    for _ in range(40):
+                        mid = 0.5 * (x_in + x_out)
+                        x_in, x_out = (mid, x_out) if in_cone(mid) else (x_in, mid)
+                    lo, hi = (x_in, hi) if edge == "lo" else (lo, x_in)
+                n = np.array([-d[1], d[0]]) / math.sqrt(L2)
+                pts = [lo + (hi - lo) * k / (st.diffuse_samples - 1) for k in range(st.diffuse_samples)]
+                pts.append(min(hi, max(lo, uf)))
+                for x in pts:
+                    P = a + x * d
+                    r = math.hypot(*(P - S))
+                    cb = abs(n @ (P - S)) / r
+                    cands.append((r, st.rho_diffuse * cb * gain(min(h, off(P - S))) * (st.ref_range / r) ** 2,
+                                  "diffuse", [(S, P)]))
+    for k, V in enumerate(scene.concave):
+        r = math.hypot(*(V - S))
+        da, db = scene.concave_wedge[k]
+        w = S - V
+        ok = np.isnan(da[0]) or (da[0] * w[1] - da[1] * w[0] >= -1e-9 and w[0] * db[1] - w[1] * db[0] >= -1e-9)
+        if ok and off(V - S) <= h * (1 + 1e-9):
+            cands.append((r, st.rho_dihedral * gain(off(V - S)) * st.ref_range / r, "dihedral", [(S, V)]))
+    for k, E in enumerate(scene.convex):
+        r = math.hypot(*(E - S))
+        ok = True
+        if scene.convex_wedge is not None:
+            da, db = scene.convex_wedge[k]
+            w = S - E
+            ok = not (db[0] * w[1] - db[1] * w[0] > 1e-9 and w[0] * da[1] - w[1] * da[0] > 1e-9)
+        if ok and off(E - S) <= h * (1 + 1e-9):
+            cands.append((r, st.rho_edge * gain(off(E - S)) * (st.ref_range / r) ** 2, "edge", [(S, E)]))
+    for C in scene.posts:
+        dc = math.hypot(*(C[:2] - S))
+        if dc > C[2] and off(C[:2] - S) <= h * (1 + 1e-9):
+            r = dc - C[2]
+            P = C[:2] - C[2] * (C[:2] - S) / dc
+            cands.append((r, st.rho_post * gain(off(C[:2] - S)) * math.sqrt(C[2] / (2 * r)) * st.ref_range / r,
+                          "post", [(S, P)]))
+    for j, m in enumerate(segs):                       # multipath: mirror j then face i or corner
+        if not scene.seg_specular[j]:
+            continue
+        a, d = m[:2], m[2:] - m[:2]
+        n = np.array([-d[1], d[0]]) / math.hypot(*d)
+        sd = (S - a) @ n
+        Sp = S - 2 * sd * n
+        targets = []
+        for i, s in enumerate(segs):
+            if i == j:
+                continue
+            ai, di = s[:2], s[2:] - s[:2]
+            uf = ((Sp - ai) @ di) / (di @ di)
+            if -1e-9 <= uf <= 1 + 1e-9:
+                rho = st.rho_specular_plane if scene.seg_specular[i] else st.rho_rough_plane
+                targets.append((ai + uf * di, rho))
+        for k, V in enumerate(scene.concave):
+            da, db = scene.concave_wedge[k]
+            w = Sp - V
+            if np.isnan(da[0]) or (da[0] * w[1] - da[1] * w[0] >= -1e-9 and w[0] * db[1] - w[1] * db[0] >= -1e-9):
+                targets.append((V, st.rho_dihedral))
+        for T, rho in targets:
+            ts = (T - a) @ n
+            if not (np.sign(ts) == np.sign(sd) and abs(ts) > 1e-7):
+                continue
+            v = T - Sp
+            tq = ((a - Sp) @ n) / (v @ n)
+            if not 0 < tq < 1:
+                continue
+            Q = Sp + tq * v
+            uq = ((Q - a) @ d) / (d @ d)
+            if not (-1e-9 <= uq <= 1 + 1e-9) or off(Q - S) > h * (1 + 1e-9):
+                continue
+            r = math.hypot(*v)
+            cands.append((r, st.rho_mirror * rho * gain(off(Q - S)) * st.ref_range / r, "multipath", [(S, Q), (Q, T)]))
+    best = (math.inf, "none")
+    for r, s, mech, legs in sorted(cands, key=lambda c: c[0]):
+        if s >= st.threshold and r <= ring.max_range and not _blocked(scene, legs):
+            best = (r, mech)
+            break
+    return best
 
 
 def _group_scan(rows: list[dict]) -> list[dict]:

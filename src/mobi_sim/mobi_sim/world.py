@@ -625,21 +625,41 @@ def _ro(a: np.ndarray) -> np.ndarray:
     return a
 
 
+def _crossings(segs: np.ndarray) -> np.ndarray:
+    """Points (C, 2) where two faces cross in both their interiors (walls drawn through each other:
+    an X junction is four corners, not none)."""
+    n = len(segs)
+    if n < 2:
+        return np.zeros((0, 2))
+    i, j = np.triu_indices(n, 1)
+    p, r = segs[i, 0:2], segs[i, 2:4] - segs[i, 0:2]
+    q, s = segs[j, 0:2], segs[j, 2:4] - segs[j, 0:2]
+    den = r[:, 0] * s[:, 1] - r[:, 1] * s[:, 0]
+    ok = np.abs(den) > 1e-12
+    qp = q - p
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (qp[:, 0] * s[:, 1] - qp[:, 1] * s[:, 0]) / den
+        u = (qp[:, 0] * r[:, 1] - qp[:, 1] * r[:, 0]) / den
+    eps_t = 1e-7 / np.hypot(r[:, 0], r[:, 1])
+    eps_u = 1e-7 / np.hypot(s[:, 0], s[:, 1])
+    hit = ok & (t > eps_t) & (t < 1 - eps_t) & (u > eps_u) & (u < 1 - eps_u)
+    return p[hit] + t[hit, None] * r[hit]
+
+
 def _classify_nodes(segs, owners, materials, concave, concave_owner, concave_wedge,
                     convex, convex_owner, convex_wedge, verticals, vertical_owner, keep) -> None:
     """Find every point where faces end or meet and classify its free-space wedges.
 
-    Nodes are segment endpoints (clustered within _TOL). At a node the faces leaving it are the
+    Nodes are segment endpoints and crossings (clustered). At a node the faces leaving it are the
     segments ending there (one ray each) and segments passing through it (two rays). Sorting the
     rays by angle, each gap between consecutive rays is a free-space wedge: < 180 deg concave,
     > 180 deg convex. ``keep(P, start_angle, wedge)`` drops wedges that face where no robot can be. A node is
     a camera-visible vertical when it has a non-flat wedge, a free end, or a change of material.
     """
     nodes: list[np.ndarray] = []
-    for s in segs:
-        for p in (s[:2], s[2:]):
-            if not any(np.hypot(*(p - q)) <= 1e-7 for q in nodes):
-                nodes.append(np.array(p))
+    for p in list(segs[:, 0:2]) + list(segs[:, 2:4]) + list(_crossings(segs)):
+        if not any(np.hypot(*(p - q)) <= 1e-7 for q in nodes):
+            nodes.append(np.array(p))
     a = segs[:, 0:2]
     b = segs[:, 2:4]
     ab = b - a

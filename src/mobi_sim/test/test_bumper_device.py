@@ -155,3 +155,22 @@ def test_bumper_device_skips_work_only_while_clear(probe):
     res = dev.model.press(np.array([6.5, 1e-3 * first, 0.2]))
     assert res.penetration.max() >= ring.travel and dev.model.press(
         np.array([6.5, 1e-3 * (first - 1), 0.2])).penetration.max() < ring.travel
+
+
+def test_a_non_finite_body_pose_is_a_counted_rejection(probe):
+    from mobi_common.node_util import Diagnostics
+
+    probe.node.diag = Diagnostics(probe.node, "test")
+    sonar = SonarDevice(probe.node, WORLD, ROBOT, np.random.default_rng(0))
+    bump = BumperDevice(probe.node, WORLD, ROBOT, np.random.default_rng(0))
+    bad = SimpleNamespace(pose=np.array([np.nan, 0.0, 0.0]))
+    for i in range(50):
+        sonar.step(i * 1e-3, bad)
+        bump.step(i * 1e-3, bad)
+    assert sonar.fired == 0 and bump.published == 0
+    assert probe.node.diag.counts["sonar_bad_pose"] == 50
+    assert probe.node.diag.counts["bumpers_bad_pose"] == 50
+    good = SimpleNamespace(pose=np.array([5.0, 0.0, 0.0]))
+    sonar.step(0.07, good)                                  # the slot due at 2/30 s fires
+    bump.step(0.07, good)
+    assert sonar.fired == 4 and bump.published == 1          # recovers at once

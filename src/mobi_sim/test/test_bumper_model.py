@@ -139,3 +139,38 @@ def test_free_space_presses_nothing_and_bad_rings_are_refused():
         BumperRing(polygon=RING.polygon[::-1], depth=0.03, travel=0.01)
     with pytest.raises(ValueError, match="owners"):
         BumperModel(RING, [[0, 0, 1, 0]], [])
+
+
+@pytest.mark.parametrize("target", ["wall_face_on", "wall_at_vertex", "post_on_face"])
+def test_body_stops_at_contact_with_the_bumpers_pressed(target):
+    # the sim's body (OmniBody) driven into the default world: it stops with the obstacle at most
+    # `depth` inside the dodecagon, and at that moment the bumper model reports the contact
+    from mobi_base.kinematics import inverse_matrix
+    from mobi_common.description import RobotGeometry
+    from mobi_sim.omni_body import BodySettings, OmniBody
+    from mobi_sim.world import load_world
+
+    world = load_world()
+    geom = RobotGeometry.from_description(ROBOT)
+    if target == "wall_face_on":        # bumper 3 (+90 deg) faces corridor_north (y = 1)
+        start, v, expect = (5.0, 0.0, 0.0), (0.0, 0.3), [2, 3, 4]
+    elif target == "wall_at_vertex":    # vertex 4 (between bumpers 3 and 4) points at corridor_north
+        va = 4 * math.pi / 6 - HALF[4]
+        start, v, expect = (5.0, 0.0, math.pi / 2 - va), (0.0, 0.3), [3, 4]
+    else:                               # pillar_a (10, -0.7), r 0.12: bumper 9 (-90 deg) straight at it
+        start, v, expect = (10.0, 0.2, 0.0), (0.0, -0.3), [9]
+    body = OmniBody(ROBOT, world, start, BodySettings(radius_sigma=0.0, slip_sigma=0.0), np.random.default_rng(0))
+    model = BumperModel.from_world(RING, world)
+    M = inverse_matrix(geom)
+    for _ in range(4000):
+        c, s = math.cos(body.pose[2]), math.sin(body.pose[2])
+        vb = np.array([c * v[0] + s * v[1], -s * v[0] + c * v[1], 0.0])     # map velocity -> body frame
+        body.step(0.005, M @ vb)
+        if body.in_contact and np.hypot(*body.twist[:2]) < 1e-6:
+            break
+    assert body.in_contact
+    # the obstacle is never deeper than the compliant shell inside the dodecagon (the body does not
+    # overlap it) ...
+    assert TRAVEL <= body.penetration()[0] <= DEPTH + 1e-6
+    # ... and the switches it reached are closed (Fig 5: planar 3, vertex 2, post on a face 1)
+    assert pressed(model, body.pose) == expect

@@ -289,3 +289,10 @@ def test_start_pose_and_bad_parameters(tmp_path):
     with pytest.raises(ValueError, match="overlaps 'corridor_north'"):
         with running_sim(start_pose=[5.0, 0.95, 0.0]):
             pass
+
+
+def test_parameters_are_read_once():
+    with running_sim(rate=0.0) as sim:
+        res = sim.set_parameters([Parameter("rate", value=3.0)])[0]
+        assert not res.successful and "read at start only: rate" in res.reason
+        assert sim.get_parameter("rate").value == 0.0 and sim.settings.rate == 0.0

@@ -275,3 +275,29 @@ def test_bad_settings_and_scene_are_refused():
     with pytest.raises(ValueError, match="seg_owner"):
         SonarScene(segments=[[0, 0, 1, 0]], seg_specular=[True], seg_owner=[], concave=[], concave_owner=[],
                    convex=[], convex_owner=[], posts=[], post_owner=[])
+
+
+def test_vectorized_model_agrees_with_the_plain_python_reference():
+    # the default world, sensors anywhere in corridor_1 at any heading: same first echo (range and
+    # mechanism) from SonarModel and from reference_first_echo (one face at a time), no fading/noise
+    from mobi_sim.sonar_model import reference_first_echo
+    from mobi_sim.world import load_world
+
+    w = load_world()
+    sc, r = SonarScene.from_world(w), ring()
+    m = SonarModel(sc, r, EXACT)
+    rng = np.random.default_rng(5)
+    mechs = set()
+    poses = [(5.0, 0.0, 0.1), (rng.uniform(1.0, 19.0), rng.uniform(-0.6, 0.6), rng.uniform(-math.pi, math.pi))]
+    for pose in poses:
+        S, th = r.sensor_poses(pose)
+        vec = m.fire_at(S, th, rng)
+        for k in range(r.count):
+            r_ref, m_ref = reference_first_echo(sc, r, EXACT, S[k], th[k])
+            assert vec[k].mechanism == m_ref, (pose, k)
+            if math.isinf(r_ref):
+                assert math.isinf(vec[k].true_range)
+            else:
+                assert vec[k].true_range == pytest.approx(r_ref, abs=5e-3 if m_ref == "diffuse" else 1e-9)
+            mechs.add(m_ref)
+    assert {"plane", "dihedral", "multipath"} <= mechs

@@ -265,3 +265,32 @@ def test_minimal_file_uses_documented_defaults(tmp_path):
     assert w.name == "mini" and w.ceiling == 2.6 and w.seg_specular.tolist() == [True]
     np.testing.assert_allclose(w.robot_start, [0, 0, 0])
     assert w.doors == [] and w.rooms == {} and w.posts.shape == (0, 3)
+
+
+def test_every_shipped_world_loads():
+    worlds = sorted(default_world_path().parent.glob("*.yaml"))
+    assert len(worlds) >= 2
+    for p in worlds:
+        w = load_world(p)
+        assert len(w.segments) > 0 and w.region_of(w.robot_start[:2]) is not None, p
+
+
+def test_closed_polyline_room_corners_and_doors():
+    w = load_world(default_world_path().parent / "box_room.yaml")
+    # the closing vertex (0, 0) is a node like the others: four concave room corners
+    corners = {tuple(np.round(p, 9)) for p, o in zip(w.concave, w.concave_owner) if o == "room_walls"}
+    assert corners == {(0.0, 0.0), (6.0, 0.0), (6.0, 4.0), (0.0, 4.0)}
+    own = {o: s for o, s in zip(w.seg_owner, w.segments)}
+    np.testing.assert_allclose(own["door_n.panel"], [3.45, 4.07, 2.55, 4.07], atol=1e-12)  # outside the room
+    cx = {tuple(np.round(p, 9)) for p, o in zip(w.convex, w.convex_owner) if "door_e" in o}
+    assert cx == {(6.0, 1.55), (6.0, 2.45)}
+
+
+def test_crossing_walls_make_four_corners():
+    w = parse_world({"format": "mobi_world/1", "materials": {"m": {"grey": 100}},
+                     "walls": [{"id": "a", "points": [[-2, 0], [2, 0]], "material": "m"},
+                               {"id": "b", "points": [[0, -2], [0, 2]], "material": "m"}]}, "x.yaml")
+    at0 = [k for k, p in enumerate(w.concave) if np.allclose(p, [0, 0])]
+    assert len(at0) == 4 and not any(np.allclose(p, [0, 0]) for p in w.convex)
+    assert any(np.allclose(p, [0, 0]) for p in w.verticals)
+    assert len(w.convex) == 4   # the four free ends

@@ -26,13 +26,15 @@ stereo:
     min_sharpness: 0.3                    # least peak sharpness (b - (a + c)/2) / b of the profile (a step: 0.5)
     shape_weight: 1.0                     # weight of the shape term |5-tap centroid - parabola| in sigma (0: off)
     trim_frac: 0.15                       # fraction of the run left out at each end for the fit and the greys
-    dedup_px: 1.5                         # runs closer than this [px] are one edge
+    dedup_px: 1.5                         # runs closer than this [px] are one edge (the longest run's fit)
+    shoulder_px: 2.5                      # an edge this close [px] to a much stronger one of the other polarity is its shoulder (dropped)
+    shoulder_ratio: 2.0                   # strength ratio that makes the weaker edge a shoulder
     min_separation: 3.0                   # an edge closer than this [px] to another is crowded
     crowded_sigma: 0.5                    # sigma added in quadrature to a crowded edge [px]
     sigma_floor: 0.072                    # systematic sub-pixel sigma added in quadrature [px]
     pixel_noise: -1.0                     # image noise sigma [grey]; < 0: estimate from the image
     row_bin: 4                            # rows averaged into one before detection (vertical edges keep their columns; 1: off)
-    border_px: 3                          # columns ignored at the image sides and the invalid area
+    border_px: 5                          # columns ignored at the image sides and beside the invalid area (the greys either side need 4)
     detilt_min_tilt: 0.005                # below this |tilt| [rad] images are not de-tilted
     sigma_pan: -1.0                       # pan sigma [rad]; < 0: robot.yaml pan_tilt.angle_sigma
     sigma_tilt: -1.0                      # tilt sigma [rad]; < 0: robot.yaml pan_tilt.angle_sigma

@@ -4,9 +4,11 @@ Pure module (numpy + OpenCV). Pipeline, for an image I (H, W) in grey levels, fi
 edge keeps its column; the noise per binned pixel drops by sqrt(row_bin); row parameters below are
 in image rows and converted):
 
-1. horizontal gradient: g = Sobel_x(I) / 8 (grey/px), smoothed over ``smooth_rows`` rows;
-2. non-maximum suppression along each row: |g(c)| >= |g(c-1)|, |g(c)| > |g(c+1)|, |g| >= threshold
-   with threshold = max(``min_contrast`` / 4, ``noise_k`` * sigma_g) (a step of contrast C peaks at C/2);
+1. horizontal gradient: g = Sobel_x(I) / 8 (grey/px), smoothed over ``smooth_rows`` rows (the
+   Sobel's own [1 2 1] row weights spread a run by one binned row at each end);
+2. non-maximum suppression along each row, per polarity (a = max(+-g, 0)): a(c) >= a(c-1),
+   a(c) > a(c+1), a >= threshold = max(``min_contrast`` / 4, ``noise_k`` * sigma_g) (a step of
+   contrast C peaks at C/2);
 3. vertical support: per polarity, the maxima are widened by one column (sub-pixel jitter) and
    closed over gaps of ``max_gap`` rows; runs of at least ``min_run`` consecutive rows in a column
    are candidate edges;
@@ -15,7 +17,8 @@ in image rows and converted):
    m(c) = mean_r (I(r, c+1) - I(r, c-1)) / 2 is fitted by a parabola through its peak
    (a, b, c) = (m(p-1), m(p), m(p+1)):  x = p + (a - c) / (2 (a - 2b + c))
    (exact for an area-sampled step edge); a shorter run within ``dedup_px`` of a longer one (the
-   same edge against another background, perhaps of the other polarity) widens its extent;
+   same edge against another background, perhaps of the other polarity) widens its extent; an edge within ``shoulder_px`` of one of
+   the other polarity ``shoulder_ratio`` times stronger is a shoulder of it (a shading halo, a post's dark limb), dropped;
 5. sigma of the column (px): the fit's noise propagated from the pixel noise s_n (estimated from
    the image unless set): var(m) = s_n^2 / (2N), cov(m(p-1), m(p+1)) = -s_n^2 / (4N),
    grad x = ((c - b), (a - c), (b - a)) / (a - 2b + c)^2; plus a shape term: (``shape_weight`` *
@@ -47,13 +50,15 @@ class EdgeSettings:
     min_sharpness: float = field(default=0.3, metadata={"description": "least peak sharpness (b - (a + c)/2) / b of the profile (a step: 0.5)"})
     shape_weight: float = field(default=1.0, metadata={"description": "weight of the shape term |5-tap centroid - parabola| in sigma (0: off)"})
     trim_frac: float = field(default=0.15, metadata={"description": "fraction of the run left out at each end for the fit and the greys"})
-    dedup_px: float = field(default=1.5, metadata={"description": "runs closer than this [px] are one edge"})
+    dedup_px: float = field(default=1.5, metadata={"description": "runs closer than this [px] are one edge (the longest run's fit)"})
+    shoulder_px: float = field(default=2.5, metadata={"description": "an edge this close [px] to a much stronger one of the other polarity is its shoulder (dropped)"})
+    shoulder_ratio: float = field(default=2.0, metadata={"description": "strength ratio that makes the weaker edge a shoulder"})
     min_separation: float = field(default=3.0, metadata={"description": "an edge closer than this [px] to another is crowded"})
     crowded_sigma: float = field(default=0.5, metadata={"description": "sigma added in quadrature to a crowded edge [px]"})
     sigma_floor: float = field(default=0.072, metadata={"description": "systematic sub-pixel sigma added in quadrature [px]"})
     pixel_noise: float = field(default=-1.0, metadata={"description": "image noise sigma [grey]; < 0: estimate from the image"})
     row_bin: int = field(default=4, metadata={"description": "rows averaged into one before detection (vertical edges keep their columns; 1: off)"})
-    border_px: int = field(default=3, metadata={"description": "columns ignored at the image sides and the invalid area"})
+    border_px: int = field(default=5, metadata={"description": "columns ignored at the image sides and beside the invalid area (the greys either side need 4)"})
 
     def __post_init__(self):
         if self.min_contrast <= 0 or self.noise_k < 0:
@@ -141,12 +146,13 @@ def detect_edges(img: np.ndarray, settings: EdgeSettings = EdgeSettings(),
     max_gap = -(-s.max_gap // rb)
     smooth = max(1, int(round(s.smooth_rows / rb)) | 1)
     noise = s.pixel_noise if s.pixel_noise >= 0 else estimate_noise(I, valid)
+    # Sobel 3x3 / 8 = (rows_w / 2) x [-1, 0, 1], rows_w = [1 2 1] / 4 (over binned rows)
     g = cv2.Sobel(I, cv2.CV_32F, 1, 0, ksize=3, scale=0.125)
+    rows_w = np.array([1.0, 2.0, 1.0]) / 4.0
     if smooth > 1:
         g = cv2.blur(g, (1, smooth))
-    # the smoothed gradient's noise: Sobel/8 = (rows_w / 2) x [-1, 0, 1] with rows_w the [1 2 1]/4
-    # row weights averaged over smooth_rows rows
-    rows_w = np.convolve(np.array([1.0, 2.0, 1.0]) / 4.0, np.ones(smooth) / smooth)
+    # the smoothed gradient's noise: row weights rows_w averaged over `smooth` rows, x [-1, 0, 1] / 2
+    rows_w = np.convolve(rows_w, np.ones(smooth) / smooth)
     sigma_g = noise * np.sqrt(np.sum(rows_w ** 2) / 2.0)
     thr = max(s.min_contrast / 4.0, s.noise_k * sigma_g)
     # usable pixels: not the image sides, not (near) the invalid area
@@ -155,20 +161,23 @@ def detect_edges(img: np.ndarray, settings: EdgeSettings = EdgeSettings(),
         good = cv2.erode(good, np.ones((1, 2 * s.border_px + 1), np.uint8), borderValue=0)
     good[:, : s.border_px] = 0
     good[:, W - s.border_px:] = 0
-    # non-maximum suppression along rows: |g(c)| >= |g(c-1)|, |g(c)| > |g(c+1)|, |g| >= thr
-    a = cv2.absdiff(g, np.zeros_like(g))
-    peak = np.zeros((H, W), dtype=bool)
-    ac = a[:, 1:-1]
-    peak[:, 1:-1] = (ac >= a[:, :-2]) & (ac > a[:, 2:]) & (ac >= thr)
-    peak &= good.astype(bool)
+    # non-maximum suppression along rows, per polarity: a(c) >= a(c-1), a(c) > a(c+1), a >= thr
+    # with a = max(+-g, 0) (so a thin strip's two opposite edges both survive)
+    good_b = good.astype(bool)
+    peaks = {}
+    for pol in (1, -1):
+        a = np.maximum(g if pol > 0 else -g, 0.0)
+        pk = np.zeros((H, W), dtype=bool)
+        ac = a[:, 1:-1]
+        pk[:, 1:-1] = (ac >= a[:, :-2]) & (ac > a[:, 2:]) & (ac >= thr)
+        peaks[pol] = pk & good_b
     # raw central difference (I(c+1) - I(c-1)) / 2 for the fit
     cd = cv2.filter2D(I, cv2.CV_32F, np.array([[-0.5, 0.0, 0.5]], np.float32), borderType=cv2.BORDER_REPLICATE)
     cand = []
     kh = np.ones((1, 3), np.uint8)
     kv = np.ones((2 * max_gap + 1, 1), np.uint8) if max_gap > 0 else None
-    pos = g > 0
     for pol in (1, -1):
-        m = (peak & (pos if pol > 0 else ~pos)).view(np.uint8)
+        m = peaks[pol].view(np.uint8)
         m = cv2.dilate(m, kh)
         if kv is not None:
             m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, kv)
@@ -207,8 +216,10 @@ def detect_edges(img: np.ndarray, settings: EdgeSettings = EdgeSettings(),
             continue
         p = lo + j
         x = p + (am - cp) / (2.0 * den)
+        # another piece of an edge already found (the edge against another background, perhaps of
+        # the other polarity): one edge, the longest run's fit, the union of the extents
         dup = [e for e in out if abs(x - e[1]) < s.dedup_px]
-        if dup:   # another piece of an edge already found (its background changed): widen its extent
+        if dup:
             e = dup[0]
             e[2], e[3] = min(e[2], r0), max(e[3], r1)
             continue
@@ -227,7 +238,14 @@ def detect_edges(img: np.ndarray, settings: EdgeSettings = EdgeSettings(),
         out.append([pol, x, r0, r1, var_fit, float(gl), float(gr), float(b)])
     if not out:
         return Edges.empty(noise)
-    out.sort(key=lambda e: e[1])
+    # shoulders: a weak extremum right beside a much stronger step (shading halo, a limb) is no edge
+    keep = []
+    for e in out:
+        if any(o is not e and o[0] != e[0] and abs(o[1] - e[1]) < s.shoulder_px and o[7] > s.shoulder_ratio * e[7]
+               and o[2] < e[3] and e[2] < o[3] for o in out):
+            continue
+        keep.append(e)
+    out = sorted(keep, key=lambda e: e[1])
     pol = np.array([e[0] for e in out], dtype=np.int8)
     col = np.array([e[1] for e in out])
     r0 = np.array([e[2] for e in out], dtype=float) * rb                # image rows

@@ -50,7 +50,7 @@ def test_no_edges_in_noise_or_a_smooth_shading_ramp():
 
 def test_short_runs_are_not_edges():
     img = np.full((480, 640), 100, np.uint8)
-    img[200:212, 320:] = 180          # 12 rows: below min_run
+    img[200:208, 320:] = 180          # 8 rows: below min_run even with the Sobel's spread (+-4 rows)
     assert len(detect_edges(img)) == 0
     img[200:240, 320:] = 180          # 40 rows
     assert len(detect_edges(img)) == 1
