@@ -1,14 +1,17 @@
 #!/usr/bin/env python3
 """Bag recording throughput and recorder CPU, against a bare rosbags Writer in the same run.
 
-Three figures, all on the same pre-serialized messages (two 640x480 mono8 camera streams and a
+Figures on the same pre-serialized messages (two 640x480 mono8 camera streams and a
 small JointState stream, interleaved 1 image pair : 10 small):
   1. baseline: ``rosbags.rosbag2.Writer`` (version 9, MCAP), bare ``write()`` calls to a temp dir;
   2. ``mobi_bag.storage.BagWriter`` (the recorder's storage layer: chunk CRCs, flushes, splits)
      on the same bytes — ratio against 1;
   3. the live recorder: ``python -m mobi_bag.record`` as its own process, fed over DDS by a
      publisher in this process as fast as reliable delivery allows; throughput = recorded bytes /
-     (last - first receive stamp in the bag); it must also keep every message — ratio against 1.
+     (last - first receive stamp in the bag); it must also keep every message — ratio against 1;
+  4. the same run per CPU second of the recorder process (all its threads, DDS included).
+1 and 2 are CPU seconds of this process (best of ``--repeat``), so a loaded machine does not
+distort their ratio.
 Then the recorder's CPU (user + system, /proc) while the demo's streams run at their rates for a
 few seconds (/clock 200 Hz, wheels/state 50, wheels/command 100, odom 50, sim/ground_truth 50,
 pan_tilt/state 20, sonar/range 24, two camera images + camera_info at 1 Hz): percent of one core.
@@ -67,7 +70,7 @@ def make_messages(frames: int):
 
 def bare_rosbags(msgs, path: Path, compression: str) -> float:
     store = get_typestore(Stores.ROS2_JAZZY)
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     w = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
     if compression == "zstd":
         w.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
@@ -78,18 +81,18 @@ def bare_rosbags(msgs, path: Path, compression: str) -> float:
             conns[topic] = w.add_connection(topic, typ, typestore=store)
         w.write(conns[topic], 1_000_000_000 + i * 1000, data)
     w.close()
-    return time.perf_counter() - t0
+    return time.process_time() - t0
 
 
 def mobi_writer(msgs, path: Path, compression: str) -> float:
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     with BagWriter(path, compression=compression) as w:
         hs = {}
         for i, (topic, typ, _m, data) in enumerate(msgs):
             if topic not in hs:
                 hs[topic] = w.add_topic(topic, typ)
             w.write(hs[topic], 1_000_000_000 + i * 1000, data)
-    return time.perf_counter() - t0
+    return time.process_time() - t0
 
 
 def cpu_seconds(pid: int) -> float:
@@ -123,7 +126,6 @@ def live_recorder(msgs, tmp: Path, compression: str, env: dict) -> tuple[float, 
         out, err = rec.communicate(timeout=60)
         probe.close()
     b = open_bag(bag)
-    print(out, file=sys.stderr)
     n = b.message_count
     nbytes = sum(t.nbytes for t in b.topics.values())
     return (b.end - b.start) / 1e9, n, nbytes, len(msgs), cpu
@@ -175,9 +177,7 @@ def demo_rates_cpu(seconds: float, tmp: Path, env: dict) -> tuple[float, float, 
         rec.send_signal(signal.SIGINT)
         rec.communicate(timeout=60)
         probe.close()
-    b = open_bag(bag)
-    print({t.name: t.count for t in b.topics.values()}, file=sys.stderr)
-    return c1 - c0, w1 - w0, b.message_count
+    return c1 - c0, w1 - w0, open_bag(bag).message_count
 
 
 def main() -> int:
@@ -185,6 +185,7 @@ def main() -> int:
     ap.add_argument("--frames", type=int, default=150)
     ap.add_argument("--cpu-seconds", type=float, default=5.0)
     ap.add_argument("--compression", choices=["none", "zstd"], default="none")
+    ap.add_argument("--repeat", type=int, default=3, help="best of N for the in-process writers")
     a = ap.parse_args()
     env = isolated_ros_env(90 + os.getpid() % 10)
     os.environ.update(env)
@@ -193,8 +194,10 @@ def main() -> int:
     n = len(msgs)
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
-        t_bare = bare_rosbags(msgs, tmp / "bare", a.compression)
-        t_mobi = mobi_writer(msgs, tmp / "mobi", a.compression)
+        t_bare = t_mobi = float("inf")
+        for k in range(a.repeat):  # interleaved, best of N: the machine is shared
+            t_bare = min(t_bare, bare_rosbags(msgs, tmp / f"bare{k}", a.compression))
+            t_mobi = min(t_mobi, mobi_writer(msgs, tmp / f"mobi{k}", a.compression))
         span, n_rec, b_rec, sent, rec_cpu = live_recorder(msgs, tmp, a.compression, env)
         cpu, wall, n_demo = demo_rates_cpu(a.cpu_seconds, tmp, env)
 
@@ -203,6 +206,8 @@ def main() -> int:
 
     print(f"{n} messages, {total / MB:.1f} MB ({a.frames} image pairs of 640x480 + {10 * a.frames} JointState), "
           f"compression {a.compression}")
+    print("figures per CPU second of the writing process (1, 2: best of --repeat; 4: recorder process);"
+          " 3 is wall clock")
     print(fig("1 bare rosbags Writer (baseline)", t_bare, n, total))
     print(fig("2 mobi_bag BagWriter", t_mobi, n, total) + f"   ratio {t_bare / t_mobi:.2f}x baseline")
     print(fig("3 live recorder over DDS", span, n_rec, b_rec) +

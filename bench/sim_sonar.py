@@ -21,11 +21,12 @@ from mobi_sim.world import load_world
 
 
 def timeit(fn, repeats):
+    """CPU seconds per call (process time: steadier than wall time on a machine shared with others)."""
     fn()
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     for _ in range(repeats):
         fn()
-    return (time.perf_counter() - t0) / repeats
+    return (time.process_time() - t0) / repeats
 
 
 def main() -> None:
@@ -68,6 +69,7 @@ def main() -> None:
     t_slot = timeit(lambda: model.fire(pose, [0, 3, 6, 9], rng, simultaneous=True), args.repeats)
     bump = BumperModel.from_world(BumperRing.from_robot(robot), world)
     t_bump = timeit(lambda: bump.press(pose), args.repeats * 4)
+    print("times are CPU time per call (time.process_time)")
     print(f"baseline (Python loop), one firing : {t_base1 * 1e3:9.3f} ms   (1.00x)")
     print(f"vectorized, one firing             : {t_one * 1e3:9.3f} ms   ({t_base1 / t_one:7.1f}x faster)")
     print(f"baseline, full ring (12 x one)     : {12 * t_base1 * 1e3:9.3f} ms   (1.00x)")

@@ -3,7 +3,8 @@
 ``launched(profile, world=None, rate=0, sets=(), record=False)`` starts
 ``python -m mobi_launch.cli launch PROFILE --domain <session domain> --run-dir <tmp>/...`` as a
 subprocess, waits (event-driven, bounded) until the launcher reports every node started and
-every node is in the ROS graph, and returns a :class:`Launched` (``run_dir``, ``probe``, and the
+every node is in the ROS graph (and, with a simulator, until the probe's clock runs on
+/clock), and returns a :class:`Launched` (``run_dir``, ``probe``, and the
 :class:`mobi_launch.harness.LaunchedRun` methods: ``run_yaml``, ``node_pid``, ``kill_node``,
 ``wait_for``, ``stop`` ...). On teardown it stops the launcher (SIGINT) and asserts that no process
 of the run is left. When a test fails, its report carries the tail of every node's log.
@@ -60,7 +61,8 @@ def launched(request, tmp_path, ros_domain_id):
               extra_args: Iterable[str] = ()) -> Launched:
         from mobi_common.testing import Probe  # rclpy only where a stack is started
         args = ["--domain", str(ros_domain_id)]
-        if rate is not None and load_profile(find_profile(str(profile))).sim_node is not None:
+        has_sim = load_profile(find_profile(str(profile))).sim_node is not None
+        if rate is not None and has_sim:
             args += ["--rate", repr(float(rate))]
         if world is not None:
             args += ["--world", str(world)]
@@ -83,6 +85,9 @@ def launched(request, tmp_path, ros_domain_id):
         stacks.append(stack)
         probe.wait_for(lambda: set(names) <= set(probe.node.get_node_names()), START_TIMEOUT,
                        f"nodes {names} in the ROS graph")
+        if use_sim_time and has_sim:   # the probe's clock runs on /clock from here on
+            probe.wait_for(lambda: probe.node.get_clock().now().nanoseconds > 0, START_TIMEOUT,
+                           "/clock at the probe")
         return stack
 
     yield start

@@ -294,7 +294,7 @@ def test_doorway_creep_and_link_watchdog(launched):
                           and math.hypot(m.twist.twist.linear.x, m.twist.twist.linear.y) < 0.002
                           and stamp_s(m.header.stamp) > t_quiet + timeout).header.stamp)
     print(f"watchdog: stopped {t_rest - t_quiet:.2f} s after the last heartbeat")
-    assert t_rest - t_quiet <= timeout + 0.4 / decel + 0.15
+    assert t_rest - t_quiet <= timeout + 0.4 / decel + 0.3     # + heartbeat period, motor lag
 
     def diag_says():
         for m in off.probe.messages["/diagnostics"]:

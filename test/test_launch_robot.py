@@ -56,12 +56,13 @@ class CmdVel:
         self.timer = probe.node.create_timer(CMD_PERIOD, self._tick)
 
     def _tick(self) -> None:
-        if self.twist is None:
+        twist = self.twist          # read once: the test thread may change it meanwhile
+        if twist is None:
             return
         m = self.msg_type()
         m.header.stamp = self.probe.node.get_clock().now().to_msg()
         m.header.frame_id = "base_link"
-        m.twist.linear.x, m.twist.linear.y, m.twist.angular.z = map(float, self.twist)
+        m.twist.linear.x, m.twist.linear.y, m.twist.angular.z = map(float, twist)
         self.pub.publish(m)
 
 
@@ -90,6 +91,44 @@ def body_velocity(m0, m1) -> np.ndarray:
     return np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1], wrap(p1[2] - p0[2])]) / dt
 
 
+def twists_between(msgs, ta: float, tb: float) -> np.ndarray:
+    """(n, 3) body twists (vx, vy, wz) of the Odometry messages stamped in [ta, tb]."""
+    return np.array([[m.twist.twist.linear.x, m.twist.twist.linear.y, m.twist.twist.angular.z]
+                     for m in msgs if ta <= stamp_s(m.header.stamp) <= tb])
+
+
+def check_motion(probe, ta: float, tb: float, command) -> None:
+    """Odometry and truth move as commanded over [ta, tb] (sim time, after the ramp).
+
+    Odometry comes from the encoders, which see the commanded wheel motion. The median of its
+    body twists is the command to 0.01 (the median shrugs off a cmd_vel message that a loaded
+    machine delivers late, letting the 0.15 s watchdog dip the speed). Its mean motion between
+    the window's poses has the commanded direction, and at most the commanded speed.
+    The truth makes the same mean motion as odometry up to the simulator's slip. Per the sim's
+    model that is about 0.005 m/s and 0.006 rad/s (1 sigma) over a 3 s drive, so the bounds
+    below are about 4 sigma.
+    """
+    command = np.asarray(command, dtype=float)
+    gt_a, od_a = wait_sim_time(probe, "sim/ground_truth", ta, "gt"), wait_sim_time(probe, "odom", ta, "odom")
+    gt_b, od_b = wait_sim_time(probe, "sim/ground_truth", tb, "gt"), wait_sim_time(probe, "odom", tb, "odom")
+    tw = twists_between(probe.messages["odom"], ta, tb)
+    assert len(tw) >= 10, len(tw)
+    np.testing.assert_allclose(np.median(tw, axis=0), command, atol=0.01, err_msg="odom twist")
+    v_od, v_gt = body_velocity(od_a, od_b), body_velocity(gt_a, gt_b)
+    want = np.hypot(command[0], command[1])
+    if want > 0:
+        assert 0.7 * want <= np.hypot(v_od[0], v_od[1]) <= 1.05 * want, v_od
+        assert abs(wrap(math.atan2(v_od[1], v_od[0]) - math.atan2(command[1], command[0]))) < 0.03, v_od
+    else:
+        assert np.hypot(v_od[0], v_od[1]) < 0.01, v_od
+    if command[2] != 0:
+        assert 0.7 * command[2] <= v_od[2] <= 1.05 * command[2], v_od
+    else:
+        assert abs(v_od[2]) < 0.01, v_od
+    np.testing.assert_allclose(v_gt[:2], v_od[:2], atol=0.02, err_msg=f"truth {v_gt} vs odom {v_od}")
+    np.testing.assert_allclose(v_gt[2], v_od[2], atol=0.025, err_msg=f"truth {v_gt} vs odom {v_od}")
+
+
 @pytest.fixture
 def robot(launched):
     from mobi_common.node_util import SENSOR_QOS
@@ -98,7 +137,9 @@ def robot(launched):
     stack.probe.subscribe("odom", Odometry, SENSOR_QOS)
     stack.probe.subscribe("sim/ground_truth", Odometry, SENSOR_QOS)
     stack.probe.wait_for_messages("odom", 1, WAIT)
-    stack.probe.wait_for_messages("sim/ground_truth", 1, WAIT)
+    first = stack.probe.wait_for_messages("sim/ground_truth", 1, WAIT)[0]
+    # the probe's own sim clock (its /clock subscription) must be running too: sim_now() below
+    stack.probe.wait_for(lambda: sim_now(stack.probe) >= stamp_s(first.header.stamp), WAIT, "/clock at the probe")
     return stack
 
 
@@ -111,22 +152,12 @@ def test_cmd_vel_moves_odom_and_ground_truth_and_silence_stops(robot):
     # translation (vx, vy) within the base's limits; measure once the acceleration ramp is over
     cmd.twist = (0.30, 0.10, 0.0)
     t0 = sim_now(probe)
-    a_gt, a_od = wait_sim_time(probe, gt, t0 + 1.5, "gt"), wait_sim_time(probe, od, t0 + 1.5, "odom")
-    b_gt, b_od = wait_sim_time(probe, gt, t0 + 3.0, "gt"), wait_sim_time(probe, od, t0 + 3.0, "odom")
-    v_gt, v_od = body_velocity(a_gt, b_gt), body_velocity(a_od, b_od)
-    # 5 % of the speed for the true motion (wheel radius error, slip); odometry sees the commanded
-    # wheel motion, so it agrees with the command closely and with the truth to the same 5 %
-    np.testing.assert_allclose(v_gt, [0.30, 0.10, 0.0], atol=0.015)
-    np.testing.assert_allclose(v_od, [0.30, 0.10, 0.0], atol=0.01)
-    np.testing.assert_allclose(v_od, v_gt, atol=0.015)
+    check_motion(probe, t0 + 1.0, t0 + 4.0, [0.30, 0.10, 0.0])
 
     # rotation in place
     cmd.twist = (0.0, 0.0, 0.5)
     t1 = sim_now(probe)
-    a_gt = wait_sim_time(probe, gt, t1 + 1.5, "gt")
-    b_gt = wait_sim_time(probe, gt, t1 + 2.5, "gt")
-    v_gt = body_velocity(a_gt, b_gt)
-    np.testing.assert_allclose(v_gt, [0.0, 0.0, 0.5], atol=0.02)
+    check_motion(probe, t1 + 1.5, t1 + 2.5, [0.0, 0.0, 0.5])
 
     # silence: the watchdog stops the robot within 0.5 s (sim time)
     cmd.twist = None

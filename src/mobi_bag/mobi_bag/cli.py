@@ -1,4 +1,4 @@
-"""``bag record | play | info`` — the command line (``mobi bag ...`` calls :func:`main`).
+"""``bag record | play | info | repair`` — the command line (``mobi bag ...`` calls :func:`main`).
 
 Exit codes: 0 done; 1 the bag could not be read or written (message names file and problem) or is
 damaged (info); 2 bad arguments/parameters. No tracebacks for bad bags or bad input.
@@ -19,7 +19,7 @@ DESCRIPTION = "Record, play and inspect rosbag2 MCAP bags (no ros2cli needed)."
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="bag", description=DESCRIPTION)
+    p = argparse.ArgumentParser(prog="mobi bag", description=DESCRIPTION)
     sub = p.add_subparsers(dest="cmd", required=True)
 
     r = sub.add_parser("record", help="record topics into a bag directory")
@@ -62,6 +62,11 @@ def _parser() -> argparse.ArgumentParser:
     pl.add_argument("--no-keyboard", action="store_true", help="ignore the terminal's keys")
     pl.add_argument("--node-name", default="bag_player")
 
+    rp = sub.add_parser("repair", help="copy the readable part of a damaged bag into a complete one")
+    rp.add_argument("bag")
+    rp.add_argument("-o", "--output", default="", help="new bag directory (default: BAG_repaired)")
+    rp.add_argument("--compression", choices=["none", "zstd"], default="none")
+
     i = sub.add_parser("info", help="describe a bag")
     i.add_argument("bag")
     i.add_argument("--json", action="store_true", help="machine-readable output")
@@ -82,10 +87,15 @@ def main(argv: list[str] | None = None) -> int:
             return _info(args)
         if args.cmd == "record":
             return _record(args)
+        if args.cmd == "repair":
+            return _repair(args)
         return _play(args)
     except BagError as e:
         print(f"bag {args.cmd}: error: {e}", file=sys.stderr)
         return 1
+    except BrokenPipeError:  # output piped into e.g. head
+        sys.stderr.close()
+        return 0
 
 
 def _info(args) -> int:
@@ -93,6 +103,15 @@ def _info(args) -> int:
     bag = open_bag(args.bag)
     print(json.dumps(bag_summary(bag), indent=1) if args.json else format_info(bag))
     return 1 if bag.damaged else 0
+
+
+def _repair(args) -> int:
+    from .storage import repair_bag
+    src = args.bag.rstrip("/")
+    dst = args.output or f"{src}_repaired"
+    n = repair_bag(src, dst, compression=args.compression)
+    print(f"wrote {n} messages to {dst}")
+    return 0
 
 
 def _changed(values: dict, cls) -> dict:
@@ -176,25 +195,34 @@ def _record(args) -> int:
             return 2
         ex = SingleThreadedExecutor()
         ex.add_node(node)
-        while not stop.event.is_set() and rclpy.ok():
-            ex.spin_once(timeout_sec=0.1)
-        # drain what the middleware already holds, then finish the bag
-        node.stop_discovery()
-        drain = node.settings.drain_time
-        quiet_since = time.monotonic()
-        seen = node.last_message_time
-        while time.monotonic() - quiet_since < drain and rclpy.ok():
-            ex.spin_once(timeout_sec=0.02)
-            if node.last_message_time != seen:
-                seen = node.last_message_time
-                quiet_since = time.monotonic()
-        summary = node.close()
+        try:
+            while not stop.event.is_set() and rclpy.ok():
+                ex.spin_once(timeout_sec=0.1)
+            # drain what the middleware already holds, then finish the bag
+            node.stop_discovery()
+            drain = node.settings.drain_time
+            quiet_since = time.monotonic()
+            seen = node.last_message_time
+            while time.monotonic() - quiet_since < drain and rclpy.ok():
+                ex.spin_once(timeout_sec=0.02)
+                if node.last_message_time != seen:
+                    seen = node.last_message_time
+                    quiet_since = time.monotonic()
+            summary = node.close()
+        except OSError as e:  # disk full, directory removed, ...
+            print(f"bag record: error: {node.bag_path}: cannot write: {e}; the chunks written so far "
+                  "are readable (bag info)", file=sys.stderr)
+            node.closed = True
+            return 1
         print(summary, flush=True)
         return 0
     finally:
         if node is not None:
             if not node.closed:
-                node.close()
+                try:
+                    node.close()
+                except OSError as e:
+                    print(f"bag record: error: {node.bag_path}: cannot finish: {e}", file=sys.stderr)
             node.destroy_node()
         rclpy.try_shutdown()
         stop.restore()

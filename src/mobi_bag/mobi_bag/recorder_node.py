@@ -75,9 +75,8 @@ class RecorderNode(Node):
         # subscriptions go on a second node that is never spun (see poll())
         self._sub_node = Node(f"{node_name}_subscriptions", context=self.context,
                               start_parameter_services=False, enable_rosout=False)
-        self._handles: dict[str, object] = {}
         self._skipped: dict[str, str] = {}
-        self._pending: list[tuple[object, TopicStats, bytes, int | None]] = []
+        self._pending: list[tuple[object, bytes]] = []   # (topic handle, CDR) awaiting a sim stamp
         self.last_message_time = time.monotonic()
         self.started = time.monotonic()
         self.closed = False
@@ -150,7 +149,7 @@ class RecorderNode(Node):
             qos = QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=0,
                              reliability=ReliabilityPolicy(rel), durability=DurabilityPolicy(dur))
 
-        def on_lost(info, _st=st):
+        def on_lost(info, _st=st):  # not called: poll_events() takes the events (see _take_lost)
             _st.lost_events += int(info.total_count_change)
 
         try:

@@ -448,3 +448,26 @@ def open_bag(path: Path | str) -> Bag:
             notes.append(f"{path / 'metadata.yaml'}: says {expected} messages, files hold {got}")
     return Bag(path=path, files=scans, topics=topics, metadata=meta, problems=problems,
                notes=notes, _channel_topic=chan_topic)
+
+
+def repair_bag(src: Path | str, dst: Path | str, compression: str = "none") -> int:
+    """Copy the readable part of ``src`` (e.g. a SIGKILLed recording) into a new, complete bag
+    ``dst`` (metadata.yaml, MCAP footer and index), so any rosbag2/MCAP tool reads it.
+
+    Definitions come from the bag itself (embedded schemas), offered QoS from its channels.
+    Returns the number of messages copied.
+    """
+    bag = open_bag(src)
+    registry = TypeRegistry()
+    n = 0
+    with BagWriter(dst, compression=compression, registry=registry) as w:
+        handles = {}
+        for name, ti in sorted(bag.topics.items()):
+            if ti.msgdef:
+                registry.register_msgdef(ti.type, ti.msgdef)
+            handles[name] = w.add_topic(name, ti.type, ti.offered_qos, rihs01=ti.type_hash or None)
+        for topic, t, data in bag.messages():
+            w.write(handles[topic], t, data)
+            n += 1
+        w.set_custom_data("mobi_bag.repaired_from", str(Path(src)))
+    return n

@@ -50,12 +50,14 @@ def stop_recorder(proc: subprocess.Popen, sig=signal.SIGINT, timeout=30.0) -> tu
 class PlayerHarness:
     """A PlayerNode on a private context, its executor spun in a thread; play() in another."""
 
-    def __init__(self, **kw):
+    def __init__(self, ros_args: list[str] | None = None, **kw):
+        """``kw``: PlayerSettings fields; ``ros_args``: e.g. ["--ros-args", "-r", "/clock:=/x/clock"]."""
         kw.setdefault("keyboard", False)
         kw.setdefault("wait_for_matched", 5.0)
         self.context = Context()
         rclpy.init(context=self.context)
-        self.node = PlayerNode(context=self.context, parameter_overrides=params(kw))
+        self.node = PlayerNode(context=self.context, parameter_overrides=params(kw),
+                               cli_args=ros_args)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self._spin = threading.Thread(target=self._run, daemon=True)

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 import pytest
@@ -81,3 +82,10 @@ def probe():
     p = Probe("bag_test_probe")
     yield p
     p.close()
+
+
+@pytest.fixture(scope="session")
+def ns() -> str:
+    """A namespace of this test session: other sessions that happen to share the ROS domain
+    (it is picked from the pid) publish /odom, /wheels/state, /clock too."""
+    return f"/bagtest{os.getpid()}"

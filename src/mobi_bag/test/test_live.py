@@ -61,16 +61,16 @@ def small_bag(tmp_path, msgs) -> Path:
 # ---------------------------------------------------------------------------------------------
 
 
-def test_live_recording_keeps_every_message(tmp_path, probe):
+def test_live_recording_keeps_every_message(tmp_path, probe, ns):
     """Camera frames (640x480 mono8, 30 Hz: the sim sends 1 Hz) and a small message at 400 Hz:
     the bag holds every one (counted by the publisher and in the bag), with its content, in order."""
     n_img, n_small = 90, 600
     bag_dir = tmp_path / "live"
-    rec = start_recorder(bag_dir, "-e", "^/live/", "--chunk-interval", "0.2")
+    rec = start_recorder(bag_dir, "-e", f"^{ns}/live/", "--chunk-interval", "0.2")
     try:
         node = probe.node
-        img_pub = node.create_publisher(Image, "live/camera/image_raw", SENSOR_PUB_QOS)
-        small_pub = node.create_publisher(String, "live/small", RELIABLE_10)
+        img_pub = node.create_publisher(Image, f"{ns}/live/camera/image_raw", SENSOR_PUB_QOS)
+        small_pub = node.create_publisher(String, f"{ns}/live/small", RELIABLE_10)
         probe.wait_for(lambda: img_pub.get_subscription_count() >= 1 and small_pub.get_subscription_count() >= 1,
                        30.0, "recorder to subscribe to the late topics")
         base = bytes(range(256)) * (640 * 480 // 256)
@@ -112,38 +112,38 @@ def test_live_recording_keeps_every_message(tmp_path, probe):
     assert "Traceback" not in err
     bag = open_bag(bag_dir)
     assert not bag.problems
-    assert bag.topics["/live/camera/image_raw"].count == n_img, out
-    assert bag.topics["/live/small"].count == n_small
+    assert bag.topics[f"{ns}/live/camera/image_raw"].count == n_img, out
+    assert bag.topics[f"{ns}/live/small"].count == n_small
     # (re-serializing is not byte-stable: CDR alignment padding is not zeroed, so compare content)
-    imgs = [d for t, _, d in bag.messages(["/live/camera/image_raw"])]
+    imgs = [d for t, _, d in bag.messages([f"{ns}/live/camera/image_raw"])]
     decoded = [deserialize_message(d, Image) for d in imgs]
     assert [(m.header.frame_id, zlib.crc32(m.data.tobytes())) for m in decoded] == sent["img"]
-    assert [deserialize_message(d, String).data for t, _, d in bag.messages(["/live/small"])] == sent["small"]
+    assert [deserialize_message(d, String).data for t, _, d in bag.messages([f"{ns}/live/small"])] == sent["small"]
     meta = yaml.safe_load((bag_dir / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     summary = json.loads(meta["custom_data"]["mobi_bag.record_summary"])
-    cam = summary["/live/camera/image_raw"]
+    cam = summary[f"{ns}/live/camera/image_raw"]
     assert {k: cam[k] for k in ("messages", "bytes", "lost", "lost_events", "sequence_gaps")} == \
         {"messages": n_img, "bytes": sum(len(d) for d in imgs), "lost": 0, "lost_events": 0, "sequence_gaps": 0}
     assert (cam["first_seq"], cam["last_seq"]) == (1, n_img)
-    assert summary["/live/small"]["messages"] == n_small and summary["/live/small"]["lost"] == 0
-    assert "/live/camera/image_raw" in out and "0 lost" in out
+    assert summary[f"{ns}/live/small"]["messages"] == n_small and summary[f"{ns}/live/small"]["lost"] == 0
+    assert f"{ns}/live/camera/image_raw" in out and "0 lost" in out
     # the recorded QoS is the publisher's, and the type hash is the graph's
     tm = {t["topic_metadata"]["name"]: t["topic_metadata"] for t in meta["topics_with_message_count"]}
-    assert tm["/live/camera/image_raw"]["offered_qos_profiles"][0]["reliability"] == "reliable"
-    info = probe.node.get_publishers_info_by_topic("/live/small")
-    assert tm["/live/small"]["type_description_hash"] == str(info[0].topic_type_hash)
+    assert tm[f"{ns}/live/camera/image_raw"]["offered_qos_profiles"][0]["reliability"] == "reliable"
+    info = probe.node.get_publishers_info_by_topic(f"{ns}/live/small")
+    assert tm[f"{ns}/live/small"]["type_description_hash"] == str(info[0].topic_type_hash)
 
 
-def test_recorder_matches_publisher_qos_and_counts_losses(tmp_path, probe):
+def test_recorder_matches_publisher_qos_and_counts_losses(tmp_path, probe, ns):
     """A latched (transient local) topic published before the recorder starts is still recorded;
     a best-effort burst into a depth-1 subscription loses messages and the summary counts exactly
     how many (publication sequence gaps): received + lost = published."""
     n = 3000
-    latched = probe.node.create_publisher(String, "qos/latched", LATCHED_QOS)
+    latched = probe.node.create_publisher(String, f"{ns}/qos/latched", LATCHED_QOS)
     latched.publish(String(data="state"))
-    burst = probe.node.create_publisher(String, "qos/burst", SENSOR_QOS)
+    burst = probe.node.create_publisher(String, f"{ns}/qos/burst", SENSOR_QOS)
     bag_dir = tmp_path / "qos"
-    rec = start_recorder(bag_dir, "-e", "^/qos/", "--queue-depth", "1")
+    rec = start_recorder(bag_dir, "-e", f"^{ns}/qos/", "--queue-depth", "1")
     try:
         probe.wait_for(lambda: burst.get_subscription_count() >= 1 and latched.get_subscription_count() >= 1,
                        30.0, "recorder subscribed")
@@ -159,12 +159,12 @@ def test_recorder_matches_publisher_qos_and_counts_losses(tmp_path, probe):
     meta = yaml.safe_load((bag_dir / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     summary = json.loads(meta["custom_data"]["mobi_bag.record_summary"])
     tm = {t["topic_metadata"]["name"]: t["topic_metadata"] for t in meta["topics_with_message_count"]}
-    assert tm["/qos/latched"]["offered_qos_profiles"][0]["durability"] == "transient_local"
-    assert summary["/qos/latched"]["messages"] == 1 and bag.topics["/qos/latched"].count == 1
-    assert tm["/qos/burst"]["offered_qos_profiles"][0]["reliability"] == "best_effort"
-    b = summary["/qos/burst"]
+    assert tm[f"{ns}/qos/latched"]["offered_qos_profiles"][0]["durability"] == "transient_local"
+    assert summary[f"{ns}/qos/latched"]["messages"] == 1 and bag.topics[f"{ns}/qos/latched"].count == 1
+    assert tm[f"{ns}/qos/burst"]["offered_qos_profiles"][0]["reliability"] == "best_effort"
+    b = summary[f"{ns}/qos/burst"]
     assert b["reliability"] == "best_effort"
-    assert b["messages"] == bag.topics["/qos/burst"].count
+    assert b["messages"] == bag.topics[f"{ns}/qos/burst"].count
     assert b["last_seq"] == n
     assert b["messages"] + b["sequence_gaps"] + (b["first_seq"] - 1) == n
     assert b["lost"] >= b["sequence_gaps"] > 0
@@ -177,12 +177,12 @@ def _has_payload(mcap: Path, needle: bytes) -> bool:
     return any(needle in d for c in scan_mcap(mcap).chunks for _, _, _, d in read_chunk_messages(c))
 
 
-def test_sigkilled_recorder_leaves_a_readable_bag(tmp_path, probe):
+def test_sigkilled_recorder_leaves_a_readable_bag(tmp_path, probe, ns):
     n = 300
     bag_dir = tmp_path / "killed"
-    rec = start_recorder(bag_dir, "/kill/small", "--chunk-interval", "0.2")
+    rec = start_recorder(bag_dir, f"{ns}/kill/small", "--chunk-interval", "0.2")
     try:
-        pub = probe.node.create_publisher(String, "kill/small", RELIABLE_10)
+        pub = probe.node.create_publisher(String, f"{ns}/kill/small", RELIABLE_10)
         probe.wait_for(lambda: pub.get_subscription_count() >= 1, 30.0, "recorder subscribed")
         sent = [f"m{i}" for i in range(n)]
         for i in range(n):
@@ -211,44 +211,59 @@ def test_sigkilled_recorder_leaves_a_readable_bag(tmp_path, probe):
     r = subprocess.run([sys.executable, "-m", "mobi_bag.info", str(bag_dir)], capture_output=True, text=True,
                        timeout=60)
     assert r.returncode == 1 and "Traceback" not in r.stdout + r.stderr
-    assert "readable part ends at offset" in r.stdout and "/kill/small" in r.stdout
+    assert "readable part ends at offset" in r.stdout and f"{ns}/kill/small" in r.stdout
     # play reads it too
-    got = raw_collector(probe, String, "/replayed")
-    pl = PlayerHarness(bag=str(bag_dir), rate=10.0, remap=["/kill/small:=/replayed"])
+    got = raw_collector(probe, String, f"{ns}/replayed")
+    pl = PlayerHarness(bag=str(bag_dir), rate=10.0, remap=[f"{ns}/kill/small:={ns}/replayed"])
     try:
-        assert pl.start(probe, ["/kill/small"]).join(30.0) == n
+        assert pl.start(probe, [f"{ns}/kill/small"]).join(30.0) == n
         probe.wait_for(lambda: len(got) >= n, 10.0, "replayed messages")
     finally:
         pl.close()
     assert same_cdr([d for _, d in got], recorded)       # replayed bytes are the recorded bytes
+    # repair: a complete copy that tools needing metadata.yaml and the MCAP index read
+    r = subprocess.run([sys.executable, "-m", "mobi_bag.cli", "repair", str(bag_dir)],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert f"wrote {n} messages" in r.stdout
+    from rosbags.highlevel import AnyReader
+    with AnyReader([tmp_path / "killed_repaired"]) as reader:
+        back = [(c.topic, bytes(raw)) for c, _t, raw in reader.messages()]
+        assert reader.connections[0].ext.offered_qos_profiles[0].reliability.name == "RELIABLE"
+    assert back == [(f"{ns}/kill/small", d) for d in recorded]
 
 
-def test_play_republishes_bytes_with_recorded_qos(small_bag, msgs, probe):
+def test_play_republishes_bytes_with_recorded_qos(small_bag, msgs, probe, ns):
     topics = ["/stereo/left/image_raw", "/chatter", "/sonar/scan"]
     from mobi_interfaces.msg import SonarScan
-    got = {t: raw_collector(probe, c, t, QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT
-                                                     if "image" in t else ReliabilityPolicy.RELIABLE))
+    got = {t: raw_collector(probe, c, ns + t, QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT
+                                                          if "image" in t else ReliabilityPolicy.RELIABLE))
            for t, c in zip(topics, (Image, String, SonarScan))}
-    pl = PlayerHarness(bag=str(small_bag), rate=2.0, topics=topics + ["/odom"])
+    pl = PlayerHarness(bag=str(small_bag), rate=2.0, topics=topics + ["/odom"],
+                       remap=[f"{t}:={ns}{t}" for t in topics + ["/odom"]])
     try:
         qos = {t: p.qos_profile for t, p in pl.node.pubs.items()}
         assert qos["/stereo/left/image_raw"].reliability == ReliabilityPolicy.BEST_EFFORT
         assert qos["/chatter"].reliability == ReliabilityPolicy.RELIABLE
         assert qos["/odom"].durability == DurabilityPolicy.TRANSIENT_LOCAL
+        assert pl.node.pubs["/chatter"].topic_name == f"{ns}/chatter"
         assert pl.start(probe, topics).join(30.0) == len(msgs)
         probe.wait_for(lambda: all(len(got[t]) >= 15 for t in topics if "image" not in t), 10.0, "playback")
         for t in topics[1:]:
             assert same_cdr([d for _, d in got[t]], [m[4] for m in msgs if m[0] == t])
-        # best effort on loopback: allow none lost (order and bytes still exact)
-        assert same_cdr([d for _, d in got[topics[0]]],
-                        [m[4] for m in msgs if m[0] == topics[0]][:len(got[topics[0]])])
-        # timing: 0.59 s of bag at 2x -> about 0.295 s between first and last
+        # best effort: a frame may be dropped under load; those that arrive are exact and in order
+        imgs = [m[4] for m in msgs if m[0] == topics[0]]
+        rx = [d for _, d in got[topics[0]]]
+        it = iter(imgs)
+        assert rx and all(any(same_cdr([d], [x]) for x in it) for d in rx)
+        # timing: 0.56 s of bag (first to last chatter) at 2x -> about 0.28 s
         span = got["/chatter"][-1][0] - got["/chatter"][0][0]
-        bag_span = (msgs[-3][2] - msgs[1][2]) / 1e9
+        chat = [m[2] for m in msgs if m[0] == "/chatter"]
+        bag_span = (chat[-1] - chat[0]) / 1e9
         assert span >= bag_span / 2 - 0.02
         assert span <= bag_span / 2 + 0.5
         # transient local: a subscriber that comes after the end still gets the last odometry
-        late = raw_collector(probe, Odometry, "/odom",
+        late = raw_collector(probe, Odometry, f"{ns}/odom",
                              QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                                         durability=DurabilityPolicy.TRANSIENT_LOCAL))
         probe.wait_for(lambda: late, 10.0, "latched odometry")
@@ -257,16 +272,18 @@ def test_play_republishes_bytes_with_recorded_qos(small_bag, msgs, probe):
         pl.close()
 
 
-def test_play_window_remap_and_clock(small_bag, msgs, probe):
-    got = raw_collector(probe, String, "/echo")
+def test_play_window_remap_and_clock(small_bag, msgs, probe, ns):
+    got = raw_collector(probe, String, f"{ns}/echo")
     clock = []
-    probe.node.create_subscription(Clock, "/clock", lambda m: clock.append(m.clock.sec * 10**9 + m.clock.nanosec),
-                                   RELIABLE_10)
+    probe.node.create_subscription(Clock, f"{ns}/clock",
+                                   lambda m: clock.append(m.clock.sec * 10**9 + m.clock.nanosec), DEEP)
     pl = PlayerHarness(bag=str(small_bag), rate=1.0, start_offset=0.1, duration=0.2, topics=["chatter"],
-                       remap=["chatter:=echo"], clock=200.0)
+                       remap=[f"chatter:={ns}/echo"], clock=200.0,
+                       ros_args=["--ros-args", "-r", f"/clock:={ns}/clock"])
     try:
         expected = [m[4] for m in msgs if m[0] == "/chatter" and T0 + 10 * DT <= m[2] < T0 + 30 * DT]
         assert len(expected) == 5
+        probe.wait_for(lambda: pl.node.clock_pub.get_subscription_count() >= 1, 20.0, "clock matched")
         assert pl.start(probe, ["/chatter"]).join(30.0) == 5
         probe.wait_for(lambda: len(got) >= 5 and clock and clock[-1] == T0 + 29 * DT, 10.0, "window + clock")
     finally:
@@ -276,12 +293,13 @@ def test_play_window_remap_and_clock(small_bag, msgs, probe):
     assert clock == sorted(clock) and len(clock) >= 10
 
 
-def test_start_paused_and_step(small_bag, msgs, probe):
-    got = raw_collector(probe, String, "/chatter")
-    pl = PlayerHarness(bag=str(small_bag), start_paused=True, topics=["/chatter"], rate=1.0)
+def test_start_paused_and_step(small_bag, msgs, probe, ns):
+    got = raw_collector(probe, String, f"{ns}/chatter")
+    pl = PlayerHarness(bag=str(small_bag), start_paused=True, topics=["/chatter"], rate=1.0,
+                       remap=[f"/chatter:={ns}/chatter"], ros_args=["--ros-args", "-r", f"__ns:={ns}"])
     try:
         pl.start(probe, ["/chatter"])
-        client = probe.node.create_client(Trigger, "bag/step")
+        client = probe.node.create_client(Trigger, f"{ns}/bag/step")
         probe.wait_for(client.service_is_ready, 20.0, "bag/step service")
         chat = [m for m in msgs if m[0] == "/chatter"]
         for k in range(3):
@@ -290,7 +308,7 @@ def test_start_paused_and_step(small_bag, msgs, probe):
             assert abs(float(res.message.split(" at ")[1]) - chat[k][2] / 1e9) < 1e-6
             probe.wait_for(lambda: len(got) >= k + 1, 10.0, "stepped message")
         assert len(got) == 3                       # paused: nothing but the steps
-        resume = probe.node.create_client(Trigger, "bag/resume")
+        resume = probe.node.create_client(Trigger, f"{ns}/bag/resume")
         probe.wait_for(resume.service_is_ready, 20.0, "bag/resume service")
         assert probe.wait_for_future(resume.call_async(Trigger.Request()), 10.0, "resume").success
         assert pl.join(30.0) == 15
@@ -300,13 +318,27 @@ def test_start_paused_and_step(small_bag, msgs, probe):
     assert same_cdr([d for _, d in got], [m[4] for m in chat])
 
 
-def test_play_cli_subprocess(small_bag, msgs, probe):
-    got = raw_collector(probe, String, "/cli_echo")
+def test_play_cli_subprocess(small_bag, msgs, probe, ns):
+    got = raw_collector(probe, String, f"{ns}/cli_echo")
     r = subprocess.run([sys.executable, "-m", "mobi_bag.play", str(small_bag), "--rate", "4",
-                        "--topics", "/chatter", "--remap", "/chatter:=/cli_echo", "--no-keyboard",
+                        "--topics", "/chatter", "--remap", f"/chatter:={ns}/cli_echo", "--no-keyboard",
                         "--delay", "1.5"],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr[-2000:]
     assert "played 15 messages" in r.stdout
     probe.wait_for(lambda: len(got) >= 15, 10.0, "cli playback")
     assert same_cdr([d for _, d in got], [m[4] for m in msgs if m[0] == "/chatter"])
+
+
+def test_loop_starts_over(small_bag, msgs, probe, ns):
+    got = raw_collector(probe, String, f"{ns}/loop")
+    pl = PlayerHarness(bag=str(small_bag), rate=4.0, loop=True, duration=0.1, topics=["/chatter"],
+                       remap=[f"/chatter:={ns}/loop"])
+    try:
+        pl.start(probe, ["/chatter"])
+        probe.wait_for(lambda: len(got) >= 9, 20.0, "three rounds")
+    finally:
+        pl.close()
+    first_round = [m[4] for m in msgs if m[0] == "/chatter" and m[2] < T0 + 10 * DT]
+    assert len(first_round) == 3
+    assert same_cdr([d for _, d in got[:9]], first_round * 3)

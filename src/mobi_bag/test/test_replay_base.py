@@ -37,11 +37,15 @@ T_START = 100.0
 
 
 class BaseHarness:
-    def __init__(self):
+    """A base node on a private context in namespace ``ns`` with /clock remapped to ``ns``/clock
+    (other test sessions that share the ROS domain publish /clock and wheels/state too)."""
+
+    def __init__(self, ns: str):
         self.context = Context()
         rclpy.init(context=self.context)
-        self.node = base_node.BaseNode(context=self.context, parameter_overrides=[
-            Parameter("use_sim_time", Parameter.Type.BOOL, True)])
+        self.node = base_node.BaseNode(context=self.context, namespace=ns,
+                                       cli_args=["--ros-args", "-r", f"/clock:={ns}/clock"],
+                                       parameter_overrides=[Parameter("use_sim_time", Parameter.Type.BOOL, True)])
         self.ex = SingleThreadedExecutor(context=self.context)
         self.ex.add_node(self.node)
         self.t = threading.Thread(target=self._spin, daemon=True)
@@ -67,18 +71,18 @@ def _odom_rows(msgs):
             for m in msgs}
 
 
-def test_replay_into_fresh_base_reproduces_odometry(tmp_path, probe):
+def test_replay_into_fresh_base_reproduces_odometry(tmp_path, probe, ns):
     geom = RobotGeometry.from_description(load_robot())
     rates = np.asarray(kinematics.inverse(0.2, 0.05, 0.3, geom), float)   # a curved drive
     bag_dir = tmp_path / "run"
-    base_a = BaseHarness()
-    rec = start_recorder(bag_dir, "/clock", "/wheels/state", "/odom", "--use-sim-time",
-                         "--chunk-interval", "0.2")
+    base_a = BaseHarness(ns)
+    rec = start_recorder(bag_dir, "/clock", f"{ns}/wheels/state", f"{ns}/odom", "--use-sim-time",
+                         "--chunk-interval", "0.2", "--ros-args", "-r", f"/clock:={ns}/clock")
     try:
-        clock_pub = probe.node.create_publisher(Clock, "/clock", DEEP)
-        wheels_pub = probe.node.create_publisher(JointState, "wheels/state", DEEP)
+        clock_pub = probe.node.create_publisher(Clock, f"{ns}/clock", DEEP)
+        wheels_pub = probe.node.create_publisher(JointState, f"{ns}/wheels/state", DEEP)
         odom_a = []
-        probe.node.create_subscription(Odometry, "odom", odom_a.append, DEEP)
+        probe.node.create_subscription(Odometry, f"{ns}/odom", odom_a.append, DEEP)
         probe.wait_for(lambda: wheels_pub.get_subscription_count() >= 2 and clock_pub.get_subscription_count() >= 2
                        and base_a.node.odom_pub.get_subscription_count() >= 2, 30.0,
                        "base A and the recorder matched")
@@ -111,28 +115,29 @@ def test_replay_into_fresh_base_reproduces_odometry(tmp_path, probe):
         base_a.close()
     assert rec.returncode == 0, err[-2000:]
     bag = open_bag(bag_dir)
-    assert bag.topics["/wheels/state"].count == N_STEPS
-    recorded = [deserialize_message(d, Odometry) for _, _, d in bag.messages(["/odom"])]
+    assert set(bag.topics) == {f"{ns}/clock", f"{ns}/wheels/state", f"{ns}/odom"}
+    assert bag.topics[f"{ns}/wheels/state"].count == N_STEPS
+    recorded = [deserialize_message(d, Odometry) for _, _, d in bag.messages([f"{ns}/odom"])]
     assert len(recorded) == len(odom_a) == expected
     assert _odom_rows(recorded) == _odom_rows(odom_a)
     # log times are sim time at reception: the /clock published just before each wheels/state
     # (or, if that /clock was received a little later, the previous one)
-    steps = [(t, deserialize_message(d, JointState).header.stamp) for _, t, d in bag.messages(["/wheels/state"])]
+    steps = [(t, deserialize_message(d, JointState).header.stamp) for _, t, d in bag.messages([f"{ns}/wheels/state"])]
     lag = np.array([(s.sec * 10**9 + s.nanosec) - t for t, s in steps], float) / (DT * 1e9)
     assert np.all(lag > -1e-6), "a log time ahead of the clock that preceded the message"
     assert np.all(np.abs(lag - np.round(lag)) < 1e-6), "log times are /clock values"
     assert np.median(lag) < 1.5
 
     # run 2: fresh base, only the inputs
-    base_b = BaseHarness()
+    base_b = BaseHarness(ns)
     odom_b = []
-    probe.node.create_subscription(Odometry, "odom", odom_b.append, DEEP)
+    probe.node.create_subscription(Odometry, f"{ns}/odom", odom_b.append, DEEP)
     # rate 0.5: base B's wheels/state subscription is best effort, depth 10 (its design); a slow
     # turn of its executor on a loaded machine must not overflow it
-    pl = PlayerHarness(bag=str(bag_dir), topics=["/wheels/state", "/clock"], rate=0.5)
+    pl = PlayerHarness(bag=str(bag_dir), topics=[f"{ns}/wheels/state", f"{ns}/clock"], rate=0.5)
     try:
         probe.wait_for(lambda: base_b.node.odom_pub.get_subscription_count() >= 1, 20.0, "probe sees base B")
-        pl.start(probe, ["/wheels/state", "/clock"])
+        pl.start(probe, [f"{ns}/wheels/state", f"{ns}/clock"])
         assert pl.join(90.0) == 2 * N_STEPS
         probe.wait_for(lambda: len(odom_b) >= expected, 20.0, "odom from base B")
     finally:

@@ -274,3 +274,35 @@ def test_info_cli_in_a_subprocess_has_no_traceback(tmp_path, msgs):
     assert "DAMAGED" in r.stdout and str(f) in r.stdout
     # only the summary was cut: every message is still there
     assert f"Messages:     {len(msgs)}" in r.stdout
+
+
+def test_split_by_duration_and_info_figures(tmp_path, msgs, capsys):
+    d = write_bag(tmp_path / "bag", msgs, max_duration=0.2)   # 60 messages 10 ms apart: 0.59 s
+    files = sorted(d.glob("*.mcap"))
+    assert [f.name for f in files] == ["bag_0.mcap", "bag_1.mcap", "bag_2.mcap"]
+    bag = open_bag(d)
+    per_file = [sum(sum(c.counts.values()) for c in f.chunks) for f in bag.files]
+    assert per_file == [20, 20, 20]                           # each file spans [t, t + 0.2 s)
+    assert [x[2] for x in bag.messages()] == [m[4] for m in msgs]
+    chat = bag.topics["/chatter"]
+    assert chat.count == 15 and chat.frequency == pytest.approx(25.0, rel=1e-12)   # every 40 ms
+    assert cli.main(["info", str(d)]) == 0
+    out = capsys.readouterr().out
+    assert "Duration:     0.590 s" in out and "Messages:     60" in out
+    line = next(x for x in out.splitlines() if x.strip().startswith("/chatter"))
+    assert "std_msgs/msg/String" in line and " 15 " in line and "25.00" in line
+    assert cli.main(["info", "--json", str(d)]) == 0
+    import json
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["start"] == T0 and doc["end"] == T0 + 59 * DT and len(doc["files"]) == 3
+
+
+def test_record_cli_refuses_an_existing_directory(tmp_path):
+    (tmp_path / "exists").mkdir()
+    r = subprocess.run([sys.executable, "-m", "mobi_bag.record", "-o", str(tmp_path / "exists")],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 1
+    assert "exists already" in r.stderr and "Traceback" not in r.stderr
+    r = subprocess.run([sys.executable, "-m", "mobi_bag.record", "--compression", "lz4"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "invalid choice" in r.stderr

@@ -4,7 +4,8 @@ link watchdog and the ``base/follow_path`` action (:class:`~mobi_base.follow_pat
 Message conversion only; the rules are in :mod:`mobi_base.safety`. ``BaseAutonomy(node)`` uses the
 base node's extension points (``add_twist_filter``, ``set_twist_source``, ``on_odometry``) and its
 wheel command publisher. Its per-cycle step (watchdog check, starting queued goals) and the gate run
-as a twist filter of the node's control loop.
+as a twist filter of the node's control loop. The bumper latch zeroes every twist; the link watchdog
+stops what the offboard side drives (cmd_vel, follow_path goals), not another twist source of the node.
 
 Inputs
   ``bumpers``          mobi_interfaces/BumperState (RELIABLE). An unexpected press publishes a zero
@@ -167,7 +168,14 @@ class BaseAutonomy:
         self.watchdog.activity(self._now())
 
     def on_cmd_vel(self, msg: TwistStamped) -> None:
-        if self.watchdog.command(self._now()):
+        """A cmd_vel the node accepts (finite, base frame) is a fresh command; any other is activity."""
+        t = msg.twist
+        ok = all(math.isfinite(v) for v in (t.linear.x, t.linear.y, t.linear.z,
+                                              t.angular.x, t.angular.y, t.angular.z)) \
+            and msg.header.frame_id in ("", self.node.settings.base_frame)
+        if not ok:
+            self.watchdog.activity(self._now())
+        elif self.watchdog.command(self._now()):
             self.ramp = None
             self.publish_state()
 
@@ -198,7 +206,8 @@ class BaseAutonomy:
         self.node.diag.set_value("link_silence", f"{self.watchdog.silence(now):.2f}")
         if self.latch.active:
             return np.zeros(3)
-        if self.watchdog.tripped and self.server.run is None:
+        source = getattr(self.node, "_source", None)     # the node's active twist source (None: cmd_vel)
+        if self.watchdog.tripped and source is None:
             return self.ramp(now) if self.ramp is not None else np.zeros(3)
         if self.monitor is None:
             return self.latch.gate(twist)
@@ -239,5 +248,7 @@ class BaseAutonomy:
 
 
 def attach(node) -> BaseAutonomy:
-    """Give a base node its onboard autonomy (what base_node.BaseNode does in its constructor)."""
-    return BaseAutonomy(node)
+    """The node's autonomy: BaseNode builds one in its constructor (``node.autonomy``); a node
+    without one gets a new one."""
+    existing = getattr(node, "autonomy", None)
+    return existing if isinstance(existing, BaseAutonomy) else BaseAutonomy(node)

@@ -23,6 +23,10 @@ Service
                      previous call, then restarts the accumulation. parent = previous frame name
                      (``first_frame`` initially), child = request name or ``F_<n>``.
 
+Onboard autonomy (``self.autonomy``, :mod:`mobi_base.autonomy`, docs/base_autonomy.md): the
+``base/follow_path`` action, ``base/estop`` / ``base/reset_estop``, ``bumpers``, ``sonar/range``,
+``base/heartbeat``; it plugs into the extension points below.
+
 Extension points (for the trajectory follower, e-stop, guarded moves, link watchdog):
   * ``set_twist_source(source)`` / ``clear_twist_source()``: a :class:`TwistSource` that replaces
     cmd_vel while it is active; the control timer asks it for the body twist each period.
@@ -49,6 +53,7 @@ from mobi_interfaces.msg import FrameTransform
 from mobi_interfaces.srv import NewFrame
 
 from mobi_base import kinematics, topics
+from mobi_base.autonomy import BaseAutonomy
 from mobi_base.odometry import Odometry, OdometrySettings
 from mobi_base.velocity_limits import TwistLimiter, VelocityLimits, stop_latency_bound
 
@@ -157,6 +162,8 @@ class BaseNode(Node):
             f"base up: wheels {self.wheel_names}, control {self.settings.control_rate:g} Hz, "
             f"odometry k_r={self.odom_settings.k_r:g} q={self.odom_settings.q:g} k_phi={self.odom_settings.k_phi:g} "
             f"k_xy_phi={self.odom_settings.k_xy_phi:g}")
+        # onboard autonomy: base/follow_path, bumper e-stop, guarded creep, sonar guard, link watchdog
+        self.autonomy = BaseAutonomy(self)
 
     # ---- extension points ------------------------------------------------------------------
     def set_twist_source(self, source: TwistSource) -> None:

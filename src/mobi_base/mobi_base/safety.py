@@ -102,7 +102,7 @@ class SafetySettings:
         "description": "deceleration a of the guard's stopping distance v^2/(2a) [m/s^2]"})
     guard_latency: float = field(default=0.15, metadata={
         "description": "latency L of the guard's stopping distance L*v (sonar period + control) [s]"})
-    guard_margin: float = field(default=0.10, metadata={
+    guard_margin: float = field(default=0.15, metadata={
         "description": "margin left between the shell and the obstacle when stopped [m]"})
     guard_stop_speed: float = field(default=0.02, metadata={
         "description": "below this cap and speed the guarded goal is obstructed [m/s]"})

@@ -19,3 +19,10 @@ nodes:
     restart: on-failure
     max_restarts: 3
     restart_delay: 0.5
+  - name: stereo
+    module: mobi_stereo.stereo_node
+    host: offboard               # the VAX of 1987
+    params: [pkg://mobi_stereo/config/stereo.yaml]
+    restart: on-failure
+    max_restarts: 3
+    restart_delay: 0.5

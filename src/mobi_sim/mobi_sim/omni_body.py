@@ -30,7 +30,7 @@ the default values below (r = 0.05 m, R = 0.25 m, alpha0 = 60 deg), for a straig
 
 * heading random walk: var(dth) per metre = r slip_sigma^2 (|sin a_0|+|sin a_1|+|sin a_2|) / (9 R^2)
   = 0.154 slip_sigma^2 = 3.1e-4 rad^2/m  (about 3.2 deg of heading sigma after 10 m);
-* along-track: var(dx) per metre = (4 r / 9) slip_sigma^2 sum_i sin^2 a_i |sin a_i| = 5.6e-5 m^2/m
+* along-track: var(dx) per metre = (4 r / 9) slip_sigma^2 sum_i sin^2 a_i |sin a_i| = 5.8e-5 m^2/m
   (2.4 cm after 10 m) -- distance stays accurate while the heading drifts, as in the paper;
 * per-run radius errors give a heading bias of -(sum_i eps_i sin a_i) / (3 R) rad/m, sigma
   1.6e-3 * (radius_sigma / 1e-3) rad/m -- at radius_sigma = 5e-4 that is 0.8e-3 rad/m (0.46 deg

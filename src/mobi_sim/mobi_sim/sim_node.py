@@ -119,7 +119,6 @@ class SimNode(Node):
     def __init__(self, **kwargs):
         super().__init__("sim", **kwargs)
         s = self.settings = declare_settings(self, SimSettings)
-        self.add_on_set_parameters_callback(self._refuse_changes)
         self.robot = load_robot(s.robot or None)
         self.world = load_world(s.world or default_world_path())
         start = np.array(s.start_pose, dtype=float)
@@ -180,6 +179,8 @@ class SimNode(Node):
         period = 0.0 if s.rate == 0 else max(self.clock.dt / s.rate, 0.01)
         self._cap = max(1, int(math.ceil(0.02 * s.rate * s.physics_rate))) if s.rate > 0 else int(s.steps_per_spin)
         self._timer = self.create_timer(period, self._on_timer, clock=self._steady)
+        # after every declaration (devices declare theirs): later changes are refused
+        self.add_on_set_parameters_callback(self._refuse_changes)
         self._diag_timer = self.create_timer(1.0, self._update_diag, clock=self._steady)
         self.get_logger().info(
             f"world {self.world.source} ({self.world.name}), start {np.round(start, 3).tolist()}, seed {s.seed}, "

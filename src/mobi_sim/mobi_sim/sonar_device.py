@@ -135,10 +135,11 @@ class SonarDevice:
             while self._next <= t + 1e-9:
                 self._next += self.slot_period
             return
+        fired = self.fired
         while self._next <= t + 1e-9:
             self.fire_slot(self._next, pose)
             self._next += self.slot_period
-        if self._diag is not None:
+        if self._diag is not None and self.fired != fired:
             self._diag.set_value("sonar.firings", self.fired)
 
     def fire_slot(self, stamp: float, pose) -> list:

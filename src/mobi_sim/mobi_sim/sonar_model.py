@@ -678,7 +678,7 @@ class SonarModel:
             elif r_meas > self.ring.max_range:
                 r_pub = math.inf
             else:
-                r_pub = r_meas
+                r_pub = float(r_meas)
             owner, via = self._labels(mech, int(c["idx"][j]), int(c["via"][j]), ids)
             out.append(SonarReading(ids[k], r_pub, r_true, MECHANISMS[mech], owner, via, c["hit"][j].copy(), amp,
                                     S[k].copy(), float(th[k])))

@@ -232,6 +232,7 @@ def test_devices_plug_in_and_missing_ones_are_reported(tmp_path, monkeypatch):
             def __init__(self, node, world, robot, rng):
                 self.ts = []
                 self.world = world
+                self.gain = node.declare_parameter("recorder.gain", 2.5).value   # devices declare their own
                 self.draw = float(rng.uniform())
                 Recorder.instances.append(self)
             def step(self, t, body):
@@ -262,7 +263,7 @@ def test_devices_plug_in_and_missing_ones_are_reported(tmp_path, monkeypatch):
         rec = fake_devices.Recorder.instances[-1]
         probe.wait_for(lambda: len(rec.ts) >= 50, 10, "50 device steps")
         ts = list(rec.ts)
-        assert len(ts) >= 50 and rec.world is sim.world
+        assert len(ts) >= 50 and rec.world is sim.world and rec.gain == 2.5
         np.testing.assert_allclose(np.diff(ts), 0.005, atol=1e-12)          # every physics step, sim time
         assert ts[0] == pytest.approx(0.005, abs=1e-12)
         assert [n for n, _ in sim.devices] == ["fake_devices:Recorder"]      # Broken was disabled
@@ -296,3 +297,14 @@ def test_parameters_are_read_once():
         res = sim.set_parameters([Parameter("rate", value=3.0)])[0]
         assert not res.successful and "read at start only: rate" in res.reason
         assert sim.get_parameter("rate").value == 0.0 and sim.settings.rate == 0.0
+
+
+def test_registered_devices_build_in_the_node():
+    import importlib.util
+
+    from mobi_sim.devices import REGISTRY
+
+    present = [n for n, target in REGISTRY.items() if importlib.util.find_spec(target.split(":")[0])]
+    with running_sim(rate=1.0, devices=list(REGISTRY)) as sim:
+        assert [n for n, _ in sim.devices] == present
+        assert len(sim.device_errors) == len(REGISTRY) - len(present)

@@ -24,6 +24,7 @@ stereo:
     min_run: 20                           # least vertical support of an edge [rows]
     max_gap: 2                            # gaps in the support bridged [rows]
     min_sharpness: 0.3                    # least peak sharpness (b - (a + c)/2) / b of the profile (a step: 0.5)
+    min_snr: 5.0                          # least peak of the mean profile in its noise sigmas s_n / sqrt(2 N)
     shape_weight: 1.0                     # weight of the shape term |5-tap centroid - parabola| in sigma (0: off)
     trim_frac: 0.15                       # fraction of the run left out at each end for the fit and the greys
     dedup_px: 1.5                         # runs closer than this [px] are one edge (the longest run's fit)

@@ -22,8 +22,9 @@ in image rows and converted):
 5. sigma of the column (px): the fit's noise propagated from the pixel noise s_n (estimated from
    the image unless set): var(m) = s_n^2 / (2N), cov(m(p-1), m(p+1)) = -s_n^2 / (4N),
    grad x = ((c - b), (a - c), (b - a)) / (a - 2b + c)^2; plus a shape term: (``shape_weight`` *
-   (x_c - x))^2 with x_c the centroid of the five profile taps around the peak (zero for a clean
-   step; a shading ramp, blur or a neighbouring edge makes the two disagree); plus
+   (x_c - x))^2 with x_c the centroid of the five (signed) profile taps around the peak (equal to x
+   for a clean step; a shading ramp, a dark limb, blur or a neighbouring edge makes them disagree);
+   plus
    ``sigma_floor``^2 (systematic sub-pixel error: sampling, resampling, lens; default 0.072 px
    = 1/(4 sqrt 12), measured on isolated step edges of the simulator's 4x supersampled renderer).
 
@@ -48,6 +49,7 @@ class EdgeSettings:
     min_run: int = field(default=20, metadata={"description": "least vertical support of an edge [rows]"})
     max_gap: int = field(default=2, metadata={"description": "gaps in the support bridged [rows]"})
     min_sharpness: float = field(default=0.3, metadata={"description": "least peak sharpness (b - (a + c)/2) / b of the profile (a step: 0.5)"})
+    min_snr: float = field(default=5.0, metadata={"description": "least peak of the mean profile in its noise sigmas s_n / sqrt(2 N)"})
     shape_weight: float = field(default=1.0, metadata={"description": "weight of the shape term |5-tap centroid - parabola| in sigma (0: off)"})
     trim_frac: float = field(default=0.15, metadata={"description": "fraction of the run left out at each end for the fit and the greys"})
     dedup_px: float = field(default=1.5, metadata={"description": "runs closer than this [px] are one edge (the longest run's fit)"})
@@ -214,6 +216,8 @@ def detect_edges(img: np.ndarray, settings: EdgeSettings = EdgeSettings(),
             continue
         if -0.5 * den < s.min_sharpness * b:      # a smooth shading ramp, not a step
             continue
+        if n < 2 or b < s.min_snr * noise / np.sqrt(2.0 * n):   # not significant against the noise
+            continue
         p = lo + j
         x = p + (am - cp) / (2.0 * den)
         # another piece of an edge already found (the edge against another background, perhaps of
@@ -228,9 +232,11 @@ def detect_edges(img: np.ndarray, settings: EdgeSettings = EdgeSettings(),
         var_fit = float(grad @ C @ grad)
         # shape term: a profile that is not a clean step (shading ramp, blur, a neighbour) makes
         # the location ambiguous; measure it as the disagreement with the 5-tap centroid
+        # (signed taps: an opposite lobe beside the step, like a round post's dark limb, pulls the
+        # parabola and shows up here)
         if s.shape_weight > 0 and 2 <= j <= len(prof) - 3:
-            w5 = np.clip(prof[j - 2: j + 3], 0.0, None)
-            xc = p + float(np.dot(w5, np.arange(-2, 3)) / max(w5.sum(), 1e-9))
+            w5 = prof[j - 2: j + 3]
+            xc = p + float(np.dot(w5, np.arange(-2, 3)) / max(w5.sum(), 0.5 * b))
             var_fit += (s.shape_weight * (xc - x)) ** 2
         pr = int(round(x))
         gl = I[f0:f1, max(pr - 4, 0): max(pr - 1, 1)].mean(dtype=np.float64)

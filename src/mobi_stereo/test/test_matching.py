@@ -23,8 +23,10 @@ def edges(cols, pol=None, top=None, bottom=None, contrast=None, gl=None, gr=None
 
 def test_correct_pairs_are_found():
     # depth 3 m: disparity 2 d f / Z = 50 px; 5 m: 30 px
-    L = edges([200.0, 300.0, 420.0], pol=[1, -1, 1], top=[150, 190, 150], bottom=[350, 310, 350])
-    R = edges([150.0, 270.0, 370.0], pol=[1, -1, 1], top=[150, 190, 150], bottom=[350, 310, 350])
+    L = edges([200.0, 300.0, 420.0], pol=[1, -1, 1], top=[150, 190, 150], bottom=[350, 310, 350],
+              contrast=[40.0, -40.0, 20.0])
+    R = edges([150.0, 270.0, 370.0], pol=[1, -1, 1], top=[150, 190, 150], bottom=[350, 310, 350],
+              contrast=[40.0, -40.0, 20.0])
     assert [(i, j) for i, j, _ in match_edges(L, R, F, D)] == [(0, 0), (1, 1), (2, 2)]
 
 
