@@ -208,6 +208,15 @@ def test_truncated_bag_reads_up_to_last_complete_chunk(tmp_path, msgs, compressi
     assert f"readable part ends at offset {chunks[2].offset} of {cut} bytes" in out
     assert f"Messages:     {n_ok}" in out
     assert "Traceback" not in out
+    # repair: the readable part as a complete bag that rosbags' AnyReader opens and decodes
+    from rosbags.highlevel import AnyReader
+    from mobi_bag.storage import repair_bag
+    assert repair_bag(d, tmp_path / "fixed") == n_ok
+    with AnyReader([tmp_path / "fixed"]) as r:
+        back = [(c.topic, t, bytes(raw)) for c, t, raw in r.messages()]
+        scans = [r.deserialize(raw, c.msgtype) for c, _t, raw in r.messages() if c.topic == "/sonar/scan"]
+    assert back == [(m[0], m[2], m[4]) for m in msgs[:n_ok]]
+    assert scans and scans[0].readings[3].sensor == 3
 
 
 def test_corrupted_chunk_is_skipped_and_named(tmp_path, msgs, capsys):

@@ -37,7 +37,8 @@ Presses that release and re-press within ``debounce`` count as one contact.
 
 Sonar guard (:class:`SonarGuard`, guarded moves). For sensor k with axis angle a_k (mount radius m,
 REP-117 range r: +inf no echo is ignored, -inf (closer than the minimum) counts as 0), its reading
-lies in the cone of travel when |wrap(a_k - d_travel)| <= ``guard_cone_half_angle``; the free
+lies in the cone of travel when |wrap(a_k - d_travel)| <= ``guard_cone_half_angle`` (a no-echo
+reading after an echo younger than ``sonar_max_age`` keeps the echo: smooth walls drop out); the free
 distance ahead is ``d = (m + r) cos(a_k - d_travel) - R_body`` (R_body the shell's circumradius),
 minimised over the fresh (``sonar_max_age``) readings in the cone. Braking at a with latency L
 (sonar period plus control cycle) and a margin m_s, the stopping distance from speed v is
@@ -368,6 +369,9 @@ class SonarGuard:
             raise ValueError(f"sonar index {k} out of range 0..{len(self.angles) - 1}")
         if math.isnan(r):
             raise ValueError(f"sonar {k}: NaN range")
+        if math.isinf(r) and r > 0 and math.isfinite(self.range[k]) \
+                and stamp - self.stamp[k] <= self.s.sonar_max_age:
+            return          # no echo after a fresh echo: a specular dropout, keep the echo until it ages out
         self.range[k] = 0.0 if (math.isinf(r) and r < 0) else float(r)
         self.stamp[k] = float(stamp)
 

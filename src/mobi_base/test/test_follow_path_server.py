@@ -407,3 +407,25 @@ def test_link_watchdog_stops_and_needs_a_fresh_command(setup):
     probe.wait_for(lambda: not sim.estop().active, 5.0, "watchdog cleared")
     for _ in range(60):
         sim.step()
+
+
+def test_base_autonomy_yaml_matches_the_settings():
+    """config/base_autonomy.yaml: node 'base', exactly the settings' fields with their defaults."""
+    import dataclasses
+    from pathlib import Path
+
+    import yaml
+
+    from mobi_base.follow_path_server import FollowPathSettings
+    from mobi_base.follower import FollowerSettings
+
+    path = Path(__file__).resolve().parents[1] / "config" / "base_autonomy.yaml"
+    params = yaml.safe_load(path.read_text())["base"]["ros__parameters"]
+    assert params.pop("sonar_frame_prefix") == "sonar_"
+    for key, cls in (("safety", sf.SafetySettings), ("follow_path", FollowPathSettings),
+                     ("follower", FollowerSettings)):
+        sub = params.pop(key)
+        assert set(sub) == {f.name for f in dataclasses.fields(cls)}, key
+        for f in dataclasses.fields(cls):
+            assert sub[f.name] == pytest.approx(f.default, rel=1e-12), f"{key}.{f.name}"
+    assert not params

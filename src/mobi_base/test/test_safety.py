@@ -67,8 +67,11 @@ def test_sonar_guard_free_distance_and_cap():
     assert g.free_distance(0.0, 0.1 + S.sonar_max_age + 0.01) == (math.inf, None)   # stale
     g.update(0, -math.inf, 1.0)      # closer than the minimum range
     assert g.speed_cap(0.0, 1.0)[0] == 0.0
-    g.update(0, math.inf, 2.0)       # no echo: nothing ahead
-    assert g.speed_cap(0.0, 2.0)[0] == math.inf
+    g.update(0, 0.8, 2.0)
+    g.update(0, math.inf, 2.1)       # no echo right after an echo: a dropout, the echo holds
+    assert g.free_distance(-0.5, 2.1)[0] == pytest.approx((0.325 + 0.8) * math.cos(0.5) - 0.345)
+    g.update(0, math.inf, 2.0 + S.sonar_max_age + 0.01)   # the echo is old: nothing ahead
+    assert g.speed_cap(0.0, 2.0 + S.sonar_max_age + 0.01)[0] == math.inf
     with pytest.raises(ValueError, match="NaN"):
         g.update(0, math.nan, 2.0)
     with pytest.raises(ValueError, match="out of range"):

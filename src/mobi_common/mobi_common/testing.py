@@ -64,18 +64,24 @@ class Probe:
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.messages: dict[str, list[Any]] = {}
+        self.errors: list[BaseException] = []   # exceptions raised in callbacks
         self._cond = threading.Condition()
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._thread.start()
 
     def _spin(self) -> None:
-        try:
-            while self.context.ok():
+        while self.context.ok():
+            try:
                 self.executor.spin_once(timeout_sec=0.05)
+            except Exception as e:  # noqa: BLE001 - surfaced by wait_for, not swallowed
+                if not self.context.ok():
+                    break  # shut down under us: normal at close()
                 with self._cond:
+                    self.errors.append(e)
                     self._cond.notify_all()
-        except Exception:  # noqa: BLE001 - context shut down under us
-            pass
+                continue
+            with self._cond:
+                self._cond.notify_all()
 
     def subscribe(self, topic: str, msg_type: Any, qos: Any = 10, keep: int = 100000):
         self.messages.setdefault(topic, [])
@@ -99,6 +105,8 @@ class Probe:
         deadline = time.monotonic() + timeout
         with self._cond:
             while True:
+                if self.errors:
+                    raise RuntimeError(f"a probe callback raised while waiting for {what}") from self.errors[0]
                 value = predicate()
                 if value:
                     return value

@@ -17,7 +17,7 @@ from typing import Callable
 
 from .launcher import EXIT_USAGE, Launcher
 from .profile import (NodeSpec, Profile, ProfileError, ResolvedNode, find_profile, load_profile,
-                      module_exists, parse_set, resolve_profile)
+                      module_exists, node_command, parse_set, resolve_profile)
 
 RECORDER_MODULE = "mobi_bag.record"
 
@@ -174,7 +174,6 @@ def cmd_launch(argv: list[str]) -> int:
         print(f"mobi launch: error: {e}", file=sys.stderr)
         return EXIT_USAGE
     if args.dry_run:
-        from .profile import node_command
         for rn in plan.nodes:
             print(f"[{rn.spec.name}] " + " ".join(node_command(sys.executable, rn)))
         return 0

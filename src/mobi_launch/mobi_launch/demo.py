@@ -28,7 +28,7 @@ class LoopSettings:
     """A rectangle in odom: `length` along +x from the start, `width` to the left."""
 
     length: float = 6.0          # [m]
-    width: float = 0.8           # [m]
+    width: float = 0.5           # [m] (the default hallway is 2 m wide, the robot 0.69 m)
     speed: float = 0.4           # [m/s] cruise
     tolerance: float = 0.02      # [m] waypoint reached
     gain: float = 1.5            # [1/s] proportional gain on the odom error

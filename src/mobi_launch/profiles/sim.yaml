@@ -1,5 +1,6 @@
-# Every node of the stack on one host. Nodes are added here as their modules arrive; a node
-# whose module does not exist yet is simply not listed (the launcher refuses unknown modules).
+# Every node of the stack on one host (robot side and offboard). Nodes are added here as their
+# modules arrive; a node whose module does not exist yet is simply not listed (the launcher
+# refuses unknown modules).
 format: mobi_profile/1
 description: the whole stack on one host - sim, base and every offboard node that exists
 sim_node: sim

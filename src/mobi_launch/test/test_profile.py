@@ -281,3 +281,13 @@ def test_param_files_without_a_section_for_the_node_are_found(tmp_path):
     c = write(tmp_path, "sim:\n  ros__parameters: {x: 1}\n", "c.yaml")
     rn = ResolvedNode(NodeSpec(name="base", module="json"), (a, b, c))
     assert unused_param_files(rn) == [c]
+
+
+@pytest.mark.parametrize("name", ["robot", "sim"])
+def test_shipped_profiles_resolve(name):
+    """Every listed module is installed and every parameter file is found, with a section for
+    its node (profiles list only nodes that exist)."""
+    from mobi_launch.profile import unused_param_files
+    for rn in resolve_profile(load_profile(find_profile(name))):
+        assert rn.param_files and all(f.is_file() for f in rn.param_files)
+        assert unused_param_files(rn) == [], rn.spec.name

@@ -33,6 +33,7 @@ stereo:
     min_separation: 3.0                   # an edge closer than this [px] to another is crowded
     crowded_sigma: 0.5                    # sigma added in quadrature to a crowded edge [px]
     sigma_floor: 0.072                    # systematic sub-pixel sigma added in quadrature [px]
+    fixed_sigma: -1.0                     # if >= 0: this column sigma [px] for every edge instead of the per-edge estimate
     pixel_noise: -1.0                     # image noise sigma [grey]; < 0: estimate from the image
     row_bin: 4                            # rows averaged into one before detection (vertical edges keep their columns; 1: off)
     border_px: 5                          # columns ignored at the image sides and beside the invalid area (the greys either side need 4)

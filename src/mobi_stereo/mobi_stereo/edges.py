@@ -1,8 +1,8 @@
 """Vertical edges in one (level) grey image, with their characteristics and sub-pixel sigma.
 
-Pure module (numpy + OpenCV). Pipeline, for an image I (H, W) in grey levels, first averaged over ``row_bin`` rows (a vertical
-edge keeps its column; the noise per binned pixel drops by sqrt(row_bin); row parameters below are
-in image rows and converted):
+Pure module (numpy + OpenCV). Pipeline, for an image I (H, W) in grey levels, first averaged over
+``row_bin`` rows (a vertical edge keeps its column; the noise per binned pixel drops by
+sqrt(row_bin); row parameters are given in image rows and converted):
 
 1. horizontal gradient: g = Sobel_x(I) / 8 (grey/px), smoothed over ``smooth_rows`` rows (the
    Sobel's own [1 2 1] row weights spread a run by one binned row at each end);
@@ -12,26 +12,30 @@ in image rows and converted):
 3. vertical support: per polarity, the maxima are widened by one column (sub-pixel jitter) and
    closed over gaps of ``max_gap`` rows; runs of at least ``min_run`` consecutive rows in a column
    are candidate edges;
-4. sub-pixel column: over the rows of the run (less ``trim_frac`` of it at each end, where the
+4. sub-pixel column: over the N rows of the run (less ``trim_frac`` of it at each end, where the
    floor and ceiling lines meet it), the mean central difference
    m(c) = mean_r (I(r, c+1) - I(r, c-1)) / 2 is fitted by a parabola through its peak
    (a, b, c) = (m(p-1), m(p), m(p+1)):  x = p + (a - c) / (2 (a - 2b + c))
-   (exact for an area-sampled step edge); a shorter run within ``dedup_px`` of a longer one (the
-   same edge against another background, perhaps of the other polarity) widens its extent; an edge within ``shoulder_px`` of one of
-   the other polarity ``shoulder_ratio`` times stronger is a shoulder of it (a shading halo, a post's dark limb), dropped;
-5. sigma of the column (px): the fit's noise propagated from the pixel noise s_n (estimated from
+   (exact for an area-sampled step edge). Rejected: b < 0.45 ``min_contrast``, a peak not
+   significant (b < ``min_snr`` s_n / sqrt(2N)), a smooth ramp ((b - (a + c)/2) / b <
+   ``min_sharpness``). A shorter run within ``dedup_px`` of a longer one (the same edge against
+   another background, perhaps of the other polarity) widens its extent; an edge within
+   ``shoulder_px`` of one of the other polarity ``shoulder_ratio`` times stronger is a shoulder of it
+   (a shading halo, a round post's dark limb) and is dropped;
+5. sigma of the column [px]: the fit's noise propagated from the pixel noise s_n (estimated from
    the image unless set): var(m) = s_n^2 / (2N), cov(m(p-1), m(p+1)) = -s_n^2 / (4N),
-   grad x = ((c - b), (a - c), (b - a)) / (a - 2b + c)^2; plus a shape term: (``shape_weight`` *
+   grad x = ((c - b), (a - c), (b - a)) / (a - 2b + c)^2; plus a shape term (``shape_weight`` *
    (x_c - x))^2 with x_c the centroid of the five (signed) profile taps around the peak (equal to x
-   for a clean step; a shading ramp, a dark limb, blur or a neighbouring edge makes them disagree);
-   plus
-   ``sigma_floor``^2 (systematic sub-pixel error: sampling, resampling, lens; default 0.072 px
-   = 1/(4 sqrt 12), measured on isolated step edges of the simulator's 4x supersampled renderer).
+   for a clean step; a shading ramp, a dark limb, blur or a neighbouring edge make them disagree);
+   plus ``sigma_floor``^2 (systematic sub-pixel error: sampling, resampling, lens; default
+   0.072 px = 1/(4 sqrt 12), measured on isolated step edges of the simulator's 4x supersampled
+   renderer); plus ``crowded_sigma``^2 for a crowded edge. ``fixed_sigma`` >= 0 replaces it all by
+   one parameter.
 
 Characteristics per edge: contrast (grey right - grey left, from the image means over the run at
 2..4 px either side), grey levels either side, polarity (+1 dark-to-bright left to right), vertical
-extent (first and last row of the run), the peak gradient and whether another edge lies within
-``min_separation`` px over overlapping rows (``crowded``: its fit is biased, sigma is inflated).
+extent (first and last image row of the run), the peak strength b and whether another edge lies
+within ``min_separation`` px over overlapping rows (``crowded``: its fit is biased).
 """
 from __future__ import annotations
 
@@ -58,6 +62,7 @@ class EdgeSettings:
     min_separation: float = field(default=3.0, metadata={"description": "an edge closer than this [px] to another is crowded"})
     crowded_sigma: float = field(default=0.5, metadata={"description": "sigma added in quadrature to a crowded edge [px]"})
     sigma_floor: float = field(default=0.072, metadata={"description": "systematic sub-pixel sigma added in quadrature [px]"})
+    fixed_sigma: float = field(default=-1.0, metadata={"description": "if >= 0: this column sigma [px] for every edge instead of the per-edge estimate"})
     pixel_noise: float = field(default=-1.0, metadata={"description": "image noise sigma [grey]; < 0: estimate from the image"})
     row_bin: int = field(default=4, metadata={"description": "rows averaged into one before detection (vertical edges keep their columns; 1: off)"})
     border_px: int = field(default=5, metadata={"description": "columns ignored at the image sides and beside the invalid area (the greys either side need 4)"})
@@ -266,5 +271,7 @@ def detect_edges(img: np.ndarray, settings: EdgeSettings = EdgeSettings(),
         near[i] = False
         crowded[i] = bool(np.any(near))
     sigma = np.sqrt(var + s.sigma_floor ** 2 + np.where(crowded, s.crowded_sigma ** 2, 0.0))
+    if s.fixed_sigma >= 0:
+        sigma = np.full(len(out), float(s.fixed_sigma))
     return Edges(column=col, sigma=sigma, row_top=r0, row_bottom=r1, polarity=pol, contrast=gr - gl,
                  grey_left=gl, grey_right=gr, strength=strength, crowded=crowded, noise=float(noise))

@@ -104,6 +104,12 @@ def test_sigma_model_on_a_calibration_target_of_the_simulated_camera():
     assert 0.75 < z.std() < 1.3 and abs(z.mean()) < 0.45
 
 
+def test_fixed_sigma_parameter_replaces_the_estimate():
+    img = step_image(320.3, 90, 160)
+    assert detect_edges(img, EdgeSettings(fixed_sigma=0.4)).sigma == pytest.approx([0.4])
+    assert detect_edges(img).sigma[0] == pytest.approx(0.072, abs=0.01)     # noiseless: the floor alone
+
+
 def test_bad_settings_are_refused():
     for bad in (dict(smooth_rows=4), dict(min_run=2), dict(min_contrast=0.0), dict(row_bin=0), dict(sigma_floor=-1.0)):
         with pytest.raises(ValueError):
