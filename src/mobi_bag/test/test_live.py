@@ -70,7 +70,9 @@ def test_live_recording_keeps_every_message(tmp_path, probe, ns):
     try:
         node = probe.node
         img_pub = node.create_publisher(Image, f"{ns}/live/camera/image_raw", SENSOR_PUB_QOS)
-        small_pub = node.create_publisher(String, f"{ns}/live/small", RELIABLE_10)
+        # keep-last 10 (the sim's SENSOR_PUB_QOS) for the frames; the small stream bursts 4 per tick,
+        # so it gets a deeper writer history: a loaded machine must not make the *publisher* drop
+        small_pub = node.create_publisher(String, f"{ns}/live/small", DEEP)
         probe.wait_for(lambda: img_pub.get_subscription_count() >= 1 and small_pub.get_subscription_count() >= 1,
                        30.0, "recorder to subscribe to the late topics")
         base = bytes(range(256)) * (640 * 480 // 256)
@@ -113,7 +115,7 @@ def test_live_recording_keeps_every_message(tmp_path, probe, ns):
     bag = open_bag(bag_dir)
     assert not bag.problems
     assert bag.topics[f"{ns}/live/camera/image_raw"].count == n_img, out
-    assert bag.topics[f"{ns}/live/small"].count == n_small
+    assert bag.topics[f"{ns}/live/small"].count == n_small, out
     # (re-serializing is not byte-stable: CDR alignment padding is not zeroed, so compare content)
     imgs = [d for t, _, d in bag.messages([f"{ns}/live/camera/image_raw"])]
     decoded = [deserialize_message(d, Image) for d in imgs]

@@ -40,10 +40,11 @@ def info_msg(rig, right: bool):
 
 
 @pytest.fixture
-def stereo_node():
+def stereo_node(request):
+    rate = getattr(request, "param", 20.0)
     ctx = Context()
     rclpy.init(context=ctx)
-    node = StereoNode(context=ctx, parameter_overrides=[rclpy.parameter.Parameter("rate", value=20.0)])
+    node = StereoNode(context=ctx, parameter_overrides=[rclpy.parameter.Parameter("rate", value=rate)])
     ex = MultiThreadedExecutor(num_threads=3, context=ctx)
     ex.add_node(node)
     th = threading.Thread(target=ex.spin, daemon=True)
@@ -121,3 +122,31 @@ def test_stereo_node_publishes_verticals_of_a_rendered_pair(stereo_node):
                        and stereo_node.diag.counts.get("stamp_mismatch", 0) >= 1, 10.0, "rejections")
         n = len(probe.messages["stereo/verticals"])
         assert all(m.header.stamp.sec < 14 for m in probe.messages["stereo/verticals"][:n])
+
+
+@pytest.mark.parametrize("stereo_node", [0.0], indirect=True)
+def test_every_pair_at_rate_zero_and_no_head_state_is_counted(stereo_node):
+    rig = Rig.from_description(load_robot())
+    world = load_world(default_world_path())
+    left, right = render_pair(Scene.from_world(world), np.array(world.robot_start, dtype=float), 0.0, 0.0, rig,
+                              RenderSettings(), np.random.default_rng(8))
+    with Probe("stereo_probe0") as probe:
+        probe.subscribe("stereo/verticals", VerticalEdgeArray)
+        pl = probe.node.create_publisher(Image, "stereo/left/image_raw", SENSOR_PUB_QOS)
+        pr = probe.node.create_publisher(Image, "stereo/right/image_raw", SENSOR_PUB_QOS)
+        ps = probe.node.create_publisher(JointState, "pan_tilt/state", SENSOR_PUB_QOS)
+        probe.wait_for(lambda: pl.get_subscription_count() and pr.get_subscription_count() and ps.get_subscription_count()
+                       and probe.node.count_publishers("stereo/verticals"), 10.0, "discovery")
+        t0 = rclpy.time.Time(seconds=3).to_msg()
+        pl.publish(image_msg(left, t0))                      # no head state yet: counted, not published
+        pr.publish(image_msg(right, t0))
+        probe.wait_for(lambda: stereo_node.diag.counts.get("no_head_state") == 1, 10.0, "no_head_state")
+        for k in range(3):                                   # rate 0: every pair, no camera_info: robot.yaml
+            t = rclpy.time.Time(seconds=4 + k).to_msg()
+            ps.publish(JointState(header=Header(stamp=t), name=["tilt", "pan"], position=[0.0, 0.0]))
+            probe.wait_for(lambda: len(stereo_node._states) == k + 1, 10.0, "state")
+            pl.publish(image_msg(left, t))
+            pr.publish(image_msg(right, t))
+        msgs = probe.wait_for_messages("stereo/verticals", 3, timeout=15.0)
+        assert [m.header.stamp.sec for m in msgs[:3]] == [4, 5, 6]
+        assert all(len(m.edges) >= 8 for m in msgs[:3])
