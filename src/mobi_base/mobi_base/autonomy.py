@@ -20,7 +20,8 @@ Outputs
   ``base/estop``       mobi_interfaces/EStop, LATCHED_QOS, published on every change: active,
                        reason (BUMPER, HARD_CONTACT, WATCHDOG), reason_text, bumpers as latched.
   ``/diagnostics``     (the node's Diagnostics) values ``estop``, ``link``, ``link_silence``,
-                       ``guard``; status ERROR while the e-stop is active, WARN while the link is down.
+                       ``estop_callback_ms`` (bumper message in -> zero command out, wall clock, last
+                       e-stop); status ERROR while the e-stop is active, WARN while the link is down.
 Service
   ``base/reset_estop`` std_srvs/Trigger: clears the bumper latch (bumpers still pressed are
                        acknowledged; motion into them is blocked). A watchdog trip clears only on a
@@ -29,6 +30,7 @@ Service
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
@@ -122,7 +124,6 @@ class BaseAutonomy:
         self._last_xy = xy
 
     def on_bumpers(self, msg: BumperState) -> None:
-        import time
         t_wall = time.perf_counter()
         pressed = list(msg.pressed)
         if len(pressed) != self.latch.n:
@@ -136,6 +137,7 @@ class BaseAutonomy:
             self._stop_now()
             self.estop_latency.append(time.perf_counter() - t_wall)
             del self.estop_latency[:-1000]
+            self.node.diag.set_value("estop_callback_ms", f"{1e3 * self.estop_latency[-1]:.3f}")
             self.server.end(ESTOPPED, f"e-stopped: {self.latch.reason_text}")
             self.node.get_logger().error(f"E-STOP: {self.latch.reason_text}")
             self.publish_state()

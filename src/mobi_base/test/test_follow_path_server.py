@@ -8,7 +8,6 @@ acceleration-limited motor and the exact kinematics. Its pose is the truth the a
 """
 import math
 import threading
-import time
 
 import numpy as np
 import pytest
@@ -429,3 +428,20 @@ def test_base_autonomy_yaml_matches_the_settings():
         for f in dataclasses.fields(cls):
             assert sub[f.name] == pytest.approx(f.default, rel=1e-12), f"{key}.{f.name}"
     assert not params
+
+
+def test_bspline_goal_turns_first_when_the_heading_is_off(setup):
+    """HEADING_TANGENT with the path starting 90 deg off the robot's heading: a ROTATE is chained
+    first (said in the result), then the B-spline through the knots; ends on the last knot, facing
+    along the final tangent."""
+    sim, base, probe = setup
+    p0 = _here(sim)
+    c, s = math.cos(p0[2]), math.sin(p0[2])
+    left = np.array([-s, c])                                    # 90 deg left of the robot
+    fwd = np.array([c, s])
+    knots = [p0[:2], p0[:2] + 0.6 * left, p0[:2] + 1.2 * left + 0.3 * fwd]
+    _, fut = sim.send(goal(knots, mode=FollowPath.Goal.MODE_BSPLINE, speed=0.3))
+    res = sim.run_until(fut, 1500)
+    assert res.outcome == R.OUTCOME_SUCCEEDED and "in place first" in res.message, res.message
+    np.testing.assert_allclose(sim.pose[:2], knots[-1], atol=0.006)
+    assert res.rms_tracking_error < 0.01
