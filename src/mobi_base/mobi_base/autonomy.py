@@ -47,13 +47,7 @@ from mobi_base import safety as sf
 from mobi_base.follow_path_server import ESTOPPED, FollowPathServer, FollowPathSettings
 from mobi_base.follower import FollowerSettings
 
-#: topic and service names (relative)
-BUMPERS = "bumpers"
-SONAR_RANGE = "sonar/range"
-HEARTBEAT = "base/heartbeat"
-ESTOP = "base/estop"
-RESET_ESTOP = "base/reset_estop"
-CMD_VEL = "cmd_vel"
+from mobi_base.topics import BUMPERS, CMD_VEL, ESTOP, HEARTBEAT, RESET_ESTOP, SONAR_RANGE  # noqa: F401
 
 
 class BaseAutonomy:

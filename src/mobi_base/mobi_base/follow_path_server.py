@@ -49,8 +49,8 @@ from mobi_base import bspline as _bspline  # noqa: F401 - imported now, not at t
 from mobi_base import smooth_driver as _smooth_driver  # noqa: F401
 from mobi_base import trajectory as tj
 from mobi_base.follower import Follower, FollowerSettings
+from mobi_base.topics import FOLLOW_PATH as ACTION_NAME
 
-ACTION_NAME = "base/follow_path"
 SUCCEEDED = FollowPath.Result.OUTCOME_SUCCEEDED
 ESTOPPED = FollowPath.Result.OUTCOME_ESTOPPED
 OBSTRUCTED = FollowPath.Result.OUTCOME_OBSTRUCTED

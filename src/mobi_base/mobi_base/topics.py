@@ -14,6 +14,18 @@ CMD_VEL = "cmd_vel"
 ODOM = "odom"
 #: mobi_interfaces/srv/NewFrame: motion since the previous frame with its covariance
 NEW_FRAME = "base/new_frame"
+#: mobi_interfaces/BumperState from the bumpers (e-stop input)
+BUMPERS = "bumpers"
+#: sensor_msgs/Range per sonar firing (guarded-move input)
+SONAR_RANGE = "sonar/range"
+#: std_msgs/Header from the offboard side (link watchdog)
+HEARTBEAT = "base/heartbeat"
+#: mobi_interfaces/EStop, latched (transient local)
+ESTOP = "base/estop"
+#: std_srvs/Trigger: clear a latched e-stop
+RESET_ESTOP = "base/reset_estop"
+#: action mobi_interfaces/FollowPath
+FOLLOW_PATH = "base/follow_path"
 
 #: inputs: best effort so that a reliable or a best-effort publisher both match
 WHEELS_STATE_QOS = SENSOR_QOS

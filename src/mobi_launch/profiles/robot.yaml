@@ -15,7 +15,7 @@ nodes:
   - name: base
     module: mobi_base.base_node
     host: robot
-    params: [pkg://mobi_base/config/base.yaml]
+    params: [pkg://mobi_base/config/base.yaml, pkg://mobi_base/config/base_autonomy.yaml]
     restart: on-failure
     max_restarts: 3
     restart_delay: 0.5
