@@ -25,8 +25,10 @@ SENSOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                         reliability=ReliabilityPolicy.BEST_EFFORT,
                         durability=DurabilityPolicy.VOLATILE)
 #: Sensor streams as published: reliable so a reliable recorder gets everything; a best-effort
-#: subscriber still matches a reliable publisher.
-SENSOR_PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+#: subscriber still matches a reliable publisher. The history is deep because a simulator running
+#: many times faster than real time bursts: a reliable writer drops samples a slow reader has not
+#: yet acknowledged once its history is full (measured: depth 10 lost samples at --rate 0).
+SENSOR_PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=200,
                             reliability=ReliabilityPolicy.RELIABLE,
                             durability=DurabilityPolicy.VOLATILE)
 #: Commands and ordinary state.

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from sensor_msgs.msg import CameraInfo, Image, JointState
 
-from mobi_common.node_util import LATCHED_QOS, RELIABLE_QOS, SENSOR_PUB_QOS, Diagnostics, declare_settings
+from mobi_common.node_util import RELIABLE_QOS, SENSOR_PUB_QOS, Diagnostics, declare_settings
 from mobi_interfaces.msg import VerticalEdge, VerticalEdgeArray
 
 from .camera_model import RenderSettings, Rig, Scene, add_noise, render_camera, truth_verticals
@@ -112,8 +112,9 @@ class CameraDevice:
         self.pub_state = node.create_publisher(JointState, TOPIC_PAN_TILT_STATE, SENSOR_PUB_QOS)
         self.pub_left = node.create_publisher(Image, TOPIC_LEFT_IMAGE, SENSOR_PUB_QOS)
         self.pub_right = node.create_publisher(Image, TOPIC_RIGHT_IMAGE, SENSOR_PUB_QOS)
-        self.pub_info_l = node.create_publisher(CameraInfo, TOPIC_LEFT_INFO, LATCHED_QOS)
-        self.pub_info_r = node.create_publisher(CameraInfo, TOPIC_RIGHT_INFO, LATCHED_QOS)
+        # camera_info goes with every image (as ROS drivers do), so it bursts like the images
+        self.pub_info_l = node.create_publisher(CameraInfo, TOPIC_LEFT_INFO, SENSOR_PUB_QOS)
+        self.pub_info_r = node.create_publisher(CameraInfo, TOPIC_RIGHT_INFO, SENSOR_PUB_QOS)
         self.pub_truth = node.create_publisher(VerticalEdgeArray, TOPIC_TRUTH_VERTICALS, RELIABLE_QOS)
         node.create_subscription(JointState, TOPIC_PAN_TILT_COMMAND, self._on_command, RELIABLE_QOS)
         self._t_last: float | None = None
