@@ -19,5 +19,5 @@ setup(
     maintainer_email="mobi@example.com",
     description="Record, replay and inspect runs as rosbag2 MCAP bags.",
     license="Apache-2.0",
-    entry_points={"console_scripts": []},
+    entry_points={"console_scripts": ["mobi_bag = mobi_bag.cli:main"]},
 )

@@ -19,5 +19,5 @@ setup(
     maintainer_email="mobi@example.com",
     description="Onboard base of Mobi: kinematics, odometry with covariance, trajectories, trajectory following, e-stop.",
     license="Apache-2.0",
-    entry_points={"console_scripts": []},
+    entry_points={"console_scripts": ["base_node = mobi_base.base_node:main"]},
 )

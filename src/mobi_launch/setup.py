@@ -20,5 +20,5 @@ setup(
     maintainer_email="mobi@example.com",
     description="Launcher and command line of the Mobi stack",
     license="Apache-2.0",
-    entry_points={"console_scripts": []},
+    entry_points={"console_scripts": ["mobi = mobi_launch.cli:main"]},
 )

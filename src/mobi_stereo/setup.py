@@ -19,5 +19,5 @@ setup(
     maintainer_email="mobi@example.com",
     description="Stereo vision of vertical edges with a covariance per point.",
     license="Apache-2.0",
-    entry_points={"console_scripts": []},
+    entry_points={"console_scripts": ["stereo_node = mobi_stereo.stereo_node:main"]},
 )
