@@ -6,7 +6,6 @@ that period, and integrates it through a motor with the robot's acceleration lim
 kinematics of mobi_base.kinematics.
 """
 import math
-import threading
 
 import numpy as np
 import pytest
@@ -15,15 +14,13 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry as OdometryMsg
-from rclpy.context import Context
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from mobi_common import se2
 from mobi_common.description import RobotGeometry, load_robot
-from mobi_common.testing import Probe
+from mobi_common.testing import NodeRunner, Probe
 from mobi_interfaces.srv import NewFrame
 from mobi_base import kinematics as kin
 from mobi_base.base_node import BaseNode, pose_cov_6x6, yaw_to_quaternion
@@ -31,33 +28,6 @@ from mobi_base.odometry import step_relation
 
 STEP_NS = 10_000_000
 DT = STEP_NS * 1e-9
-
-
-class NodeRunner:
-    """A node built on its own context and spun in a thread (same shape as Probe)."""
-
-    def __init__(self, factory):
-        self.context = Context()
-        rclpy.init(context=self.context)
-        self.node = factory(self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.thread = threading.Thread(target=self._spin, daemon=True)
-        self.thread.start()
-
-    def _spin(self):
-        try:
-            while self.context.ok():
-                self.executor.spin_once(timeout_sec=0.05)
-        except Exception:  # noqa: BLE001 - context shut down under us
-            pass
-
-    def close(self):
-        try:
-            self.node.destroy_node()
-        finally:
-            rclpy.try_shutdown(context=self.context)
-            self.thread.join(timeout=5.0)
 
 
 def _t(ns: int) -> Time:

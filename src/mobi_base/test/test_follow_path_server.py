@@ -7,7 +7,6 @@ wheels/state, the offboard heartbeat, optional bumper and sonar messages, then /
 acceleration-limited motor and the exact kinematics. Its pose is the truth the assertions use.
 """
 import math
-import threading
 
 import numpy as np
 import pytest
@@ -15,8 +14,6 @@ import rclpy
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Pose2D, TwistStamped
 from rclpy.action import ActionClient
-from rclpy.context import Context
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState, Range
@@ -26,44 +23,17 @@ from std_srvs.srv import Trigger
 from mobi_common import se2
 from mobi_common.description import RobotGeometry, load_robot
 from mobi_common.node_util import LATCHED_QOS, RELIABLE_QOS
-from mobi_common.testing import Probe
+from mobi_common.testing import NodeRunner, Probe
 from mobi_interfaces.action import FollowPath
 from mobi_interfaces.msg import BumperState, EStop
 from mobi_base import kinematics as kin
 from mobi_base import safety as sf
-from mobi_base.autonomy import attach
 from mobi_base.base_node import BaseNode
 from mobi_base.odometry import step_relation
 
 STEP_NS = 10_000_000
 DT = STEP_NS * 1e-9
 R = FollowPath.Result
-
-
-class NodeRunner:
-    def __init__(self, factory):
-        self.context = Context()
-        rclpy.init(context=self.context)
-        self.node = factory(self.context)
-        self.autonomy = attach(self.node)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.thread = threading.Thread(target=self._spin, daemon=True)
-        self.thread.start()
-
-    def _spin(self):
-        try:
-            while self.context.ok():
-                self.executor.spin_once(timeout_sec=0.05)
-        except Exception:  # noqa: BLE001 - context shut down under us
-            pass
-
-    def close(self):
-        try:
-            self.node.destroy_node()
-        finally:
-            rclpy.try_shutdown(context=self.context)
-            self.thread.join(timeout=5.0)
 
 
 def _t(ns: int) -> Time:
@@ -276,12 +246,12 @@ def test_bumper_estop_zeroes_in_the_callback_latches_and_resets(setup):
     r = probe.wait_for_future(client.call_async(Trigger.Request()), 5.0, "reset")
     assert r.success and "acknowledged bumpers [0]" in r.message
     probe.wait_for(lambda: not sim.estop().active, 5.0, "estop cleared")
-    assert base.autonomy.latch.gate([0.3, 0.1, 0.2]).tolist() == [0.0, 0.1, 0.2]
-    assert base.autonomy.latch.gate([-0.3, 0.1, 0.0]).tolist() == [-0.3, 0.1, 0.0]
+    assert base.node.autonomy.latch.gate([0.3, 0.1, 0.2]).tolist() == [0.0, 0.1, 0.2]
+    assert base.node.autonomy.latch.gate([-0.3, 0.1, 0.0]).tolist() == [-0.3, 0.1, 0.0]
     sim.bumpers([])
     for _ in range(5):
         sim.step()
-    assert not base.autonomy.latch.ack.any()
+    assert not base.node.autonomy.latch.ack.any()
 
 
 def test_guarded_creep_allows_brushing_and_stops_on_hard_contact(setup):
@@ -290,14 +260,14 @@ def test_guarded_creep_allows_brushing_and_stops_on_hard_contact(setup):
     _, fut = sim.send(goal([p0, p0 + [1.5, 0.0, 0.0]], speed=0.4, allow_contact=True))
     for _ in range(100):
         sim.step()
-    assert base.autonomy.monitor is not None
+    assert base.node.autonomy.monitor is not None
     v = kin.forward(sim.rate, sim.geom)
     assert 0.05 < v[0] <= 0.1 + 0.002                         # capped at the creep speed (+ feedback)
     # a door edge brushing the left side: bumper 2, vertex 2-3, bumper 3, vertex 3-4, bumper 4
     for pressed in ([2], [2, 3], [3], [3, 4], [4]):
         for _ in range(10):
             sim.step(before_clock=lambda: sim.bumpers(pressed))
-    assert not base.autonomy.latch.active and fut.done() is False
+    assert not base.node.autonomy.latch.active and fut.done() is False
     assert sim.estop() is None or not sim.estop().active
     for _ in range(20):
         sim.step(before_clock=lambda: sim.bumpers([]))
@@ -317,7 +287,7 @@ def test_guarded_creep_allows_brushing_and_stops_on_hard_contact(setup):
 
 def test_sonar_guard_slows_stops_and_reports_obstructed(setup):
     sim, base, probe = setup
-    s = base.autonomy.settings
+    s = base.node.autonomy.settings
     p0 = _here(sim)
     sim.wall_x = p0[0] + 1.6                                   # a wall 1.6 m ahead, the goal 3 m ahead
     body = 0.345
@@ -368,7 +338,7 @@ def test_cancel_preempt_and_rotate(setup):
 
 def test_link_watchdog_stops_and_needs_a_fresh_command(setup):
     sim, base, probe = setup
-    timeout = base.autonomy.settings.link_timeout
+    timeout = base.node.autonomy.settings.link_timeout
     p0 = _here(sim)
     _, fut = sim.send(goal([p0, p0 + [3.0, 0.0, 0.0]], speed=0.4))
     for _ in range(150):
@@ -385,7 +355,7 @@ def test_link_watchdog_stops_and_needs_a_fresh_command(setup):
     res = sim.run_until(fut, 50)
     assert res.outcome == R.OUTCOME_ESTOPPED and "link watchdog" in res.message
     # stopped within the watchdog time plus the controlled stop from 0.4 m/s at stop_decel
-    bound = timeout + 0.4 / base.autonomy.settings.stop_decel + 0.05
+    bound = timeout + 0.4 / base.node.autonomy.settings.stop_decel + 0.05
     assert stopped is not None and (stopped - t_silent) * 1e-9 <= bound
     e = probe.wait_for(lambda: (m := sim.estop()) is not None and m.active and m, 5.0, "estop")
     assert e.reason == EStop.REASON_WATCHDOG

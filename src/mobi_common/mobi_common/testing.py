@@ -44,6 +44,37 @@ def pick_domain_id(worker: str = "") -> int:
     return 1 + (os.getpid() * 7 + w * 13) % 100
 
 
+class NodeRunner:
+    """A node under test built on its own private context and spun in a background thread.
+
+    ``factory(context) -> Node``. ``close()`` destroys the node, shuts the context down and joins.
+    """
+
+    def __init__(self, factory: Callable[[Context], Node]):
+        self.context = Context()
+        rclpy.init(context=self.context)
+        self.node = factory(self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _spin(self) -> None:
+        try:
+            while self.context.ok():
+                self.executor.spin_once(timeout_sec=0.05)
+        except Exception:  # noqa: BLE001 - the context was shut down under the executor
+            if self.context.ok():
+                raise
+
+    def close(self) -> None:
+        try:
+            self.node.destroy_node()
+        finally:
+            rclpy.try_shutdown(context=self.context)
+            self.thread.join(timeout=5.0)
+
+
 class Probe:
     """A node on a private context spun in a background thread.
 
