@@ -24,11 +24,10 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT / "src" / "mobi_common"))
 
-from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray
 
-from mobi_common.testing import Probe, isolated_ros_env  # noqa: E402
+from mobi_common.testing import Probe, isolated_ros_env
 
 
 def start(module: str, params: list[str], env: dict, log: Path, extra: list[str]) -> subprocess.Popen:
@@ -51,12 +50,12 @@ def stop(p: subprocess.Popen) -> None:
 
 
 def measure(rate: float, with_base: bool, seconds: float, domain: int, sps: int, physics: float,
-            outdir: Path, clock_every: int = 1) -> float:
+            outdir: Path, clock_every: int = 1, devices: str = "none") -> float:
     env = isolated_ros_env(domain)
     os.environ.update(env)   # the probe joins the same domain
-    tag = f"rate{rate:g}{'_base' if with_base else ''}"
+    tag = f"rate{rate:g}{'_base' if with_base else ''}_{devices.replace(',', '+')}"
     sim = start("mobi_sim.sim_node", [str(ROOT / "src/mobi_sim/config/sim.yaml")], env, outdir / f"{tag}_sim.log",
-                ["-p", f"rate:={float(rate)}", "-p", "devices:=[none]", "-p", f"steps_per_spin:={sps}",
+                ["-p", f"rate:={float(rate)}", "-p", f"devices:=[{devices}]", "-p", f"steps_per_spin:={sps}",
                  "-p", f"physics_rate:={float(physics)}", "-p", f"clock_every:={clock_every}"])
     procs = [sim]
     if with_base:
@@ -118,6 +117,8 @@ def main() -> int:
     rows.append(("sim alone, rate 0", *measure(0.0, False, *common)))
     if has_base:
         rows.append(("sim + base, rate 0", *measure(0.0, True, *common)))
+        # issue 3: every sensor at its configured rate (sonar ring, bumpers, stereo cameras)
+        rows.append(("sim(all sensors)+base", *measure(0.0, True, *common, devices="sonar,bumpers,cameras")))
     load = os.getloadavg()[0]
     print(f"simulator real-time factor (physics {args.physics_rate:g} Hz, steps_per_spin {args.steps_per_spin}, "
           f"clock every {args.clock_every} step(s), {os.cpu_count()} cores, load average {load:.1f}, "
@@ -132,7 +133,7 @@ def main() -> int:
     print("would reach with a free core per process (the wall figure depends on the other load on the machine)")
     if not has_base:
         print("(mobi_base/base_node.py not found: sim + base not measured)")
-    print("target: >= 20x for sim + base at rate 0")
+    print("targets: >= 20x for sim + base at rate 0 (issue 2); >= 10x with all sensors (issue 3)")
     print(f"node logs: {outdir}")
     return 0
 

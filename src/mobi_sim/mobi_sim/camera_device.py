@@ -217,6 +217,6 @@ class CameraDevice:
         self.pub_info_r.publish(self.camera_info("right", stamp))
         self.pub_left.publish(self._image(left, stamp, self.s.left_frame))
         self.pub_right.publish(self._image(right, stamp, self.s.right_frame))
-        if self.s.publish_truth:
+        if self.s.publish_truth and self.pub_truth.get_subscription_count() > 0:   # truth costs ~20 ms
             self.pub_truth.publish(self._truth(pose, stamp))
         self.pairs += 1
