@@ -1,8 +1,9 @@
 """`mobi demo`: the main job.
 
 First version (issue 2): start the `robot` profile (sim + base, separate processes over DDS)
-through the real launcher, drive a rectangular loop in the default hallway with ``cmd_vel``
-(closed on odometry, as a robot that does not know the truth would), and print odometry against
+through the real launcher, drive a rectangular loop in the default hallway (each leg a FollowPath
+goal the onboard base follows on odometry, as a robot that does not know the truth would; a
+heartbeat keeps its link watchdog fed), and print odometry against
 the simulator's ground truth at every corner with the uncertainty the base reports (1-sigma and
 the NEES of the error). The simulator's truth is read here only to report, never to drive.
 """
@@ -27,12 +28,12 @@ DEMO_DOC = __doc__
 class LoopSettings:
     """A rectangle in odom: `length` along +x from the start, `width` to the left."""
 
-    length: float = 6.0          # [m]
-    width: float = 0.5           # [m] (the default hallway is 2 m wide, the robot 0.69 m)
+    length: float = 5.0          # [m]
+    width: float = 0.3           # [m] the default hallway is 2 m wide and the robot 0.69 m: the
+    #                              odometry's cross-track drift (~11 cm 1-sigma after 5 m) must fit too
     speed: float = 0.4           # [m/s] cruise
-    tolerance: float = 0.02      # [m] waypoint reached
-    gain: float = 1.5            # [1/s] proportional gain on the odom error
-    yaw_gain: float = 2.0        # [1/s]
+    accel: float = 0.4           # [m/s^2] tangential and lateral limit of the legs
+    heartbeat_period: float = 0.1  # [s] sim time, keeps the base's link watchdog fed
 
 
 def waypoints(s: LoopSettings, start: np.ndarray) -> list[np.ndarray]:
@@ -41,19 +42,6 @@ def waypoints(s: LoopSettings, start: np.ndarray) -> list[np.ndarray]:
     c, sn = math.cos(th), math.sin(th)
     local = [(s.length, 0.0), (s.length, s.width), (0.0, s.width), (0.0, 0.0)]
     return [np.array([x0 + c * a - sn * b, y0 + sn * a + c * b, th]) for a, b in local]
-
-
-def command_towards(pose: np.ndarray, goal: np.ndarray, s: LoopSettings) -> tuple[float, float, float]:
-    """Body twist (vx, vy, w) driving ``pose`` to ``goal`` (both (3,) in odom), speed-capped."""
-    dx, dy = goal[0] - pose[0], goal[1] - pose[1]
-    c, sn = math.cos(pose[2]), math.sin(pose[2])
-    ex, ey = c * dx + sn * dy, -sn * dx + c * dy          # error in the body frame
-    vx, vy = s.gain * ex, s.gain * ey
-    norm = math.hypot(vx, vy)
-    if norm > s.speed:
-        vx, vy = vx * s.speed / norm, vy * s.speed / norm
-    eth = math.atan2(math.sin(goal[2] - pose[2]), math.cos(goal[2] - pose[2]))
-    return vx, vy, s.yaw_gain * eth
 
 
 def _pose_of(odom_msg) -> np.ndarray:
@@ -72,7 +60,9 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="mobi demo", description=DEMO_DOC,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--world", help="world file (default: the shipped hallway)")
-    ap.add_argument("--rate", type=float, default=0.0, help="simulator real-time factor (0: as fast as possible)")
+    ap.add_argument("--rate", type=float, default=4.0,
+                    help="simulator real-time factor (0: as fast as possible; the offboard side here is one "
+                         "Python process that must keep the base's 1 s link watchdog fed, so keep it modest)")
     ap.add_argument("--domain", type=int, default=None, help="ROS_DOMAIN_ID (default: from the pid)")
     ap.add_argument("--run-dir", default=None, help="run directory (default runs/demo-<time>)")
     ap.add_argument("--seed", type=int, default=1, help="simulator seed")
@@ -129,16 +119,37 @@ def _have_recorder() -> bool:
 
 
 def _drive(probe, s: LoopSettings, timeout: float, launcher) -> int:
-    from geometry_msgs.msg import TwistStamped
+    """The offboard side, as in 1987: send each leg of the loop to the onboard base as a
+    FollowPath goal (the base plans and follows it on its own, on sim time, so the run is the
+    same at any real-time factor), keep the link alive with a heartbeat, and compare odometry
+    with the truth at every corner."""
+    from geometry_msgs.msg import Pose2D
     from nav_msgs.msg import Odometry
+    from rclpy.action import ActionClient
+    from std_msgs.msg import Header
 
-    probe.subscribe("odom", Odometry, keep=10)
-    probe.subscribe("sim/ground_truth", Odometry, keep=10)
-    pub = probe.node.create_publisher(TwistStamped, "cmd_vel", 10)
+    from mobi_common.node_util import LATCHED_QOS, RELIABLE_QOS, SENSOR_QOS
+    from mobi_interfaces.action import FollowPath
+    from mobi_interfaces.msg import EStop
+
+    node = probe.node
+    probe.subscribe("base/estop", EStop, qos=LATCHED_QOS, keep=10)
+    probe.subscribe("odom", Odometry, qos=SENSOR_QOS, keep=10)
+    probe.subscribe("sim/ground_truth", Odometry, qos=SENSOR_QOS, keep=10)
+    heartbeat = node.create_publisher(Header, "base/heartbeat", RELIABLE_QOS)
+
+    def beat():
+        m = Header()
+        m.stamp = node.get_clock().now().to_msg()
+        heartbeat.publish(m)
+
+    node.create_timer(s.heartbeat_period, beat)       # sim time: keeps pace at any rate
+    client = ActionClient(node, FollowPath, "base/follow_path")
     t_end = time.monotonic() + timeout
-    print("[demo] waiting for odom and ground truth ...")
-    probe.wait_for(lambda: probe.last("odom") is not None and probe.last("sim/ground_truth") is not None
-                   or launcher.poll() is not None, 60.0, "odom and ground truth")
+    print("[demo] waiting for odom, ground truth and the base's follow_path server ...")
+    probe.wait_for(lambda: (probe.last("odom") is not None and probe.last("sim/ground_truth") is not None
+                            and client.server_is_ready()) or launcher.poll() is not None,
+                   60.0, "odom, ground truth and base/follow_path")
     if launcher.poll() is not None:
         print(f"[demo] launcher exited early with code {launcher.returncode}")
         return 1
@@ -146,29 +157,37 @@ def _drive(probe, s: LoopSettings, timeout: float, launcher) -> int:
     truth0 = _pose_of(probe.last("sim/ground_truth"))
     corners = waypoints(s, start)
     rows = []
-    print(f"[demo] driving a {s.length:.1f} m x {s.width:.1f} m loop at {s.speed:.2f} m/s")
-    for i, goal in enumerate(corners):
-        while True:
-            if time.monotonic() > t_end or launcher.poll() is not None:
-                print("[demo] gave up: timeout or launcher stopped")
-                return 1
-            od = probe.last("odom")
-            pose = _pose_of(od)
-            if math.hypot(goal[0] - pose[0], goal[1] - pose[1]) < s.tolerance:
-                break
-            vx, vy, w = command_towards(pose, goal, s)
-            msg = TwistStamped()
-            msg.header.stamp = od.header.stamp
-            msg.header.frame_id = "base_link"
-            msg.twist.linear.x, msg.twist.linear.y, msg.twist.angular.z = vx, vy, w
-            pub.publish(msg)
-            stamp = od.header.stamp
-            # the next odometry message (event-driven): the loop runs at the odometry rate
-            probe.wait_for(lambda stamp=stamp: probe.last("odom").header.stamp != stamp, 10.0, "odometry")
-        pub.publish(TwistStamped())
+    print(f"[demo] driving a {s.length:.1f} m x {s.width:.1f} m loop at {s.speed:.2f} m/s "
+          f"(Smooth Driver legs followed onboard)")
+    for i, goal_pose in enumerate(corners):
+        here = _pose_of(probe.last("odom"))
+        goal = FollowPath.Goal(frame_id="odom", mode=FollowPath.Goal.MODE_SMOOTH_DRIVER,
+                               heading_mode=FollowPath.Goal.HEADING_FIXED, max_speed=s.speed,
+                               max_accel=s.accel, max_lat_accel=s.accel, max_lat_jerk=1.0,
+                               max_yaw_rate=0.5)
+        goal.points = [Pose2D(x=float(here[0]), y=float(here[1]), theta=float(here[2])),
+                       Pose2D(x=float(goal_pose[0]), y=float(goal_pose[1]), theta=float(goal_pose[2]))]
+        sent = client.send_goal_async(goal)
+        handle = probe.wait_for_future(sent, 30.0, f"leg {i + 1} accepted")
+        if not handle.accepted:
+            print(f"[demo] leg {i + 1} rejected by the base")
+            return 1
+        done = handle.get_result_async()
+        remaining = max(1.0, t_end - time.monotonic())
+        probe.wait_for(lambda: done.done() or launcher.poll() is not None, remaining, f"leg {i + 1}")
+        if not done.done():
+            print("[demo] the launcher stopped during the run")
+            return 1
+        result = done.result().result
+        if result.outcome != FollowPath.Result.OUTCOME_SUCCEEDED:
+            estop = probe.last("base/estop")
+            why = estop.reason_text if estop is not None and estop.active else result.message
+            print(f"[demo] leg {i + 1} ended with outcome {result.outcome}: {why}"
+                  + (" - Mobi crashed in this run" if result.outcome == FollowPath.Result.OUTCOME_ESTOPPED else ""))
+            return 1
         od, gt = probe.last("odom"), probe.last("sim/ground_truth")
         rows.append(_row(i, od, gt, start, truth0))
-        print(rows[-1][0])
+        print(rows[-1][0] + f"  tracking RMS {result.rms_tracking_error * 100:.1f} cm")
     nees = [r[1] for r in rows]
     print(f"[demo] mean NEES over the corners {np.mean(nees):.2f} (3 dof: expect about 3 over many runs)")
     return 0

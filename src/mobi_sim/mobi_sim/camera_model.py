@@ -32,7 +32,8 @@ normal, l a fixed horizontal light direction (``light_azimuth`` in map); the squ
 of a wall alike and keeps a round post's shading smooth (no crease where n is normal to l).
 Coplanar faces of equal grey render identically (no fake edge) while corners differ. Round posts
 are shaded by the normal at the hit point. Floor and ceiling are flat greys. Sensor noise: i.i.d. Gaussian of sigma
-``pixel_noise`` grey levels per pixel from the caller's seeded generator, then rounding to uint8.
+``pixel_noise`` grey levels per pixel from the caller's seeded generator (16-bit inverse-transform
+draws, see ``add_noise``), then rounding to uint8.
 """
 from __future__ import annotations
 
@@ -190,12 +191,14 @@ def tilt_rotation(tilt: float) -> np.ndarray:
 # ray casting
 
 def cast_rays(scene: Scene, origin, dirs: np.ndarray, light_azimuth: float, ambient: float,
-              exclude_post: int = -1):
+              exclude_post: int = -1, segments: np.ndarray | None = None):
     """First hit of horizontal rays ``origin + t * dirs`` (dirs (R, 2), not necessarily unit).
 
     Returns ``t`` (R,) ray parameter (inf: no hit; with dirs whose forward component is 1, t is
     the depth Z along the optical axis), ``grey`` (R,) shaded grey of the face hit (nan: none),
     ``kind`` (R,) 0 none, 1 segment, 2 post, ``index`` (R,) which segment/post.
+    ``segments`` (optional, increasing indices): test only these faces, for a caller that knows the
+    others cannot be hit by any of the rays (same result, less work).
     """
     o = np.asarray(origin, dtype=float)
     dirs = np.asarray(dirs, dtype=float).reshape(-1, 2)
@@ -206,6 +209,10 @@ def cast_rays(scene: Scene, origin, dirs: np.ndarray, light_azimuth: float, ambi
     light = np.array([math.cos(light_azimuth), math.sin(light_azimuth)])
     grey = np.full(R, np.nan)
     seg = scene.segments
+    sel = None
+    if segments is not None:
+        sel = np.asarray(segments, dtype=np.int64).reshape(-1)
+        seg = seg[sel]
     if len(seg):
         p0 = seg[:, :2] - o                  # (N, 2)
         e = seg[:, 2:] - seg[:, :2]          # (N, 2)
@@ -216,10 +223,12 @@ def cast_rays(scene: Scene, origin, dirs: np.ndarray, light_azimuth: float, ambi
             t = num_t / den
             s = num_s / den
         ok = (np.abs(den) > _EPS) & (t > 1e-9) & (s >= -1e-12) & (s <= 1.0 + 1e-12)
-        t = np.where(ok, t, np.inf)
+        t[~ok] = np.inf
         j = np.argmin(t, axis=1)
         tj = t[np.arange(R), j]
         hit = np.isfinite(tj)
+        if sel is not None:
+            j = sel[j]
         t_best[hit] = tj[hit]
         kind[hit] = 1
         index[hit] = j[hit]
@@ -261,7 +270,8 @@ def render_level(scene: Scene, centre, fwd, rgt, rig: Rig, settings: RenderSetti
     offs = (np.arange(S) + 0.5) / S - 0.5
     xs = (cols[:, None] + offs[None, :]).reshape(-1)            # (W'*S,) sub-column x [px]
     dirs = fwd[None, :] + (xs / rig.f)[:, None] * rgt[None, :]  # forward component 1: t = Z
-    Z, grey, _, _ = cast_rays(scene, centre, dirs, settings.light_azimuth, settings.ambient)
+    Z, grey, _, _ = cast_rays(scene, centre, dirs, settings.light_azimuth, settings.ambient,
+                              segments=_faces_in_view(scene, centre, fwd, rgt, xs.min() / rig.f, xs.max() / rig.f))
     h, ceil = rig.head_height, scene.ceiling
     with np.errstate(divide="ignore"):
         vt = np.where(np.isfinite(Z), -rig.f * (ceil - h) / Z, 0.0)   # wall top, relative to c_y
@@ -269,6 +279,8 @@ def render_level(scene: Scene, centre, fwd, rgt, rig: Rig, settings: RenderSetti
     wall = np.where(np.isfinite(Z), grey, settings.ceiling_grey)
     cg, fg = settings.ceiling_grey, settings.floor_grey
     # value(v) = ceil + (wall - ceil) * clip(v + .5 - vt) + (floor - wall) * clip(v + .5 - vb)
+    if len(rows) > 1 and np.all(np.diff(rows) == 1.0):
+        return _compose_unit_rows(vt, vb, wall, cg, fg, S, len(cols), float(rows[0]), len(rows))
     r = rows.astype(np.float32)[:, None] + np.float32(0.5)
     vt32 = vt.reshape(-1, S).astype(np.float32)
     vb32 = vb.reshape(-1, S).astype(np.float32)
@@ -281,6 +293,51 @@ def render_level(scene: Scene, centre, fwd, rgt, rig: Rig, settings: RenderSetti
     img *= np.float32(1.0 / S)
     img += np.float32(cg)
     return img
+
+
+def _faces_in_view(scene: Scene, centre, fwd, rgt, x_min: float, x_max: float) -> np.ndarray:
+    """Indices of the faces a fan of rays ``fwd + x rgt`` (x in [x_min, x_max]) from ``centre`` can
+    hit: drops faces wholly behind the camera or wholly beyond one side of the fan (conservative,
+    with a margin; the faces kept are tested exactly by cast_rays)."""
+    seg = scene.segments
+    if not len(seg):
+        return np.zeros(0, dtype=np.int64)
+    P = seg.reshape(-1, 2, 2) - np.asarray(centre, dtype=float)     # (N, 2 ends, 2)
+    z = P @ fwd                                                      # forward coordinate of each end
+    x = P @ rgt                                                      # rightward coordinate
+    tol = 1e-6 * (1.0 + np.abs(z) + np.abs(x))
+    behind = np.all(z < -tol, axis=1)
+    left = np.all(x - x_min * z < -tol, axis=1)                      # beyond the fan's left ray
+    right = np.all(x - x_max * z > tol, axis=1)                      # beyond its right ray
+    return np.nonzero(~(behind | left | right))[0]
+
+
+def _compose_unit_rows(vt, vb, wall, cg: float, fg: float, S: int, W: int, row0: float, H: int) -> np.ndarray:
+    """render_level's row composition for unit-spaced rows ``row0 + i`` (i < H), done by running sums.
+
+    Each boundary b (wall top vt, wall bottom vb) of a sub-column adds ``coef * clip(row + .5 - b, 0, 1)``:
+    zero above row m = floor(b - row0 - .5) + 1, ``frac = m - (b - row0 - .5)`` at row m and 1 below.
+    The increments (frac at m, 1 - frac at m + 1) are scattered per column and summed down the rows,
+    which is the same image as evaluating every clip, without the (H, W) work per sub-column."""
+    coef_t = (wall - cg).reshape(-1)
+    coef_b = (fg - wall).reshape(-1)
+    col = np.repeat(np.arange(W), S)
+    bnd = np.concatenate([vt.reshape(-1), vb.reshape(-1)])
+    coef = np.concatenate([coef_t, coef_b])
+    cc = np.concatenate([col, col])
+    q = bnd - row0 - 0.5
+    m = np.floor(np.clip(q, -4.0, H + 4.0)) + 1.0
+    frac = np.where(q < -2.0, 1.0, m - q)                 # far above the image: fully past it
+    pa = np.clip(m + 1.0, 0, H + 1).astype(np.int64)      # position i + 1 holds row i; 0: above the image
+    pb = np.clip(m + 2.0, 0, H + 1).astype(np.int64)
+    idx = np.concatenate([pa * W + cc, pb * W + cc])
+    wts = np.concatenate([coef * frac, coef * (1.0 - frac)])
+    acc = np.bincount(idx, weights=wts, minlength=(H + 2) * W).reshape(H + 2, W)
+    np.cumsum(acc, axis=0, out=acc)
+    img = acc[1:H + 1]
+    img *= 1.0 / S
+    img += cg
+    return img.astype(np.float32)
 
 
 @lru_cache(maxsize=16)
@@ -317,12 +374,33 @@ def render_camera(scene: Scene, pose, pan: float, tilt: float, which: str, rig: 
     return cv2.remap(level, mx, my, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
 
+@lru_cache(maxsize=1)
+def _normal_table() -> np.ndarray:
+    """(65536,) float32 standard-normal quantiles at (k + 1/2) / 65536, rescaled to unit variance."""
+    from scipy.special import ndtri
+
+    q = ndtri((np.arange(65536, dtype=np.float64) + 0.5) / 65536.0)
+    q -= q.mean()
+    q /= np.sqrt(np.mean(q * q))
+    return q.astype(np.float32)
+
+
 def add_noise(img: np.ndarray, sigma: float, rng: np.random.Generator) -> np.ndarray:
-    """uint8 image: ``img`` + N(0, sigma^2) per pixel, rounded and clipped to 0..255."""
-    out = img.astype(np.float64)
-    if sigma > 0:
-        out = out + rng.normal(0.0, sigma, size=img.shape)
-    return np.clip(np.rint(out), 0, 255).astype(np.uint8)
+    """uint8 image: ``img`` + sigma n per pixel, rounded (half to even) and clipped to 0..255.
+
+    n is i.i.d. standard normal, drawn by inverse transform from 16 random bits per pixel of the
+    caller's generator (``rng.bytes``): a 65536-level quantile table with mean 0 and variance 1
+    exactly, tails cut at 4.1 sigma (probability 4e-5). About 3x cheaper than ``rng.normal`` of a
+    float64 image, which mattered at 2 x 640 x 480 pixels per frame."""
+    if not sigma > 0:
+        return np.clip(np.rint(img.astype(np.float64)), 0, 255).astype(np.uint8)
+    idx = np.frombuffer(rng.bytes(2 * img.size), dtype="<u2").reshape(img.shape)
+    out = _normal_table()[idx]
+    out *= np.float32(sigma)
+    out += img
+    np.rint(out, out=out)
+    np.clip(out, 0, 255, out=out)
+    return out.astype(np.uint8)
 
 
 def render_pair(scene: Scene, pose, pan: float, tilt: float, rig: Rig, settings: RenderSettings,

@@ -295,8 +295,11 @@ def _interval(c0, c1):
     """{u : c0 + u c1 >= 0} as [lo, hi] (elementwise, unbounded = +-inf)."""
     with np.errstate(divide="ignore", invalid="ignore"):
         root = -c0 / c1
-    lo = np.where(c1 > _EPS, root, np.where(np.abs(c1) <= _EPS, np.where(c0 >= 0, -np.inf, np.inf), -np.inf))
-    hi = np.where(c1 < -_EPS, root, np.where(np.abs(c1) <= _EPS, np.where(c0 >= 0, np.inf, -np.inf), np.inf))
+    par_out = (np.abs(c1) <= _EPS) & ~(c0 >= 0)          # parallel and outside: empty
+    lo = np.where(c1 > _EPS, root, -np.inf)
+    lo[par_out] = np.inf
+    hi = np.where(c1 < -_EPS, root, np.inf)
+    hi[par_out] = -np.inf
     return lo, hi
 
 
@@ -340,6 +343,13 @@ class SonarModel:
         self._mp_const = (np.column_stack([A[mj], n[mj], D[mj], L2[mj], A[ti], D[ti], L2[ti], Vc, Wc[:, 0], Wc[:, 1],
                                            isp.astype(float), np.where(isp, rho_plane[ti], self.s.rho_dihedral)])
                           if len(mj) else np.zeros((0, 20)))
+        self._mp_cols = [np.ascontiguousarray(self._mp_const[:, i]) for i in range(20)]
+        self._face_cols = tuple(np.ascontiguousarray(x) for x in (A[:, 0], A[:, 1], D[:, 0], D[:, 1], n[:, 0], n[:, 1]))
+        self._diffuse_t = np.linspace(0.0, 1.0, int(self.s.diffuse_samples))
+        kind, Tp, da, db, prad, tidx = self._points
+        self._point_cols = tuple(np.ascontiguousarray(x) for x in (
+            Tp[:, 0], Tp[:, 1], da[:, 0], da[:, 1], db[:, 0], db[:, 1], kind == _POST, kind == _DIHEDRAL,
+            kind == _EDGE, np.isnan(da[:, 0])))
 
     def _static_mirror_pairs(self):
         """(mirror j, target t) pairs that some sensor position could use for a double bounce,
@@ -443,10 +453,13 @@ class SonarModel:
 
         Sb = S[:, None, :]                                  # (B, 1, 2)
         if N:
+            Ax, Ay, Dx, Dy, nx, ny = self._face_cols
+            Sx, Sy = S[:, 0:1], S[:, 1:2]                   # (B, 1)
             # wedge clip of each face: u-interval of the face inside each cone (B, N)
-            AS = A[None] - Sb                               # (B, N, 2)
-            lo1, hi1 = _interval(_cross(dlo[:, None], AS), _cross(dlo[:, None], D[None]))
-            lo2, hi2 = _interval(_cross(AS, dhi[:, None]), _cross(D[None], dhi[:, None]))
+            ASx, ASy = Ax - Sx, Ay - Sy                     # (B, N) sensor -> face start
+            lox, loy, hix, hiy = dlo[:, 0:1], dlo[:, 1:2], dhi[:, 0:1], dhi[:, 1:2]
+            lo1, hi1 = _interval(lox * ASy - loy * ASx, lox * Dy - loy * Dx)
+            lo2, hi2 = _interval(ASx * hiy - ASy * hix, Dx * hiy - Dy * hix)
             ulo = np.maximum(0.0, np.maximum(lo1, lo2))
             uhi = np.minimum(1.0, np.minimum(hi1, hi2))
             in_cone = ulo <= uhi
@@ -455,48 +468,58 @@ class SonarModel:
                     and int(in_cone.sum()) > self.cull_above * B):
                 in_cone &= ~self._hidden(S, ulo, uhi, in_cone)
             # --- plane: perpendicular foot
-            uf = _dot(-AS, D[None]) / L2[None]
-            F = A[None] + uf[..., None] * D[None]
-            v = F - Sb
-            r = _norm(v)
-            a = self._off_axis(u[:, None], v)
+            uf = ((-ASx) * Dx + (-ASy) * Dy) / L2
+            Fx, Fy = Ax + uf * Dx, Ay + uf * Dy
+            vx, vy = Fx - Sx, Fy - Sy
+            r = np.sqrt(vx ** 2 + vy ** 2)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                c = (u[:, 0:1] * vx + u[:, 1:2] * vy) / r
+            a = np.arccos(np.clip(c, -1.0, 1.0))
             ok = (uf >= -_EPS) & (uf <= 1 + _EPS) & (r > _EPS) & (a <= h * (1 + 1e-9))
             bi, si = np.nonzero(ok)
             if len(bi):
                 s_ = rho_plane[si] * self._gain(a[bi, si]) * st.ref_range / r[bi, si]
-                add(bi, r[bi, si], s_, _PLANE, si, np.full(len(bi), -1), F[bi, si],
-                    np.concatenate([S[bi], F[bi, si]], 1))
+                Fk = np.column_stack([Fx[bi, si], Fy[bi, si]])
+                add(bi, r[bi, si], s_, _PLANE, si, np.full(len(bi), -1), Fk, np.concatenate([S[bi], Fk], 1))
             # --- diffuse: rough faces, sampled inside the cone
             rough = (~sc.seg_specular)[None] & in_cone & (st.rho_diffuse > 0)
             bi, si = np.nonzero(rough)
             if len(bi):
                 K = int(st.diffuse_samples)
-                t = np.linspace(0.0, 1.0, K)
+                t = self._diffuse_t
                 us = ulo[bi, si, None] + (uhi - ulo)[bi, si, None] * t[None]
                 us = np.concatenate([us, np.clip(uf[bi, si], ulo[bi, si], uhi[bi, si])[:, None]], 1)
-                P = A[si, None] + us[..., None] * D[si, None]       # (R, K+1, 2)
-                v = P - S[bi, None]
-                r = _norm(v)
-                a = np.minimum(self._off_axis(u[bi, None], v), h)
-                cosb = np.abs(_dot(n[si, None], v)) / np.maximum(r, _EPS)
-                s_ = st.rho_diffuse * cosb * self._gain(a) * (st.ref_range / np.maximum(r, _EPS)) ** 2
+                Px = Ax[si, None] + us * Dx[si, None]               # (R, K+1)
+                Py = Ay[si, None] + us * Dy[si, None]
+                vx, vy = Px - S[bi, 0:1], Py - S[bi, 1:2]
+                r = np.sqrt(vx ** 2 + vy ** 2)
+                with np.errstate(invalid="ignore", divide="ignore"):
+                    c = (u[bi, 0:1] * vx + u[bi, 1:2] * vy) / r
+                a = np.minimum(np.arccos(np.clip(c, -1.0, 1.0)), h)
+                rs = np.maximum(r, _EPS)
+                cosb = np.abs(nx[si, None] * vx + ny[si, None] * vy) / rs
+                s_ = st.rho_diffuse * cosb * self._gain(a) * (st.ref_range / rs) ** 2
                 bb = np.repeat(bi, K + 1)
                 ii = np.repeat(si, K + 1)
+                P = np.column_stack([Px.reshape(-1), Py.reshape(-1)])
                 add(bb, r, s_, _DIFFUSE, ii, np.full(len(bb), -1), P,
-                    np.concatenate([np.repeat(S[bi], K + 1, 0), P.reshape(-1, 2)], 1))
+                    np.concatenate([np.repeat(S[bi], K + 1, 0), P], 1))
         # --- point targets: dihedrals, convex edges, round posts, in one pass
         kind, Tp, da, db, prad, tidx = self._points
         if len(Tp):
-            w = Tp[None] - Sb                                    # (B, T, 2) sensor -> point (post: centre)
-            dc = _norm(w)
-            r = np.where(kind == _POST, dc - prad, dc)
-            a = self._off_axis(u[:, None], w)
-            back = -w
-            c1 = _cross(da[None], back)
-            c2 = _cross(back, db[None])
-            inside = np.isnan(da[None, :, 0]) | ((c1 >= -_EPS) & (c2 >= -_EPS))      # dihedral aperture
-            outside = np.isnan(da[None, :, 0]) | ~((_cross(db[None], back) > _EPS) & (_cross(back, da[None]) > _EPS))
-            ap = np.where(kind == _DIHEDRAL, inside, np.where(kind == _EDGE, outside, True))
+            Tx, Ty, dax, day, dbx, dby, is_post, is_dih, is_edge, no_wedge = self._point_cols
+            wx, wy = Tx - S[:, 0:1], Ty - S[:, 1:2]              # (B, T) sensor -> point (post: centre)
+            dc = np.sqrt(wx ** 2 + wy ** 2)
+            r = np.where(is_post, dc - prad, dc)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                c = (u[:, 0:1] * wx + u[:, 1:2] * wy) / dc
+            a = np.arccos(np.clip(c, -1.0, 1.0))
+            bx, by = -wx, -wy
+            c1 = dax * by - day * bx
+            c2 = bx * dby - by * dbx
+            inside = no_wedge | ((c1 >= -_EPS) & (c2 >= -_EPS))                     # dihedral aperture
+            outside = no_wedge | ~(((dbx * by - dby * bx) > _EPS) & ((bx * day - by * dax) > _EPS))
+            ap = np.where(is_dih, inside, np.where(is_edge, outside, True))
             ok = (a <= h * (1 + 1e-9)) & ap & (r > _EPS) & self._point_on
             bi, ti = np.nonzero(ok)
             if len(bi):
@@ -505,7 +528,8 @@ class SonarModel:
                 s_ = np.where(kk == _DIHEDRAL, st.rho_dihedral * st.ref_range / rr,
                               np.where(kk == _EDGE, st.rho_edge * (st.ref_range / rr) ** 2,
                                        st.rho_post * np.sqrt(prad[ti] / (2 * rr)) * st.ref_range / rr)) * g
-                hit = Tp[ti] - (prad[ti] / dc[bi, ti])[:, None] * w[bi, ti]
+                fk = prad[ti] / dc[bi, ti]
+                hit = np.column_stack([Tx[ti] - fk * wx[bi, ti], Ty[ti] - fk * wy[bi, ti]])
                 for mech in (_DIHEDRAL, _EDGE, _POST):
                     sel = kk == mech
                     if sel.any():
@@ -517,66 +541,13 @@ class SonarModel:
             active = in_cone & sc.seg_specular[None]                 # (B, N) mirrors seen by each cone
             bq, pq = np.nonzero(active[:, mp_j])
             if len(bq):
-                j, tt = mp_j[pq], mp_t[pq]
-                C = self._mp_const[pq]                               # per-pair constants, one gather
-                Aj, nj, Dj, L2j = C[:, 0:2], C[:, 2:4], C[:, 4:6], C[:, 6]
-                At, Dt, L2t, V = C[:, 7:9], C[:, 9:11], C[:, 11], C[:, 12:14]
-                cda, cdb = C[:, 14:16], C[:, 16:18]
-                is_plane = C[:, 18] > 0.5
-                rho2 = C[:, 19]
-                ti = np.where(is_plane, tt, 0)
-                vi = np.where(is_plane, 0, tt - N)
-                Sj = S[bq]
-                sside = _dot(Sj - Aj, nj)                            # signed distance of S to the mirror line
-                Sp = Sj - 2 * sside[:, None] * nj                    # image source
-                uf2 = _dot(Sp - At, Dt) / L2t
-                F2 = At + uf2[:, None] * Dt
-                back = Sp - V
-                ap = np.isnan(cda[:, 0]) | ((_cross(cda, back) >= -_EPS) & (_cross(back, cdb) >= -_EPS))
-                T = np.where(is_plane[:, None], F2, V)
-                ok = np.where(is_plane, (uf2 >= -_EPS) & (uf2 <= 1 + _EPS), ap)
-                tside = _dot(T - Aj, nj)
-                vST = T - Sp
-                with np.errstate(divide="ignore", invalid="ignore"):
-                    tq = _dot(Aj - Sp, nj) / _dot(vST, nj)
-                    Qs = Sp + tq[:, None] * vST
-                    uq = _dot(Qs - Aj, Dj) / L2j
-                    ok &= ((np.sign(tside) == np.sign(sside)) & (np.abs(tside) > 1e-7) & (tq > 0) & (tq < 1)
-                           & (uq >= ulo[bq, j] - 1e-9) & (uq <= uhi[bq, j] + 1e-9))
-                k = np.nonzero(ok)[0]
-                if len(k):
-                    aa = self._off_axis(u[bq[k]], Qs[k] - Sj[k])
-                    k = k[aa <= h * (1 + 1e-9)]
-                    aa = aa[aa <= h * (1 + 1e-9)]
-                    r = _norm(vST[k])
-                    s_ = st.rho_mirror * rho2[k] * self._gain(aa) * st.ref_range / r
-                    idx = np.where(is_plane[k], ti[k], -1 - vi[k])
-                    add(bq[k], r, s_, _MULTI, idx, j[k], T[k], np.concatenate([Sj[k], Qs[k]], 1),
-                        np.concatenate([Qs[k], T[k]], 1))
+                self._multipath(S, u, h, bq, pq, ulo, uhi, N, add)
         # --- crosstalk between sensors fired together
         if N and st.crosstalk and group is not None and B > 1:
             g = np.asarray(group).reshape(-1)
             src, rcv = np.nonzero((g[:, None] == g[None, :]) & ~np.eye(B, dtype=bool))
             if len(src):
-                Ss, Sr = S[src], S[rcv]
-                d_s = _dot(Ss[:, None] - A[None], n[None])           # (X, N)
-                d_r = _dot(Sr[:, None] - A[None], n[None])
-                Sp = Ss[:, None] - 2 * d_s[..., None] * n[None]
-                with np.errstate(divide="ignore", invalid="ignore"):
-                    tq = d_s / np.where(np.abs(d_s + d_r) > _EPS, d_s + d_r, np.nan)   # along S_src' -> S_rcv
-                    Qx = Sp + tq[..., None] * (Sr[:, None] - Sp)
-                    uq = _dot(Qx - A[None], D[None]) / L2[None]
-                a_s = self._off_axis(u[src][:, None], Qx - Ss[:, None])
-                a_r = self._off_axis(u[rcv][:, None], Qx - Sr[:, None])
-                ok = ((np.sign(d_s) == np.sign(d_r)) & (np.abs(d_s) > _EPS) & (uq >= -_EPS) & (uq <= 1 + _EPS)
-                      & (a_s <= h * (1 + 1e-9)) & (a_r <= h * (1 + 1e-9)))
-                xi, ii = np.nonzero(ok)
-                if len(xi):
-                    r = 0.5 * _norm(Sr[xi] - Sp[xi, ii])
-                    s_ = (rho_plane[ii] * np.exp(-st.beam_falloff * (a_s[xi, ii] ** 2 + a_r[xi, ii] ** 2) / (2 * h * h))
-                          * st.ref_range / r)
-                    add(rcv[xi], r, s_, _CROSS, ii, src[xi], Qx[xi, ii], np.concatenate([Ss[xi], Qx[xi, ii]], 1),
-                        np.concatenate([Qx[xi, ii], Sr[xi]], 1))
+                self._crosstalk(S, u, h, src, rcv, rho_plane, add)
         if not parts:
             z = np.zeros(0)
             return {"b": z.astype(int), "r": z, "s": z, "mech": z.astype(int), "idx": z.astype(int),
@@ -584,6 +555,116 @@ class SonarModel:
         cols = list(zip(*parts))
         keys = ("b", "r", "s", "mech", "idx", "via", "hit", "legs")
         return {k: np.concatenate(c) for k, c in zip(keys, cols)}
+
+    def _multipath(self, S, u, h, bq, pq, ulo, uhi, N, add) -> None:
+        """Multipath candidates of the (sensor bq, mirror pair pq) combinations (see ``candidates``),
+        component-wise on 1-D arrays, dropping each pair at the first test it fails."""
+        st = self.s
+        K = self._mp_cols
+        Sx, Sy = S[bq, 0], S[bq, 1]
+        Ajx, Ajy, njx, njy = K[0][pq], K[1][pq], K[2][pq], K[3][pq]
+        sside = (Sx - Ajx) * njx + (Sy - Ajy) * njy            # signed distance of S to the mirror line
+        Spx = Sx - 2 * sside * njx                             # image source
+        Spy = Sy - 2 * sside * njy
+        isp = K[18][pq] > 0.5
+        # target reachable from the image source: face foot on the face / dihedral wedge open to it
+        ok = np.zeros(len(pq), bool)
+        kp = np.nonzero(isp)[0]
+        if len(kp):
+            pp = pq[kp]
+            uf2 = ((Spx[kp] - K[7][pp]) * K[9][pp] + (Spy[kp] - K[8][pp]) * K[10][pp]) / K[11][pp]
+            ok[kp] = (uf2 >= -_EPS) & (uf2 <= 1 + _EPS)
+        kv = np.nonzero(~isp)[0]
+        if len(kv):
+            pv = pq[kv]
+            bx, by = Spx[kv] - K[12][pv], Spy[kv] - K[13][pv]
+            dax, day, dbx, dby = K[14][pv], K[15][pv], K[16][pv], K[17][pv]
+            ok[kv] = np.isnan(dax) | (((dax * by - day * bx) >= -_EPS) & ((bx * dby - by * dbx) >= -_EPS))
+        k0 = np.nonzero(ok)[0]
+        if not len(k0):
+            return
+        bq, pq, Sx, Sy, Spx, Spy, sside = bq[k0], pq[k0], Sx[k0], Sy[k0], Spx[k0], Spy[k0], sside[k0]
+        Ajx, Ajy, njx, njy, isp = Ajx[k0], Ajy[k0], njx[k0], njy[k0], isp[k0]
+        Atx, Aty, Dtx, Dty, L2t = K[7][pq], K[8][pq], K[9][pq], K[10][pq], K[11][pq]
+        uf2 = ((Spx - Atx) * Dtx + (Spy - Aty) * Dty) / L2t
+        Tx = np.where(isp, Atx + uf2 * Dtx, K[12][pq])
+        Ty = np.where(isp, Aty + uf2 * Dty, K[13][pq])
+        tside = (Tx - Ajx) * njx + (Ty - Ajy) * njy
+        ok = (np.sign(tside) == np.sign(sside)) & (np.abs(tside) > 1e-7)
+        k1 = np.nonzero(ok)[0]
+        if not len(k1):
+            return
+        bq, pq, Sx, Sy, Spx, Spy, Tx, Ty = bq[k1], pq[k1], Sx[k1], Sy[k1], Spx[k1], Spy[k1], Tx[k1], Ty[k1]
+        Ajx, Ajy, njx, njy, isp = Ajx[k1], Ajy[k1], njx[k1], njy[k1], isp[k1]
+        vx, vy = Tx - Spx, Ty - Spy
+        j = self._mirror_pairs[0][pq]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tq = ((Ajx - Spx) * njx + (Ajy - Spy) * njy) / (vx * njx + vy * njy)
+            Qx = Spx + tq * vx
+            Qy = Spy + tq * vy
+            uq = ((Qx - Ajx) * K[4][pq] + (Qy - Ajy) * K[5][pq]) / K[6][pq]
+            ok = (tq > 0) & (tq < 1) & (uq >= ulo[bq, j] - 1e-9) & (uq <= uhi[bq, j] + 1e-9)
+        k = np.nonzero(ok)[0]
+        if not len(k):
+            return
+        wx, wy = Qx[k] - Sx[k], Qy[k] - Sy[k]
+        ub = u[bq[k]]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            c = (ub[:, 0] * wx + ub[:, 1] * wy) / np.sqrt(wx ** 2 + wy ** 2)
+        aa = np.arccos(np.clip(c, -1.0, 1.0))
+        sel = aa <= h * (1 + 1e-9)
+        k, aa = k[sel], aa[sel]
+        if not len(k):
+            return
+        r = np.sqrt(vx[k] ** 2 + vy[k] ** 2)
+        pk = pq[k]
+        s_ = st.rho_mirror * K[19][pk] * self._gain(aa) * st.ref_range / r
+        tt = self._mirror_pairs[1][pk]
+        idx = np.where(isp[k], tt, -1 - (tt - N))
+        Sk = np.column_stack([Sx[k], Sy[k]])
+        Qk = np.column_stack([Qx[k], Qy[k]])
+        Tk = np.column_stack([Tx[k], Ty[k]])
+        add(bq[k], r, s_, _MULTI, idx, j[k], Tk, np.concatenate([Sk, Qk], 1), np.concatenate([Qk, Tk], 1))
+
+    def _crosstalk(self, S, u, h, src, rcv, rho_plane, add) -> None:
+        """Crosstalk candidates of the (source src, receiver rcv) sensor pairs (see ``candidates``),
+        component-wise, dropping each (pair, face) at the first test it fails."""
+        st = self.s
+        A, D, L2, n = self.scene.geometry()
+        Ax, Ay, nx, ny = A[:, 0], A[:, 1], n[:, 0], n[:, 1]
+        Ssx, Ssy, Srx, Sry = S[src, 0][:, None], S[src, 1][:, None], S[rcv, 0][:, None], S[rcv, 1][:, None]
+        d_s = (Ssx - Ax) * nx + (Ssy - Ay) * ny                 # (X, N)
+        d_r = (Srx - Ax) * nx + (Sry - Ay) * ny
+        Spx = Ssx - 2 * d_s * nx
+        Spy = Ssy - 2 * d_s * ny
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tq = d_s / np.where(np.abs(d_s + d_r) > _EPS, d_s + d_r, np.nan)   # along S_src' -> S_rcv
+            Qx = Spx + tq * (Srx - Spx)
+            Qy = Spy + tq * (Sry - Spy)
+            uq = ((Qx - Ax) * D[:, 0] + (Qy - Ay) * D[:, 1]) / L2
+        xi, ii = np.nonzero((np.sign(d_s) == np.sign(d_r)) & (np.abs(d_s) > _EPS) & (uq >= -_EPS) & (uq <= 1 + _EPS))
+        if not len(xi):
+            return
+        Qx, Qy, Spx, Spy = Qx[xi, ii], Qy[xi, ii], Spx[xi, ii], Spy[xi, ii]
+        Ssx, Ssy, Srx, Sry = Ssx[xi, 0], Ssy[xi, 0], Srx[xi, 0], Sry[xi, 0]
+        k = np.arange(len(xi))
+        us, ur = u[src[xi[k]]], u[rcv[xi[k]]]
+        wsx, wsy = Qx[k] - Ssx[k], Qy[k] - Ssy[k]
+        wrx, wry = Qx[k] - Srx[k], Qy[k] - Sry[k]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            a_s = np.arccos(np.clip((us[:, 0] * wsx + us[:, 1] * wsy) / np.sqrt(wsx ** 2 + wsy ** 2), -1.0, 1.0))
+            a_r = np.arccos(np.clip((ur[:, 0] * wrx + ur[:, 1] * wry) / np.sqrt(wrx ** 2 + wry ** 2), -1.0, 1.0))
+        sel = (a_s <= h * (1 + 1e-9)) & (a_r <= h * (1 + 1e-9))
+        k, a_s, a_r = k[sel], a_s[sel], a_r[sel]
+        if not len(k):
+            return
+        xk, ik = xi[k], ii[k]
+        r = 0.5 * np.sqrt((Srx[k] - Spx[k]) ** 2 + (Sry[k] - Spy[k]) ** 2)
+        s_ = rho_plane[ik] * np.exp(-st.beam_falloff * (a_s ** 2 + a_r ** 2) / (2 * h * h)) * st.ref_range / r
+        Ss = np.column_stack([Ssx[k], Ssy[k]])
+        Sr = np.column_stack([Srx[k], Sry[k]])
+        Qk = np.column_stack([Qx[k], Qy[k]])
+        add(rcv[xk], r, s_, _CROSS, ik, src[xk], Qk, np.concatenate([Ss, Qk], 1), np.concatenate([Qk, Sr], 1))
 
     def _hidden(self, S, ulo, uhi, in_cone) -> np.ndarray:
         """(B, N) True where the part [ulo, uhi] of face j inside cone b is entirely hidden from the
