@@ -30,7 +30,7 @@ from mobi_common import se2
 from mobi_common.description import RobotGeometry, load_robot
 from mobi_base import kinematics
 from mobi_base.odometry import OdometrySettings, dead_reckon
-from mobi_base.velocity_limits import TwistLimiter, VelocityLimits
+from mobi_base.velocity_limits import wheel_schedule
 from mobi_sim.encoders import Encoders
 from mobi_sim.omni_body import BodySettings, OmniBody
 
@@ -58,25 +58,6 @@ def route(name: str, speed: float = 0.4, yaw_rate: float = 0.6):
     if name == "arc":                            # forward while turning 180 deg
         return [((speed, 0.0, 0.2), math.pi / 0.2)]
     raise ValueError(f"unknown route {name!r}")
-
-
-def wheel_schedule(geom, legs, dt: float) -> np.ndarray:
-    """Open-loop wheel commands (n, 3) [rad/s] for the legs: each leg's twist through the limiter
-    (acceleration limits, ramp down at the end), then a 1.5 s stop to settle."""
-    lim = TwistLimiter(VelocityLimits(max_speed=1.0, max_accel=0.5, max_yaw_rate=1.5, max_yaw_accel=1.5,
-                                      cmd_timeout=0.05, stop_time=0.5))
-    k_inv = kinematics.inverse_matrix(geom)
-    out, t = [], 0.0
-    for twist, dur in legs:
-        for tw, du in ((np.array(twist, float), dur), (np.zeros(3), 1.5)):
-            t_end = t + du
-            while t < t_end - 1e-9:
-                if np.any(tw):
-                    lim.command(tw, t)
-                v, _ = lim.step(t, dt)
-                out.append(k_inv @ v)
-                t += dt
-    return np.array(out)
 
 
 def drive(robot: dict, commands: np.ndarray, seed: int, dt: float = 0.02, odom_every: int = 1,

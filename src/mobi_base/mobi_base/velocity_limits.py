@@ -147,3 +147,26 @@ class TwistLimiter:
             return self.output.copy(), True
         self.output = ramp_towards(self.output, self.target, lim.max_accel * dt, lim.max_yaw_accel * dt)
         return self.output.copy(), False
+
+
+def wheel_schedule(geom, legs, dt: float) -> np.ndarray:
+    """Open-loop wheel commands (n, 3) [rad/s] for ``legs`` [((vx, vy, w), duration [s]), ...]:
+    each leg's body twist through the limiter (acceleration limits, ramp down at the end), then a
+    1.5 s stop to settle. ``geom``: RobotGeometry; ``dt`` [s]. Drives the seeded odometry
+    consistency runs (test_odometry_consistency.py, tools/fit_odometry.py)."""
+    from mobi_base import kinematics
+
+    lim = TwistLimiter(VelocityLimits(max_speed=1.0, max_accel=0.5, max_yaw_rate=1.5, max_yaw_accel=1.5,
+                                      cmd_timeout=0.05, stop_time=0.5))
+    k_inv = kinematics.inverse_matrix(geom)
+    out, t = [], 0.0
+    for twist, dur in legs:
+        for tw, du in ((np.array(twist, float), dur), (np.zeros(3), 1.5)):
+            t_end = t + du
+            while t < t_end - 1e-9:
+                if np.any(tw):
+                    lim.command(tw, t)
+                v, _ = lim.step(t, dt)
+                out.append(k_inv @ v)
+                t += dt
+    return np.array(out)

@@ -18,7 +18,7 @@ from mobi_common import se2
 from mobi_common.description import RobotGeometry, load_robot
 from mobi_base import kinematics
 from mobi_base.odometry import Odometry, OdometrySettings, dead_reckon
-from mobi_base.velocity_limits import TwistLimiter, VelocityLimits
+from mobi_base.velocity_limits import wheel_schedule
 
 omni_body = pytest.importorskip("mobi_sim.omni_body")
 encoders = pytest.importorskip("mobi_sim.encoders")
@@ -27,24 +27,6 @@ DT = 0.02             # physics step and encoder reading period [s] (the slip mo
 N_RUNS = 50
 BAND = (2.36, 3.72)   # chi^2_150 / 50, 95 %
 SPEED, YAW_RATE = 0.4, 0.6
-
-
-def _schedule(geom, legs):
-    """Open-loop wheel commands (n, 3) through the limiter: each leg, then 1.5 s at rest."""
-    lim = TwistLimiter(VelocityLimits(max_speed=1.0, max_accel=0.5, max_yaw_rate=1.5, max_yaw_accel=1.5,
-                                      cmd_timeout=0.05, stop_time=0.5))
-    k_inv = kinematics.inverse_matrix(geom)
-    out, t = [], 0.0
-    for twist, dur in legs:
-        for tw, du in ((np.array(twist, float), dur), (np.zeros(3), 1.5)):
-            t_end = t + du
-            while t < t_end - 1e-9:
-                if np.any(tw):
-                    lim.command(tw, t)
-                v, _ = lim.step(t, DT)
-                out.append(k_inv @ v)
-                t += DT
-    return np.array(out)
 
 
 def _straight():
@@ -82,7 +64,7 @@ def results(robot):
     s = OdometrySettings()
     out = {}
     for ri, (name, legs) in enumerate((("straight", _straight()), ("square", _square()))):
-        cmds = _schedule(geom, legs)
+        cmds = wheel_schedule(geom, legs, DT)
         rows = []
         for r in range(N_RUNS):
             measured, truth = _run(robot, cmds, 7_000_000 + 1000 * ri + r)
