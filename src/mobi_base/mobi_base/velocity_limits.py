@@ -26,6 +26,8 @@ from typing import Optional, Tuple
 
 import numpy as np
 
+from mobi_base import kinematics
+
 __all__ = ["VelocityLimits", "TwistLimiter", "clamp_twist", "ramp_towards", "stop_latency_bound"]
 
 
@@ -154,8 +156,6 @@ def wheel_schedule(geom, legs, dt: float) -> np.ndarray:
     each leg's body twist through the limiter (acceleration limits, ramp down at the end), then a
     1.5 s stop to settle. ``geom``: RobotGeometry; ``dt`` [s]. Drives the seeded odometry
     consistency runs (test_odometry_consistency.py, tools/fit_odometry.py)."""
-    from mobi_base import kinematics
-
     lim = TwistLimiter(VelocityLimits(max_speed=1.0, max_accel=0.5, max_yaw_rate=1.5, max_yaw_accel=1.5,
                                       cmd_timeout=0.05, stop_time=0.5))
     k_inv = kinematics.inverse_matrix(geom)

@@ -390,7 +390,7 @@ def add_noise(img: np.ndarray, sigma: float, rng: np.random.Generator) -> np.nda
 
     n is i.i.d. standard normal, drawn by inverse transform from 16 random bits per pixel of the
     caller's generator (``rng.bytes``): a 65536-level quantile table with mean 0 and variance 1
-    exactly, tails cut at 4.1 sigma (probability 4e-5). About 3x cheaper than ``rng.normal`` of a
+    exactly, tails cut at 4.3 sigma (probability 2e-5). About 3x cheaper than ``rng.normal`` of a
     float64 image, which mattered at 2 x 640 x 480 pixels per frame."""
     if not sigma > 0:
         return np.clip(np.rint(img.astype(np.float64)), 0, 255).astype(np.uint8)
