@@ -1,6 +1,7 @@
 """Benchmark of the simulated sonar: one firing and a full ring, vectorized (mobi_sim.sonar_model)
 against the naive per-face Python loop of the same physics (sonar_model.reference_first_echo) run in
-the same process; also checks that both give the same first echo, and writes the Fig 7 scan to bench/out/fig7_sonar_scan.png.
+the same process, and the stereo pair's render + noise per image (camera_model), as the sensors' CPU
+load per sim second; also checks that both give the same first echo, and writes the Fig 7 scan to bench/out/fig7_sonar_scan.png.
 
     python bench/sim_sonar.py [--repeats N] [--out DIR]
 """
@@ -15,6 +16,7 @@ import numpy as np
 
 from mobi_common.description import load_robot
 from mobi_sim.bumper_model import BumperModel, BumperRing
+from mobi_sim.camera_model import RenderSettings, Rig, Scene, add_noise, render_camera
 from mobi_sim.sonar_model import (SonarModel, SonarModelSettings, SonarRing, SonarScene, plot_rotational_scan,
                                   reference_first_echo, rotational_scan, scan_phenomena)
 from mobi_sim.world import load_world
@@ -78,6 +80,23 @@ def main() -> None:
     print(f"sonar load at 12 x 10 Hz in slots of 4: {30 * t_slot * 1e3:.1f} ms per sim second "
           f"(caps the real-time factor at {1.0 / (30 * t_slot):.0f}x)")
     print(f"bumper ring, one step               : {t_bump * 1e3:9.3f} ms   ({t_bump / t_one:.2f}x one firing)")
+    # the stereo pair (mobi_sim.camera_model) for the same per-sim-second budget
+    cscene = Scene.from_world(world)
+    rig = Rig.from_description(robot)
+    rset = RenderSettings()
+    n_cam = max(3, args.repeats // 10)
+    t_lvl = timeit(lambda: render_camera(cscene, pose, 0.0, 0.0, "left", rig, rset), n_cam)
+    t_tlt = timeit(lambda: render_camera(cscene, pose, 0.0, 0.2, "left", rig, rset), n_cam)
+    img = render_camera(cscene, pose, 0.0, 0.0, "left", rig, rset)
+    t_noise = timeit(lambda: add_noise(img, rig.pixel_noise, rng), n_cam)
+    pair = 2 * (t_lvl + t_noise)
+    print(f"camera {rig.width}x{rig.height}, render level / tilted : {t_lvl * 1e3:7.3f} / {t_tlt * 1e3:.3f} ms "
+          f"({t_tlt / t_lvl:.2f}x level)")
+    print(f"camera add_noise                    : {t_noise * 1e3:9.3f} ms   ({t_noise / t_lvl:.2f}x one render)")
+    per_s = 30 * t_slot + pair
+    print(f"sensor load per sim second (sonar 30 slots + one level pair): {per_s * 1e3:.1f} ms "
+          f"(sonar {30 * t_slot / per_s:.0%}, cameras {pair / per_s:.0%}; caps the real-time factor at "
+          f"{1.0 / per_s:.0f}x)")
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -48,7 +48,11 @@ sensors x faces / points / mirror pairs). Two shortcuts leave the result unchang
 target) pairs that no sensor position could use are dropped once per scene (a face whose normal
 strip misses the mirror, a dihedral whose wedge misses it or is hidden from it by one face), and
 when the cones hold many faces, faces hidden behind a single other face are dropped before the
-mirror and diffuse stages. ``reference_first_echo`` is the same physics written one face at a time
+mirror and diffuse stages. For speed the per-scene constants (face, point and mirror-pair columns)
+are split into contiguous x / y arrays once in the constructor, the stages work component-wise, and the
+multipath and crosstalk stages drop a (sensor, pair) at the first test it fails; the arithmetic and
+the candidate order are those of the dense formulation, so results (and the fading draws) are
+bit-identical to it. ``reference_first_echo`` is the same physics written one face at a time
 in plain Python; the tests and the benchmark check the two agree.
 """
 from __future__ import annotations
@@ -435,21 +439,18 @@ class SonarModel:
         S = np.asarray(S, float).reshape(-1, 2)
         th = np.asarray(th, float).reshape(-1)
         B = len(S)
-        u = np.column_stack([np.cos(th), np.sin(th)])
-        dlo = np.column_stack([np.cos(th - h), np.sin(th - h)])
-        dhi = np.column_stack([np.cos(th + h), np.sin(th + h)])
+        ang = np.concatenate([th, th - h, th + h])
+        cs = np.column_stack([np.cos(ang), np.sin(ang)])
+        u, dlo, dhi = cs[:B], cs[B:2 * B], cs[2 * B:]        # axes and the cone's two edges (B, 2)
         A, D, L2, n = sc.geometry()
         N = len(A)
         rho_plane = np.where(sc.seg_specular, st.rho_specular_plane, st.rho_rough_plane)
         parts = []
 
         def add(b, r, s, mech, idx, via, hit, leg1, leg2=None):
-            b = np.asarray(b).reshape(-1)
-            if not len(b):
-                return
-            leg2 = np.full((len(b), 4), np.nan) if leg2 is None else leg2.reshape(-1, 4)
-            parts.append((b, r.reshape(-1), s.reshape(-1), np.full(len(b), mech), idx.reshape(-1),
-                          via.reshape(-1), hit.reshape(-1, 2), np.stack([leg1.reshape(-1, 4), leg2], 1)))
+            # raw pieces only; one concatenation per column at the end (via None: -1, leg2 None: NaN)
+            if len(b):
+                parts.append((b, r, s, mech, idx, via, hit, leg1, leg2))
 
         Sb = S[:, None, :]                                  # (B, 1, 2)
         if N:
@@ -480,7 +481,7 @@ class SonarModel:
             if len(bi):
                 s_ = rho_plane[si] * self._gain(a[bi, si]) * st.ref_range / r[bi, si]
                 Fk = np.column_stack([Fx[bi, si], Fy[bi, si]])
-                add(bi, r[bi, si], s_, _PLANE, si, np.full(len(bi), -1), Fk, np.concatenate([S[bi], Fk], 1))
+                add(bi, r[bi, si], s_, _PLANE, si, None, Fk, np.concatenate([S[bi], Fk], 1))
             # --- diffuse: rough faces, sampled inside the cone
             rough = (~sc.seg_specular)[None] & in_cone & (st.rho_diffuse > 0)
             bi, si = np.nonzero(rough)
@@ -502,7 +503,7 @@ class SonarModel:
                 bb = np.repeat(bi, K + 1)
                 ii = np.repeat(si, K + 1)
                 P = np.column_stack([Px.reshape(-1), Py.reshape(-1)])
-                add(bb, r, s_, _DIFFUSE, ii, np.full(len(bb), -1), P,
+                add(bb, r, s_, _DIFFUSE, ii, None, P,
                     np.concatenate([np.repeat(S[bi], K + 1, 0), P], 1))
         # --- point targets: dihedrals, convex edges, round posts, in one pass
         kind, Tp, da, db, prad, tidx = self._points
@@ -533,7 +534,7 @@ class SonarModel:
                 for mech in (_DIHEDRAL, _EDGE, _POST):
                     sel = kk == mech
                     if sel.any():
-                        add(bi[sel], rr[sel], s_[sel], mech, tidx[ti[sel]], np.full(int(sel.sum()), -1), hit[sel],
+                        add(bi[sel], rr[sel], s_[sel], mech, tidx[ti[sel]], None, hit[sel],
                             np.concatenate([S[bi[sel]], hit[sel]], 1))
         # --- multipath: mirror j (specular, inside the cone), then face i at normal incidence or a dihedral
         mp_j, mp_t = self._mirror_pairs
@@ -552,9 +553,23 @@ class SonarModel:
             z = np.zeros(0)
             return {"b": z.astype(int), "r": z, "s": z, "mech": z.astype(int), "idx": z.astype(int),
                     "via": z.astype(int), "hit": np.zeros((0, 2)), "legs": np.zeros((0, 2, 4))}
-        cols = list(zip(*parts))
-        keys = ("b", "r", "s", "mech", "idx", "via", "hit", "legs")
-        return {k: np.concatenate(c) for k, c in zip(keys, cols)}
+        lens = [len(p[0]) for p in parts]
+        C = sum(lens)
+        legs = np.full((C, 2, 4), np.nan)
+        legs[:, 0] = np.concatenate([p[7] for p in parts])
+        via = np.full(C, -1, dtype=np.int64)
+        o = 0
+        for p, m in zip(parts, lens):
+            if p[5] is not None:
+                via[o:o + m] = p[5]
+            if p[8] is not None:
+                legs[o:o + m, 1] = p[8]
+            o += m
+        return {"b": np.concatenate([p[0] for p in parts]), "r": np.concatenate([p[1].reshape(-1) for p in parts]),
+                "s": np.concatenate([p[2].reshape(-1) for p in parts]),
+                "mech": np.repeat(np.array([p[3] for p in parts], dtype=np.int64), lens),
+                "idx": np.concatenate([p[4] for p in parts]), "via": via,
+                "hit": np.concatenate([p[6] for p in parts]), "legs": legs}
 
     def _multipath(self, S, u, h, bq, pq, ulo, uhi, N, add) -> None:
         """Multipath candidates of the (sensor bq, mirror pair pq) combinations (see ``candidates``),
@@ -699,6 +714,9 @@ class SonarModel:
         if C == 0:
             return np.zeros(0, bool)
         L = legs.reshape(-1, 4)
+        out_all = np.zeros(len(L), bool)
+        real = np.nonzero(~np.isnan(L[:, 0]))[0]          # NaN legs (one-leg paths) never block
+        L = L[real]
         P0, P1 = L[:, :2], L[:, 2:]
         r = P1 - P0
         lr = _norm(r)
@@ -718,7 +736,8 @@ class SonarModel:
                 tt = np.clip(_dot(C_[None] - P0[:, None], r[:, None]) / (lr ** 2)[:, None], 0, 1)
                 near = P0[:, None] + tt[..., None] * r[:, None]
                 out |= (_norm(near - C_[None]) < c[None] - 1e-7).any(1)
-        return out.reshape(C, 2).any(1)
+        out_all[real] = out
+        return out_all.reshape(C, 2).any(1)
 
     def fire_at(self, S, th, rng: np.random.Generator, group=None,
                 sensor_ids: Sequence[int] | None = None) -> list[SonarReading]:

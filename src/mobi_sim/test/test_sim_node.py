@@ -31,6 +31,13 @@ NAMES = ["wheel_0", "wheel_1", "wheel_2"]
 EXACT = dict(radius_sigma=0.0, slip_sigma=0.0, motor_tau=0.0)
 
 
+#: In-process tests share the GIL with their probe: an unbounded (rate 0) sim with no devices runs
+#: ~1000x real time and starves a probe in the same process of CPU (measured: it received ~40 of
+#: 50 000 wheel states per second). Tests that must see the stream run the sim at this bounded
+#: rate instead; out-of-process runs (launcher, bench) use rate 0.
+FAST = 20.0
+
+
 @contextmanager
 def running_sim(**params):
     """SimNode on a private context, spun in a thread; always torn down."""
@@ -100,7 +107,7 @@ def relative(p1, p2):
 
 def test_wheel_command_moves_ground_truth_as_the_kinematics_says():
     cmd = inverse(0.3, -0.1, 0.25, GEOM)
-    with running_sim(rate=0.0, collide=False, command_timeout=0.0, **EXACT) as sim, Probe("p1") as probe:
+    with running_sim(rate=FAST, collide=False, command_timeout=0.0, **EXACT) as sim, Probe("p1") as probe:
         probe.subscribe(topics.GROUND_TRUTH, Odometry, SENSOR_QOS)
         pub = probe.node.create_publisher(JointState, topics.WHEELS_COMMAND, RELIABLE_QOS)
         probe.wait_for(lambda: pub.get_subscription_count() > 0, 10, "sim subscribed to wheels/command")
@@ -118,12 +125,14 @@ def test_wheel_command_moves_ground_truth_as_the_kinematics_says():
         assert a.header.frame_id == "map" and a.child_frame_id == "base_link"
         T = t_of(b) - t_of(a)
         assert T > 0.3
-        np.testing.assert_allclose(relative(pose_of(a), pose_of(b)), arc(want, T), atol=1e-9)
+        got, expect = relative(pose_of(a), pose_of(b)), arc(want, T)
+        np.testing.assert_allclose(got[:2], expect[:2], atol=1e-9)
+        assert abs(math.remainder(got[2] - expect[2], 2 * math.pi)) < 1e-9     # yaw, wrapped
         assert sim.diag.counts == {}
 
 
 def test_clock_and_wheel_state():
-    with running_sim(rate=0.0, collide=False, command_timeout=0.0, **EXACT) as sim, Probe("p2") as probe:
+    with running_sim(rate=FAST, collide=False, command_timeout=0.0, **EXACT) as sim, Probe("p2") as probe:
         probe.subscribe(topics.WHEELS_STATE, JointState, SENSOR_QOS)
         clock_sub = probe.subscribe(topics.CLOCK, Clock, topics.CLOCK_QOS, keep=200)
         clocks = probe.wait_for_messages(topics.CLOCK, 20, 20)
@@ -165,7 +174,7 @@ def test_malformed_commands_are_counted_rejections():
         JointState(name=["wheel_0", "wheel_0", "wheel_1"], velocity=[1.0, 1.0, 1.0]),
         JointState(name=list(NAMES), velocity=[1.0, float("inf"), 1.0]),
     ]
-    with running_sim(rate=0.0, **EXACT) as sim, Probe("p3") as probe:
+    with running_sim(rate=FAST, **EXACT) as sim, Probe("p3") as probe:
         probe.subscribe(topics.GROUND_TRUTH, Odometry, SENSOR_QOS)
         probe.subscribe("/diagnostics", DiagnosticArray, 10)
         pub = probe.node.create_publisher(JointState, topics.WHEELS_COMMAND, RELIABLE_QOS)
@@ -193,7 +202,7 @@ def test_malformed_commands_are_counted_rejections():
 
 
 def test_command_timeout_stops_the_motors():
-    with running_sim(rate=0.0, collide=False, command_timeout=0.3, **EXACT) as sim, Probe("p4") as probe:
+    with running_sim(rate=FAST, collide=False, command_timeout=0.3, **EXACT) as sim, Probe("p4") as probe:
         probe.subscribe(topics.GROUND_TRUTH, Odometry, SENSOR_QOS)
         pub = probe.node.create_publisher(JointState, topics.WHEELS_COMMAND, RELIABLE_QOS)
         probe.wait_for(lambda: pub.get_subscription_count() > 0, 10, "match")
@@ -253,7 +262,7 @@ def test_devices_plug_in_and_missing_ones_are_reported(tmp_path, monkeypatch):
     monkeypatch.syspath_prepend(str(tmp_path))
     devs = ["fake_devices:Recorder", "fake_devices:Broken", "fake_devices:Refuses", "no_such_module:X",
             "fake_devices:Nothing", "teleporter"]
-    with running_sim(rate=0.0, devices=devs, seed=5) as sim, Probe("p5") as probe:
+    with running_sim(rate=FAST, devices=devs, seed=5) as sim, Probe("p5") as probe:
         errs = "\n".join(sim.device_errors)
         assert "'fake_devices:Refuses': constructor failed: ValueError: no such hardware" in errs
         assert "module 'no_such_module' not found" in errs
