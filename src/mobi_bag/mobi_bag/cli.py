@@ -114,6 +114,19 @@ def _repair(args) -> int:
     return 0
 
 
+def _build_node(cls, verb: str, name: str, values: dict):
+    """Construct a recorder/player node; on a bag problem (exit 1) or bad settings (exit 2) print
+    the reason and return (None, code)."""
+    try:
+        return cls(name, parameter_overrides=ros_parameters(values)), 0
+    except BagError as e:
+        print(f"bag {verb}: error: {e}", file=sys.stderr)
+        return None, 1
+    except ValueError as e:
+        print(f"bag {verb}: error: {e}", file=sys.stderr)
+        return None, 2
+
+
 def _changed(values: dict, cls) -> dict:
     """Only the values that differ from the settings' defaults, so a ``--ros-args --params-file``
     (e.g. config/bag_recorder.yaml) still sets the others."""
@@ -185,14 +198,9 @@ def _record(args) -> int:
     from .recorder_node import RecorderNode
     node = None
     try:
-        try:
-            node = RecorderNode(args.node_name, parameter_overrides=ros_parameters(values))
-        except BagError as e:
-            print(f"bag record: error: {e}", file=sys.stderr)
-            return 1
-        except ValueError as e:
-            print(f"bag record: error: {e}", file=sys.stderr)
-            return 2
+        node, code = _build_node(RecorderNode, "record", args.node_name, values)
+        if node is None:
+            return code
         ex = SingleThreadedExecutor()
         ex.add_node(node)
         try:
@@ -269,14 +277,9 @@ def _play(args) -> int:
     done = threading.Event()
     spin = None
     try:
-        try:
-            node = PlayerNode(args.node_name, parameter_overrides=ros_parameters(values))
-        except BagError as e:
-            print(f"bag play: error: {e}", file=sys.stderr)
-            return 1
-        except ValueError as e:
-            print(f"bag play: error: {e}", file=sys.stderr)
-            return 2
+        node, code = _build_node(PlayerNode, "play", args.node_name, values)
+        if node is None:
+            return code
         for p in node.bag.problems:
             print(f"bag play: warning: {p}; playing the readable part", file=sys.stderr)
         ex = SingleThreadedExecutor()
