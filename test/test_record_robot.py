@@ -7,6 +7,7 @@ import json
 import pytest
 import yaml
 from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import CameraInfo
 
 from mobi_common.node_util import SENSOR_QOS
 
@@ -20,10 +21,16 @@ SIM_TOPICS = {"/wheels/state", "/sim/ground_truth", "/bumpers", "/sonar/range",
 def test_recording_robot_profile_keeps_every_message(launched):
     stack = launched("robot", record=True, rate=0.0, sets=["sim.cameras.rate=5.0"])
     probe = stack.probe
-    for topic in ("/stereo/left/image_raw", "/sonar/range", "/wheels/state"):
+    for topic in sorted(SIM_TOPICS):     # the recorder listens to every sim topic before the window
         probe.wait_for(lambda t=topic: any(i.node_name.startswith("bag_recorder")
                                            for i in probe.node.get_subscriptions_info_by_topic(t)),
                        60.0, f"the recorder subscribed to {topic}")
+    # DDS matching is per writer-reader pair and can lag the graph under load: let the slowest
+    # stream (camera_info, 5 Hz) reach the probe ten times before the 4 s window starts
+    for side in ("left", "right"):
+        probe.subscribe(f"/stereo/{side}/camera_info", CameraInfo, qos=SENSOR_QOS, keep=20)
+    for side in ("left", "right"):
+        probe.wait_for_messages(f"/stereo/{side}/camera_info", 10, 60.0)
     probe.subscribe("/clock", Clock, qos=SENSOR_QOS, keep=1)
     t0 = probe.wait_for_messages("/clock", 1, 30.0)[-1].clock.sec
     probe.wait_for(lambda: probe.last("/clock").clock.sec >= t0 + 4, 120.0, "4 s of sim time")
@@ -35,6 +42,7 @@ def test_recording_robot_profile_keeps_every_message(launched):
     for topic in sorted(SIM_TOPICS):
         s = stats[topic]
         assert s["reliability"] == "reliable", topic
+        assert s["messages"] > 0 and s["first_seq"] is not None, (topic, s)
         published = s["last_seq"] - s["first_seq"] + 1      # the sim's writer sequence numbers
         assert s["messages"] == published == counts[topic], (topic, s)
         assert s["sequence_gaps"] == 0 and s["lost"] == 0, (topic, s)
