@@ -9,7 +9,11 @@ Adding a device: write ``class MyDevice`` with the constructor and ``step`` belo
 then either list ``"my_module:MyDevice"`` directly in the node's ``devices`` parameter or call
 ``register("name", "my_module:MyDevice")`` (the node never needs editing). A name that cannot be
 resolved (unknown, module missing, class missing, constructor raising) is reported with the reason
-and the node runs on without it. A device may define ``close()``, called when the node is destroyed.
+and the node runs on without it. A device may define ``close()``, called when the node is destroyed,
+and ``flush()``: the node then sets the device's ``batch`` attribute to True and calls ``flush()``
+after every burst of physics steps (at rate 0, ``steps_per_spin`` steps), so the device may queue
+what falls due in ``step`` and compute it in one go (each item still at its own step's pose and
+stamp); a device used outside the node (``batch`` False) must do its work in ``step``.
 """
 from __future__ import annotations
 

@@ -164,6 +164,10 @@ class SimNode(Node):
         for e in errors:
             self.get_logger().error(f"{e}; running without it")
         self.device_errors = list(errors)
+        # devices that batch the work falling due within a burst of steps (sonar): flushed after it
+        self._batching = [(n, d) for n, d in self.devices if callable(getattr(d, "flush", None))]
+        for _, d in self._batching:
+            d.batch = True
         self.diag.set_value("devices", ",".join(n for n, _ in self.devices) or "(none)")
         if errors:
             self.diag.set_status(DiagnosticStatus.WARN, "; ".join(errors))
@@ -271,6 +275,7 @@ class SimNode(Node):
                     return
                 self._poll_commands()
                 self.step_once()
+            self.flush_devices()
         except RCLError:
             if self.context.ok():
                 raise
@@ -301,16 +306,31 @@ class SimNode(Node):
         if self.devices:
             t = t_ns * 1e-9
             for entry in list(self.devices):
-                name, dev = entry
                 try:
-                    dev.step(t, self.body)
+                    entry[1].step(t, self.body)
                 except Exception as e:  # noqa: BLE001 - one broken device must not stop the sim
-                    self.get_logger().error(f"device {name!r} failed at t = {t:.3f} s and is disabled: "
-                                            f"{type(e).__name__}: {e}\n{traceback.format_exc()}")
-                    self.devices.remove(entry)
-                    self.device_errors.append(f"device {name!r}: step failed: {e}")
-                    self.diag.set_status(DiagnosticStatus.ERROR, "; ".join(self.device_errors))
-                    self.diag.set_value("devices", ",".join(n for n, _ in self.devices) or "(none)")
+                    self._disable_device(entry, t, e)
+
+    def flush_devices(self) -> None:
+        """End of a burst: devices that batch their work (``flush``) publish what fell due in it."""
+        for entry in list(self._batching):
+            name, dev = entry
+            try:
+                dev.flush()
+            except Exception as e:  # noqa: BLE001 - as in step_once
+                self._disable_device(entry, t=self.clock.t, e=e)
+
+    def _disable_device(self, entry, t: float, e: Exception) -> None:
+        name, _ = entry
+        self.get_logger().error(f"device {name!r} failed at t = {t:.3f} s and is disabled: "
+                                f"{type(e).__name__}: {e}\n{traceback.format_exc()}")
+        if entry in self.devices:
+            self.devices.remove(entry)
+        if entry in self._batching:
+            self._batching.remove(entry)
+        self.device_errors.append(f"device {name!r}: step failed: {e}")
+        self.diag.set_status(DiagnosticStatus.ERROR, "; ".join(self.device_errors))
+        self.diag.set_value("devices", ",".join(n for n, _ in self.devices) or "(none)")
 
     def _publish_clock(self) -> None:
         sec, nsec = divmod(self.clock.t_ns, 1_000_000_000)

@@ -6,7 +6,10 @@ sim time, so each sensor fires at ``rate`` Hz (robot.yaml ``sonar.rate_per_senso
 ``sonar.rate_per_sensor`` parameter is > 0). Sensors in one slot must be at least
 ``crosstalk_guard`` positions apart around the ring (checked at start); they can still hear each
 other's chirps through a mirror bounce (``crosstalk`` echoes, see sonar_model). Each firing uses
-the body pose of the sim step in which it falls due and is stamped with its due time.
+the body pose of the sim step in which it falls due and is stamped with its due time. In the sim
+node the slots that fall due within one burst of physics steps are evaluated together and
+published at the end of the burst (``flush``): one model call over all their sensors costs about
+what one slot does.
 
 Publishes, per firing of one sensor:
 * ``sonar/range`` (sensor_msgs/Range, SENSOR_PUB_QOS): ``frame_id`` ``<frame_prefix>k``,
@@ -120,10 +123,16 @@ class SonarDevice:
         self._next: float | None = None
         self._slot = 0
         self.fired = 0
+        #: True: ``step`` queues the slots that fall due and ``flush`` fires them together (the sim
+        #: node sets it and flushes after every burst); at most ``max_batch`` slots wait
+        self.batch = False
+        self.max_batch = 16
+        self._pending: list[tuple[float, np.ndarray, list]] = []
         self._diag = getattr(node, "diag", None)      # the sim node's Diagnostics, when it has one
 
     def step(self, t: float, body) -> None:
-        """Fire every slot due by sim time ``t`` [s] at ``body.pose`` (3,) and publish."""
+        """Fire every slot due by sim time ``t`` [s] at ``body.pose`` (3,) and publish (with
+        ``batch`` set: queue them for ``flush``)."""
         if self._next is None:
             self._next = float(t)
         if t - self._next > 1.0:            # far behind (a pause or a huge step): skip, do not burst
@@ -135,17 +144,37 @@ class SonarDevice:
             while self._next <= t + 1e-9:
                 self._next += self.slot_period
             return
-        fired = self.fired
         while self._next <= t + 1e-9:
-            self.fire_slot(self._next, pose)
+            self._pending.append((self._next, pose.copy(), self.slots[self._slot]))
+            self._slot = (self._slot + 1) % len(self.slots)
             self._next += self.slot_period
+        if not self.batch or len(self._pending) >= self.max_batch:
+            self.flush()
+
+    def flush(self) -> None:
+        """Fire the slots that fell due since the last flush, all in one model evaluation (each at
+        the body pose of its own step), and publish them in order. The sim node calls this after
+        every burst of physics steps when ``batch`` is set; with ``batch`` False ``step`` fires at
+        once."""
+        if not self._pending:
+            return
+        pending, self._pending = self._pending, []
+        fired = self.fired
+        shots = self.model.fire_many([(pose, sensors) for _, pose, sensors in pending], self.rng)
+        for (stamp_s, _, _), readings in zip(pending, shots):
+            self._publish(stamp_s, readings)
         if self._diag is not None and self.fired != fired:
             self._diag.set_value("sonar.firings", self.fired)
 
     def fire_slot(self, stamp: float, pose) -> list:
+        """Fire the next slot now at ``pose`` and publish it (stamped ``stamp``)."""
         sensors = self.slots[self._slot]
         self._slot = (self._slot + 1) % len(self.slots)
         readings = self.model.fire(pose, sensors, self.rng, simultaneous=True)
+        self._publish(stamp, readings)
+        return readings
+
+    def _publish(self, stamp: float, readings: list) -> None:
         st = sim_time_msg(stamp)
         fov = 2.0 * self.ring.half_angle
         truth = self._truth is not None and self._truth.get_subscription_count() > 0   # JSON only when heard
@@ -166,4 +195,3 @@ class SonarDevice:
                 d.update(rd.as_dict())
                 self._truth.publish(String(data=json.dumps(d, separators=(",", ":"))))
             self.fired += 1
-        return readings

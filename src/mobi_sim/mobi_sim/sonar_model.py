@@ -420,6 +420,30 @@ class SonarModel:
         group = np.zeros(len(S), int) if simultaneous else np.arange(len(S))
         return self.fire_at(S, th, rng, group=group, sensor_ids=sensors)
 
+    def fire_many(self, shots: Sequence[tuple], rng: np.random.Generator) -> list[list[SonarReading]]:
+        """Several firing slots in one evaluation: ``shots`` = [(body_pose, sensors)], each slot's
+        sensors fired together at its own body pose (crosstalk only within a slot). Returns one
+        list of readings per shot, as ``fire(pose, sensors, rng)`` would for each (the same physics;
+        only the order of the random draws differs). One call over all slots costs about as much as
+        one slot alone: the work is in numpy calls, not in the size of their arrays."""
+        if not shots:
+            return []
+        Ss, ths, groups, ids, lens = [], [], [], [], []
+        for k, (pose, sensors) in enumerate(shots):
+            S, th = self.ring.sensor_poses(pose, sensors)
+            Ss.append(S)
+            ths.append(th)
+            groups.append(np.full(len(S), k))
+            ids.extend(int(i) for i in sensors)
+            lens.append(len(S))
+        flat = self.fire_at(np.concatenate(Ss), np.concatenate(ths), rng, group=np.concatenate(groups),
+                            sensor_ids=ids)
+        out, o = [], 0
+        for n in lens:
+            out.append(flat[o:o + n])
+            o += n
+        return out
+
     # ------------------------------------------------------------------------------------------
     def _gain(self, alpha):
         return beam_gain(alpha, self.ring.half_angle, self.s.beam_falloff)

@@ -174,3 +174,66 @@ def test_a_non_finite_body_pose_is_a_counted_rejection(probe):
     sonar.step(0.07, good)                                  # the slot due at 2/30 s fires
     bump.step(0.07, good)
     assert sonar.fired == 4 and bump.published == 1          # recovers at once
+
+
+def test_batched_sonar_publishes_every_slot_at_its_own_pose_and_stamp(probe):
+    """With ``batch`` set (as the sim node does) the slots due in a burst are queued and fired
+    together at flush: same count, stamps and order as unbatched firing, each slot at the pose
+    of the step it fell due in (the body moves during the burst)."""
+    probe.subscribe("sonar/range", Range, qos=DEEP)
+    probe.subscribe("sim/truth/sonar", String, qos=DEEP)
+    dev = SonarDevice(probe.node, WORLD, ROBOT, np.random.default_rng(3))
+    dev.batch = True
+    _matched(probe, dev._pub)
+    _matched(probe, dev._truth)
+    body = SimpleNamespace(pose=np.array([5.0, 0.0, 0.0]))
+    for i in range(101):                       # 0.1 s at 1 kHz; the body moves 1 mm per step in x
+        body.pose[0] = 5.0 + 1e-3 * i          # in place, as OmniBody does: the queue must copy
+        dev.step(i * 1e-3, body)
+    assert dev.fired == 0 and len(dev._pending) == 4          # slots due at 0, 1/30, 2/30, 3/30 s
+    dev.flush()
+    assert dev.fired == 16 and not dev._pending
+    msgs = probe.wait_for_messages("sonar/range", 16, timeout=10.0)
+    truth = [json.loads(m.data) for m in probe.wait_for_messages("sim/truth/sonar", 16, timeout=10.0)]
+    stamps = [stamp_s(m.header) for m in msgs]
+    assert stamps == sorted(stamps)
+    expected = np.repeat([k / 30 for k in range(4)], 4)
+    assert np.allclose(stamps, expected, atol=1e-6)
+    ring = dev.model.ring
+    for m, tr in zip(msgs, truth):
+        k = int(m.header.frame_id.removeprefix("sonar_"))
+        t = tr["stamp"]
+        step = math.ceil(t * 1e3 - 1e-6)        # the step at which the slot fell due
+        S, th = ring.sensor_poses([5.0 + 1e-3 * step, 0.0, 0.0], [k])
+        assert np.allclose(tr["origin"], S[0], atol=1e-9) and tr["sensor"] == k
+    # a device stepped without flushes never holds more than max_batch slots
+    dev.max_batch = 2
+    for i in range(101, 300):
+        dev.step(i * 1e-3, body)
+        assert len(dev._pending) < 2
+
+
+def test_fire_many_is_the_physics_of_one_slot_at_a_time():
+    """fire_many over several slots = fire per slot (no fading, no noise: deterministic), and
+    crosstalk stays within a slot even when two slots fire from the same pose."""
+    from mobi_sim.sonar_model import SonarModel, SonarModelSettings, SonarRing, SonarScene
+
+    model = SonarModel(SonarScene.from_world(WORLD), SonarRing.from_robot(ROBOT),
+                       SonarModelSettings(fading_sigma=0.0, noise_rel=0.0))
+    rng = np.random.default_rng(0)
+    shots = [([1.0, 0.0, 0.0], [0, 3, 6, 9]), ([1.0, 0.0, 0.0], [1, 4, 7, 10]),
+             ([6.0, 0.3, 0.7], [2, 5, 8, 11]), ([12.0, -0.2, 2.0], [0, 6])]
+    many = model.fire_many(shots, rng)
+    assert [len(m) for m in many] == [4, 4, 4, 2]
+    mechs = set()
+    for (pose, sensors), got in zip(shots, many):
+        one = model.fire(pose, sensors, rng, simultaneous=True)
+        for a, b in zip(got, one):
+            assert (a.sensor, a.mechanism, a.owner, a.via) == (b.sensor, b.mechanism, b.owner, b.via)
+            assert a.true_range == pytest.approx(b.true_range, abs=1e-12) or (
+                math.isinf(a.true_range) and math.isinf(b.true_range))
+            if a.mechanism == "crosstalk":
+                assert int(a.via.removeprefix("sonar_")) in sensors
+            mechs.add(a.mechanism)
+    assert len(mechs) >= 3
+    assert model.fire_many([], rng) == []
