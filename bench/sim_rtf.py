@@ -3,15 +3,20 @@
 
 Runs, each in its own ROS domain (localhost only):
   1. baseline: ``sim`` at ``rate 1`` (should read 1.0x: the measurement itself is checked);
-  2. ``sim`` alone at ``rate 0`` (as fast as possible);
-  3. ``sim`` + ``base`` (if src/mobi_base/mobi_base/base_node.py exists) at ``rate 0``, as two processes:
-     the base on sim time subscribes /clock and wheels/state and publishes wheels/command at its
-     control rate, i.e. the load of the `robot` profile (the base holds a zero twist).
+  2. ``sim`` alone at ``rate 0`` (as fast as possible), no devices, then ``sim`` + ``base`` (the
+     `robot` profile's load: the base on sim time subscribes /clock, wheels/state, sonar and
+     bumpers and publishes wheels/command at its control rate, holding a zero twist);
+  3. issue 3's target, every sensor at its configured rate (sonar ring 12 x 10 Hz, bumpers 50 Hz,
+     a stereo pair at 1 Hz, pan/tilt state), ``rate 0``: the sim alone standing at several places
+     of the default hallway (what the sensors see sets their cost), the sim alone with the robot
+     turning in place (the probe sends wheels/command; every sonar sweeps the walls), and sim +
+     base at the start and in the middle of the hall.
 The sim's own /diagnostics (1 Hz, wall) report its sim time; a probe takes the wall time of
 their arrival, so RTF = delta sim time / delta wall time over the window after a warm-up.
-Figures are printed as ratios against real time (1x) and against the baseline run of this process.
+Figures are printed as ratios against real time (1x) and against the baseline run of this process,
+with the CPU seconds each process spends per sim second (what bounds the RTF when a core is free).
 
-    python bench/sim_rtf.py [--seconds 6] [--steps-per-spin 4] [--physics-rate 200]
+    python bench/sim_rtf.py [--seconds 6] [--steps-per-spin 20] [--physics-rate 200]
 """
 from __future__ import annotations
 
@@ -50,13 +55,23 @@ def stop(p: subprocess.Popen) -> None:
 
 
 def measure(rate: float, with_base: bool, seconds: float, domain: int, sps: int, physics: float,
-            outdir: Path, clock_every: int = 1, devices: str = "none") -> float:
+            outdir: Path, clock_every: int = 1, devices: str = "none", pose=None, spin: float = 0.0):
+    """RTF and CPU s per sim s of each process for one configuration. ``pose`` (x, y, yaw) where the
+    robot stands (None: the world's start); ``spin`` [rad/s]: turn in place at this rate (the probe
+    sends the wheel commands; sim alone only)."""
     env = isolated_ros_env(domain)
     os.environ.update(env)   # the probe joins the same domain
     tag = f"rate{rate:g}{'_base' if with_base else ''}_{devices.replace(',', '+')}"
+    if pose is not None:
+        tag += "_at_" + "_".join(f"{v:g}" for v in pose)
+    if spin:
+        tag += f"_spin{spin:g}"
+    extra = ["-p", f"rate:={float(rate)}", "-p", f"devices:=[{devices}]", "-p", f"steps_per_spin:={sps}",
+             "-p", f"physics_rate:={float(physics)}", "-p", f"clock_every:={clock_every}"]
+    if pose is not None:
+        extra += ["-p", "start_pose:=[" + ",".join(f"{float(v)!r}" for v in pose) + "]"]
     sim = start("mobi_sim.sim_node", [str(ROOT / "src/mobi_sim/config/sim.yaml")], env, outdir / f"{tag}_sim.log",
-                ["-p", f"rate:={float(rate)}", "-p", f"devices:=[{devices}]", "-p", f"steps_per_spin:={sps}",
-                 "-p", f"physics_rate:={float(physics)}", "-p", f"clock_every:={clock_every}"])
+                extra)
     procs = [sim]
     if with_base:
         procs.append(start("mobi_base.base_node", [str(ROOT / "src/mobi_base/config/base.yaml")], env,
@@ -82,6 +97,20 @@ def measure(rate: float, with_base: bool, seconds: float, domain: int, sps: int,
                             samples.append((time.monotonic(), float(kv.value), [cpu(p) for p in procs]))
 
         probe.node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 10)
+        if spin:
+            # turning in place: every wheel at the same rate. The sim's command watchdog needs silence
+            # in sim *and* wall time, so a 20 Hz wall timer keeps the robot turning at any RTF.
+            from sensor_msgs.msg import JointState
+
+            from mobi_base import kinematics
+            from mobi_common.description import RobotGeometry, load_robot
+
+            robot = load_robot()
+            geom = RobotGeometry.from_description(robot)
+            cmd = JointState(name=[str(n) for n in robot["wheels"]["names"]],
+                             velocity=[float(v) for v in kinematics.inverse(0.0, 0.0, spin, geom)])
+            pub = probe.node.create_publisher(JointState, "wheels/command", 10)
+            probe.node.create_timer(0.05, lambda: pub.publish(cmd))
         probe.wait_for(lambda: len(samples) >= 2, 30.0, f"{tag}: sim diagnostics")
         t0 = time.monotonic()
         probe.wait_for(lambda: samples[-1][0] - t0 >= seconds, seconds + 15.0, f"{tag}: {seconds} s of samples")
@@ -95,6 +124,12 @@ def measure(rate: float, with_base: bool, seconds: float, domain: int, sps: int,
     (w0, s0, c0), (w1, s1, c1) = samples[1], samples[-1]
     cpu_per_sim = [(b - a) / (s1 - s0) for a, b in zip(c0, c1)]   # CPU s per sim s, per process
     return (s1 - s0) / (w1 - w0), cpu_per_sim
+
+
+#: places of the default hallway where the all-sensor runs stand: the start (west end, facing the
+#: long hall), mid-hall facing the open door of office 105 (doors, recesses, a pillar in view), and
+#: in the second hall facing north (the L-turn behind)
+POSES = {"start": None, "mid-hall": (12.0, 0.0, 1.5708), "hall 2": (21.0, 6.0, 1.5708)}
 
 
 def main() -> int:
@@ -112,28 +147,47 @@ def main() -> int:
     has_base = (ROOT / "src/mobi_base/mobi_base/base_node.py").is_file()
     rows = []
     common = (args.seconds, args.domain, args.steps_per_spin, args.physics_rate, outdir, args.clock_every)
-    base, base_cpu = measure(1.0, False, *common)
-    rows.append(("sim, rate 1 (baseline)", base, base_cpu))
-    rows.append(("sim alone, rate 0", *measure(0.0, False, *common)))
+    allsens = "sonar,bumpers,cameras"
+
+    def run(name, *a, **k):
+        rtf, cps = measure(*a, **k)
+        rows.append((name, rtf, cps))
+        print(f"  {name}: {rtf:.2f}x", flush=True)
+
+    print("measuring (each configuration starts its own processes):", flush=True)
+    run("sim, rate 1 (baseline)", 1.0, False, *common)
+    run("sim alone, rate 0", 0.0, False, *common)
     if has_base:
-        rows.append(("sim + base, rate 0", *measure(0.0, True, *common)))
-        # issue 3: every sensor at its configured rate (sonar ring, bumpers, stereo cameras)
-        rows.append(("sim(all sensors)+base", *measure(0.0, True, *common, devices="sonar,bumpers,cameras")))
+        run("sim + base, rate 0", 0.0, True, *common)
+    target_rows = []
+    for where, pose in POSES.items():
+        run(f"all sensors, {where}", 0.0, False, *common, devices=allsens, pose=pose)
+        target_rows.append(rows[-1])
+    run("all sensors, turning", 0.0, False, *common, devices=allsens, spin=0.5)
+    target_rows.append(rows[-1])
+    if has_base:
+        for where in ("start", "mid-hall"):
+            run(f"all sensors + base, {where}", 0.0, True, *common, devices=allsens, pose=POSES[where])
+            target_rows.append(rows[-1])
+    base = rows[0][1]
     load = os.getloadavg()[0]
-    print(f"simulator real-time factor (physics {args.physics_rate:g} Hz, steps_per_spin {args.steps_per_spin}, "
+    print(f"\nsimulator real-time factor (physics {args.physics_rate:g} Hz, steps_per_spin {args.steps_per_spin}, "
           f"clock every {args.clock_every} step(s), {os.cpu_count()} cores, load average {load:.1f}, "
           f"{args.seconds:g} s windows)")
-    print(f"{'configuration':24s} {'sim s / wall s':>15s} {'vs baseline':>12s} {'CPU s per sim s':>22s} "
+    print(f"{'configuration':30s} {'sim s / wall s':>15s} {'vs baseline':>12s} {'CPU s per sim s':>22s} "
           f"{'CPU-bound RTF':>14s}")
     for name, rtf, cps in rows:
         cpu_txt = " + ".join(f"{c:.4f}" for c in cps)
         bound = 1.0 / max(cps) if cps and max(cps) > 0 else float("nan")
-        print(f"{name:24s} {rtf:14.2f}x {rtf / base:11.2f}x {cpu_txt:>22s} {bound:13.1f}x")
+        print(f"{name:30s} {rtf:14.2f}x {rtf / base:11.2f}x {cpu_txt:>22s} {bound:13.1f}x")
     print("CPU s per sim s: per process (sim[, base]); CPU-bound RTF = 1 / the busiest process, what the run")
     print("would reach with a free core per process (the wall figure depends on the other load on the machine)")
     if not has_base:
         print("(mobi_base/base_node.py not found: sim + base not measured)")
-    print("targets: >= 20x for sim + base at rate 0 (issue 2); >= 10x with all sensors (issue 3)")
+    worst = min(target_rows, key=lambda r: r[1])
+    print(f"all sensors at rate 0: worst {worst[1]:.2f}x ({worst[0]}), best {max(r[1] for r in target_rows):.2f}x; "
+          f"target >= 10x (issue 3): {'met' if worst[1] >= 10.0 else 'NOT met'}")
+    print("target >= 20x for sim + base at rate 0 without sensors (issue 2)")
     print(f"node logs: {outdir}")
     return 0
 

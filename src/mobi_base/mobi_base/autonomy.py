@@ -40,7 +40,8 @@ from std_msgs.msg import Header
 from std_srvs.srv import Trigger
 
 from mobi_common.description import load_robot
-from mobi_common.node_util import LATCHED_QOS, RELIABLE_QOS, SENSOR_QOS, declare_settings
+from mobi_common.node_util import (LATCHED_QOS, RELIABLE_QOS, SENSOR_QOS, create_draining_subscription,
+                                   declare_settings)
 from mobi_interfaces.msg import BumperState, EStop
 
 from mobi_base import safety as sf
@@ -76,10 +77,11 @@ class BaseAutonomy:
                                        declare_settings(node, FollowPathSettings, prefix="follow_path."),
                                        declare_settings(node, FollowerSettings, prefix="follower."))
         self.estop_pub = node.create_publisher(EStop, ESTOP, LATCHED_QOS)
-        node.create_subscription(BumperState, BUMPERS, self.on_bumpers, RELIABLE_QOS)
-        node.create_subscription(Range, SONAR_RANGE, self.on_sonar, SENSOR_QOS)
+        # sensor bursts from a sim at rate 0 (12 sonar readings per 0.1 s): all queued per executor turn
+        create_draining_subscription(node, BumperState, BUMPERS, self.on_bumpers, RELIABLE_QOS)
+        create_draining_subscription(node, Range, SONAR_RANGE, self.on_sonar, SENSOR_QOS)
         node.create_subscription(Header, HEARTBEAT, self.on_heartbeat, SENSOR_QOS)
-        node.create_subscription(TwistStamped, CMD_VEL, self.on_cmd_vel, SENSOR_QOS)
+        node.on_cmd_vel(self.on_cmd_vel)             # the node's one cmd_vel subscription
         node.create_service(Trigger, RESET_ESTOP, self.on_reset)
         node.on_odometry(self._on_odometry)
         node.add_twist_filter(self.filter)

@@ -48,7 +48,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from mobi_common.description import DescriptionError, RobotGeometry, load_robot
-from mobi_common.node_util import Diagnostics, declare_settings, run_node
+from mobi_common.node_util import Diagnostics, create_draining_subscription, declare_settings, run_node
 from mobi_interfaces.msg import FrameTransform
 from mobi_interfaces.srv import NewFrame
 
@@ -102,14 +102,17 @@ def yaw_to_quaternion(yaw: float):
     return 0.0, 0.0, math.sin(0.5 * yaw), math.cos(0.5 * yaw)
 
 
-def pose_cov_6x6(c3: np.ndarray, planar_variance: float) -> List[float]:
-    """Row-major 6x6 (x, y, z, roll, pitch, yaw) from the 3x3 over (x, y, yaw)."""
-    c6 = np.zeros((6, 6))
-    idx = [0, 1, 5]
-    c6[np.ix_(idx, idx)] = c3
-    for k in (2, 3, 4):
-        c6[k, k] = planar_variance
-    return [float(v) for v in c6.reshape(-1)]
+_COV3_IN_6 = np.array([0, 1, 5, 6, 7, 11, 30, 31, 35])     # (x, y, yaw) block in a row-major 6x6
+_PLANAR_IN_6 = np.array([14, 21, 28])                        # z, roll, pitch diagonal
+
+
+def pose_cov_6x6(c3: np.ndarray, planar_variance: float) -> np.ndarray:
+    """Row-major 6x6 (x, y, z, roll, pitch, yaw) as a float64 (36,) array (what a message's
+    covariance field takes without a per-element check) from the 3x3 over (x, y, yaw)."""
+    c6 = np.zeros(36)
+    c6[_COV3_IN_6] = np.asarray(c3, dtype=float).reshape(9)
+    c6[_PLANAR_IN_6] = planar_variance
+    return c6
 
 
 def _stamp_s(stamp) -> float:
@@ -148,7 +151,14 @@ class BaseNode(Node):
 
         self.cmd_pub = self.create_publisher(JointState, topics.WHEELS_COMMAND, topics.WHEELS_COMMAND_QOS)
         self.odom_pub = self.create_publisher(OdometryMsg, topics.ODOM, topics.ODOM_QOS)
-        self.create_subscription(JointState, topics.WHEELS_STATE, self._on_wheels, topics.WHEELS_STATE_QOS)
+        self._odom_msg = OdometryMsg()
+        self._odom_msg.header.frame_id = self.settings.odom_frame
+        self._odom_msg.child_frame_id = self.settings.base_frame
+        self._cmd_msg = JointState(name=list(self.wheel_names))
+        # wheel states come in bursts from a sim at rate 0: take every queued one per executor turn
+        create_draining_subscription(self, JointState, topics.WHEELS_STATE, self._on_wheels,
+                                     topics.WHEELS_STATE_QOS)
+        self._cmd_vel_listeners: List[Callable[[TwistStamped], None]] = []
         self.create_subscription(TwistStamped, topics.CMD_VEL, self._on_cmd_vel, topics.CMD_VEL_QOS)
         self.create_service(NewFrame, topics.NEW_FRAME, self._on_new_frame)
         self.create_timer(1.0 / self.settings.control_rate, self._control)
@@ -184,11 +194,17 @@ class BaseNode(Node):
     def on_odometry(self, fn: Callable) -> None:
         self._odom_listeners.append(fn)
 
+    def on_cmd_vel(self, fn: Callable[[TwistStamped], None]) -> None:
+        """``fn(msg)`` sees every cmd_vel message (valid or not) before the limiter takes it."""
+        self._cmd_vel_listeners.append(fn)
+
     # ---- inputs ------------------------------------------------------------------------------
     def _now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
 
     def _on_cmd_vel(self, msg: TwistStamped) -> None:
+        for fn in self._cmd_vel_listeners:
+            fn(msg)
         t = msg.twist
         v = np.array([t.linear.x, t.linear.y, t.angular.z], dtype=float)
         if not np.all(np.isfinite([t.linear.x, t.linear.y, t.linear.z,
@@ -242,10 +258,8 @@ class BaseNode(Node):
     def _publish_odom(self, stamp, twist: np.ndarray, twist_cov: np.ndarray) -> None:
         s = self.settings
         p, c = self.odometry.pose, self.odometry.cov
-        m = OdometryMsg()
+        m = self._odom_msg                  # one message, refilled: every field is set below
         m.header.stamp = stamp
-        m.header.frame_id = s.odom_frame
-        m.child_frame_id = s.base_frame
         m.pose.pose.position.x = float(p[0])
         m.pose.pose.position.y = float(p[1])
         q = yaw_to_quaternion(float(p[2]))
@@ -276,10 +290,9 @@ class BaseNode(Node):
         self.last_twist = twist * scale
         self.last_wheel_command = wheels * scale
         self.diag.set_value("cmd_vel_timed_out", timed_out)
-        cmd = JointState()
+        cmd = self._cmd_msg
         cmd.header.stamp = self.get_clock().now().to_msg()
-        cmd.name = list(self.wheel_names)
-        cmd.velocity = [float(v) for v in self.last_wheel_command]
+        cmd.velocity = self.last_wheel_command.tolist()
         self.cmd_pub.publish(cmd)
 
     def _twist_from_sources(self, now: float, dt: float):

@@ -41,6 +41,51 @@ LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
+def take_queued(sub, limit: int = 1000):
+    """Yield the messages already queued on subscription ``sub`` without a turn of the executor
+    (rclpy's own take call, as its executor makes it), at most ``limit``; stops at the first empty
+    take. Raises ``NotImplementedError`` when this rclpy has no such call (the caller then leaves
+    the messages to the executor)."""
+    try:
+        handle, raw = sub.handle, sub.raw
+        take = handle.take_message
+    except AttributeError as e:
+        raise NotImplementedError(f"subscription take unavailable: {e}") from None
+    for _ in range(int(limit)):
+        with handle:
+            taken = take(sub.msg_type, raw)
+        if taken is None:
+            return
+        yield taken[0]
+
+
+def create_draining_subscription(node: Node, msg_type, topic: str, callback: Callable[[Any], None],
+                                 qos, limit: int = 100):
+    """A subscription whose callback, after the message the executor hands it, also handles (in
+    arrival order, up to ``limit``) the messages queued behind it.
+
+    rclpy's executors take one message per subscription per wait, and each wait costs about as
+    much Python as handling several messages, so a node fed bursts (a simulator at ``--rate 0``:
+    12 sonar readings per 0.1 s of sim time) falls behind and, on a keep-last queue, loses
+    messages. Draining takes a burst in one turn. ``callback`` gets each message exactly once."""
+    holder = {}
+    state = {"drain": True}
+
+    def on_message(msg):
+        callback(msg)
+        if not state["drain"]:
+            return
+        try:
+            for m in take_queued(holder["sub"], limit):
+                callback(m)
+        except NotImplementedError as e:
+            state["drain"] = False
+            node.get_logger().warning(f"{topic}: {e}; one message per executor turn")
+
+    holder["sub"] = sub = node.create_subscription(msg_type, topic, on_message, qos)
+    return sub
+
+
 def declare_settings(node: Node, cls: Type[T], prefix: str = "", **overrides: Any) -> T:
     """Declare one parameter per field of the frozen dataclass ``cls`` and return an instance.
 

@@ -42,7 +42,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 
 from mobi_common.description import load_robot
-from mobi_common.node_util import Diagnostics, declare_settings, run_node
+from mobi_common.node_util import Diagnostics, declare_settings, run_node, take_queued
 
 from . import topics
 from .clock import SimClock
@@ -241,13 +241,9 @@ class SimNode(Node):
         if not self._poll_ok:
             return
         try:
-            while True:
-                with self._cmd_sub.handle:
-                    taken = self._cmd_sub.handle.take_message(self._cmd_sub.msg_type, self._cmd_sub.raw)
-                if taken is None:
-                    return
-                self._on_command(taken[0])
-        except (AttributeError, TypeError) as e:   # a different rclpy: fall back to the executor
+            for msg in take_queued(self._cmd_sub):
+                self._on_command(msg)
+        except (NotImplementedError, TypeError) as e:   # a different rclpy: fall back to the executor
             self._poll_ok = False
             self.get_logger().warning(f"command polling unavailable ({e}); commands are taken between "
                                       f"executor turns only")
