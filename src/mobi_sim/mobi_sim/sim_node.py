@@ -314,17 +314,17 @@ class SimNode(Node):
             try:
                 dev.flush()
             except Exception as e:  # noqa: BLE001 - as in step_once
-                self._disable_device(entry, t=self.clock.t, e=e)
+                self._disable_device(entry, self.clock.t, e, "flush")
 
-    def _disable_device(self, entry, t: float, e: Exception) -> None:
+    def _disable_device(self, entry, t: float, e: Exception, what: str = "step") -> None:
         name, _ = entry
-        self.get_logger().error(f"device {name!r} failed at t = {t:.3f} s and is disabled: "
+        self.get_logger().error(f"device {name!r}: {what} failed at t = {t:.3f} s, device disabled: "
                                 f"{type(e).__name__}: {e}\n{traceback.format_exc()}")
         if entry in self.devices:
             self.devices.remove(entry)
         if entry in self._batching:
             self._batching.remove(entry)
-        self.device_errors.append(f"device {name!r}: step failed: {e}")
+        self.device_errors.append(f"device {name!r}: {what} failed: {e}")
         self.diag.set_status(DiagnosticStatus.ERROR, "; ".join(self.device_errors))
         self.diag.set_value("devices", ",".join(n for n, _ in self.devices) or "(none)")
 

@@ -317,3 +317,65 @@ def test_registered_devices_build_in_the_node():
     with running_sim(rate=1.0, devices=list(REGISTRY)) as sim:
         assert [n for n, _ in sim.devices] == present
         assert len(sim.device_errors) == len(REGISTRY) - len(present)
+
+
+def test_batching_devices_are_flushed_after_every_burst(tmp_path, monkeypatch):
+    """A device with flush() gets batch = True and a flush after every burst of steps (each
+    flush sees the steps since the last one, in order); one whose flush raises is disabled."""
+    (tmp_path / "fake_batch_devices.py").write_text(textwrap.dedent("""
+        class Batcher:
+            instances = []
+            def __init__(self, node, world, robot, rng):
+                self.batch = False
+                self.queued, self.bursts = [], []
+                Batcher.instances.append(self)
+            def step(self, t, body):
+                self.queued.append(t)
+            def flush(self):
+                self.bursts.append(self.queued)
+                self.queued = []
+        class BadFlush(Batcher):
+            def flush(self):
+                raise RuntimeError("flush on fire")
+    """))
+    monkeypatch.syspath_prepend(str(tmp_path))
+    import fake_batch_devices as fb
+
+    with running_sim(rate=0.0, steps_per_spin=7,
+                     devices=["fake_batch_devices:Batcher", "fake_batch_devices:BadFlush"]) as sim, \
+            Probe("p_batch") as probe:
+        dev = [d for d in fb.Batcher.instances if type(d) is fb.Batcher][-1]
+        assert dev.batch is True
+        probe.wait_for(lambda: len(dev.bursts) >= 5, 10, "5 flushed bursts")
+        bursts = [list(b) for b in dev.bursts[:5]]
+        assert all(len(b) == 7 for b in bursts)                              # steps_per_spin each
+        flat = [t for b in bursts for t in b]
+        np.testing.assert_allclose(np.diff(flat), 0.005, atol=1e-12)         # every step once, in order
+        assert [n for n, _ in sim.devices] == ["fake_batch_devices:Batcher"]
+        assert any("'fake_batch_devices:BadFlush': flush failed: flush on fire" in e for e in sim.device_errors)
+
+
+def test_sonar_through_the_node_every_sensor_at_its_rate_on_the_slot_grid():
+    """The sim node's sonar (batched per burst): every sensor fires at 10 Hz, stamped on the slot
+    grid, each stamp no later than the /clock the node has published when it arrives."""
+    from sensor_msgs.msg import Range
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    deep = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000, reliability=ReliabilityPolicy.RELIABLE)
+    with Probe("p_sonar") as probe:
+        probe.subscribe("sonar/range", Range, qos=deep)
+        with running_sim(rate=FAST, devices=["sonar"]) as sim:
+            probe.wait_for(lambda: len(probe.messages["sonar/range"]) >= 12 * 10 * 2, 20, "2 s of sonar")
+            clock_t = sim.clock.t
+        msgs = list(probe.messages["sonar/range"])
+    by_sensor = {}
+    for m in msgs:
+        by_sensor.setdefault(int(m.header.frame_id.removeprefix("sonar_")), []).append(t_of(m))
+        assert t_of(m) <= clock_t + 1e-9
+    assert sorted(by_sensor) == list(range(12))
+    stamps = [t_of(m) for m in msgs]
+    assert stamps == sorted(stamps)
+    slots = (np.array(stamps) - stamps[0]) * 30.0        # 3 slots of 4 every 0.1 s from the first step
+    np.testing.assert_allclose(slots, np.round(slots), atol=1e-6)
+    for k, st in by_sensor.items():
+        np.testing.assert_allclose(np.diff(st), 0.1, atol=1e-6)
