@@ -75,12 +75,21 @@ def create_draining_subscription(node: Node, msg_type, topic: str, callback: Cal
         callback(msg)
         if not state["drain"]:
             return
-        try:
-            for m in take_queued(holder["sub"], limit):
-                callback(m)
-        except NotImplementedError as e:
-            state["drain"] = False
-            node.get_logger().warning(f"{topic}: {e}; one message per executor turn")
+        queued = take_queued(holder["sub"], limit)
+        while True:
+            try:
+                m = next(queued)
+            except StopIteration:
+                return
+            except NotImplementedError as e:
+                state["drain"] = False
+                node.get_logger().warning(f"{topic}: {e}; one message per executor turn")
+                return
+            except Exception:  # noqa: BLE001 - a take during shutdown fails in odd ways (pybind11)
+                if not node.context.ok():
+                    return                      # shutting down: the executor ends the spin
+                raise
+            callback(m)
 
     holder["sub"] = sub = node.create_subscription(msg_type, topic, on_message, qos)
     return sub

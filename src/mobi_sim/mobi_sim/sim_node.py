@@ -247,6 +247,10 @@ class SimNode(Node):
             self._poll_ok = False
             self.get_logger().warning(f"command polling unavailable ({e}); commands are taken between "
                                       f"executor turns only")
+        except RuntimeError:
+            if self.context.ok():
+                raise
+            # shutting down (SIGINT/SIGTERM): a take then fails in odd ways; the burst loop ends
 
     # ------------------------------------------------------------------ stepping
     def _on_timer(self) -> None:
