@@ -53,6 +53,9 @@ try:
     rclpy.spin(n)
 except (KeyboardInterrupt, ExternalShutdownException):
     pass
+except Exception:  # a publish racing the SIGTERM shutdown fails with "context is invalid"
+    if rclpy.ok():
+        raise
 finally:
     n.destroy_node()
     rclpy.try_shutdown()
