@@ -67,6 +67,8 @@ class BumperDevice:
         self._free = BumperResult(pressed=np.zeros(n, bool), penetration=np.full(n, -np.inf),
                                   point=np.full((n, 2), np.nan), owner=[""] * n)
         self.published = 0
+        self._msg = BumperState()
+        self._msg.header.frame_id = self.settings.frame_id
         self._diag = getattr(node, "diag", None)      # the sim node's Diagnostics, when it has one
 
     def step(self, t: float, body) -> None:
@@ -96,10 +98,9 @@ class BumperDevice:
             self._diag.set_value("bumpers.pressed", ",".join(str(int(k)) for k in np.nonzero(res.pressed)[0]) or "-")
         self._last = res.pressed.copy()
         stamp = sim_time_msg(t)
-        msg = BumperState()
+        msg = self._msg                                   # refilled: stamp and switches change
         msg.header.stamp = stamp
-        msg.header.frame_id = self.settings.frame_id
-        msg.pressed = [bool(p) for p in res.pressed]
+        msg.pressed = res.pressed.tolist()
         self._pub.publish(msg)
         self.published += 1
         if self._truth is not None and self._truth.get_subscription_count() > 0:

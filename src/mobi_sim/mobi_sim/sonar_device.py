@@ -128,6 +128,7 @@ class SonarDevice:
         self.batch = False
         self.max_batch = 16
         self._pending: list[tuple[float, np.ndarray, list]] = []
+        self._msgs: dict[int, Range] = {}
         self._diag = getattr(node, "diag", None)      # the sim node's Diagnostics, when it has one
 
     def step(self, t: float, body) -> None:
@@ -174,19 +175,26 @@ class SonarDevice:
         self._publish(stamp, readings)
         return readings
 
-    def _publish(self, stamp: float, readings: list) -> None:
-        st = sim_time_msg(stamp)
-        fov = 2.0 * self.ring.half_angle
-        truth = self._truth is not None and self._truth.get_subscription_count() > 0   # JSON only when heard
-        for rd in readings:
-            frame = f"{self.settings.frame_prefix}{rd.sensor}"
-            msg = Range()
-            msg.header.stamp = st
-            msg.header.frame_id = frame
+    def _message(self, k: int) -> Range:
+        """Sensor k's Range message with its constant fields; refilled for every firing (building a
+        message is a good part of what publishing one costs)."""
+        msg = self._msgs.get(k)
+        if msg is None:
+            msg = self._msgs[k] = Range()
+            msg.header.frame_id = f"{self.settings.frame_prefix}{k}"
             msg.radiation_type = Range.ULTRASOUND
-            msg.field_of_view = float(fov)
+            msg.field_of_view = float(2.0 * self.ring.half_angle)
             msg.min_range = float(self.ring.min_range)
             msg.max_range = float(self.ring.max_range)
+        return msg
+
+    def _publish(self, stamp: float, readings: list) -> None:
+        st = sim_time_msg(stamp)
+        truth = self._truth is not None and self._truth.get_subscription_count() > 0   # JSON only when heard
+        for rd in readings:
+            msg = self._message(rd.sensor)
+            frame = msg.header.frame_id
+            msg.header.stamp = st
             msg.range = float(rd.range)
             msg.variance = float((self.model_settings.noise_rel * rd.range) ** 2) if math.isfinite(rd.range) else 0.0
             self._pub.publish(msg)
