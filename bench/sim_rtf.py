@@ -16,7 +16,7 @@ their arrival, so RTF = delta sim time / delta wall time over the window after a
 Figures are printed as ratios against real time (1x) and against the baseline run of this process,
 with the CPU seconds each process spends per sim second (what bounds the RTF when a core is free).
 
-    python bench/sim_rtf.py [--seconds 6] [--steps-per-spin 20] [--physics-rate 200]
+    python bench/sim_rtf.py [--seconds 6] [--steps-per-spin 40] [--physics-rate 200]
 """
 from __future__ import annotations
 
@@ -135,7 +135,7 @@ POSES = {"start": None, "mid-hall": (12.0, 0.0, 1.5708), "hall 2": (21.0, 6.0, 1
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=6.0, help="wall seconds measured per configuration")
-    ap.add_argument("--steps-per-spin", type=int, default=20)
+    ap.add_argument("--steps-per-spin", type=int, default=40)
     ap.add_argument("--physics-rate", type=float, default=200.0)
     ap.add_argument("--clock-every", type=int, default=1, help="publish /clock every N physics steps")
     # 215..232 are valid localhost domains that the test harness (pick_domain_id: 1..100) never uses,

@@ -77,13 +77,15 @@ def main() -> None:
     print(f"baseline, full ring (12 x one)     : {12 * t_base1 * 1e3:9.3f} ms   (1.00x)")
     print(f"vectorized, full ring in one call  : {t_ring * 1e3:9.3f} ms   ({12 * t_base1 / t_ring:7.1f}x faster)")
     print(f"vectorized, one slot of 4 + crosstalk: {t_slot * 1e3:7.3f} ms")
-    # the sim node at rate 0: a burst of 20 steps at 200 Hz (0.1 s) holds 3 slots, fired in one call
-    burst = [(pose, [0, 3, 6, 9]), ((5.01, 0.0, 0.1), [1, 4, 7, 10]), ((5.02, 0.0, 0.1), [2, 5, 8, 11])]
+    # the sim node at rate 0: a burst of 40 steps at 200 Hz (0.2 s) holds 6 slots, fired in one call
+    # (the robot moving 1 cm per slot)
+    order = [[0, 3, 6, 9], [1, 4, 7, 10], [2, 5, 8, 11]]
+    burst = [((5.0 + 0.01 * k, 0.0, 0.1), order[k % 3]) for k in range(6)]
     t_burst = timeit(lambda: model.fire_many(burst, rng), args.repeats)
-    print(f"vectorized, 3 slots in one call (a burst): {t_burst * 1e3:.3f} ms   "
-          f"({3 * t_slot / t_burst:.2f}x faster than 3 slot calls)")
+    print(f"vectorized, 6 slots in one call (a burst): {t_burst * 1e3:.3f} ms   "
+          f"({6 * t_slot / t_burst:.2f}x faster than 6 slot calls)")
     print(f"sonar load at 12 x 10 Hz in slots of 4: {30 * t_slot * 1e3:.1f} ms per sim second one slot at a time, "
-          f"{10 * t_burst * 1e3:.1f} ms in bursts of 3 (caps the real-time factor at {1.0 / (10 * t_burst):.0f}x)")
+          f"{5 * t_burst * 1e3:.1f} ms in bursts of 6 (caps the real-time factor at {1.0 / (5 * t_burst):.0f}x)")
     print(f"bumper ring, one step               : {t_bump * 1e3:9.3f} ms   ({t_bump / t_one:.2f}x one firing)")
     # the stereo pair (mobi_sim.camera_model) for the same per-sim-second budget
     cscene = Scene.from_world(world)
@@ -98,9 +100,9 @@ def main() -> None:
     print(f"camera {rig.width}x{rig.height}, render level / tilted : {t_lvl * 1e3:7.3f} / {t_tlt * 1e3:.3f} ms "
           f"({t_tlt / t_lvl:.2f}x level)")
     print(f"camera add_noise                    : {t_noise * 1e3:9.3f} ms   ({t_noise / t_lvl:.2f}x one render)")
-    per_s = 10 * t_burst + pair
-    print(f"sensor load per sim second (sonar 10 bursts of 3 slots + one level pair): {per_s * 1e3:.1f} ms "
-          f"(sonar {10 * t_burst / per_s:.0%}, cameras {pair / per_s:.0%}; caps the real-time factor at "
+    per_s = 5 * t_burst + pair
+    print(f"sensor load per sim second (sonar 5 bursts of 6 slots + one level pair): {per_s * 1e3:.1f} ms "
+          f"(sonar {5 * t_burst / per_s:.0%}, cameras {pair / per_s:.0%}; caps the real-time factor at "
           f"{1.0 / per_s:.0f}x)")
 
     out = Path(args.out)

@@ -7,7 +7,7 @@ sim:
     start_pose: [.nan, .nan, .nan]   # [x, y, yaw]; any NaN = the world's robot_start
     rate: 1.0                 # real-time factor; 0 = as fast as possible (the launcher's --rate)
     physics_rate: 200.0       # Hz, sim time
-    steps_per_spin: 20        # rate 0: physics steps per executor turn (wheel commands are taken between every step)
+    steps_per_spin: 40        # rate 0: physics steps per executor turn (wheel commands are taken between every step)
     clock_every: 1            # /clock every physics step
     wheel_state_rate: 50.0    # Hz, sim time
     ground_truth_rate: 50.0   # Hz, sim time; 0 = every step

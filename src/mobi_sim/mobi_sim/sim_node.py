@@ -71,7 +71,7 @@ class SimSettings:
         "[x, y, yaw] of base_link in map at t = 0 [m, m, rad]; any NaN = the world's robot_start"))
     rate: float = field(default=1.0, metadata=_d("real-time factor: sim seconds per wall second; 0 = as fast as possible"))
     physics_rate: float = field(default=200.0, metadata=_d("physics steps per sim second [Hz]"))
-    steps_per_spin: int = field(default=20, metadata=_d(
+    steps_per_spin: int = field(default=40, metadata=_d(
         "at rate 0: physics steps per executor turn (incoming messages are processed between turns)"))
     clock_every: int = field(default=1, metadata=_d("publish /clock every this many physics steps"))
     wheel_state_rate: float = field(default=50.0, metadata=_d("wheels/state rate [Hz, sim time]"))
