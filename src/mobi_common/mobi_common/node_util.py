@@ -8,7 +8,9 @@ Settings convention (STYLE.md 3-4): each component has one frozen dataclass whos
 from __future__ import annotations
 
 import dataclasses
+import signal
 import sys
+import threading
 from typing import Any, Callable, Type, TypeVar
 
 import rclpy
@@ -179,7 +181,16 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None, multith
 
     Returns a process exit code: 0 on a clean stop (SIGINT/SIGTERM), 1 when the node raised,
     2 when its parameters were rejected at construction.
+
+    SIGINT stops the node the way SIGTERM does: rclpy's own handler shuts the context down and the
+    executor ends with ExternalShutdownException. Python's default SIGINT handler is replaced by one
+    that only notes the signal, because its KeyboardInterrupt can fire inside the Python code that
+    rclpy's C++ take/publish calls run (message conversion) and come out as an unrelated pybind11
+    RuntimeError ("Unable to convert call argument '0' ..."): seen as nodes exiting 1 on SIGINT.
     """
+    signalled: list[int] = []
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, lambda signum, _frame: signalled.append(signum))
     rclpy.init(args=args if args is not None else sys.argv)
     node = None
     code = 0
@@ -191,8 +202,15 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None, multith
     except (KeyboardInterrupt, ExternalShutdownException):
         code = 0
     except ValueError as e:  # bad parameters / description: a clear message, no traceback
-        print(f"[fatal] {e}", file=sys.stderr)
-        code = 2
+        if signalled or not rclpy.ok():
+            code = 0            # a signal during start-up: construction failed because we stop
+        else:
+            print(f"[fatal] {e}", file=sys.stderr)
+            code = 2
+    except Exception:  # noqa: BLE001 - re-raised unless it is the stop itself
+        if not (signalled or not rclpy.ok()):
+            raise
+        code = 0                # the context went down under a call in flight: that is the stop
     finally:
         if node is not None:
             node.destroy_node()
