@@ -187,6 +187,9 @@ def main() -> int:
     worst = min(target_rows, key=lambda r: r[1])
     print(f"all sensors at rate 0: worst {worst[1]:.2f}x ({worst[0]}), best {max(r[1] for r in target_rows):.2f}x; "
           f"target >= 10x (issue 3): {'met' if worst[1] >= 10.0 else 'NOT met'}")
+    ref = rows[1][1]
+    print(f"the machine's own speed varies (this 2-core machine: the no-device sim alone read 66x-146x on one "
+          f"day); here {ref:.1f}x, and the worst all-sensor run is {worst[1] / ref:.3f} of it (0.14-0.16 seen)")
     print("target >= 20x for sim + base at rate 0 without sensors (issue 2)")
     print(f"node logs: {outdir}")
     return 0
