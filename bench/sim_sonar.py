@@ -16,7 +16,7 @@ import numpy as np
 
 from mobi_common.description import load_robot
 from mobi_sim.bumper_model import BumperModel, BumperRing
-from mobi_sim.camera_model import RenderSettings, Rig, Scene, add_noise, render_camera
+from mobi_sim.camera_model import RenderSettings, Rig, Scene, add_noise, render_camera, render_pair
 from mobi_sim.sonar_model import (SonarModel, SonarModelSettings, SonarRing, SonarScene, plot_rotational_scan,
                                   reference_first_echo, rotational_scan, scan_phenomena)
 from mobi_sim.world import load_world
@@ -95,11 +95,15 @@ def main() -> None:
     t_lvl = timeit(lambda: render_camera(cscene, pose, 0.0, 0.0, "left", rig, rset), n_cam)
     t_tlt = timeit(lambda: render_camera(cscene, pose, 0.0, 0.2, "left", rig, rset), n_cam)
     img = render_camera(cscene, pose, 0.0, 0.0, "left", rig, rset)
+    add_noise(img, rig.pixel_noise, rng)          # builds its quantile table once: not part of the time
     t_noise = timeit(lambda: add_noise(img, rig.pixel_noise, rng), n_cam)
     pair = 2 * (t_lvl + t_noise)
     print(f"camera {rig.width}x{rig.height}, render level / tilted : {t_lvl * 1e3:7.3f} / {t_tlt * 1e3:.3f} ms "
           f"({t_tlt / t_lvl:.2f}x level)")
     print(f"camera add_noise                    : {t_noise * 1e3:9.3f} ms   ({t_noise / t_lvl:.2f}x one render)")
+    t_pair = timeit(lambda: render_pair(cscene, pose, 0.0, 0.0, rig, rset, rng), n_cam)
+    print(f"image pair (left + right, rendered and noised): {t_pair * 1e3:7.3f} ms   "
+          f"({t_pair / pair:.2f}x the sum of its parts)")
     per_s = 5 * t_burst + pair
     print(f"sensor load per sim second (sonar 5 bursts of 6 slots + one level pair): {per_s * 1e3:.1f} ms "
           f"(sonar {5 * t_burst / per_s:.0%}, cameras {pair / per_s:.0%}; caps the real-time factor at "
