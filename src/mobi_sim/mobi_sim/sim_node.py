@@ -282,7 +282,9 @@ class SimNode(Node):
             # shutting down (SIGINT/SIGTERM) in the middle of a burst: nothing left to do
 
     def step_once(self) -> None:
-        """One physics step: motors, body, encoders; publish what is due; run the devices."""
+        """One physics step: motors, body, encoders; publish what is due; run the devices.
+        Batching devices (the sonar) publish at ``flush_devices``, which the timer calls after each
+        burst: a caller stepping the node by hand calls it too."""
         s = self.settings
         clk = self.clock
         if s.command_timeout > 0 and not self._timed_out and \
