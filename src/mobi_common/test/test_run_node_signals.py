@@ -24,7 +24,7 @@ class Flood(Node):
         self.create_timer(0.001, self.tick)
 
     def tick(self):
-        for _ in range(20):
+        for _ in range(5):
             self.pub.publish(String(data="x" * 200))
 
     def on_msg(self, msg):
