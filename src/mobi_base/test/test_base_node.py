@@ -10,13 +10,9 @@ import math
 import numpy as np
 import pytest
 import rclpy
-from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry as OdometryMsg
 from rclpy.parameter import Parameter
-from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import JointState
 
 from mobi_common import se2
 from mobi_common.description import RobotGeometry, load_robot
@@ -24,33 +20,16 @@ from mobi_common.testing import NodeRunner, Probe
 from mobi_interfaces.srv import NewFrame
 from mobi_base import kinematics as kin
 from mobi_base.base_node import BaseNode, pose_cov_6x6, yaw_to_quaternion
-from mobi_base.odometry import step_relation
-
-STEP_NS = 10_000_000
-DT = STEP_NS * 1e-9
+from mobi_base.testing import DT, STEP_NS, LockstepSim
 
 
-def _t(ns: int) -> Time:
-    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
-
-
-class FakeSim:
-    """Wheels with an acceleration-limited motor, exact rigid-body motion, /clock in lockstep."""
+class FakeSim(LockstepSim):
+    """The lockstep wheels and clock, plus the base's odom and diagnostics heard."""
 
     def __init__(self, probe: Probe, geom):
-        self.p, self.geom = probe, geom
-        n = probe.node
-        self.clock_pub = n.create_publisher(Clock, "/clock", 10)
-        self.state_pub = n.create_publisher(JointState, "wheels/state", 10)
-        self.cmd_pub = n.create_publisher(TwistStamped, "cmd_vel", 10)
-        probe.subscribe("wheels/command", JointState)
+        super().__init__(probe, geom)
         probe.subscribe("odom", OdometryMsg)
         probe.subscribe("/diagnostics", DiagnosticArray)
-        self.ns = 0
-        self.angle = np.zeros(3)
-        self.rate = np.zeros(3)
-        self.pose = np.zeros(3)
-        self.names = ["wheel_0", "wheel_1", "wheel_2"]
 
     def connect(self):
         n = self.p.node
@@ -58,45 +37,6 @@ class FakeSim:
                                     (self.clock_pub, self.state_pub, self.cmd_pub))
                         and n.count_publishers("wheels/command") > 0
                         and n.count_publishers("odom") > 0, 10.0, "base node discovery")
-
-    def publish_state(self, stamp_ns=None, positions=None, names=None):
-        m = JointState()
-        m.header.stamp = _t(self.ns if stamp_ns is None else stamp_ns)
-        m.name = self.names if names is None else names
-        m.position = [float(a) for a in (self.angle if positions is None else positions)]
-        m.velocity = [float(r) for r in self.rate]
-        self.state_pub.publish(m)
-
-    def send_cmd(self, vx, vy, w, frame=""):
-        m = TwistStamped()
-        m.header.stamp = _t(self.ns)
-        m.header.frame_id = frame
-        m.twist.linear.x, m.twist.linear.y, m.twist.angular.z = float(vx), float(vy), float(w)
-        self.cmd_pub.publish(m)
-
-    def _command_at(self, ns):
-        for m in reversed(self.p.messages["wheels/command"]):
-            if m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec >= ns:
-                return m
-        return None
-
-    def step(self, before_clock=None):
-        """Advance 10 ms: publish state + clock, wait for the base's command of this period, integrate it."""
-        self.ns += STEP_NS
-        self.publish_state()
-        if before_clock:
-            before_clock()
-        self.clock_pub.publish(Clock(clock=_t(self.ns)))
-        cmd = self.p.wait_for(lambda: self._command_at(self.ns), 5.0, f"wheels/command at {self.ns} ns")
-        target = np.array(cmd.velocity)
-        amax = self.geom.wheel_max_accel * DT
-        new_rate = self.rate + np.clip(target - self.rate, -amax, amax)
-        mean_rate = 0.5 * (self.rate + new_rate)
-        self.angle = self.angle + mean_rate * DT
-        self.rate = new_rate
-        vx, vy, w = kin.forward(mean_rate, self.geom)
-        self.pose = se2.compose(self.pose, step_relation([vx * DT, vy * DT, w * DT]))
-        return cmd
 
 
 @pytest.fixture(scope="module")

@@ -11,12 +11,10 @@ import math
 import numpy as np
 import pytest
 import rclpy
-from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Pose2D, TwistStamped
 from rclpy.action import ActionClient
 from rclpy.parameter import Parameter
-from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import JointState, Range
+from sensor_msgs.msg import Range
 from std_msgs.msg import Header
 from std_srvs.srv import Trigger
 
@@ -29,37 +27,22 @@ from mobi_interfaces.msg import BumperState, EStop
 from mobi_base import kinematics as kin
 from mobi_base import safety as sf
 from mobi_base.base_node import BaseNode
-from mobi_base.odometry import step_relation
+from mobi_base.testing import STEP_NS, LockstepSim, stamp
 
-STEP_NS = 10_000_000
-DT = STEP_NS * 1e-9
 R = FollowPath.Result
 
 
-def _t(ns: int) -> Time:
-    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
-
-
-class FakeSim:
+class FakeSim(LockstepSim):
     """Lockstep wheels + clock + heartbeat; optional wall at x = wall_x (odom) seen by sonar_0..."""
 
     def __init__(self, probe: Probe, geom):
-        self.p, self.geom = probe, geom
+        super().__init__(probe, geom)
         n = probe.node
-        self.clock_pub = n.create_publisher(Clock, "/clock", 10)
-        self.state_pub = n.create_publisher(JointState, "wheels/state", 10)
         self.bump_pub = n.create_publisher(BumperState, "bumpers", RELIABLE_QOS)
         self.sonar_pub = n.create_publisher(Range, "sonar/range", 10)
         self.hb_pub = n.create_publisher(Header, "base/heartbeat", 10)
-        self.cmd_pub = n.create_publisher(TwistStamped, "cmd_vel", 10)
-        probe.subscribe("wheels/command", JointState)
         probe.subscribe("base/estop", EStop, LATCHED_QOS)
         self.client = ActionClient(n, FollowPath, "base/follow_path")
-        self.ns = 0
-        self.angle = np.zeros(3)
-        self.rate = np.zeros(3)
-        self.pose = np.zeros(3)
-        self.names = ["wheel_0", "wheel_1", "wheel_2"]
         self.heartbeat = True
         self.wall_x = None
         self.feedback = []
@@ -71,15 +54,9 @@ class FakeSim:
                         and n.count_publishers("wheels/command") > 0 and self.client.server_is_ready(),
                         10.0, "base node discovery")
 
-    def _command_at(self, ns):
-        for m in reversed(self.p.messages["wheels/command"]):
-            if m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec >= ns:
-                return m
-        return None
-
     def bumpers(self, pressed_idx):
         m = BumperState()
-        m.header.stamp = _t(self.ns)
+        m.header.stamp = stamp(self.ns)
         m.pressed = [k in pressed_idx for k in range(12)]
         self.bump_pub.publish(m)
 
@@ -92,37 +69,15 @@ class FakeSim:
                 continue
             ox = self.pose[0] + self.geom.sonar_mount_radius * math.cos(ang)
             m = Range()
-            m.header.stamp = _t(self.ns)
+            m.header.stamp = stamp(self.ns)
             m.header.frame_id = f"sonar_{k}"
             m.range = float(self.wall_x - ox)
             self.sonar_pub.publish(m)
 
-    def step(self, before_clock=None):
-        self.ns += STEP_NS
-        m = JointState()
-        m.header.stamp = _t(self.ns)
-        m.name = self.names
-        m.position = [float(a) for a in self.angle]
-        m.velocity = [float(r) for r in self.rate]
-        self.state_pub.publish(m)
+    def _inputs(self):
         if self.heartbeat:
-            self.hb_pub.publish(Header(stamp=_t(self.ns)))
+            self.hb_pub.publish(Header(stamp=stamp(self.ns)))
         self._sonar()
-        if before_clock:
-            before_clock()
-        self.clock_pub.publish(Clock(clock=_t(self.ns)))
-        cmd = self.p.wait_for(lambda: self._command_at(self.ns), 5.0, f"wheels/command at {self.ns} ns")
-        self.integrate(np.array(cmd.velocity))
-        return cmd
-
-    def integrate(self, target):
-        amax = self.geom.wheel_max_accel * DT
-        new_rate = self.rate + np.clip(target - self.rate, -amax, amax)
-        mean_rate = 0.5 * (self.rate + new_rate)
-        self.angle = self.angle + mean_rate * DT
-        self.rate = new_rate
-        vx, vy, w = kin.forward(mean_rate, self.geom)
-        self.pose = se2.compose(self.pose, step_relation([vx * DT, vy * DT, w * DT]))
 
     def send(self, goal: FollowPath.Goal):
         fut = self.client.send_goal_async(goal, feedback_callback=lambda f: self.feedback.append(f.feedback))
@@ -367,7 +322,7 @@ def test_link_watchdog_stops_and_needs_a_fresh_command(setup):
 
     def cmd():
         m = TwistStamped()
-        m.header.stamp = _t(sim.ns)
+        m.header.stamp = stamp(sim.ns)
         m.twist.linear.x = 0.1
         sim.cmd_pub.publish(m)
     for _ in range(40):

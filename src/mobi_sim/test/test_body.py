@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from mobi_base.kinematics import forward, inverse, inverse_matrix
+from mobi_common import se2
 from mobi_common.description import RobotGeometry, bumper_polygon, load_robot
 from mobi_sim.omni_body import BodySettings, OmniBody, penetration, se2_step
 from mobi_sim.world import load_world, parse_world
@@ -35,10 +36,8 @@ def arc(twist, T):
 
 
 def relative(p1, p2):
-    c, s = math.cos(p1[2]), math.sin(p1[2])
-    d = p2[:2] - p1[:2]
-    return np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1],
-                     (p2[2] - p1[2] + math.pi) % (2 * math.pi) - math.pi])
+    """p2 seen from p1 (p1^-1 composed with p2)."""
+    return se2.compose(se2.inverse(p1), p2)
 
 
 def test_core_modules_do_not_import_rclpy():
