@@ -19,6 +19,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from mobi_base.kinematics import forward, inverse
+from mobi_common import se2
 from mobi_common.description import RobotGeometry, load_robot
 from mobi_common.node_util import RELIABLE_QOS, SENSOR_QOS
 from mobi_common.testing import Probe
@@ -99,10 +100,8 @@ def arc(twist, T):
 
 
 def relative(p1, p2):
-    c, s = math.cos(p1[2]), math.sin(p1[2])
-    d = p2[:2] - p1[:2]
-    return np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1],
-                     (p2[2] - p1[2] + math.pi) % (2 * math.pi) - math.pi])
+    """p2 seen from p1 (p1^-1 composed with p2)."""
+    return se2.compose(se2.inverse(p1), p2)
 
 
 def test_wheel_command_moves_ground_truth_as_the_kinematics_says():
@@ -357,7 +356,7 @@ def test_batching_devices_are_flushed_after_every_burst(tmp_path, monkeypatch):
 
 def test_sonar_through_the_node_every_sensor_at_its_rate_on_the_slot_grid():
     """The sim node's sonar (batched per burst): every sensor fires at 10 Hz, stamped on the slot
-    grid, each stamp no later than the /clock the node has published when it arrives."""
+    grid, no stamp later than the sim's last step."""
     from sensor_msgs.msg import Range
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -366,7 +365,7 @@ def test_sonar_through_the_node_every_sensor_at_its_rate_on_the_slot_grid():
         probe.subscribe("sonar/range", Range, qos=deep)
         with running_sim(rate=FAST, devices=["sonar"]) as sim:
             probe.wait_for(lambda: len(probe.messages["sonar/range"]) >= 12 * 10 * 2, 20, "2 s of sonar")
-            clock_t = sim.clock.t
+        clock_t = sim.clock.t                  # the sim has stopped: nothing later can arrive stamped
         msgs = list(probe.messages["sonar/range"])
     by_sensor = {}
     for m in msgs:
