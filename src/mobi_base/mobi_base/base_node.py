@@ -36,6 +36,10 @@ Extension points (for the trajectory follower, e-stop, guarded moves, link watch
 """
 from __future__ import annotations
 
+if __name__ == "__main__":               # started as a node process: a SIGINT while importing stops it
+    from mobi_common.signals import note_sigint
+    note_sigint()
+
 import math
 import sys
 from dataclasses import dataclass, field

@@ -78,8 +78,19 @@ class LockstepSim:
         self._inputs()
         if before_clock:
             before_clock()
-        self.clock_pub.publish(Clock(clock=stamp(self.ns)))
-        cmd = self.p.wait_for(lambda: self.command_at(self.ns), 5.0, f"wheels/command at {self.ns} ns")
+        clock = Clock(clock=stamp(self.ns))
+        self.clock_pub.publish(clock)
+        cmd = None
+        for _ in range(5):
+            try:
+                cmd = self.p.wait_for(lambda: self.command_at(self.ns), 1.0, f"wheels/command at {self.ns} ns")
+                break
+            except TimeoutError:
+                # the base's best-effort /clock reader may match this writer only after a sample was
+                # sent (discovery is per side): the same time again is harmless, a lost one stalls
+                self.clock_pub.publish(clock)
+        if cmd is None:
+            raise TimeoutError(f"no wheels/command at {self.ns} ns within 5 s (clock sent 5 times)")
         self.integrate(np.array(cmd.velocity))
         return cmd
 

@@ -8,9 +8,7 @@ Settings convention (STYLE.md 3-4): each component has one frozen dataclass whos
 from __future__ import annotations
 
 import dataclasses
-import signal
 import sys
-import threading
 from typing import Any, Callable, Type, TypeVar
 
 import rclpy
@@ -19,6 +17,8 @@ from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, Si
 from rclpy.node import Node
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
+
+from mobi_common.signals import note_sigint, received
 
 T = TypeVar("T")
 
@@ -188,13 +188,13 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None, multith
     rclpy's C++ take/publish calls run (message conversion) and come out as an unrelated pybind11
     RuntimeError ("Unable to convert call argument '0' ..."): seen as nodes exiting 1 on SIGINT.
     """
-    signalled: list[int] = []
-    if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGINT, lambda signum, _frame: signalled.append(signum))
+    note_sigint()
     rclpy.init(args=args if args is not None else sys.argv)
     node = None
     code = 0
     try:
+        if received():          # stopped while still importing: rclpy's handler was not there yet
+            return 0
         node = factory()
         executor = MultiThreadedExecutor() if multithreaded else SingleThreadedExecutor()
         executor.add_node(node)
@@ -202,13 +202,13 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None, multith
     except (KeyboardInterrupt, ExternalShutdownException):
         code = 0
     except ValueError as e:  # bad parameters / description: a clear message, no traceback
-        if signalled or not rclpy.ok():
+        if received() or not rclpy.ok():
             code = 0            # a signal during start-up: construction failed because we stop
         else:
             print(f"[fatal] {e}", file=sys.stderr)
             code = 2
     except Exception:  # noqa: BLE001 - re-raised unless it is the stop itself
-        if not (signalled or not rclpy.ok()):
+        if not (received() or not rclpy.ok()):
             raise
         code = 0                # the context went down under a call in flight: that is the stop
     finally:

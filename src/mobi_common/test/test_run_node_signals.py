@@ -54,3 +54,29 @@ def test_a_signal_under_message_load_stops_the_node_cleanly(sig):
                 p.communicate()
         assert p.returncode == 0, f"attempt {attempt}: exit {p.returncode}\n{err}"
         assert "Traceback" not in err, err
+
+
+EARLY = r'''
+import os, signal, sys
+from mobi_common.signals import note_sigint
+note_sigint()                                  # as a node module does first when run as __main__
+os.kill(os.getpid(), signal.SIGINT)            # the launcher stops it while it is still importing
+import numpy, scipy.special                    # noqa: F401,E401  (the imports go on)
+from rclpy.node import Node
+from mobi_common.node_util import run_node
+built = []
+sys.exit(run_node(lambda: built.append(1) or Node("never")))
+'''
+
+
+def test_a_sigint_while_importing_ends_the_node_cleanly_without_building_it():
+    p = subprocess.run([sys.executable, "-c", EARLY], env=dict(os.environ), capture_output=True, text=True,
+                       timeout=60)
+    assert p.returncode == 0, p.stderr
+    assert "Traceback" not in p.stderr and "KeyboardInterrupt" not in p.stderr, p.stderr
+
+
+def test_node_modules_note_sigint_only_when_run_as_main():
+    code = ("import signal; h = signal.getsignal(signal.SIGINT); import mobi_base.base_node, mobi_sim.sim_node; "
+            "assert signal.getsignal(signal.SIGINT) is h")
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=60)

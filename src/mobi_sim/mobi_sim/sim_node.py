@@ -26,6 +26,10 @@ Every stamp is sim time.
 """
 from __future__ import annotations
 
+if __name__ == "__main__":               # started as a node process: a SIGINT while importing stops it
+    from mobi_common.signals import note_sigint
+    note_sigint()
+
 import math
 import sys
 import time
@@ -35,7 +39,6 @@ from dataclasses import dataclass, field
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
 from nav_msgs.msg import Odometry
-from rclpy._rclpy_pybind11 import RCLError
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -276,7 +279,7 @@ class SimNode(Node):
                 self._poll_commands()
                 self.step_once()
             self.flush_devices()
-        except RCLError:
+        except Exception:  # noqa: BLE001 - re-raised unless the context went down under the burst
             if self.context.ok():
                 raise
             # shutting down (SIGINT/SIGTERM) in the middle of a burst: nothing left to do
@@ -311,6 +314,8 @@ class SimNode(Node):
                 try:
                     entry[1].step(t, self.body)
                 except Exception as e:  # noqa: BLE001 - one broken device must not stop the sim
+                    if not self.context.ok():
+                        raise               # shutting down under the device's publish: not its fault
                     self._disable_device(entry, t, e)
 
     def flush_devices(self) -> None:
@@ -320,6 +325,8 @@ class SimNode(Node):
             try:
                 dev.flush()
             except Exception as e:  # noqa: BLE001 - as in step_once
+                if not self.context.ok():
+                    raise
                 self._disable_device(entry, self.clock.t, e, "flush")
 
     def _disable_device(self, entry, t: float, e: Exception, what: str = "step") -> None:

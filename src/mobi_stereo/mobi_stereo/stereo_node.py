@@ -19,6 +19,10 @@ the same stamp (``stamp_mismatch``), pairs without a head state within ``head_st
 """
 from __future__ import annotations
 
+if __name__ == "__main__":               # started as a node process: a SIGINT while importing stops it
+    from mobi_common.signals import note_sigint
+    note_sigint()
+
 import sys
 import threading
 from dataclasses import dataclass, field
