@@ -6,8 +6,8 @@ import json
 
 import pytest
 import yaml
+from diagnostic_msgs.msg import DiagnosticArray
 from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import CameraInfo
 
 from mobi_common.node_util import SENSOR_QOS
 
@@ -25,12 +25,21 @@ def test_recording_robot_profile_keeps_every_message(launched):
         probe.wait_for(lambda t=topic: any(i.node_name.startswith("bag_recorder")
                                            for i in probe.node.get_subscriptions_info_by_topic(t)),
                        60.0, f"the recorder subscribed to {topic}")
-    # DDS matching is per writer-reader pair and can lag the graph under load: let the slowest
-    # stream (camera_info, 5 Hz) reach the probe ten times before the 4 s window starts
-    for side in ("left", "right"):
-        probe.subscribe(f"/stereo/{side}/camera_info", CameraInfo, qos=SENSOR_QOS, keep=20)
-    for side in ("left", "right"):
-        probe.wait_for_messages(f"/stereo/{side}/camera_info", 10, 60.0)
+    # DDS matching is per writer-reader pair and can lag the graph under load (a fresh-clone run
+    # once recorded no camera_info at all in the window): start the window only when the
+    # recorder's own /diagnostics count messages on every sim topic
+    heard = {}
+
+    def on_diag(msg):
+        for st in msg.status:
+            if st.name.startswith("bag_recorder"):
+                for kv in st.values:
+                    if kv.key.endswith(".messages"):
+                        heard[kv.key[:-len(".messages")]] = int(kv.value)
+
+    probe.node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 50)
+    probe.wait_for(lambda: all(heard.get(t, 0) > 0 for t in SIM_TOPICS), 60.0,
+                   "the recorder counting messages on every sim topic")
     probe.subscribe("/clock", Clock, qos=SENSOR_QOS, keep=1)
     t0 = probe.wait_for_messages("/clock", 1, 30.0)[-1].clock.sec
     probe.wait_for(lambda: probe.last("/clock").clock.sec >= t0 + 4, 120.0, "4 s of sim time")
