@@ -40,8 +40,7 @@ from std_msgs.msg import Header
 from std_srvs.srv import Trigger
 
 from mobi_common.description import load_robot
-from mobi_common.node_util import (LATCHED_QOS, RELIABLE_QOS, SENSOR_QOS, create_draining_subscription,
-                                   declare_settings)
+from mobi_common.node_util import LATCHED_QOS, RELIABLE_QOS, SENSOR_QOS, declare_settings
 from mobi_interfaces.msg import BumperState, EStop
 
 from mobi_base import safety as sf
@@ -77,10 +76,11 @@ class BaseAutonomy:
                                        declare_settings(node, FollowPathSettings, prefix="follow_path."),
                                        declare_settings(node, FollowerSettings, prefix="follower."))
         self.estop_pub = node.create_publisher(EStop, ESTOP, LATCHED_QOS)
-        # sensor bursts from a sim at rate 0 (12 sonar readings per 0.1 s): all queued per executor turn
-        create_draining_subscription(node, BumperState, BUMPERS, self.on_bumpers, RELIABLE_QOS)
-        create_draining_subscription(node, Range, SONAR_RANGE, self.on_sonar, SENSOR_QOS)
-        node.create_subscription(Header, HEARTBEAT, self.on_heartbeat, SENSOR_QOS)
+        # sensor bursts from a sim at rate 0 (12 sonar readings per 0.1 s): all queued per executor
+        # turn; in lockstep held until the next tick (BaseNode.create_input_subscription)
+        node.create_input_subscription(BumperState, BUMPERS, self.on_bumpers, RELIABLE_QOS)
+        node.create_input_subscription(Range, SONAR_RANGE, self.on_sonar, SENSOR_QOS)
+        node.create_input_subscription(Header, HEARTBEAT, self.on_heartbeat, SENSOR_QOS)
         node.on_cmd_vel(self.on_cmd_vel)             # the node's one cmd_vel subscription
         node.create_service(Trigger, RESET_ESTOP, self.on_reset)
         node.on_odometry(self._on_odometry)
@@ -139,17 +139,21 @@ class BaseAutonomy:
             self.publish_state()
 
     def _stop_now(self) -> None:
-        """Zero wheel command now (not at the next control tick), limiter and source stopped."""
+        """Zero wheel command now (not at the next control tick), limiter and source stopped.
+        In lockstep the bumpers are handled at the tick, just before the control period whose
+        answer (zero, the latch gates it) is the command: no separate message."""
         node = self.node
+        node.last_twist = np.zeros(3)
+        node.last_wheel_command = np.zeros(3)
+        node.limiter.stop()
+        node.clear_twist_source()
+        if node.settings.lockstep:
+            return
         cmd = JointState()
         cmd.header.stamp = node.get_clock().now().to_msg()
         cmd.name = list(node.wheel_names)
         cmd.velocity = [0.0] * len(node.wheel_names)
         node.cmd_pub.publish(cmd)
-        node.last_twist = np.zeros(3)
-        node.last_wheel_command = np.zeros(3)
-        node.limiter.stop()
-        node.clear_twist_source()
 
     def on_sonar(self, msg: Range) -> None:
         fid = msg.header.frame_id
@@ -163,7 +167,11 @@ class BaseAutonomy:
             self.node.diag.reject("sonar_range", str(e))
 
     def on_heartbeat(self, msg: Header) -> None:
-        self.watchdog.activity(self._now())
+        """Link activity. In lockstep at the sim time the heartbeat was sent (its stamp, when it
+        is a time not after the base's), so when it is handled does not matter."""
+        now = self._now()
+        t = msg.stamp.sec + 1e-9 * msg.stamp.nanosec
+        self.watchdog.activity(t if self.node.settings.lockstep and 0.0 < t <= now else now)
 
     def on_cmd_vel(self, msg: TwistStamped) -> None:
         """A cmd_vel the node accepts (finite, base frame) is a fresh command; any other is activity."""

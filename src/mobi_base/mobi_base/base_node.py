@@ -23,6 +23,13 @@ Service
                      previous call, then restarts the accumulation. parent = previous frame name
                      (``first_frame`` initially), child = request name or ``F_<n>``.
 
+Lockstep (``lockstep: true``; docs/lockstep.md): the base is the simulator's lockstep participant.
+Each ``wheels/state`` is a tick: the base updates its odometry, handles every input that came in
+since the previous tick (cmd_vel, bumpers, sonar, heartbeat: held until the tick, then taken
+topic by topic in arrival order), runs one control period at the tick's time and answers with its
+``wheels/command`` stamped with the tick's stamp. Its clock is the tick's time (not /clock), so
+what it does is the same whatever the machine's load; the control timer is not used.
+
 Onboard autonomy (``self.autonomy``, :mod:`mobi_base.autonomy`, docs/base_autonomy.md): the
 ``base/follow_path`` action, ``base/estop`` / ``base/reset_estop``, ``bumpers``, ``sonar/range``,
 ``base/heartbeat``; it plugs into the extension points below.
@@ -49,10 +56,12 @@ import numpy as np
 from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry as OdometryMsg
 from rclpy.node import Node
+from rclpy.time import Time
 from sensor_msgs.msg import JointState
 
 from mobi_common.description import DescriptionError, RobotGeometry, load_robot
-from mobi_common.node_util import Diagnostics, create_draining_subscription, declare_settings, run_node
+from mobi_common.node_util import (Diagnostics, create_draining_subscription, declare_settings, run_node,
+                                   take_queued)
 from mobi_interfaces.msg import FrameTransform
 from mobi_interfaces.srv import NewFrame
 
@@ -78,6 +87,9 @@ class BaseSettings:
         "description": "name of the frame the first base/new_frame call is relative to"})
     planar_variance: float = field(default=1e-6, metadata={
         "description": "variance given to z, roll, pitch in the 6x6 covariances (flat floor) [m^2, rad^2]"})
+    lockstep: bool = field(default=False, metadata={
+        "description": "lockstep participant: answer every wheels/state tick with the wheel command for the "
+                       "next period, stamped with the tick (control runs on ticks, not on a timer)"})
 
     def __post_init__(self):
         if not (math.isfinite(self.control_rate) and self.control_rate > 0):
@@ -123,6 +135,42 @@ def _stamp_s(stamp) -> float:
     return stamp.sec + 1e-9 * stamp.nanosec
 
 
+class TickInputs:
+    """Lockstep: inputs taken at the tick, then handled in a fixed order (one topic after the
+    other, in registration order; each topic's messages in arrival order), every message once.
+
+    Their subscriptions live on a helper node that no executor spins, so a sonar reading or a
+    bumper state never wakes the base between ticks: they wait in their queues (keep-last
+    ``depth``) until the tick takes them (``take_queued``)."""
+
+    def __init__(self):
+        self.entries: list = []
+
+    def add(self, sub, callback: Callable) -> None:
+        self.entries.append((sub, callback))
+
+    def handle(self) -> int:
+        n = 0
+        for sub, callback in self.entries:
+            for m in take_queued(sub):
+                callback(m)
+                n += 1
+        return n
+
+
+def drive_clock_by_ticks(node: Node) -> None:
+    """Detach ``node``'s clock from /clock: the node sets it itself (``set_ros_time_override``) to
+    the time of the tick it handles, so its time is the same at any load and ordering."""
+    ts = getattr(node, "_time_source", None)
+    clock = node.get_clock()
+    if ts is not None:
+        ts._associated_clocks.discard(clock)          # rclpy's TimeSource keeps its clocks in this set
+        if getattr(ts, "_clock_sub", None) is not None:
+            node.destroy_subscription(ts._clock_sub)
+            ts._clock_sub = None
+    clock._set_ros_time_is_active(True)
+
+
 class BaseNode(Node):
     """Node ``base``; see the module docstring for its interface."""
 
@@ -159,13 +207,21 @@ class BaseNode(Node):
         self._odom_msg.header.frame_id = self.settings.odom_frame
         self._odom_msg.child_frame_id = self.settings.base_frame
         self._cmd_msg = JointState(name=list(self.wheel_names))
+        self.tick_inputs = TickInputs()
+        self._tick_node = None                 # lockstep: holds the input subscriptions (not spun)
+        self._last_tick = None                 # lockstep: stamp (msg) of the tick last answered
+        self.ticks_answered = 0
+        if self.settings.lockstep:
+            drive_clock_by_ticks(self)
         # wheel states come in bursts from a sim at rate 0: take every queued one per executor turn
         create_draining_subscription(self, JointState, topics.WHEELS_STATE, self._on_wheels,
                                      topics.WHEELS_STATE_QOS)
         self._cmd_vel_listeners: List[Callable[[TwistStamped], None]] = []
-        self.create_subscription(TwistStamped, topics.CMD_VEL, self._on_cmd_vel, topics.CMD_VEL_QOS)
+        self.create_input_subscription(TwistStamped, topics.CMD_VEL, self._on_cmd_vel, topics.CMD_VEL_QOS)
         self.create_service(NewFrame, topics.NEW_FRAME, self._on_new_frame)
-        self.create_timer(1.0 / self.settings.control_rate, self._control)
+        if not self.settings.lockstep:
+            self.create_timer(1.0 / self.settings.control_rate, self._control)
+        self.diag.set_value("lockstep", self.settings.lockstep)
         self.diag.set_value("twist_source", "cmd_vel")
         bound = stop_latency_bound(self.limits, self.geom)
         self.diag.set_value("stop_latency_bound_s", f"{bound:.3f}")
@@ -191,6 +247,23 @@ class BaseNode(Node):
         self._source = None
         self.limiter.output = self.last_twist.copy()
         self.diag.set_value("twist_source", "cmd_vel")
+
+    def create_input_subscription(self, msg_type, topic: str, callback: Callable, qos):
+        """An input of the base. Free running: a draining subscription (every queued message per
+        executor turn). Lockstep: its messages are held and handled at the next tick, before the
+        control period (:class:`TickInputs`), so the answer does not depend on arrival timing."""
+        if not self.settings.lockstep:
+            return create_draining_subscription(self, msg_type, topic, callback, qos)
+        if self._tick_node is None:
+            # the process's --ros-args (node name, remaps) are the base's: the helper takes none and
+            # subscribes to the names as the base resolves them
+            self._tick_node = Node(f"{self.get_name()}_tick_inputs", namespace=self.get_namespace(),
+                                   context=self.context, use_global_arguments=False,
+                                   start_parameter_services=False, enable_rosout=False)
+        sub = self._tick_node.create_subscription(msg_type, self.resolve_topic_name(topic),
+                                                  lambda m: None, qos)
+        self.tick_inputs.add(sub, callback)
+        return sub
 
     def add_twist_filter(self, fn: Callable[[np.ndarray, float], np.ndarray]) -> None:
         self._filters.append(fn)
@@ -235,6 +308,30 @@ class BaseNode(Node):
             self.diag.reject("wheels_non_finite", f"angles {angles}")
             return
         stamp = _stamp_s(msg.header.stamp)
+        if self.settings.lockstep:
+            self._on_tick(msg, angles, stamp)
+            return
+        self._odometry_step(msg, angles, stamp)
+
+    def _on_tick(self, msg: JointState, angles: np.ndarray, stamp: float) -> None:
+        """Lockstep: odometry, the inputs since the last tick, one control period, the answer."""
+        last = self._last_tick
+        if last is not None:
+            last_s = _stamp_s(last)
+            if stamp == last_s:                # the same tick again (sent while participants join)
+                self.cmd_pub.publish(self._cmd_msg)
+                return
+            if stamp < last_s:
+                self.diag.reject("wheels_out_of_order", f"tick {stamp:.6f} before {last_s:.6f}")
+                return
+        self._odometry_step(msg, angles, stamp)
+        self._last_tick = msg.header.stamp
+        self.get_clock().set_ros_time_override(Time.from_msg(msg.header.stamp))
+        self.tick_inputs.handle()
+        self._control(msg.header.stamp)
+        self.ticks_answered += 1
+
+    def _odometry_step(self, msg: JointState, angles: np.ndarray, stamp: float) -> None:
         if self._last_wheel_stamp is not None and stamp <= self._last_wheel_stamp:
             self.diag.reject("wheels_out_of_order",
                              f"stamp {stamp:.6f} not after {self._last_wheel_stamp:.6f}")
@@ -277,7 +374,9 @@ class BaseNode(Node):
         self.odom_pub.publish(m)
 
     # ---- control loop ------------------------------------------------------------------------
-    def _control(self) -> None:
+    def _control(self, tick=None) -> None:
+        """One control period: the active source's twist, the filters, saturation, the wheel
+        command. ``tick``: the stamp (msg) of the lockstep tick answered (None: the timer's)."""
         now = self._now()
         dt = 1.0 / self.settings.control_rate if self._last_control is None else now - self._last_control
         if dt <= 0:
@@ -295,7 +394,7 @@ class BaseNode(Node):
         self.last_wheel_command = wheels * scale
         self.diag.set_value("cmd_vel_timed_out", timed_out)
         cmd = self._cmd_msg
-        cmd.header.stamp = self.get_clock().now().to_msg()
+        cmd.header.stamp = tick if tick is not None else self.get_clock().now().to_msg()
         cmd.velocity = self.last_wheel_command.tolist()
         self.cmd_pub.publish(cmd)
 
@@ -310,6 +409,12 @@ class BaseNode(Node):
         return self.limiter.step(now, dt)
 
     # ---- service -----------------------------------------------------------------------------
+    def destroy_node(self):
+        if self._tick_node is not None:
+            self._tick_node.destroy_node()
+            self._tick_node = None
+        return super().destroy_node()
+
     def _on_new_frame(self, request: NewFrame.Request, response: NewFrame.Response) -> NewFrame.Response:
         if not self.odometry.initialized:
             response.success = False

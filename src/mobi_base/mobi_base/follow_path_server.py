@@ -8,7 +8,9 @@ follows it, :mod:`mobi_base.safety` gives the sonar guard's speed cap.
 
 Goal handling (all on the node's single executor thread; no thread, no busy coroutine):
 
-* A goal is accepted at once and queued; the next control cycle validates it and plans it. Invalid
+* A goal is accepted at once and queued; the first control cycle at or after its ``start_time``
+  (sim time; zero: the next one) validates it and plans it. A start time makes a sequence of
+  goals independent of when the offboard side sent them (lockstep runs are then the same). Invalid
   goals end with ``OUTCOME_REJECTED`` and the reason in ``message`` (also a counted rejection on
   /diagnostics): frame_id other than the odometry frame (or empty), unknown mode or heading mode,
   fewer than two points, NaN/inf, coinciding points, a corner that does not fit, a limit <= 0 (for
@@ -265,9 +267,14 @@ class FollowPathServer:
 
     # ---- control loop --------------------------------------------------------------------
     def poll(self, now: float) -> None:
-        """Start queued goals (the newest preempts the running one). Called by the node each cycle."""
+        """Start queued goals (the newest preempts the running one) whose ``start_time`` has come.
+        Called by the node each cycle."""
         while self._pending:
-            gh = self._pending.pop(0)
+            gh = self._pending[0]
+            st = gh.request.start_time
+            if gh.is_active and not gh.is_cancel_requested and st.sec + 1e-9 * st.nanosec > now + 1e-9:
+                return                          # not yet: it waits in the queue, in order
+            self._pending.pop(0)
             if not gh.is_active:
                 continue
             if gh.is_cancel_requested:
@@ -397,7 +404,8 @@ class FollowPathServer:
 
     def _deliver_now(self, gh, outcome, message, pose, rms) -> None:
         self._results[bytes(gh.goal_id.uuid)] = FollowPath.Result(
-            outcome=outcome, message=message, final_pose=pose2d(pose), rms_tracking_error=float(rms))
+            outcome=outcome, message=message, final_pose=pose2d(pose), rms_tracking_error=float(rms),
+            end_time=self.node.get_clock().now().to_msg())
         self.finished.append((bytes(gh.goal_id.uuid), outcome))
         del self.finished[:-100]
         if gh.is_active:

@@ -2,6 +2,8 @@
 
 Only ``/clock``, ``/tf`` and ``/diagnostics`` are absolute (ARCHITECTURE.md §4).
 """
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
 from mobi_common.node_util import RELIABLE_QOS, SENSOR_PUB_QOS, SENSOR_QOS
 
 #: sensor_msgs/JointState from the simulator (or hardware): wheel_0..2 encoder angle [rad], rate [rad/s]
@@ -28,7 +30,9 @@ RESET_ESTOP = "base/reset_estop"
 FOLLOW_PATH = "base/follow_path"
 
 #: inputs: best effort so that a reliable or a best-effort publisher both match
-WHEELS_STATE_QOS = SENSOR_QOS
+#: reliable: in lockstep every wheels/state is a tick the base must answer (a lost one stalls the run)
+WHEELS_STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50,
+                              reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 CMD_VEL_QOS = SENSOR_QOS
 #: outputs
 WHEELS_COMMAND_QOS = RELIABLE_QOS

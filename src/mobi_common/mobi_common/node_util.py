@@ -61,6 +61,40 @@ def take_queued(sub, limit: int = 1000):
         yield taken[0]
 
 
+class SubscriptionWaiter:
+    """Block until one of ``subs`` has a message, for at most a timeout, without an executor turn.
+
+    The simulator in lockstep waits for its participants' answers inside its stepping callback:
+    an rcl wait set on just those subscriptions (what rclpy's executor builds for every entity of
+    the node) wakes when an answer arrives, so waiting costs no CPU and no executor overhead.
+    The messages stay queued: take them with :func:`take_queued`."""
+
+    def __init__(self, node: Node, subs: list):
+        self._subs = list(subs)
+        self._context = node.context
+
+    def wait(self, timeout_s: float) -> bool:
+        """True when a subscription has data (or the context is going down); False on timeout."""
+        from contextlib import ExitStack
+
+        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+        if not self._context.ok():
+            return True
+        with ExitStack() as stack:
+            handles = []
+            for sub in self._subs:
+                stack.enter_context(sub.handle)
+                handles.append(sub.handle)
+            stack.enter_context(self._context.handle)
+            ws = _rclpy.WaitSet(len(handles), 0, 0, 0, 0, 0, self._context.handle)
+            ws.clear_entities()
+            for h in handles:
+                ws.add_subscription(h)
+            ws.wait(max(0, int(timeout_s * 1e9)))
+            return bool(ws.get_ready_entities("subscription"))
+
+
 def create_draining_subscription(node: Node, msg_type, topic: str, callback: Callable[[Any], None],
                                  qos, limit: int = 100):
     """A subscription whose callback, after the message the executor hands it, also handles (in

@@ -83,6 +83,12 @@ def launch_parser(prog: str = "mobi launch") -> argparse.ArgumentParser:
                    help="stop everything after S wall-clock seconds")
     p.add_argument("--host", choices=("robot", "offboard"),
                    help="start only the nodes of this host side of the profile")
+    p.add_argument("--no-lockstep", action="store_true",
+                   help="run the simulator free (real time, for wall-clock measurements): it does not wait "
+                        "for the profile's lockstep participants")
+    p.add_argument("--lockstep-with", metavar="NAME", action="append", default=[],
+                   help="one more lockstep participant outside the profile (a program answering on "
+                        "lockstep/ack, e.g. the demo); repeatable")
     p.add_argument("--dry-run", action="store_true",
                    help="print each node's command line and exit without starting anything")
     return p
@@ -125,6 +131,19 @@ def plan_launch(args: argparse.Namespace, environ: dict[str, str] | None = None)
             sim["world"] = str(world.resolve())
         if args.rate is not None:
             sim["rate"] = float(args.rate)
+    if profile.lockstep is not None and not getattr(args, "no_lockstep", False):
+        ls = profile.lockstep
+        parts = list(ls.participants) + [p for p in (getattr(args, "lockstep_with", None) or [])
+                                         if p not in ls.participants]
+        sim = overrides.setdefault(profile.sim_node, {})
+        sim.update({"lockstep.participants": parts, "lockstep.timeout": float(ls.timeout),
+                    "lockstep.on_timeout": ls.on_timeout})
+        for n in profile.nodes:
+            if n.name in parts and n.name != profile.sim_node:
+                overrides.setdefault(n.name, {})["lockstep"] = True
+    elif getattr(args, "lockstep_with", None):
+        raise UsageError("--lockstep-with: " + ("--no-lockstep was given" if profile.lockstep is not None
+                                                else f"profile {profile.path} has no lockstep"))
     for expr in args.sets:
         node, param, value = parse_set(expr, profile)
         overrides.setdefault(node, {})[param] = value

@@ -1,11 +1,16 @@
 """`mobi demo`: the main job.
 
-First version (issue 2): start the `robot` profile (sim + base, separate processes over DDS)
-through the real launcher, drive a rectangular loop in the default hallway (each leg a FollowPath
-goal the onboard base follows on odometry, as a robot that does not know the truth would; a
-heartbeat keeps its link watchdog fed), and print odometry against
-the simulator's ground truth at every corner with the uncertainty the base reports (1-sigma and
-the NEES of the error). The simulator's truth is read here only to report, never to drive.
+Start the `robot` profile (sim + base, separate processes over DDS) through the real launcher, in
+lockstep at rate 0 with this program as one more lockstep participant ("demo"), drive a
+rectangular loop in the default hallway (each leg a FollowPath goal the onboard base follows on
+odometry, as a robot that does not know the truth would; a heartbeat stamped with the sim time
+keeps its link watchdog fed), and print odometry against the simulator's ground truth at every
+corner with the uncertainty the base reports (1-sigma and the NEES of the error). The simulator's
+truth is read here only to report, never to drive.
+
+In lockstep the run is the same, bit for bit, for the same seed, whatever the machine's load:
+each leg starts at a sim time fixed by the previous leg's end (FollowPath's start_time), and the
+corner reports read odometry and truth at the sim time the leg ended.
 """
 from __future__ import annotations
 
@@ -22,18 +27,21 @@ from pathlib import Path
 import numpy as np
 
 DEMO_DOC = __doc__
+PARTICIPANT = "demo"                 # this program's name among the lockstep participants
 
 
 @dataclass(frozen=True)
 class LoopSettings:
     """A rectangle in odom: `length` along +x from the start, `width` to the left."""
 
-    length: float = 5.0          # [m]
-    width: float = 0.3           # [m] the default hallway is 2 m wide and the robot 0.69 m: the
-    #                              odometry's cross-track drift (~11 cm 1-sigma after 5 m) must fit too
+    length: float = 3.0          # [m]
+    width: float = 0.3           # [m] the default hallway is 2 m wide and the robot 0.65 m: the
+    #                              odometry's cross-track drift (~6 cm 1-sigma after 3 m) must fit too
     speed: float = 0.4           # [m/s] cruise
     accel: float = 0.4           # [m/s^2] tangential and lateral limit of the legs
     heartbeat_period: float = 0.1  # [s] sim time, keeps the base's link watchdog fed
+    first_start: float = 1.0     # [s] sim time the first leg starts at
+    pause: float = 0.5           # [s] sim time between the end of a leg and the start of the next
 
 
 def waypoints(s: LoopSettings, start: np.ndarray) -> list[np.ndarray]:
@@ -60,9 +68,11 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="mobi demo", description=DEMO_DOC,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--world", help="world file (default: the shipped hallway)")
-    ap.add_argument("--rate", type=float, default=4.0,
-                    help="simulator real-time factor (0: as fast as possible; the offboard side here is one "
-                         "Python process that must keep the base's 1 s link watchdog fed, so keep it modest)")
+    ap.add_argument("--rate", type=float, default=0.0,
+                    help="simulator real-time factor (0, the default: as fast as the lockstep participants go)")
+    ap.add_argument("--no-lockstep", action="store_true",
+                    help="run the simulator free (not waiting for the base and the demo): the run then "
+                         "depends on the machine's load")
     ap.add_argument("--domain", type=int, default=None, help="ROS_DOMAIN_ID (default: from the pid)")
     ap.add_argument("--run-dir", default=None, help="run directory (default runs/demo-<time>)")
     ap.add_argument("--seed", type=int, default=1, help="simulator seed")
@@ -82,6 +92,8 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.update(env)
     cmd = [sys.executable, "-m", "mobi_launch.cli", "launch", "robot", "--domain", str(domain),
            "--rate", str(args.rate), "--run-dir", str(run_dir), "--set", f"sim.seed={args.seed}"]
+    lockstep = not args.no_lockstep
+    cmd += ["--lockstep-with", PARTICIPANT] if lockstep else ["--no-lockstep"]
     if args.world:
         cmd += ["--world", args.world]
     record = not args.no_record and _have_recorder()
@@ -94,7 +106,7 @@ def main(argv: list[str] | None = None) -> int:
     probe = None
     try:
         probe = Probe("demo", use_sim_time=True)
-        code = _drive(probe, s, args.timeout, launcher)
+        code = _drive(probe, s, args.timeout, launcher, lockstep)
     finally:
         if probe is not None:
             probe.close()
@@ -118,61 +130,111 @@ def _have_recorder() -> bool:
     return importlib.util.find_spec("mobi_bag.record") is not None
 
 
-def _drive(probe, s: LoopSettings, timeout: float, launcher) -> int:
+def _stamp_ns(stamp) -> int:
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def _drive(probe, s: LoopSettings, timeout: float, launcher, lockstep: bool = True) -> int:
     """The offboard side, as in 1987: send each leg of the loop to the onboard base as a
-    FollowPath goal (the base plans and follows it on its own, on sim time, so the run is the
-    same at any real-time factor), keep the link alive with a heartbeat, and compare odometry
-    with the truth at every corner."""
+    FollowPath goal (the base plans and follows it on its own, on sim time), keep the link alive
+    with a heartbeat, and compare odometry with the truth at every corner.
+
+    As a lockstep participant the demo holds the simulation while it decides: from the moment a
+    leg's result has arrived until the next leg is accepted by the base (and at the start until the
+    first leg is). Each leg starts ``pause`` after the previous one ended, in sim time."""
+    from builtin_interfaces.msg import Time
     from geometry_msgs.msg import Pose2D
     from nav_msgs.msg import Odometry
     from rclpy.action import ActionClient
     from std_msgs.msg import Header
 
     from mobi_common.node_util import LATCHED_QOS, RELIABLE_QOS, SENSOR_QOS
+    from mobi_common.participant import LockstepParticipant
     from mobi_interfaces.action import FollowPath
     from mobi_interfaces.msg import EStop
 
     node = probe.node
     probe.subscribe("base/estop", EStop, qos=LATCHED_QOS, keep=10)
-    probe.subscribe("odom", Odometry, qos=SENSOR_QOS, keep=10)
-    probe.subscribe("sim/ground_truth", Odometry, qos=SENSOR_QOS, keep=10)
+    probe.subscribe("odom", Odometry, qos=RELIABLE_QOS)
+    probe.subscribe("sim/ground_truth", Odometry, qos=RELIABLE_QOS)
     heartbeat = node.create_publisher(Header, "base/heartbeat", RELIABLE_QOS)
+    beat_ns = int(round(s.heartbeat_period * 1e9))
+    state = {"done": None, "consumed": True}
 
-    def beat():
-        m = Header()
-        m.stamp = node.get_clock().now().to_msg()
-        heartbeat.publish(m)
+    def beat(stamp) -> None:
+        heartbeat.publish(Header(stamp=stamp))
 
-    node.create_timer(s.heartbeat_period, beat)       # sim time: keeps pace at any rate
+    def on_tick(stamp) -> None:                    # every heartbeat_period of sim time, at the tick
+        if _stamp_ns(stamp) % beat_ns == 0:
+            beat(stamp)
+
+    def gate() -> bool:                            # hold the sim from a leg's result to the next goal
+        d = state["done"]
+        return state["consumed"] or d is None or not d.done()
+
+    participant = None
+    if lockstep:
+        participant = LockstepParticipant(node, PARTICIPANT, on_tick=on_tick, gate=gate,
+                                          lookahead=0.5 * s.pause)
+        participant.hold()
+    else:
+        node.create_timer(s.heartbeat_period, lambda: beat(node.get_clock().now().to_msg()))
     client = ActionClient(node, FollowPath, "base/follow_path")
     t_end = time.monotonic() + timeout
-    print("[demo] waiting for odom, ground truth and the base's follow_path server ...")
-    probe.wait_for(lambda: (probe.last("odom") is not None and probe.last("sim/ground_truth") is not None
-                            and client.server_is_ready()) or launcher.poll() is not None,
-                   60.0, "odom, ground truth and base/follow_path")
+    print("[demo] waiting for the base's follow_path server ...")
+    probe.wait_for(lambda: client.server_is_ready() or launcher.poll() is not None,
+                   60.0, "base/follow_path")
     if launcher.poll() is not None:
         print(f"[demo] launcher exited early with code {launcher.returncode}")
         return 1
-    start = _pose_of(probe.last("odom"))
-    truth0 = _pose_of(probe.last("sim/ground_truth"))
-    corners = waypoints(s, start)
-    rows = []
-    print(f"[demo] driving a {s.length:.1f} m x {s.width:.1f} m loop at {s.speed:.2f} m/s "
-          f"(Smooth Driver legs followed onboard)")
-    for i, goal_pose in enumerate(corners):
-        here = _pose_of(probe.last("odom"))
+
+    def at(topic: str, t_ns: int, what: str):
+        """The message of ``topic`` stamped ``t_ns`` (the newest at or before it when free running)."""
+        def find():
+            buf = probe.messages.get(topic) or []
+            for m in reversed(buf):
+                ns = _stamp_ns(m.header.stamp)
+                if ns == t_ns or (not lockstep and ns <= t_ns):
+                    return m
+            return None
+        return probe.wait_for(lambda: find() or launcher.poll() is not None, 30.0, what)
+
+    def send(i: int, here: np.ndarray, goal_pose: np.ndarray, start_ns: int):
         goal = FollowPath.Goal(frame_id="odom", mode=FollowPath.Goal.MODE_SMOOTH_DRIVER,
                                heading_mode=FollowPath.Goal.HEADING_FIXED, max_speed=s.speed,
                                max_accel=s.accel, max_lat_accel=s.accel, max_lat_jerk=1.0,
                                max_yaw_rate=0.5)
+        if lockstep:
+            goal.start_time = Time(sec=start_ns // 1_000_000_000, nanosec=start_ns % 1_000_000_000)
         goal.points = [Pose2D(x=float(here[0]), y=float(here[1]), theta=float(here[2])),
                        Pose2D(x=float(goal_pose[0]), y=float(goal_pose[1]), theta=float(goal_pose[2]))]
-        sent = client.send_goal_async(goal)
-        handle = probe.wait_for_future(sent, 30.0, f"leg {i + 1} accepted")
+        handle = probe.wait_for_future(client.send_goal_async(goal), 30.0, f"leg {i + 1} accepted")
         if not handle.accepted:
+            return None
+        state["done"], state["consumed"] = handle.get_result_async(), False
+        return state["done"]
+
+    start_ns = int(round(s.first_start * 1e9))
+    here = np.zeros(3)                             # the base's odometry starts at the origin of odom
+    corners = waypoints(s, here)
+    rows = []
+    print(f"[demo] driving a {s.length:.1f} m x {s.width:.1f} m loop at {s.speed:.2f} m/s "
+          f"(Smooth Driver legs followed onboard{', lockstep' if lockstep else ''})")
+    start = truth0 = None
+    for i, goal_pose in enumerate(corners):
+        done = send(i, here, goal_pose, start_ns)
+        if done is None:
             print(f"[demo] leg {i + 1} rejected by the base")
             return 1
-        done = handle.get_result_async()
+        if participant is not None:                # sent and accepted: the sim may go on
+            participant.release() if i == 0 else participant.poke()
+        if start is None:
+            od0 = at("odom", start_ns, "odom at the first leg's start")
+            gt0 = at("sim/ground_truth", start_ns, "ground truth at the first leg's start")
+            if launcher.poll() is not None:
+                print(f"[demo] launcher exited early with code {launcher.returncode}")
+                return 1
+            start, truth0 = _pose_of(od0), _pose_of(gt0)
         remaining = max(1.0, t_end - time.monotonic())
         probe.wait_for(lambda: done.done() or launcher.poll() is not None, remaining, f"leg {i + 1}")
         if not done.done():
@@ -185,9 +247,19 @@ def _drive(probe, s: LoopSettings, timeout: float, launcher) -> int:
             print(f"[demo] leg {i + 1} ended with outcome {result.outcome}: {why}"
                   + (" - Mobi crashed in this run" if result.outcome == FollowPath.Result.OUTCOME_ESTOPPED else ""))
             return 1
-        od, gt = probe.last("odom"), probe.last("sim/ground_truth")
+        end_ns = _stamp_ns(result.end_time) if lockstep else _stamp_ns(node.get_clock().now().to_msg())
+        od = at("odom", end_ns, f"odom at the end of leg {i + 1}")
+        gt = at("sim/ground_truth", end_ns, f"ground truth at the end of leg {i + 1}")
+        if launcher.poll() is not None:
+            print("[demo] the launcher stopped during the run")
+            return 1
         rows.append(_row(i, od, gt, start, truth0))
         print(rows[-1][0] + f"  tracking RMS {result.rms_tracking_error * 100:.1f} cm")
+        here = _pose_of(od)
+        start_ns = end_ns + int(round(s.pause * 1e9))
+    state["consumed"] = True
+    if participant is not None:
+        participant.poke()
     nees = [r[1] for r in rows]
     print(f"[demo] mean NEES over the corners {np.mean(nees):.2f} (3 dof: expect about 3 over many runs)")
     return 0

@@ -5,6 +5,10 @@ A profile is a YAML data file (``format: mobi_profile/1``)::
     format: mobi_profile/1
     description: sim + base, what runs on the robot's side
     sim_node: sim                 # the node that takes --world / --rate (default: a node named "sim")
+    lockstep:                     # optional: the sim advances a period only when these answered it
+      participants: [base]        # nodes (or outside programs, e.g. the demo) the sim waits for
+      timeout: 2.0                # [s wall] before a silent participant is reported
+      on_timeout: continue        # continue (without it; a silent base = stopped motors) | hold
     stop: {sigint_timeout: 5.0, sigterm_timeout: 3.0, sigkill_timeout: 2.0}   # bounded waits [s]
     nodes:                        # start order; stopped in reverse order
       - name: sim                 # ROS node name (-r __node:=sim)
@@ -94,6 +98,14 @@ class NodeSpec:
 
 
 @dataclasses.dataclass(frozen=True)
+class LockstepSpec:
+    """The profile's lockstep: who the simulator waits for each control period."""
+    participants: tuple[str, ...]
+    timeout: float = 2.0
+    on_timeout: str = "continue"
+
+
+@dataclasses.dataclass(frozen=True)
 class Profile:
     name: str
     path: Path
@@ -101,6 +113,7 @@ class Profile:
     nodes: tuple[NodeSpec, ...]
     sim_node: str | None
     stop: StopSettings
+    lockstep: LockstepSpec | None = None
 
     def node(self, name: str) -> NodeSpec:
         for n in self.nodes:
@@ -114,7 +127,7 @@ class Profile:
 
 _NODE_KEYS = {"name", "module", "host", "params", "remap", "parameters", "use_sim_time",
               "restart", "max_restarts", "restart_delay", "required", "args", "ros_args"}
-_TOP_KEYS = {"format", "description", "nodes", "sim_node", "stop"}
+_TOP_KEYS = {"format", "description", "nodes", "sim_node", "stop", "lockstep"}
 
 
 def _err(path: Path, key: str, problem: str) -> ProfileError:
@@ -229,8 +242,33 @@ def parse_profile(data: Any, path: Path) -> Profile:
         stop = StopSettings(**stop_raw)
     except ValueError as e:
         raise _err(path, "stop." + str(e).split(":")[0], str(e).split(": ", 1)[1]) from None
+    lockstep = _parse_lockstep(path, data.get("lockstep"), sim_node)
     return Profile(name=path.stem, path=path, description=description, nodes=nodes,
-                   sim_node=sim_node, stop=stop)
+                   sim_node=sim_node, stop=stop, lockstep=lockstep)
+
+
+def _parse_lockstep(path: Path, raw: Any, sim_node: str | None) -> LockstepSpec | None:
+    if raw is None:
+        return None
+    if not isinstance(raw, dict):
+        raise _err(path, "lockstep", "must be a mapping with participants (and timeout, on_timeout)")
+    unknown = sorted(set(map(str, raw)) - {"participants", "timeout", "on_timeout"})
+    if unknown:
+        raise _err(path, f"lockstep.{unknown[0]}", "unknown key (allowed: on_timeout, participants, timeout)")
+    if sim_node is None:
+        raise _err(path, "lockstep", "needs a simulator node (sim_node)")
+    parts = raw.get("participants")
+    if not isinstance(parts, list) or not parts or not all(isinstance(p, str) and _NAME_RE.match(p) for p in parts):
+        raise _err(path, "lockstep.participants", f"must be a non-empty list of node names, got {parts!r}")
+    if len(set(parts)) != len(parts):
+        raise _err(path, "lockstep.participants", f"a name is listed twice: {parts!r}")
+    timeout = raw.get("timeout", 2.0)
+    if not isinstance(timeout, (int, float)) or isinstance(timeout, bool) or not 0.0 < timeout <= 600.0:
+        raise _err(path, "lockstep.timeout", f"must be a number of seconds in (0, 600], got {timeout!r}")
+    on_timeout = raw.get("on_timeout", "continue")
+    if on_timeout not in ("continue", "hold"):
+        raise _err(path, "lockstep.on_timeout", f"must be continue or hold, got {on_timeout!r}")
+    return LockstepSpec(participants=tuple(parts), timeout=float(timeout), on_timeout=on_timeout)
 
 
 def load_profile(path: str | Path) -> Profile:

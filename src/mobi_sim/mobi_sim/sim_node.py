@@ -23,6 +23,18 @@ Wheel commands are taken from the subscription between every two steps (so a com
 at the next step after it arrives, whatever the burst), other callbacks (devices' subscriptions,
 parameters) between bursts; every step's time is published on /clock for the nodes on sim time.
 Every stamp is sim time.
+
+Lockstep (``lockstep.participants`` names them; ``mobi_common.lockstep``). The simulation advances
+one control period (one ``wheels/state`` period) at a time: it steps the physics through the
+period, publishes what fell due (the ``wheels/state`` tick last), and then waits until every
+participant has answered the tick: the ``base`` with its ``wheels/command`` stamped with the tick,
+the others on ``lockstep/ack`` (std_msgs/Header, stamp = tick, frame_id = name). The base's answer
+is applied for exactly the next period, so the same world, seed and answers give the same run, bit
+for bit, however busy the machine is. At ``rate`` 0 the run goes as fast as the slowest
+participant; at ``rate`` R > 0 it is capped at R x wall time. A participant that has not answered
+within ``lockstep.timeout`` wall seconds is reported (log, /diagnostics) and, with
+``lockstep.on_timeout`` ``continue``, dropped until it answers again; a dropped base means stopped
+motors (its last command is never applied again).
 """
 from __future__ import annotations
 
@@ -43,9 +55,11 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Header
 
 from mobi_common.description import load_robot
-from mobi_common.node_util import Diagnostics, declare_settings, run_node, take_queued
+from mobi_common.lockstep import Barrier, LockstepSettings
+from mobi_common.node_util import Diagnostics, SubscriptionWaiter, declare_settings, run_node, take_queued
 
 from . import topics
 from .clock import SimClock
@@ -122,6 +136,7 @@ class SimNode(Node):
     def __init__(self, **kwargs):
         super().__init__("sim", **kwargs)
         s = self.settings = declare_settings(self, SimSettings)
+        ls = self.lockstep = declare_settings(self, LockstepSettings, prefix="lockstep.")
         self.robot = load_robot(s.robot or None)
         self.world = load_world(s.world or default_world_path())
         start = np.array(s.start_pose, dtype=float)
@@ -158,6 +173,22 @@ class SimNode(Node):
         self._poll_ok = True
 
         self._ws_period_ns = int(round(1e9 / s.wheel_state_rate))
+        # lockstep: one tick per wheels/state period, a whole number of physics steps
+        self._barrier = Barrier(ls) if ls.enabled else None
+        if self._barrier is not None:
+            if self._ws_period_ns % self.clock.dt_ns:
+                raise ValueError(f"lockstep: the wheels/state period ({self._ws_period_ns} ns) must be a whole "
+                                 f"number of physics steps ({self.clock.dt_ns} ns): check wheel_state_rate "
+                                 f"and physics_rate")
+            self._ack_sub = self.create_subscription(Header, topics.LOCKSTEP_ACK, self._on_ack,
+                                                     topics.LOCKSTEP_ACK_QOS)
+            self._waiter = SubscriptionWaiter(self, [self._cmd_sub, self._ack_sub])
+        self._tick_open = False
+        self._flushed_block = 0
+        self._tick_sent_wall = 0.0
+        self._answer_cmd = None                  # the base's command answering the open tick
+        self._wall_start = None
+        self.late_reports = []                   # Late records, newest last
         self._gt_period_ns = int(round(1e9 / s.ground_truth_rate)) if s.ground_truth_rate > 0 else 0
         self._next_ws_ns = self._ws_period_ns
         self._next_gt_ns = self._gt_period_ns
@@ -206,6 +237,41 @@ class SimNode(Node):
 
     # ------------------------------------------------------------------ input
     def _on_command(self, msg: JointState) -> None:
+        if self._barrier is not None and "base" in self._barrier.names:
+            self._on_base_answer(msg)
+            return
+        cmd = self._parse_command(msg)
+        if cmd is None:
+            return
+        self._cmd = cmd
+        self._cmd_t_ns = self.clock.t_ns
+        self._cmd_wall = time.monotonic()
+        if self._timed_out:
+            self._timed_out = False
+
+    def _on_base_answer(self, msg: JointState) -> None:
+        """Lockstep: a wheels/command is the base's answer to the tick its stamp names; it applies
+        to the period after that tick. Other stamps are counted (out_of_step) and not applied."""
+        cmd = self._parse_command(msg)
+        if cmd is None:
+            return
+        st = msg.header.stamp
+        t_ns = st.sec * 1_000_000_000 + st.nanosec
+        if self._barrier.answer("base", t_ns, time.monotonic()) and self._tick_open:
+            self._answer_cmd = cmd
+
+    def _on_ack(self, msg: Header) -> None:
+        name = msg.frame_id
+        if name not in self._barrier.waited:
+            self.diag.reject("lockstep_ack_unknown", f"ack from {name!r}, participants {list(self._barrier.names)}")
+            return
+        if name == "base":
+            self.diag.reject("lockstep_ack_base", "the base answers with wheels/command, not lockstep/ack")
+            return
+        self._barrier.answer(name, msg.stamp.sec * 1_000_000_000 + msg.stamp.nanosec, time.monotonic())
+
+    def _parse_command(self, msg: JointState):
+        """The (3,) wheel velocities [rad/s] of a valid command, else None (a counted rejection)."""
         names = list(msg.name)
         vel = list(msg.velocity)
         if not names:
@@ -228,15 +294,22 @@ class SimNode(Node):
         if not all(given):
             missing = [self.wheel_names[i] for i in range(3) if not given[i]]
             self.diag.reject("wheel_command_missing_wheel", f"no velocity for {missing}")
-            return
+            return None
         if not np.all(np.isfinite(cmd)):
             self.diag.reject("wheel_command_not_finite", f"velocities {vel}")
-            return
-        self._cmd = cmd
-        self._cmd_t_ns = self.clock.t_ns
-        self._cmd_wall = time.monotonic()
-        if self._timed_out:
-            self._timed_out = False
+            return None
+        return cmd
+
+    def _take_answers(self) -> None:
+        """Lockstep: take every queued command and ack (no executor turn) into the barrier."""
+        try:
+            for msg in take_queued(self._cmd_sub):
+                self._on_command(msg)
+            for msg in take_queued(self._ack_sub):
+                self._on_ack(msg)
+        except RuntimeError:
+            if self.context.ok():
+                raise
 
     def _poll_commands(self) -> None:
         """Take wheel commands that arrived since the last step without a turn of the executor
@@ -257,6 +330,13 @@ class SimNode(Node):
 
     # ------------------------------------------------------------------ stepping
     def _on_timer(self) -> None:
+        if self._barrier is not None:
+            try:
+                self._lockstep_turn()
+            except Exception:  # noqa: BLE001 - as below
+                if self.context.ok():
+                    raise
+            return
         s = self.settings
         if s.rate == 0:
             n = self._cap
@@ -284,13 +364,126 @@ class SimNode(Node):
                 raise
             # shutting down (SIGINT/SIGTERM) in the middle of a burst: nothing left to do
 
-    def step_once(self) -> None:
+    # ------------------------------------------------------------------ lockstep
+    #: wall seconds one timer turn may spend stepping and waiting before it returns to the executor
+    LOCKSTEP_TURN_S = 0.02
+    #: wall seconds between re-sends of the t = 0 tick while the participants join
+    JOIN_RESEND_S = 0.5
+
+    def _lockstep_turn(self) -> None:
+        """Step periods and wait for the participants' answers, for at most LOCKSTEP_TURN_S of wall
+        time; then return to the executor (parameter services, device subscriptions, diagnostics)."""
+        s = self.settings
+        b = self._barrier
+        start = time.monotonic()
+        if self._wall_start is None:                 # t = 0: the first tick, the run starts when all joined
+            self._wall_start = start
+            self._anchor_wall_ns = None
+            self._publish_clock()
+            self._send_tick(start)
+        steps_per_tick = self._ws_period_ns // self.clock.dt_ns
+        while self.context.ok():
+            now = time.monotonic()
+            if self._tick_open:
+                self._take_answers()
+                now = time.monotonic()
+                if not b.complete():
+                    for late in b.check(now):
+                        self._report_late(late)
+                    if b.complete():
+                        continue
+                    if not b.joined and now - self._tick_sent_wall >= self.JOIN_RESEND_S:
+                        self._publish_clock()        # a participant that matched late missed t = 0
+                        self._publish_wheel_state(self.clock.t_ns)
+                        self._tick_sent_wall = now
+                    left = self.LOCKSTEP_TURN_S - (now - start)
+                    if left <= 0:
+                        return
+                    wait = min(left, b.next_deadline(now) + 1e-3)
+                    if not b.joined:
+                        wait = min(wait, max(0.0, self._tick_sent_wall + self.JOIN_RESEND_S - now) + 1e-3)
+                    self._waiter.wait(wait)
+                    continue
+                self._close_tick(now)
+            if s.rate > 0:                           # capped at rate x wall time since the run started
+                now_ns = self._steady.now().nanoseconds
+                if self._anchor_wall_ns is None:
+                    self._anchor_wall_ns, self._anchor_steps = now_ns, self.clock.steps
+                due = self._anchor_steps + int((now_ns - self._anchor_wall_ns) * s.rate // self.clock.dt_ns)
+                if self.clock.steps + steps_per_tick > due:
+                    return                           # the timer comes back when the period is due
+            if now - start >= self.LOCKSTEP_TURN_S:
+                return
+            for _ in range(steps_per_tick):
+                self.step_once(wheel_state=False)
+            block = self.clock.steps // s.steps_per_spin
+            if block > self._flushed_block:          # batching devices every steps_per_spin steps, as free running
+                self._flushed_block = block
+                self.flush_devices()
+            self._send_tick(time.monotonic())
+
+    def _send_tick(self, wall: float) -> None:
+        """End of a period: the wheels/state tick (the period's last message), then wait for answers."""
+        t_ns = self.clock.t_ns
+        self._publish_wheel_state(t_ns)
+        self._next_ws_ns = t_ns + self._ws_period_ns
+        self._barrier.expect(t_ns, wall)
+        self._tick_open = True
+        self._tick_sent_wall = wall
+        self._answer_cmd = None
+        self._take_answers()                         # answers that came in before the tick opened are stale
+
+    def _close_tick(self, wall: float) -> None:
+        """Everyone answered (or was dropped): the base's answer drives the next period."""
+        b = self._barrier
+        b.close(wall)
+        self._tick_open = False
+        if "base" not in b.names:
+            return
+        if self._answer_cmd is not None:
+            self._cmd = self._answer_cmd
+            self._timed_out = False
+        elif "base" in b.dropped:                    # a dead base means a stopped robot
+            if not self._timed_out:
+                self.get_logger().warning("lockstep: the base is not answering: motors stopped")
+            self._cmd = np.zeros(3)
+            self._timed_out = True
+        self._answer_cmd = None
+
+    def _report_late(self, late) -> None:
+        text = late.text()
+        self.late_reports.append(late)
+        del self.late_reports[:-100]
+        if not self._barrier.joined:
+            text = (f"lockstep: still waiting at t = 0 for participant '{late.name}' to join "
+                    f"({late.late_s:.1f} s)" + (": going on without it" if late.dropped else ""))
+        self.get_logger().error(text)
+        self.diag.set_status(DiagnosticStatus.ERROR if not late.dropped or late.name == "base"
+                             else DiagnosticStatus.WARN, text)
+        self.diag.set_value(f"lockstep.late.{late.name}", f"{late.late_s:.2f}")
+        self._update_diag()
+        self.diag.publish()
+
+    def lockstep_summary(self) -> str:
+        b = self._barrier
+        if b is None:
+            return "free running (no lockstep)"
+        wall = time.monotonic() - self._wall_start if self._wall_start is not None else 0.0
+        rtf = self.clock.t / wall if wall > 0 else float("nan")
+        return (f"lockstep: {self.clock.t:.2f} s of sim time in {wall:.2f} s of wall time (real-time factor "
+                f"{rtf:.2f}); waited on {b.summary()}; timeouts "
+                + ", ".join(f"{n} {b.timeouts[n]}" for n in b.names))
+
+    def step_once(self, wheel_state: bool = True) -> None:
         """One physics step: motors, body, encoders; publish what is due; run the devices.
         Batching devices (the sonar) publish at ``flush_devices``, which the timer calls after each
-        burst: a caller stepping the node by hand calls it too."""
+        burst: a caller stepping the node by hand calls it too. ``wheel_state`` False: leave the
+        wheels/state to the caller (lockstep sends it as a period's last message)."""
         s = self.settings
         clk = self.clock
-        if s.command_timeout > 0 and not self._timed_out and \
+        if self._barrier is not None and "base" in self._barrier.names:
+            pass                                     # lockstep: the base answers every period or is dropped
+        elif s.command_timeout > 0 and not self._timed_out and \
                 (clk.t_ns - self._cmd_t_ns) * 1e-9 > s.command_timeout and \
                 time.monotonic() - self._cmd_wall > s.command_timeout:
             self._timed_out = True
@@ -300,7 +493,7 @@ class SimNode(Node):
         t_ns = clk.tick()
         if clk.steps % s.clock_every == 0:
             self._publish_clock()
-        if t_ns >= self._next_ws_ns:                 # due at k * period (sim time)
+        if wheel_state and t_ns >= self._next_ws_ns:  # due at k * period (sim time)
             self._publish_wheel_state(t_ns)
             while self._next_ws_ns <= t_ns:
                 self._next_ws_ns += self._ws_period_ns
@@ -384,8 +577,20 @@ class SimNode(Node):
         self.diag.set_value("sim_time", f"{self.clock.t:.3f}")
         self.diag.set_value("overruns", self.overruns)
         self.diag.set_value("in_contact", self.body.in_contact)
+        b = self._barrier
+        if b is not None:
+            self.diag.set_value("lockstep", ",".join(b.names))
+            self.diag.set_value("lockstep.waiting_for", ",".join(b.open_names()) if self._tick_open else "")
+            self.diag.set_value("lockstep.joined", b.joined)
+            for n in b.names:
+                self.diag.set_value(f"lockstep.wait_s.{n}", f"{b.waited[n]:.3f}")
+                self.diag.set_value(f"lockstep.timeouts.{n}", b.timeouts[n])
+                self.diag.set_value(f"lockstep.out_of_step.{n}", b.stale[n])
+                self.diag.set_value(f"lockstep.dropped.{n}", n in b.dropped)
 
     def destroy_node(self):
+        if getattr(self, "_barrier", None) is not None and self._wall_start is not None:
+            self.get_logger().info(self.lockstep_summary())
         for name, dev in getattr(self, "devices", []):
             close = getattr(dev, "close", None)
             if callable(close):

@@ -8,7 +8,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from mobi_common.node_util import LATCHED_QOS, RELIABLE_QOS, SENSOR_PUB_QOS, SENSOR_QOS
 
 __all__ = ["CLOCK", "CLOCK_QOS", "WHEELS_STATE", "WHEELS_STATE_QOS", "WHEELS_COMMAND", "WHEELS_COMMAND_QOS",
-           "GROUND_TRUTH", "GROUND_TRUTH_QOS", "TRUTH_PREFIX", "TRUTH_SONAR", "TRUTH_CONTACTS",
+           "LOCKSTEP_ACK", "LOCKSTEP_ACK_QOS", "GROUND_TRUTH", "GROUND_TRUTH_QOS", "TRUTH_PREFIX", "TRUTH_SONAR", "TRUTH_CONTACTS",
            "TRUTH_VERTICALS", "BUMPERS", "SONAR_RANGE", "STEREO_LEFT_IMAGE", "STEREO_RIGHT_IMAGE",
            "STEREO_LEFT_INFO", "STEREO_RIGHT_INFO", "PAN_TILT_STATE", "PAN_TILT_COMMAND",
            "SENSOR_PUB_QOS", "SENSOR_QOS", "RELIABLE_QOS", "LATCHED_QOS"]
@@ -27,6 +27,11 @@ WHEELS_COMMAND = "wheels/command"
 WHEELS_COMMAND_QOS = RELIABLE_QOS
 
 #: nav_msgs/Odometry, exact pose of base_link in map and its twist in base_link (tests only)
+#: lockstep answers of participants other than the base (std_msgs/Header: stamp = tick, frame_id = name)
+LOCKSTEP_ACK = "lockstep/ack"
+LOCKSTEP_ACK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                              reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+
 GROUND_TRUTH = "sim/ground_truth"
 GROUND_TRUTH_QOS = SENSOR_PUB_QOS
 

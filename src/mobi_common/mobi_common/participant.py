@@ -1,0 +1,101 @@
+"""An offboard lockstep participant on an rclpy node (the demo, tests, later the planner).
+
+The simulator's tick is ``wheels/state`` (reliable); a participant other than the base answers
+on ``lockstep/ack`` with a std_msgs/Header (stamp = the tick's stamp, frame_id = its name). See
+``mobi_common.lockstep`` and docs/lockstep.md.
+
+:class:`LockstepParticipant` answers each tick one executor cycle after it arrived, so that
+everything that reached the node before the tick (an action result, a service response) has been
+handled by then; and not at all while the node's own logic is busy deciding (``hold``/``release``,
+or a ``gate`` predicate). That makes what the node sends (goals, heartbeats) reach the robot at the
+same sim time in every run, however loaded the machine is.
+"""
+from __future__ import annotations
+
+import threading
+from typing import Callable, Optional
+
+from builtin_interfaces.msg import Time
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Header
+
+__all__ = ["LockstepParticipant", "TICK_TOPIC", "ACK_TOPIC", "TICK_QOS"]
+
+TICK_TOPIC = "wheels/state"
+ACK_TOPIC = "lockstep/ack"
+TICK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
+class LockstepParticipant:
+    """Answer the simulator's ticks as participant ``name`` on ``node``.
+
+    ``on_tick(stamp)`` (optional) runs in the tick's callback, before the answer (e.g. a heartbeat
+    stamped with the tick). ``gate()`` (optional) is asked before answering; False holds the answer.
+    ``hold()``/``release()`` nest; a release answers the held ticks at once. Thread-safe: the node
+    may spin in another thread than the one calling hold/release.
+
+    ``lookahead`` [s]: each answer lets the simulation run this much sim time past the tick without
+    waiting for this participant. Only safe for a participant whose messages take effect at least
+    that much later (the demo: its next goal starts ``pause`` after the previous one ended)."""
+
+    def __init__(self, node, name: str, on_tick: Optional[Callable] = None,
+                 gate: Optional[Callable[[], bool]] = None, lookahead: float = 0.0):
+        self.node = node
+        self.lookahead_ns = int(round(lookahead * 1e9))
+        self._acked_ns = -1
+        self.name = str(name)
+        self._on_tick_cb = on_tick
+        self._gate = gate
+        self._lock = threading.Lock()
+        self._pending: list = []
+        self._holds = 0
+        self.last_tick = None                  # builtin_interfaces/Time of the newest tick
+        self.ticks = 0
+        self.acked = 0
+        self._pub = node.create_publisher(Header, ACK_TOPIC, TICK_QOS)
+        self._gc = node.create_guard_condition(self._flush)
+        self._sub = node.create_subscription(JointState, TICK_TOPIC, self._on_tick, TICK_QOS)
+
+    def _on_tick(self, msg: JointState) -> None:
+        st = msg.header.stamp
+        if self._on_tick_cb is not None:
+            self._on_tick_cb(st)
+        with self._lock:
+            self.last_tick = st
+            self.ticks += 1
+            self._pending.append(st)
+        self._gc.trigger()                     # answered in the next executor cycle
+
+    def _flush(self) -> None:
+        with self._lock:
+            if self._holds or not self._pending:
+                return
+            if self._gate is not None and not self._gate():
+                return
+            newest, self._pending = self._pending[-1], []
+            ns = newest.sec * 1_000_000_000 + newest.nanosec + self.lookahead_ns
+            if ns <= self._acked_ns:
+                return
+            self._acked_ns = ns
+        self._pub.publish(Header(stamp=Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000),
+                                 frame_id=self.name))
+        self.acked += 1
+
+    def hold(self) -> None:
+        """Stop answering (the simulation waits) until ``release``."""
+        with self._lock:
+            self._holds += 1
+
+    def release(self) -> None:
+        with self._lock:
+            self._holds = max(0, self._holds - 1)
+        self._gc.trigger()
+
+    def poke(self) -> None:
+        """Re-check the gate now (call after changing what it looks at)."""
+        self._gc.trigger()
+
+    def close(self) -> None:
+        self.node.destroy_guard_condition(self._gc)
