@@ -19,4 +19,5 @@ bag_recorder:
     poll_period: 0.01          # [s] take queued messages this often
     drain_batch: 1000          # messages of one topic per poll at most
     drain_time: 0.3            # [s] on stop, take until quiet this long
+    drain_limit: 1.5           # [s] on stop, take at most this long (live publishers never fall quiet)
     status_period: 1.0         # [s] /diagnostics

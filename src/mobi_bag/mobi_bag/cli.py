@@ -206,12 +206,14 @@ def _record(args) -> int:
         try:
             while not stop.event.is_set() and rclpy.ok():
                 ex.spin_once(timeout_sec=0.1)
-            # drain what the middleware already holds, then finish the bag
+            # drain what the middleware already holds (until quiet, at most drain_limit: live
+            # publishers never fall quiet), then finish the bag
             node.stop_discovery()
             drain = node.settings.drain_time
             quiet_since = time.monotonic()
+            give_up = quiet_since + node.settings.drain_limit
             seen = node.last_message_time
-            while time.monotonic() - quiet_since < drain and rclpy.ok():
+            while time.monotonic() - quiet_since < drain and time.monotonic() < give_up and rclpy.ok():
                 ex.spin_once(timeout_sec=0.02)
                 if node.last_message_time != seen:
                     seen = node.last_message_time

@@ -62,6 +62,8 @@ class RecorderSettings:
         "per poll, take at most this many messages of one topic before serving the next"))
     drain_time: float = field(default=0.3, metadata=_desc(
         "on stop, keep taking queued messages until none arrived for this long [s]"))
+    drain_limit: float = field(default=1.5, metadata=_desc(
+        "on stop, take at most this long [s] whatever comes in (live publishers never fall quiet)"))
     status_period: float = field(default=1.0, metadata=_desc(
         "publish recording status (counts) on bag_recorder/status this often [s]; 0 = never"))
 
@@ -72,7 +74,7 @@ class RecorderSettings:
             raise ValueError(f"compression: expected none or zstd, got {self.compression!r}")
         if self.stamp not in ("receive", "sim"):
             raise ValueError(f"stamp: expected receive or sim, got {self.stamp!r}")
-        for name in ("max_bag_size", "max_bag_duration", "drain_time", "queue_depth"):
+        for name in ("max_bag_size", "max_bag_duration", "drain_time", "drain_limit", "queue_depth"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name}: must be >= 0, got {getattr(self, name)}")
         for name in ("chunk_size", "chunk_interval", "discovery_period", "drain_batch", "status_period",

@@ -9,6 +9,8 @@ base:
     base_frame: base_link
     first_frame: F_0
     planar_variance: 1.0e-6
+    lockstep: false              # true: answer every wheels/state tick of a lockstep sim (the launcher sets it
+                                 # for the participants of a lockstep profile; docs/lockstep.md)
     odometry:                    # SCIENCE.md §2 model fitted to mobi_sim (tools/fit_odometry.py, docs/base.md)
       k_r: 7.0e-5                # [m^2/m]   along-track variance per metre
       q: 3.21e-4                 # [rad^2/m] heading random walk per metre

@@ -21,3 +21,8 @@ sim:
     devices: [sonar, bumpers, cameras]
     map_frame: map
     base_frame: base_link
+    lockstep:                 # docs/lockstep.md; the launcher sets these from the profile's lockstep key
+      participants: [none]    # names the sim waits for each wheels/state period; none = free running
+      timeout: 2.0            # wall s before a silent participant is reported
+      on_timeout: continue    # continue (drop it; a silent base = stopped motors) | hold
+      join_timeout: 120.0     # wall s the run waits at t = 0 for every participant

@@ -25,6 +25,7 @@ from mobi_common.node_util import RELIABLE_QOS, SENSOR_QOS
 from mobi_common.testing import Probe
 from mobi_sim import topics
 from mobi_sim.sim_node import SimNode
+from mobi_sim.testing import running_sim
 from mobi_sim.world import WorldError
 
 GEOM = RobotGeometry.from_description(load_robot())
@@ -37,41 +38,6 @@ EXACT = dict(radius_sigma=0.0, slip_sigma=0.0, motor_tau=0.0)
 #: 50 000 wheel states per second). Tests that must see the stream run the sim at this bounded
 #: rate instead; out-of-process runs (launcher, bench) use rate 0.
 FAST = 20.0
-
-
-@contextmanager
-def running_sim(**params):
-    """SimNode on a private context, spun in a thread; always torn down."""
-    params.setdefault("devices", ["none"])
-    ctx = Context()
-    rclpy.init(context=ctx)
-    try:
-        node = SimNode(context=ctx, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
-    except BaseException:
-        rclpy.try_shutdown(context=ctx)
-        raise
-    ex = SingleThreadedExecutor(context=ctx)
-    ex.add_node(node)
-    stop = threading.Event()
-
-    def spin():
-        while not stop.is_set() and ctx.ok():
-            try:
-                ex.spin_once(timeout_sec=0.05)
-            except Exception:  # noqa: BLE001 - context going down under us
-                if ctx.ok() and not stop.is_set():
-                    raise
-                break
-
-    th = threading.Thread(target=spin, daemon=True)
-    th.start()
-    try:
-        yield node
-    finally:
-        stop.set()
-        th.join(5.0)
-        node.destroy_node()
-        rclpy.try_shutdown(context=ctx)
 
 
 def command(v) -> JointState:
