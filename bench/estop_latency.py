@@ -1,6 +1,7 @@
 """Bumper-to-zero-command latency of the e-stop between the real processes, against a raw rclpy ping.
 
-Starts the ``robot`` profile (sim + base) through the real launcher at real time (``--rate 1``),
+Starts the ``robot`` profile (sim + base) through the real launcher at real time (``--rate 1``,
+free running: ``--no-lockstep``, so the figures are the wall-clock ones of a real-time robot),
 on a private ROS domain, with the robot 7 cm in front of the west end wall of the default hallway.
 An observer node in this process drives the robot into the wall on cmd_vel (0.15 m/s), waits for
 the e-stop, resets it, backs off, and repeats. For every crash it takes the wall-clock arrival
@@ -89,7 +90,7 @@ def main(argv=None) -> int:
     from mobi_launch.harness import LaunchedRun
 
     tmp = Path(tempfile.mkdtemp(prefix="estop_latency_"))
-    run = LaunchedRun(args.profile, tmp / "run", ["--domain", str(domain), "--rate", "1.0",
+    run = LaunchedRun(args.profile, tmp / "run", ["--domain", str(domain), "--rate", "1.0", "--no-lockstep",
                                                   "--set", "sim.devices=[bumpers]",
                                                   "--set", f"sim.start_pose=[0.40, 0.0, {math.pi}]"]).start()
     relays = []

@@ -1,9 +1,12 @@
 """The base's onboard autonomy through the real launcher and real processes (sim + base over DDS).
 
+Both run in lockstep at rate 0, the probe's offboard side a lockstep participant (its heartbeat and
+cmd_vel stamped with the sim's ticks), so they are the same on an idle and on a loaded machine.
+
 * an L-shaped path down corridor_1 and round the corner into corridor_2 at 0.5 m/s, tracked against
   sim/ground_truth; then a goal towards the hall's east wall, which the sonar guard stops short
   (obstructed); then a drive into that wall on cmd_vel: e-stopped, wheel commands zero within one
-  control period of the bumper message, the robot stopped within v L + v^2 / (2 a_max);
+  control period (tick) of the bumper message, the robot stopped within v L + v^2 / (2 a_max);
 * a guarded creep through the open door_105 that brushes its east jamb (single contacts, no e-stop),
   then a goal whose offboard side falls silent: the link watchdog stops the robot.
 
@@ -39,7 +42,8 @@ def _wired() -> bool:
 
 needs_wiring = pytest.mark.skipif(not _wired(), reason="base_node.py does not attach mobi_base.autonomy yet")
 
-RATE = 1.0        # real-time factor: the base's 100 Hz loop keeps its period on a loaded 2-core machine
+RATE = 0.0        # lockstep: the run is the same at any real-time factor; 0 goes as fast as the base
+PERIOD = 0.02     # [s] the lockstep control period (the sim's wheels/state period): one answer each
 WAIT = 90.0       # [s] wall bound on a single wait
 LOW_SLIP = ["sim.devices=[sonar, bumpers]", "sim.slip_sigma=0.0045", "sim.radius_sigma=0.0001"]
 BODY = 0.345      # shell circumradius [m]
@@ -80,7 +84,8 @@ def polyline_distance(pts, line):
 
 
 class Offboard:
-    """The offboard side, on the probe: heartbeat at 10 Hz (sim time), cmd_vel when set, goals."""
+    """The offboard side, on the probe, as lockstep participant 'offboard': heartbeat at 10 Hz and
+    cmd_vel (when set) at 20 Hz, both sent at the sim's ticks and stamped with them; goals."""
 
     def __init__(self, probe):
         from geometry_msgs.msg import TwistStamped
@@ -110,26 +115,35 @@ class Offboard:
         self.last_heartbeat = None
         self.twist = None
         self.feedback = []
-        n.create_timer(0.1, self._beat)
-        n.create_timer(0.05, self._cmd)
+        from mobi_common.participant import LockstepParticipant
+        self.participant = LockstepParticipant(n, "offboard", on_tick=self._tick)
         probe.wait_for(lambda: self.client.server_is_ready() and self.reset.service_is_ready()
                        and probe.messages["sim/ground_truth"] and probe.messages["odom"]
                        and probe.messages["base/estop"], WAIT, "base autonomy up")
 
     def now(self) -> float:
-        return self.probe.node.get_clock().now().nanoseconds * 1e-9
+        """Sim time [s] of the newest tick."""
+        st = self.participant.last_tick
+        return 0.0 if st is None else stamp_s(st)
 
-    def _beat(self):
+    def _tick(self, stamp):
+        ms = (stamp.sec * 1000 + stamp.nanosec // 1_000_000)
+        if ms % 100 == 0:
+            self._beat(stamp)
+        if ms % 50 == 0:
+            self._cmd(stamp)
+
+    def _beat(self, stamp):
         if self.heartbeat:
             m = self.Header()
-            m.stamp = self.probe.node.get_clock().now().to_msg()
+            m.stamp = stamp
             self.hb_pub.publish(m)
             self.last_heartbeat = stamp_s(m.stamp)
 
-    def _cmd(self):
+    def _cmd(self, stamp):
         if self.twist is not None:
             m = self.Twist()
-            m.header.stamp = self.probe.node.get_clock().now().to_msg()
+            m.header.stamp = stamp
             m.header.frame_id = "base_link"
             m.twist.linear.x, m.twist.linear.y, m.twist.angular.z = map(float, self.twist)
             self.cmd_pub.publish(m)
@@ -175,7 +189,8 @@ class Offboard:
 def test_l_path_guard_and_wall_crash(launched):
     from mobi_base import trajectory as tj
     stack = launched("robot", rate=RATE, sets=LOW_SLIP + ["sim.start_pose=[14.5, 0.0, 0.0]", "base.limits.max_speed=0.5",
-                                                          "base.limits.max_yaw_rate=0.8"])
+                                                          "base.limits.max_yaw_rate=0.8"],
+                     extra_args=["--lockstep-with", "offboard"], use_sim_time=False)
     off = Offboard(stack.probe)
     R = off.FP.Result
     origin = pose_of(off.truth())                 # odom = the start pose (the robot has not moved)
@@ -230,15 +245,16 @@ def test_l_path_guard_and_wall_crash(launched):
     assert e.reason == e.REASON_BUMPER and list(e.bumpers) == list(hit.pressed)
     cmds = [(stamp_s(m.header.stamp), m) for m in off.probe.messages["wheels/command"]]
     first_zero = next(t for t, m in cmds if t >= t_b - 1e-9 and not any(m.velocity))
-    late = [t for t, m in cmds if t > t_b + 0.01 + 1e-9 and any(m.velocity)]
-    assert first_zero <= t_b + 0.01 + 1e-9 and not late, (first_zero - t_b, late[:3])
+    late = [t for t, m in cmds if t > t_b + PERIOD + 1e-9 and any(m.velocity)]
+    # the zero command answers the tick that ends the period of the press: the same control cycle
+    assert first_zero <= t_b + PERIOD + 1e-9 and not late, (first_zero - t_b, late[:3])
     # stopping distance: speed at the press, latency = command latency + one sim spin + motor lag
     before = [m for m in off.probe.messages["sim/ground_truth"] if stamp_s(m.header.stamp) <= t_b][-1]
     v = math.hypot(before.twist.twist.linear.x, before.twist.twist.linear.y)
     from mobi_common.description import RobotGeometry, load_robot
     geom = RobotGeometry.from_description(load_robot())
     a_max = geom.wheel_max_accel * geom.wheel_radius / max(abs(math.sin(a)) for a in geom.wheel_alpha)
-    latency = (first_zero - t_b) + 0.01 + 0.05
+    latency = (first_zero - t_b) + 0.05                      # + the motor lag
     bound = v * latency + v * v / (2 * a_max)
     travel = float(np.hypot(*(pose_of(rest)[:2] - pose_of(before)[:2])))
     print(f"crash at {v:.3f} m/s: zero command {1000 * (first_zero - t_b):.1f} ms (sim) after the press, "
@@ -257,7 +273,8 @@ def test_l_path_guard_and_wall_crash(launched):
 def test_doorway_creep_and_link_watchdog(launched):
     # centre 2 cm closer to door_105's east jamb (x = 12.45) than the side bumper's apothem
     x0 = 12.45 - SIDE + 0.02
-    stack = launched("robot", rate=RATE, sets=LOW_SLIP + [f"sim.start_pose=[{x0:.4f}, 0.0, 1.5707963267948966]"])
+    stack = launched("robot", rate=RATE, sets=LOW_SLIP + [f"sim.start_pose=[{x0:.4f}, 0.0, 1.5707963267948966]"],
+                     extra_args=["--lockstep-with", "offboard"], use_sim_time=False)
     off = Offboard(stack.probe)
     R = off.FP.Result
     origin = pose_of(off.truth())

@@ -344,3 +344,36 @@ def test_loop_starts_over(small_bag, msgs, probe, ns):
     first_round = [m[4] for m in msgs if m[0] == "/chatter" and m[2] < T0 + 10 * DT]
     assert len(first_round) == 3
     assert same_cdr([d for _, d in got[:9]], first_round * 3)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_record_stops_promptly_while_publishers_keep_publishing(tmp_path, probe, ns, sig):
+    """As `ros2 bag record` users do with a running robot: Ctrl-C (or SIGTERM) ends the recording
+    within a couple of seconds, with the bag finished, though live publishers never fall quiet."""
+    bag_dir = tmp_path / f"live_{sig.name}"
+    rec = start_recorder(bag_dir, f"{ns}/live/a", f"{ns}/live/b")
+    try:
+        pubs = [probe.node.create_publisher(String, f"{ns}/live/{x}", RELIABLE_10) for x in "ab"]
+        count = {"n": 0}
+
+        def burst():                              # ~2000 messages/s on two topics, until the end
+            for p in pubs:
+                p.publish(String(data=f"m{count['n']}"))
+            count["n"] += 1
+        probe.node.create_timer(0.001, burst)
+        probe.wait_for(lambda: all(p.get_subscription_count() >= 1 for p in pubs), 30.0, "recorder subscribed")
+        n0 = count["n"]
+        probe.wait_for(lambda: count["n"] > n0 + 300, 30.0, "publishing")
+        t = time.monotonic()
+        out, err = stop_recorder(rec, sig, timeout=15.0)
+        took = time.monotonic() - t
+    finally:
+        if rec.poll() is None:
+            rec.kill()
+            rec.communicate(timeout=10)
+    print(f"{sig.name}: recorder stopped in {took:.2f} s with the publishers running")
+    assert rec.returncode == 0, err[-2000:]
+    assert took < 3.0
+    assert (bag_dir / "metadata.yaml").exists()           # finished, not truncated
+    bag = open_bag(bag_dir)
+    assert not bag.problems and bag.message_count > 300

@@ -7,6 +7,7 @@ integration tests under ``test/`` (with the real launcher). No sleeps: every wai
 from __future__ import annotations
 
 import os
+import sys
 import threading
 import time
 from pathlib import Path
@@ -28,7 +29,8 @@ def isolated_ros_env(domain_id: int, base: dict | None = None) -> dict:
     env.pop("ROS_STATIC_PEERS", None)
     env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(FAST_DISCOVERY_XML)
     env["RMW_IMPLEMENTATION"] = "rmw_fastrtps_cpp"
-    env.setdefault("AMENT_PREFIX_PATH", os.environ.get("VIRTUAL_ENV", ""))
+    if not env.get("AMENT_PREFIX_PATH"):        # a venv's python run directly (bench/*.py): its prefix
+        env["AMENT_PREFIX_PATH"] = os.environ.get("VIRTUAL_ENV") or sys.prefix
     env["PYTHONUNBUFFERED"] = "1"
     return env
 

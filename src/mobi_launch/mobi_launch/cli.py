@@ -24,6 +24,7 @@ RECORDER_MODULE = "mobi_bag.record"
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("mobi_launch.demo", "run the main job: the robot profile driving the default hallway"),
     "bag": ("mobi_bag.cli", "record, play and inspect MCAP bags (bag record|play|info --help)"),
+    "experiment": ("mobi_launch.experiment", "many-seed measurements writing metrics and figures (experiment --help)"),
 }
 
 

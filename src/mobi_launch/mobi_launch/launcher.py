@@ -198,6 +198,7 @@ class Launcher:
         self.stop_settings = stop
         self.duration = duration
         self.console = console if console is not None else sys.stdout
+        self.lockstep_summary: str | None = None      # the sim's lockstep account (RTF, waits)
         self.meta = dict(meta or {})
         self.children = [Child(rn, node_command(python, rn), self.run_dir / f"{rn.spec.name}.log")
                          for rn in nodes]
@@ -242,6 +243,9 @@ class Launcher:
         for raw in lines:
             text = raw.decode("utf-8", "replace").rstrip("\r")
             self._console_write(f"[{child.name}] {text}\n")
+            i = text.find("]: lockstep: ")
+            if i >= 0 and "real-time factor" in text:   # the simulator's account at its exit
+                self.lockstep_summary = f"{child.name}: {text[i + 3:]}"
 
     # --- run.yaml ------------------------------------------------------------------------
 
@@ -257,6 +261,7 @@ class Launcher:
             "nodes": {c.name: c.summary() for c in self.children},
             "failed": [c.name for c in self.children if any(e.failed for e in c.exits)],
             "exit_code": self.exit_code,
+            "lockstep": self.lockstep_summary,
             "updated": _now_iso(),
         }
         tmp = self.run_dir / ".run.yaml.tmp"
@@ -582,6 +587,8 @@ class Launcher:
                      + "; ".join(f"pid {e.pid} {describe_exit(e.returncode)}"
                                  + (f" (needed {e.escalation})" if e.during == "shutdown" else "")
                                  for e in bad))
+        if self.lockstep_summary:
+            self.say(self.lockstep_summary)
         self.write_summary()
         self.say(f"stopped; exit code {self.exit_code}"
                  + (f" (failed: {', '.join(c.name for c in failed)})" if failed else " (no node failed)"))

@@ -55,6 +55,32 @@ def test_world_rate_set_reach_the_right_nodes(profile, tmp_path):
     assert p.duration is None
 
 
+LOCKSTEP_PROFILE = PROFILE.replace("nodes:", "lockstep: {participants: [base], timeout: 1.5}\nnodes:")
+
+
+def test_lockstep_profile_sets_the_sim_and_its_participants(tmp_path):
+    path = tmp_path / "ls.yaml"
+    path.write_text(LOCKSTEP_PROFILE)
+    by = {rn.spec.name: params_of(rn) for rn in plan(str(path), "--lockstep-with", "demo").nodes}
+    assert by["sim"]["lockstep.participants"] == "[base, demo]"
+    assert by["sim"]["lockstep.timeout"] == "1.5" and by["sim"]["lockstep.on_timeout"] == "continue"
+    assert by["base"]["lockstep"] == "true"
+    assert "lockstep" not in by["stereo"]
+    # --set wins over the profile's lockstep
+    by = {rn.spec.name: params_of(rn) for rn in plan(str(path), "--set", "sim.lockstep.timeout=0.3").nodes}
+    assert by["sim"]["lockstep.timeout"] == "0.3"
+    # real time, free running: nothing set, the nodes' defaults (no lockstep) apply
+    by = {rn.spec.name: params_of(rn) for rn in plan(str(path), "--no-lockstep").nodes}
+    assert not any(k.startswith("lockstep") for k in by["sim"]) and "lockstep" not in by["base"]
+    with pytest.raises(cli.UsageError, match="--lockstep-with: --no-lockstep was given"):
+        plan(str(path), "--no-lockstep", "--lockstep-with", "demo")
+
+
+def test_lockstep_with_needs_a_lockstep_profile(profile):
+    with pytest.raises(cli.UsageError, match="has no lockstep"):
+        plan(str(profile), "--lockstep-with", "demo")
+
+
 def test_rate_is_a_float_parameter(profile):
     p = plan(str(profile), "--rate", "3")
     assert params_of(p.nodes[0])["rate"] == "3.0"

@@ -64,6 +64,13 @@ def test_shipped_profiles(name):
         assert n.params and all(p.startswith("pkg://") for p in n.params)
 
 
+@pytest.mark.parametrize("name", ["robot", "sim"])
+def test_sim_family_profiles_run_in_lockstep_with_the_base(name):
+    prof = load_profile(find_profile(name))
+    assert prof.lockstep is not None and "base" in prof.lockstep.participants
+    assert prof.lockstep.on_timeout == "continue" and prof.lockstep.timeout > 0
+
+
 def test_robot_profile_is_robot_side_only():
     prof = load_profile(find_profile("robot"))
     assert {n.host for n in prof.nodes} == {"robot"}
@@ -109,6 +116,20 @@ BAD = [
     ("format: mobi_profile/1\nstop: {patience: 1}\nnodes: [{name: a, module: json}]\n",
      "stop.patience: unknown key"),
     ("format: mobi_profile/1\nnodes: [{name: a, module: json\n", "not valid YAML: line "),
+    ("format: mobi_profile/1\nlockstep: {participants: [base]}\nnodes: [{name: a, module: json}]\n",
+     "lockstep: needs a simulator node"),
+    ("format: mobi_profile/1\nlockstep: [base]\nnodes: [{name: sim, module: json}]\n",
+     "lockstep: must be a mapping"),
+    ("format: mobi_profile/1\nlockstep: {participants: []}\nnodes: [{name: sim, module: json}]\n",
+     "lockstep.participants: must be a non-empty list of node names"),
+    ("format: mobi_profile/1\nlockstep: {participants: [a, a]}\nnodes: [{name: sim, module: json}]\n",
+     "lockstep.participants: a name is listed twice"),
+    ("format: mobi_profile/1\nlockstep: {participants: [a], timeout: 0}\nnodes: [{name: sim, module: json}]\n",
+     "lockstep.timeout: must be a number of seconds in (0, 600], got 0"),
+    ("format: mobi_profile/1\nlockstep: {participants: [a], on_timeout: wait}\nnodes: [{name: sim, module: json}]\n",
+     "lockstep.on_timeout: must be continue or hold, got 'wait'"),
+    ("format: mobi_profile/1\nlockstep: {participants: [a], every: 2}\nnodes: [{name: sim, module: json}]\n",
+     "lockstep.every: unknown key"),
 ]
 
 

@@ -1,0 +1,143 @@
+"""`mobi experiment NAME`: long, many-seed measurements that write metrics and figures.
+
+Experiments:
+
+``demo_seeds``  the main job (``mobi demo``, its defaults: lockstep at rate 0, the default hallway)
+                for each seed: exit code, every corner's odometry error against the truth, its
+                1-sigma and NEES. Writes ``metrics.json`` and ``demo_seeds.png`` (the error at
+                each corner and the 1-sigma the base reported, per seed; the NEES against the
+                chi-square(3) band) into the output directory, and prints one line per seed as
+                it goes. Exit code 0 when every seed's demo exited 0.
+
+    mobi experiment demo_seeds [--seeds 1-10] [--out DIR]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+EXPERIMENTS = {"demo_seeds": "the main job for each seed: exit codes, corner errors, NEES (metrics + figure)"}
+
+_CORNER = re.compile(r"corner (\d): odom \(\s*([-\d.]+),\s*([-\d.]+),\s*([-\d.]+) deg\)\s+truth \(\s*([-\d.]+),"
+                     r"\s*([-\d.]+),\s*([-\d.]+) deg\)\s+error \(\s*([-\d.]+) cm,\s*([-\d.]+) cm,\s*([-\d.]+) deg\)"
+                     r"\s+1-sigma \(\s*([\d.]+) cm,\s*([\d.]+) cm,\s*([\d.]+) deg\)\s+NEES\s+([\d.]+)")
+
+
+def parse_seeds(text: str) -> list[int]:
+    """``1-10`` or ``1,3,5`` or ``4`` -> the seeds; ValueError names the problem."""
+    out: list[int] = []
+    for part in text.split(","):
+        part = part.strip()
+        m = re.fullmatch(r"(\d+)(?:-(\d+))?", part)
+        if not m:
+            raise ValueError(f"--seeds {text!r}: expected N, N-M or a comma list of them")
+        a, b = int(m.group(1)), int(m.group(2) or m.group(1))
+        if b < a:
+            raise ValueError(f"--seeds {text!r}: {a}-{b} is empty")
+        out.extend(range(a, b + 1))
+    return out
+
+
+def parse_corners(out: str) -> list[dict]:
+    rows = []
+    for m in _CORNER.finditer(out):
+        v = [float(x) for x in m.groups()[1:]]
+        rows.append({"corner": int(m.group(1)), "odom": v[0:3], "truth": v[3:6],
+                     "error_cm_cm_deg": v[6:9], "sigma_cm_cm_deg": v[9:12], "nees": v[12]})
+    return rows
+
+
+def demo_seeds(seeds: list[int], out: Path, extra: list[str]) -> int:
+    out.mkdir(parents=True, exist_ok=True)
+    results = []
+    t0 = time.monotonic()
+    for i, seed in enumerate(seeds):
+        run_dir = out / f"seed{seed}"
+        t = time.monotonic()
+        proc = subprocess.run([sys.executable, "-m", "mobi_launch.cli", "demo", "--seed", str(seed),
+                               "--run-dir", str(run_dir), *extra], capture_output=True, text=True)
+        (out / f"seed{seed}.log").write_text(proc.stdout + proc.stderr)
+        corners = parse_corners(proc.stdout)
+        why = next((ln for ln in proc.stdout.splitlines() if "ended with outcome" in ln or "exited early" in ln), "")
+        results.append({"seed": seed, "exit": proc.returncode, "corners": corners, "why": why,
+                        "wall_s": round(time.monotonic() - t, 2)})
+        nees = [c["nees"] for c in corners]
+        print(f"[experiment] {i + 1}/{len(seeds)} seed {seed}: exit {proc.returncode}, {len(corners)} corners"
+              + (f", worst cross-track error {max(abs(c['error_cm_cm_deg'][1]) for c in corners):.1f} cm, "
+                 f"mean NEES {sum(nees) / len(nees):.2f}" if corners else "")
+              + (f" ({why.strip()})" if why else "") + f" [{time.monotonic() - t:.0f} s]", flush=True)
+    passed = sum(r["exit"] == 0 for r in results)
+    all_nees = [c["nees"] for r in results for c in r["corners"]]
+    summary = {"experiment": "demo_seeds", "seeds": seeds, "passed": passed, "failed": len(seeds) - passed,
+               "mean_nees": (sum(all_nees) / len(all_nees)) if all_nees else None,
+               "wall_s": round(time.monotonic() - t0, 1), "runs": results}
+    (out / "metrics.json").write_text(json.dumps(summary, indent=2))
+    figure = _figure(results, out / "demo_seeds.png")
+    print(f"[experiment] demo_seeds: {passed}/{len(seeds)} exited 0; mean NEES over "
+          f"{len(all_nees)} corners {summary['mean_nees'] if all_nees else float('nan'):.2f} (3 dof: about 3)")
+    print(f"[experiment] metrics {out / 'metrics.json'}; figure {figure}")
+    return 0 if passed == len(seeds) else 1
+
+
+def _figure(results: list[dict], path: Path) -> Path:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+    from scipy.stats import chi2
+
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4.2))
+    for r in results:
+        c = r["corners"]
+        if not c:
+            continue
+        k = [x["corner"] for x in c]
+        ax.plot(k, [x["error_cm_cm_deg"][1] for x in c], "o-", alpha=0.7, label=f"seed {r['seed']}")
+    sig = next((r["corners"] for r in results if r["corners"]), [])
+    if sig:
+        k = [x["corner"] for x in sig]
+        s = np.array([x["sigma_cm_cm_deg"][1] for x in sig])
+        ax.fill_between(k, -2 * s, 2 * s, color="0.85", label="±2σ reported")
+    ax.set_xlabel("corner")
+    ax.set_ylabel("lateral odometry error [cm]")
+    ax.set_title("odometry − truth at each corner")
+    ax.legend(fontsize=7, ncol=2)
+    nees = [x["nees"] for r in results for x in r["corners"]]
+    if nees:
+        bx.hist(nees, bins=12, color="tab:blue", alpha=0.7)
+        lo, hi = chi2.ppf([0.025, 0.975], 3)
+        bx.axvline(lo, color="k", ls="--")
+        bx.axvline(hi, color="k", ls="--", label="χ²(3) 95 %")
+        bx.legend()
+    bx.set_xlabel("NEES per corner")
+    bx.set_title(f"{sum(r['exit'] == 0 for r in results)}/{len(results)} runs completed")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="mobi experiment", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("name", choices=sorted(EXPERIMENTS), help="the experiment")
+    ap.add_argument("--seeds", default="1-10", help="seeds: N, N-M or a comma list (default 1-10)")
+    ap.add_argument("--out", default=None, help="output directory (default runs/experiment-<name>-<time>)")
+    ap.add_argument("--no-record", action="store_true", help="do not record a bag per run")
+    args = ap.parse_args(argv)
+    try:
+        seeds = parse_seeds(args.seeds)
+    except ValueError as e:
+        ap.error(str(e))
+    out = Path(args.out or Path("runs") / time.strftime(f"experiment-{args.name}-%Y%m%d-%H%M%S")).resolve()
+    print(f"[experiment] {args.name}: seeds {seeds}; writing to {out}", flush=True)
+    return demo_seeds(seeds, out, ["--no-record"] if args.no_record else [])
+
+
+if __name__ == "__main__":
+    sys.exit(main())
