@@ -11,12 +11,17 @@ Runs, each in its own ROS domain (localhost only):
      of the default hallway (what the sensors see sets their cost), the sim alone with the robot
      turning in place (the probe sends wheels/command; every sonar sweeps the walls), and sim +
      base at the start and in the middle of the hall.
+  4. issue 10's target, the base closing the loop: the `robot` profile through the launcher, every
+     sensor on, the base following a 30 m Smooth Driver loop (a FollowPath goal) at rate 0, once
+     free running (``--no-lockstep``) and once in lockstep, in the same invocation: the lockstep
+     real-time factor, its ratio to the free-running one, and the wall time the sim spent waiting
+     on the base (its /diagnostics ``lockstep.wait_s.base``).
 The sim's own /diagnostics (1 Hz, wall) report its sim time; a probe takes the wall time of
 their arrival, so RTF = delta sim time / delta wall time over the window after a warm-up.
 Figures are printed as ratios against real time (1x) and against the baseline run of this process,
 with the CPU seconds each process spends per sim second (what bounds the RTF when a core is free).
 
-    python bench/sim_rtf.py [--seconds 6] [--steps-per-spin 40] [--physics-rate 200]
+    python bench/sim_rtf.py [--seconds 6] [--steps-per-spin 40] [--physics-rate 200] [--only-loop]
 """
 from __future__ import annotations
 
@@ -126,6 +131,96 @@ def measure(rate: float, with_base: bool, seconds: float, domain: int, sps: int,
     return (s1 - s0) / (w1 - w0), cpu_per_sim
 
 
+def measure_loop(lockstep: bool, seconds: float, domain: int, outdir: Path):
+    """The robot profile (all sensors) with the base following a loop (two laps of 7 m x 0.3 m, 29 m),
+    at rate 0: (RTF, waited on the base per wall second or None, [CPU s per sim s of sim, base])."""
+    import math
+
+    from geometry_msgs.msg import Pose2D
+    from rclpy.action import ActionClient
+
+    from mobi_interfaces.action import FollowPath
+    from mobi_launch.harness import LaunchedRun
+
+    env = isolated_ros_env(domain)
+    os.environ.update(env)
+    tag = "loop_lockstep" if lockstep else "loop_free"
+    # link_timeout 0: no heartbeat sender here (a non-participant's heartbeat lags a rate-0 sim);
+    # low slip: 30 m on odometry stays inside the 2 m hall
+    args = ["--domain", str(domain), "--rate", "0", "--set", "base.safety.link_timeout=0.0",
+            "--set", "sim.slip_sigma=0.0045", "--set", "sim.radius_sigma=0.0001"]
+    if not lockstep:
+        args.append("--no-lockstep")
+    run = LaunchedRun("robot", outdir / tag, args, env=dict(os.environ)).start()
+    samples: list[tuple[float, float, float, list]] = []
+    tick = os.sysconf("SC_CLK_TCK")
+    probe = None
+    try:
+        run.wait_started(60.0)
+        pids = [run.node_pid("sim"), run.node_pid("base")]
+
+        def cpu(pid: int) -> float:
+            try:
+                f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+                return (int(f[11]) + int(f[12])) / tick
+            except (OSError, IndexError, ValueError):
+                return float("nan")
+
+        probe = Probe("rtf_loop_probe", domain_id=domain)
+
+        def on_diag(msg):
+            for st in msg.status:
+                if st.name.startswith("sim:") and st.hardware_id == "/sim":
+                    kv = {v.key: v.value for v in st.values}
+                    if "sim_time" in kv:
+                        samples.append((time.monotonic(), float(kv["sim_time"]),
+                                        float(kv.get("lockstep.wait_s.base", "nan")), [cpu(p) for p in pids]))
+
+        probe.node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 10)
+        client = ActionClient(probe.node, FollowPath, "base/follow_path")
+        probe.wait_for(client.server_is_ready, 60.0, f"{tag}: base/follow_path")
+        goal = FollowPath.Goal(frame_id="odom", mode=FollowPath.Goal.MODE_SMOOTH_DRIVER,
+                               heading_mode=FollowPath.Goal.HEADING_FIXED, max_speed=0.4, max_accel=0.4,
+                               max_lat_accel=0.4, max_lat_jerk=1.0, max_yaw_rate=0.5)
+        lap = ((7.0, 0.0), (7.0, 0.3), (0.0, 0.3), (0.0, 0.0))    # twice, west of the pillar at x = 10
+        goal.points = [Pose2D(x=x, y=y, theta=0.0) for x, y in ((0.0, 0.0),) + lap + lap]
+        handle = probe.wait_for_future(client.send_goal_async(goal), 60.0, f"{tag}: goal accepted")
+        if not handle.accepted:
+            raise RuntimeError(f"{tag}: goal rejected")
+        done = handle.get_result_async()
+        n0 = len(samples)
+        probe.wait_for(lambda: len(samples) >= n0 + 2, 30.0, f"{tag}: sim diagnostics")
+        t0 = time.monotonic()
+        probe.wait_for(lambda: samples[-1][0] - t0 >= seconds or done.done(), seconds + 15.0,
+                       f"{tag}: {seconds} s of samples")
+        if done.done() and samples[-1][0] - t0 < 0.5 * seconds:
+            raise RuntimeError(f"{tag}: the goal ended after {samples[-1][0] - t0:.1f} s of the window: "
+                               f"{done.result().result.message}")
+    finally:
+        if probe is not None:
+            probe.close()
+        run.stop(30.0)
+        run.close()
+    (w0, s0, q0, c0), (w1, s1, q1, c1) = samples[n0 + 1], samples[-1]
+    waited = (q1 - q0) / (w1 - w0) if lockstep and not math.isnan(q0) else None
+    return (s1 - s0) / (w1 - w0), waited, [(b - a) / (s1 - s0) for a, b in zip(c0, c1)]
+
+
+def loop_runs(seconds: float, domain: int, outdir: Path) -> None:
+    print("base closing the loop (robot profile, all sensors, FollowPath, rate 0):", flush=True)
+    free, _, cf = measure_loop(False, seconds, domain, outdir)
+    print(f"  free running: {free:.2f}x", flush=True)
+    lock, waited, cl = measure_loop(True, seconds, domain, outdir)
+    print(f"  lockstep:     {lock:.2f}x", flush=True)
+    print(f"\n{'configuration':34s} {'sim s / wall s':>15s} {'CPU s per sim s (sim + base)':>30s}")
+    print(f"{'free running, base following':34s} {free:14.2f}x {cf[0]:>14.4f} + {cf[1]:.4f}")
+    print(f"{'lockstep, base following':34s} {lock:14.2f}x {cl[0]:>14.4f} + {cl[1]:.4f}")
+    print(f"lockstep / free running = {lock / free:.2f} (target >= 0.7: {'met' if lock / free >= 0.7 else 'NOT met'}); "
+          f"lockstep target >= 10x: {'met' if lock >= 10.0 else 'NOT met'}")
+    if waited is not None:
+        print(f"the sim waited on the base {waited:.2f} s per wall second ({100 * waited:.0f} % of the run)")
+
+
 #: places of the default hallway where the all-sensor runs stand: the start (west end, facing the
 #: long hall), mid-hall facing the open door of office 105 (doors, recesses, a pillar in view), and
 #: in the second hall facing north (the L-turn behind)
@@ -141,9 +236,14 @@ def main() -> int:
     # 215..232 are valid localhost domains that the test harness (pick_domain_id: 1..100) never uses,
     # so a concurrent test session cannot publish a second /clock into the measurement
     ap.add_argument("--domain", type=int, default=215 + os.getpid() % 18)
+    ap.add_argument("--only-loop", action="store_true", help="measure only the base closing the loop "
+                    "(free running and lockstep)")
     args = ap.parse_args()
     outdir = ROOT / "bench" / "out" / "sim_rtf"
     outdir.mkdir(parents=True, exist_ok=True)
+    if args.only_loop:
+        loop_runs(args.seconds, args.domain, outdir)
+        return 0
     has_base = (ROOT / "src/mobi_base/mobi_base/base_node.py").is_file()
     rows = []
     common = (args.seconds, args.domain, args.steps_per_spin, args.physics_rate, outdir, args.clock_every)
@@ -191,6 +291,9 @@ def main() -> int:
     print(f"the machine's own speed varies (this 2-core machine: the no-device sim alone read 66x-146x on one "
           f"day); here {ref:.1f}x, and the worst all-sensor run is {worst[1] / ref:.3f} of it (0.14-0.16 seen)")
     print("target >= 20x for sim + base at rate 0 without sensors (issue 2)")
+    if has_base:
+        print()
+        loop_runs(args.seconds, args.domain, outdir)
     print(f"node logs: {outdir}")
     return 0
 

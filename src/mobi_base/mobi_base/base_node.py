@@ -49,19 +49,21 @@ if __name__ == "__main__":               # started as a node process: a SIGINT w
 
 import math
 import sys
+import time
 from dataclasses import dataclass, field
 from typing import Callable, List, Optional, Protocol
 
 import numpy as np
 from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry as OdometryMsg
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.time import Time
 from sensor_msgs.msg import JointState
 
 from mobi_common.description import DescriptionError, RobotGeometry, load_robot
-from mobi_common.node_util import (Diagnostics, create_draining_subscription, declare_settings, run_node,
-                                   take_queued)
+from mobi_common.node_util import (Diagnostics, SubscriptionWaiter, create_draining_subscription,
+                                   declare_settings, run_node, take_queued)
 from mobi_interfaces.msg import FrameTransform
 from mobi_interfaces.srv import NewFrame
 
@@ -208,14 +210,24 @@ class BaseNode(Node):
         self._odom_msg.child_frame_id = self.settings.base_frame
         self._cmd_msg = JointState(name=list(self.wheel_names))
         self.tick_inputs = TickInputs()
-        self._tick_node = None                 # lockstep: holds the input subscriptions (not spun)
-        self._last_tick = None                 # lockstep: stamp (msg) of the tick last answered
+        self._odom_later = False
+        self._odom_pending = None
+        self._tick_node = None                 # lockstep: holds the tick and input subscriptions (not spun)
+        self._last_tick_ns = None              # lockstep: stamp [ns] of the tick last answered
         self.ticks_answered = 0
         if self.settings.lockstep:
             drive_clock_by_ticks(self)
-        # wheel states come in bursts from a sim at rate 0: take every queued one per executor turn
-        create_draining_subscription(self, JointState, topics.WHEELS_STATE, self._on_wheels,
-                                     topics.WHEELS_STATE_QOS)
+        if self.settings.lockstep:
+            # ticks: waited for and taken in a loop of their own (one executor turn per
+            # TICK_SLICE_S of wall time, not one per tick: an rclpy executor turn costs more than a tick)
+            self._tick_sub = self._tick_helper().create_subscription(
+                JointState, self.resolve_topic_name(topics.WHEELS_STATE), lambda m: None, topics.WHEELS_STATE_QOS)
+            self._tick_waiter = SubscriptionWaiter(self, [self._tick_sub])
+            self.create_timer(0.0, self._tick_loop, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        else:
+            # wheel states come in bursts from a sim at rate 0: take every queued one per executor turn
+            create_draining_subscription(self, JointState, topics.WHEELS_STATE, self._on_wheels,
+                                         topics.WHEELS_STATE_QOS)
         self._cmd_vel_listeners: List[Callable[[TwistStamped], None]] = []
         self.create_input_subscription(TwistStamped, topics.CMD_VEL, self._on_cmd_vel, topics.CMD_VEL_QOS)
         self.create_service(NewFrame, topics.NEW_FRAME, self._on_new_frame)
@@ -254,16 +266,38 @@ class BaseNode(Node):
         control period (:class:`TickInputs`), so the answer does not depend on arrival timing."""
         if not self.settings.lockstep:
             return create_draining_subscription(self, msg_type, topic, callback, qos)
+        sub = self._tick_helper().create_subscription(msg_type, self.resolve_topic_name(topic),
+                                                      lambda m: None, qos)
+        self.tick_inputs.add(sub, callback)
+        return sub
+
+    def _tick_helper(self) -> Node:
+        """Lockstep: the node that holds the tick and input subscriptions; no executor spins it."""
         if self._tick_node is None:
             # the process's --ros-args (node name, remaps) are the base's: the helper takes none and
             # subscribes to the names as the base resolves them
-            self._tick_node = Node(f"{self.get_name()}_tick_inputs", namespace=self.get_namespace(),
+            self._tick_node = Node(f"{self.get_name()}_lockstep", namespace=self.get_namespace(),
                                    context=self.context, use_global_arguments=False,
                                    start_parameter_services=False, enable_rosout=False)
-        sub = self._tick_node.create_subscription(msg_type, self.resolve_topic_name(topic),
-                                                  lambda m: None, qos)
-        self.tick_inputs.add(sub, callback)
-        return sub
+        return self._tick_node
+
+    #: lockstep: wall seconds the tick loop runs before it gives the executor a turn (goals, services)
+    TICK_SLICE_S = 0.01
+
+    def _tick_loop(self) -> None:
+        """Lockstep: wait for ticks and answer them, for TICK_SLICE_S of wall time."""
+        end = time.monotonic() + self.TICK_SLICE_S
+        try:
+            while self.context.ok():
+                for msg in take_queued(self._tick_sub):
+                    self._on_wheels(msg)
+                left = end - time.monotonic()
+                if left <= 0:
+                    return
+                self._tick_waiter.wait(left)
+        except RuntimeError:
+            if self.context.ok():
+                raise                           # shutting down under a take: the executor ends the spin
 
     def add_twist_filter(self, fn: Callable[[np.ndarray, float], np.ndarray]) -> None:
         self._filters.append(fn)
@@ -315,21 +349,28 @@ class BaseNode(Node):
 
     def _on_tick(self, msg: JointState, angles: np.ndarray, stamp: float) -> None:
         """Lockstep: odometry, the inputs since the last tick, one control period, the answer."""
-        last = self._last_tick
+        t_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        last = self._last_tick_ns
         if last is not None:
-            last_s = _stamp_s(last)
-            if stamp == last_s:                # the same tick again (sent while participants join)
+            if t_ns == last:                   # the same tick again (sent while participants join)
                 self.cmd_pub.publish(self._cmd_msg)
                 return
-            if stamp < last_s:
-                self.diag.reject("wheels_out_of_order", f"tick {stamp:.6f} before {last_s:.6f}")
+            if t_ns < last:
+                self.diag.reject("wheels_out_of_order", f"tick {stamp:.6f} before {last * 1e-9:.6f}")
                 return
-        self._odometry_step(msg, angles, stamp)
-        self._last_tick = msg.header.stamp
+        self._odom_later = True                # odom goes out after the answer (off the critical path)
+        try:
+            self._odometry_step(msg, angles, stamp)
+        finally:
+            self._odom_later = False
+        self._last_tick_ns = t_ns
         self.get_clock().set_ros_time_override(Time.from_msg(msg.header.stamp))
         self.tick_inputs.handle()
         self._control(msg.header.stamp)
         self.ticks_answered += 1
+        pending, self._odom_pending = self._odom_pending, None
+        if pending is not None:
+            self._publish_odom(*pending)
 
     def _odometry_step(self, msg: JointState, angles: np.ndarray, stamp: float) -> None:
         if self._last_wheel_stamp is not None and stamp <= self._last_wheel_stamp:
@@ -354,7 +395,10 @@ class BaseNode(Node):
         rate = self.settings.odom_rate
         if rate == 0 or self._last_odom_pub is None or stamp - self._last_odom_pub >= 1.0 / rate - 1e-9:
             self._last_odom_pub = stamp
-            self._publish_odom(msg.header.stamp, twist, twist_cov)
+            if self._odom_later:
+                self._odom_pending = (msg.header.stamp, twist, twist_cov)
+            else:
+                self._publish_odom(msg.header.stamp, twist, twist_cov)
 
     def _publish_odom(self, stamp, twist: np.ndarray, twist_cov: np.ndarray) -> None:
         s = self.settings

@@ -121,6 +121,9 @@ class CameraDevice:
         self._next_pair = 0.0
         self._next_state = 0.0
         self.pairs = 0
+        #: set by the simulator in lockstep: pairs due in a period are rendered by ``after_tick``
+        self.defer = False
+        self._deferred: list = []
 
     # --- messages in
     def _on_command(self, msg: JointState) -> None:
@@ -164,12 +167,12 @@ class CameraDevice:
         m.data = img.tobytes()
         return m
 
-    def _state(self, stamp: Time) -> JointState:
+    def _state(self, stamp: Time, q: np.ndarray | None = None) -> JointState:
         m = JointState()
         m.header.stamp = stamp
         m.name = ["pan", "tilt"]
         noise = self.rng.normal(0.0, self.rig.angle_sigma, 2) if self.rig.angle_sigma > 0 else np.zeros(2)
-        m.position = [float(v) for v in self.head.q + noise]
+        m.position = [float(v) for v in (self.head.q if q is None else q) + noise]
         m.velocity = [float(v) for v in self.head.rate]
         return m
 
@@ -201,18 +204,32 @@ class CameraDevice:
             self.head.step(dt)
         if t + 1e-9 >= self._next_pair:
             self._next_pair = max(self._next_pair + 1.0 / self.s.rate, t)
-            self.publish_pair(t, np.asarray(body.pose, dtype=float))
+            if self.defer:                       # lockstep: rendered while the participants think
+                self._deferred.append((t, np.array(body.pose, dtype=float), self.head.q.copy()))
+            else:
+                self.publish_pair(t, np.asarray(body.pose, dtype=float))
         if t + 1e-9 >= self._next_state:
             self._next_state = max(self._next_state + 1.0 / self.s.state_rate, t)
             self.pub_state.publish(self._state(_stamp(t)))
 
-    def publish_pair(self, t: float, pose: np.ndarray) -> None:
-        """Render and publish one pair (+ infos, head state and truth) stamped ``t``."""
+    def after_tick(self) -> None:
+        """Lockstep: render and publish the pairs that fell due in the period just ended, each at
+        the pose and head angles of its own step. The simulator calls this right after it sent
+        the period's tick, so the rendering overlaps the participants' work (no participant reads
+        images: a stereo node is not one); the order of the random draws is fixed by the schedule."""
+        pending, self._deferred = self._deferred, []
+        for t, pose, q in pending:
+            self.publish_pair(t, pose, q)
+
+    def publish_pair(self, t: float, pose: np.ndarray, q: np.ndarray | None = None) -> None:
+        """Render and publish one pair (+ infos, head state and truth) stamped ``t``; ``q`` (pan,
+        tilt) [rad]: the head's angles then (None: now)."""
         stamp = _stamp(t)
-        pan, tilt = float(self.head.q[0]), float(self.head.q[1])
+        q = self.head.q if q is None else q
+        pan, tilt = float(q[0]), float(q[1])
         left = add_noise(render_camera(self.scene, pose, pan, tilt, "left", self.rig, self.render), self.noise, self.rng)
         right = add_noise(render_camera(self.scene, pose, pan, tilt, "right", self.rig, self.render), self.noise, self.rng)
-        self.pub_state.publish(self._state(stamp))
+        self.pub_state.publish(self._state(stamp, q))
         self.pub_info_l.publish(self.camera_info("left", stamp))
         self.pub_info_r.publish(self.camera_info("right", stamp))
         self.pub_left.publish(self._image(left, stamp, self.s.left_frame))

@@ -202,6 +202,11 @@ class SimNode(Node):
         self._batching = [(n, d) for n, d in self.devices if callable(getattr(d, "flush", None))]
         for _, d in self._batching:
             d.batch = True
+        # lockstep: devices whose output no participant reads (cameras) work after the tick is out
+        self._after_tick = [(n, d) for n, d in self.devices if callable(getattr(d, "after_tick", None))]
+        if self._barrier is not None:
+            for _, d in self._after_tick:
+                d.defer = True
         self.diag.set_value("devices", ",".join(n for n, _ in self.devices) or "(none)")
         if errors:
             self.diag.set_status(DiagnosticStatus.WARN, "; ".join(errors))
@@ -423,8 +428,10 @@ class SimNode(Node):
             self._send_tick(time.monotonic())
 
     def _send_tick(self, wall: float) -> None:
-        """End of a period: the wheels/state tick (the period's last message), then wait for answers."""
+        """End of a period: /clock and the wheels/state tick (the period's last messages); the
+        deferred devices' work; then wait for answers."""
         t_ns = self.clock.t_ns
+        self._publish_clock()
         self._publish_wheel_state(t_ns)
         self._next_ws_ns = t_ns + self._ws_period_ns
         self._barrier.expect(t_ns, wall)
@@ -432,6 +439,13 @@ class SimNode(Node):
         self._tick_sent_wall = wall
         self._answer_cmd = None
         self._take_answers()                         # answers that came in before the tick opened are stale
+        for entry in list(self._after_tick):
+            try:
+                entry[1].after_tick()
+            except Exception as e:  # noqa: BLE001 - as in step_once
+                if not self.context.ok():
+                    raise
+                self._disable_device(entry, self.clock.t, e, "after_tick")
 
     def _close_tick(self, wall: float) -> None:
         """Everyone answered (or was dropped): the base's answer drives the next period."""
@@ -491,7 +505,7 @@ class SimNode(Node):
             self.get_logger().info(f"no wheels/command for {s.command_timeout} s (sim and wall): motors stopped")
         self.body.step(clk.dt, self._cmd)
         t_ns = clk.tick()
-        if clk.steps % s.clock_every == 0:
+        if self._barrier is None and clk.steps % s.clock_every == 0:   # lockstep: /clock with each tick
             self._publish_clock()
         if wheel_state and t_ns >= self._next_ws_ns:  # due at k * period (sim time)
             self._publish_wheel_state(t_ns)
@@ -530,6 +544,8 @@ class SimNode(Node):
             self.devices.remove(entry)
         if entry in self._batching:
             self._batching.remove(entry)
+        if entry in self._after_tick:
+            self._after_tick.remove(entry)
         self.device_errors.append(f"device {name!r}: {what} failed: {e}")
         self.diag.set_status(DiagnosticStatus.ERROR, "; ".join(self.device_errors))
         self.diag.set_value("devices", ",".join(n for n, _ in self.devices) or "(none)")
