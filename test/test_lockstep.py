@@ -48,13 +48,17 @@ def report_lines(out: str) -> list[str]:
 
 
 def stamped_stream(bag_dir, topic: str, msg_type) -> list[tuple[int, bytes]]:
-    """(header stamp [ns], CDR bytes) of every message of ``topic`` in the bag, in order."""
+    """(header stamp [ns], CDR bytes) of every message of ``topic`` in the bag, in order. While the
+    participants join, the sim re-sends the t = 0 tick and the base answers it again with the same
+    bytes, as often as joining takes (wall time): a repeat of the previous message is left out."""
     from rclpy.serialization import deserialize_message
     from mobi_bag.storage import open_bag
     out = []
     for _t, _log, data in open_bag(bag_dir).messages([topic]):
         st = deserialize_message(data, msg_type).header.stamp
-        out.append((st.sec * 1_000_000_000 + st.nanosec, bytes(data)))
+        m = (st.sec * 1_000_000_000 + st.nanosec, bytes(data))
+        if not out or m != out[-1]:
+            out.append(m)
     return out
 
 

@@ -35,5 +35,7 @@ WHEELS_STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50,
                               reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 CMD_VEL_QOS = SENSOR_QOS
 #: outputs
-WHEELS_COMMAND_QOS = RELIABLE_QOS
+#: published like a sensor stream (reliable, deep history): a recorder that falls behind at rate 0
+#: still gets every command (a keep-last 10 writer overwrote samples a slow reader had not acked)
+WHEELS_COMMAND_QOS = SENSOR_PUB_QOS
 ODOM_QOS = SENSOR_PUB_QOS

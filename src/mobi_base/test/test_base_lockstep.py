@@ -41,7 +41,7 @@ class TickSim:
         pub.publish(msg)
         assert pub.wait_for_all_acked(Duration(seconds=5.0))
 
-    def tick(self, k=None, expect=True):
+    def tick(self, k=None):
         """Publish the tick k (default: the next one) and wait for its answer."""
         k = self.k + 1 if k is None else k
         self.k = max(self.k, k)
@@ -49,11 +49,16 @@ class TickSim:
         m = JointState(name=list(NAMES), position=[0.0, 0.0, 0.0], velocity=[0.0] * 3)
         m.header.stamp = Time(sec=t // 1_000_000_000, nanosec=t % 1_000_000_000)
         n0 = len(self.p.messages["wheels/command"])
-        self.ticks.publish(m)
-        if not expect:
-            return None
-        return self.p.wait_for(lambda: next((c for c in self.p.messages["wheels/command"][n0:]
-                                             if ns(c.header.stamp) == t), None), 10.0, f"answer to tick {k}")
+        for _ in range(5):
+            self.ticks.publish(m)
+            try:
+                return self.p.wait_for(lambda: next((c for c in self.p.messages["wheels/command"][n0:]
+                                                     if ns(c.header.stamp) == t), None), 1.0, f"answer to tick {k}")
+            except TimeoutError:
+                # a reader that matched this writer only after the sample was sent misses it (discovery
+                # is per side): the sim sends the same tick again while it waits, and so does this
+                continue
+        raise TimeoutError(f"no answer to tick {k} (sent 5 times)")
 
 
 @pytest.fixture

@@ -106,7 +106,11 @@ def main(argv: list[str] | None = None) -> int:
     probe = None
     try:
         probe = Probe("demo", use_sim_time=True)
-        code = _drive(probe, s, args.timeout, launcher, lockstep)
+        try:
+            code = _drive(probe, s, args.timeout, launcher, lockstep)
+        except TimeoutError as e:
+            print(f"[demo] gave up: {e}")
+            code = 1
     finally:
         if probe is not None:
             probe.close()
@@ -146,6 +150,7 @@ def _drive(probe, s: LoopSettings, timeout: float, launcher, lockstep: bool = Tr
     from geometry_msgs.msg import Pose2D
     from nav_msgs.msg import Odometry
     from rclpy.action import ActionClient
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
     from std_msgs.msg import Header
 
     from mobi_common.node_util import LATCHED_QOS, RELIABLE_QOS, SENSOR_QOS
@@ -155,8 +160,10 @@ def _drive(probe, s: LoopSettings, timeout: float, launcher, lockstep: bool = Tr
 
     node = probe.node
     probe.subscribe("base/estop", EStop, qos=LATCHED_QOS, keep=10)
-    probe.subscribe("odom", Odometry, qos=RELIABLE_QOS)
-    probe.subscribe("sim/ground_truth", Odometry, qos=RELIABLE_QOS)
+    # every message, whenever this process gets to take them: the report reads them by stamp
+    deep = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)
+    probe.subscribe("odom", Odometry, qos=deep)
+    probe.subscribe("sim/ground_truth", Odometry, qos=deep)
     heartbeat = node.create_publisher(Header, "base/heartbeat", RELIABLE_QOS)
     beat_ns = int(round(s.heartbeat_period * 1e9))
     state = {"done": None, "consumed": True}
