@@ -129,11 +129,14 @@ def check_motion(probe, ta: float, tb: float, command) -> None:
     np.testing.assert_allclose(v_gt[2], v_od[2], atol=0.025, err_msg=f"truth {v_gt} vs odom {v_od}")
 
 
-@pytest.fixture
-def robot(launched):
+@pytest.fixture(params=["lockstep", "free running"])
+def robot(launched, request):
+    """The robot profile at RATE, in lockstep (the default) and free running (``--no-lockstep``:
+    the real-time behaviour, kept and tested on its own)."""
     from mobi_common.node_util import SENSOR_QOS
     from nav_msgs.msg import Odometry
-    stack = launched("robot", rate=RATE)
+    extra = ["--no-lockstep"] if request.param == "free running" else []
+    stack = launched("robot", rate=RATE, extra_args=extra)
     stack.probe.subscribe("odom", Odometry, SENSOR_QOS)
     stack.probe.subscribe("sim/ground_truth", Odometry, SENSOR_QOS)
     stack.probe.wait_for_messages("odom", 1, WAIT)

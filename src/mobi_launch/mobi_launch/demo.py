@@ -107,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         probe = Probe("demo", use_sim_time=True)
         try:
-            code = _drive(probe, s, args.timeout, launcher, lockstep)
+            code = _drive(probe, s, args.timeout, launcher, lockstep, record)
         except TimeoutError as e:
             print(f"[demo] gave up: {e}")
             code = 1
@@ -138,7 +138,7 @@ def _stamp_ns(stamp) -> int:
     return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
-def _drive(probe, s: LoopSettings, timeout: float, launcher, lockstep: bool = True) -> int:
+def _drive(probe, s: LoopSettings, timeout: float, launcher, lockstep: bool = True, record: bool = False) -> int:
     """The offboard side, as in 1987: send each leg of the loop to the onboard base as a
     FollowPath goal (the base plans and follows it on its own, on sim time), keep the link alive
     with a heartbeat, and compare odometry with the truth at every corner.
@@ -194,6 +194,16 @@ def _drive(probe, s: LoopSettings, timeout: float, launcher, lockstep: bool = Tr
     if launcher.poll() is not None:
         print(f"[demo] launcher exited early with code {launcher.returncode}")
         return 1
+    if record and lockstep:                        # the bag holds the run from t = 0: wait for the recorder
+        from mobi_launch.cli import RECORDER_NODE
+
+        def recording() -> bool:
+            return all(any(i.node_name.startswith(RECORDER_NODE) for i in node.get_subscriptions_info_by_topic(t))
+                       for t in ("/odom", "/wheels/command", "/sim/ground_truth"))
+        try:
+            probe.wait_for(lambda: recording() or launcher.poll() is not None, 60.0, "the recorder")
+        except TimeoutError:
+            print("[demo] the recorder has not subscribed yet: the bag may miss the start of the run")
 
     def at(topic: str, t_ns: int, what: str):
         """The message of ``topic`` stamped ``t_ns`` (the newest at or before it when free running)."""

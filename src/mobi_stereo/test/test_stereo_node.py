@@ -108,18 +108,26 @@ def test_stereo_node_publishes_verticals_of_a_rendered_pair(stereo_node):
         got = [m for m in probe.messages["stereo/verticals"] if m.header.stamp == stamp2][0]
         assert len(got.edges) == int(resp.message.split()[0]) >= 8
 
-        # bad input: counted, never processed
-        pl.publish(image_msg(left.astype(np.uint16), stamp, "mono16"))
-        pl.publish(image_msg(left[:100], rclpy.time.Time(seconds=14).to_msg()))
-        pr.publish(image_msg(right, rclpy.time.Time(seconds=14).to_msg()))
-        pl.publish(image_msg(left, rclpy.time.Time(seconds=15).to_msg()))
-        pr.publish(image_msg(right, rclpy.time.Time(seconds=15, nanoseconds=20_000_000).to_msg()))
+        # bad input: counted, never processed. The images travel best effort (REP-2003 sensor QoS at
+        # the node) and a loaded machine can drop one: the batch is sent again until each is counted
         bad = Image(encoding="mono8", width=640, height=480, step=640, data=bytes(10))
-        pl.publish(bad)
-        probe.wait_for(lambda: stereo_node.diag.counts.get("bad_encoding") == 1
-                       and stereo_node.diag.counts.get("size_mismatch") == 1
-                       and stereo_node.diag.counts.get("bad_data") == 1
-                       and stereo_node.diag.counts.get("stamp_mismatch", 0) >= 1, 10.0, "rejections")
+
+        def counted():
+            c = stereo_node.diag.counts
+            return all(c.get(k, 0) >= 1 for k in ("bad_encoding", "size_mismatch", "bad_data", "stamp_mismatch"))
+        for _ in range(5):
+            pl.publish(image_msg(left.astype(np.uint16), stamp, "mono16"))
+            pl.publish(image_msg(left[:100], rclpy.time.Time(seconds=14).to_msg()))
+            pr.publish(image_msg(right, rclpy.time.Time(seconds=14).to_msg()))
+            pl.publish(image_msg(left, rclpy.time.Time(seconds=15).to_msg()))
+            pr.publish(image_msg(right, rclpy.time.Time(seconds=15, nanoseconds=20_000_000).to_msg()))
+            pl.publish(bad)
+            try:
+                probe.wait_for(counted, 3.0, "rejections")
+                break
+            except TimeoutError:
+                continue
+        assert counted(), stereo_node.diag.counts
         n = len(probe.messages["stereo/verticals"])
         assert all(m.header.stamp.sec < 14 for m in probe.messages["stereo/verticals"][:n])
 
