@@ -13,3 +13,14 @@ os.environ.update(_env)
 @pytest.fixture(scope="session")
 def ros_domain_id() -> int:
     return int(os.environ["ROS_DOMAIN_ID"])
+
+
+@pytest.fixture(autouse=True)
+def _collect_closed_ros_contexts():
+    """Before every test, collect garbage: a closed private rclpy context (Probe, NodeRunner)
+    sits in reference cycles, and until it is collected its DDS participant keeps the earlier
+    test's nodes in the ROS graph of the domain. A later test then saw the old in-process ``base``
+    and its ``base/follow_path`` server beside the real one (its first goal went to the dead one)."""
+    import gc
+    gc.collect()
+    yield

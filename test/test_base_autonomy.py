@@ -157,10 +157,11 @@ class Offboard:
         return g
 
     def send(self, g):
-        fut = self.client.send_goal_async(g, feedback_callback=lambda f: self.feedback.append(f.feedback))
+        fut = self.probe.in_spin(lambda: self.client.send_goal_async(
+            g, feedback_callback=lambda f: self.feedback.append(f.feedback)))
         gh = self.probe.wait_for_future(fut, WAIT, "goal response")
         assert gh.accepted
-        return gh.get_result_async()
+        return self.probe.in_spin(gh.get_result_async)
 
     def result(self, fut, timeout=WAIT):
         return self.probe.wait_for_future(fut, timeout, "goal result").result

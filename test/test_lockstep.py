@@ -120,9 +120,10 @@ class Participant:
         g.start_time = Time(sec=int(start), nanosec=int(round((start % 1) * 1e9)))
         g.points = [Pose2D(x=0.0, y=0.0, theta=0.0), Pose2D(x=float(dx), y=0.0, theta=0.0)]
         self.probe.wait_for(self.client.server_is_ready, WAIT, "base/follow_path")
-        gh = self.probe.wait_for_future(self.client.send_goal_async(g), WAIT, "goal accepted")
+        sent = self.probe.in_spin(lambda: self.client.send_goal_async(g))
+        gh = self.probe.wait_for_future(sent, WAIT, "goal accepted")
         assert gh.accepted
-        return gh.get_result_async()
+        return self.probe.in_spin(gh.get_result_async)
 
 
 def stamp_ns(st) -> int:

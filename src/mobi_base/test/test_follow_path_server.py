@@ -80,10 +80,11 @@ class FakeSim(LockstepSim):
         self._sonar()
 
     def send(self, goal: FollowPath.Goal):
-        fut = self.client.send_goal_async(goal, feedback_callback=lambda f: self.feedback.append(f.feedback))
+        fut = self.p.in_spin(lambda: self.client.send_goal_async(
+            goal, feedback_callback=lambda f: self.feedback.append(f.feedback)))
         gh = self.p.wait_for_future(fut, 5.0, "goal response")
         assert gh.accepted
-        return gh, gh.get_result_async()
+        return gh, self.p.in_spin(gh.get_result_async)
 
     def run_until(self, fut, max_steps, before_clock=None):
         for _ in range(max_steps):

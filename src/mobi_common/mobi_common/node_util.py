@@ -72,6 +72,7 @@ class SubscriptionWaiter:
     def __init__(self, node: Node, subs: list):
         self._subs = list(subs)
         self._context = node.context
+        self._ws = None                      # the rcl wait set, built once (building one costs ~0.1 ms)
 
     def wait(self, timeout_s: float) -> bool:
         """True when a subscription has data (or the context is going down); False on timeout."""
@@ -82,15 +83,15 @@ class SubscriptionWaiter:
         if not self._context.ok():
             return True
         with ExitStack() as stack:
-            handles = []
             for sub in self._subs:
                 stack.enter_context(sub.handle)
-                handles.append(sub.handle)
             stack.enter_context(self._context.handle)
-            ws = _rclpy.WaitSet(len(handles), 0, 0, 0, 0, 0, self._context.handle)
+            if self._ws is None:
+                self._ws = _rclpy.WaitSet(len(self._subs), 0, 0, 0, 0, 0, self._context.handle)
+            ws = self._ws
             ws.clear_entities()
-            for h in handles:
-                ws.add_subscription(h)
+            for sub in self._subs:
+                ws.add_subscription(sub.handle)
             ws.wait(max(0, int(timeout_s * 1e9)))
             return bool(ws.get_ready_entities("subscription"))
 

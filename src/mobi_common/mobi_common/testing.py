@@ -99,6 +99,8 @@ class Probe:
         self.messages: dict[str, list[Any]] = {}
         self.errors: list[BaseException] = []   # exceptions raised in callbacks
         self._cond = threading.Condition()
+        self._calls: list = []
+        self._gc = None
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._thread.start()
 
@@ -156,6 +158,32 @@ class Probe:
     def wait_for_future(self, future, timeout: float, what: str = "future"):
         self.wait_for(future.done, timeout, what)
         return future.result()
+
+    def in_spin(self, fn: Callable[[], Any], timeout: float = 30.0, what: str = "call") -> Any:
+        """Run ``fn()`` on the probe's executor thread and return its value.
+
+        rclpy's ActionClient is not thread-safe: ``send_goal_async`` sends the request and only then
+        registers its future, so a response handled by the executor thread in between is dropped
+        ("Ignoring unexpected goal response"). Calls like that go through here."""
+        if self._gc is None:
+            self._gc = self.node.create_guard_condition(self._run_calls)
+        box: dict = {}
+        with self._cond:
+            self._calls.append((fn, box))
+        self._gc.trigger()
+        self.wait_for(lambda: "value" in box or "error" in box, timeout, what)
+        if "error" in box:
+            raise box["error"]
+        return box["value"]
+
+    def _run_calls(self) -> None:
+        with self._cond:
+            calls, self._calls = self._calls, []
+        for fn, box in calls:
+            try:
+                box["value"] = fn()
+            except Exception as e:  # noqa: BLE001 - handed to the caller
+                box["error"] = e
 
     def close(self) -> None:
         try:

@@ -225,10 +225,11 @@ def _drive(probe, s: LoopSettings, timeout: float, launcher, lockstep: bool = Tr
             goal.start_time = Time(sec=start_ns // 1_000_000_000, nanosec=start_ns % 1_000_000_000)
         goal.points = [Pose2D(x=float(here[0]), y=float(here[1]), theta=float(here[2])),
                        Pose2D(x=float(goal_pose[0]), y=float(goal_pose[1]), theta=float(goal_pose[2]))]
-        handle = probe.wait_for_future(client.send_goal_async(goal), 30.0, f"leg {i + 1} accepted")
+        sent = probe.in_spin(lambda: client.send_goal_async(goal), 30.0, f"leg {i + 1} sent")
+        handle = probe.wait_for_future(sent, 30.0, f"leg {i + 1} accepted")
         if not handle.accepted:
             return None
-        state["done"], state["consumed"] = handle.get_result_async(), False
+        state["done"], state["consumed"] = probe.in_spin(handle.get_result_async), False
         return state["done"]
 
     start_ns = int(round(s.first_start * 1e9))
