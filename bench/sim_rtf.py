@@ -49,6 +49,15 @@ def start(module: str, params: list[str], env: dict, log: Path, extra: list[str]
                             start_new_session=True)
 
 
+def cpu_seconds(pid: int) -> float:
+    """CPU seconds (user + system) process ``pid`` has used so far (nan when it is gone)."""
+    try:
+        f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return float("nan")
+
+
 def stop(p: subprocess.Popen) -> None:
     if p.poll() is None:
         p.send_signal(signal.SIGINT)
@@ -82,15 +91,8 @@ def measure(rate: float, with_base: bool, seconds: float, domain: int, sps: int,
         procs.append(start("mobi_base.base_node", [str(ROOT / "src/mobi_base/config/base.yaml")], env,
                            outdir / f"{tag}_base.log", []))
     samples: list[tuple[float, float, list]] = []
-    tick = os.sysconf("SC_CLK_TCK")
-
     def cpu(p: subprocess.Popen) -> float:
-        """CPU seconds (user + system) the process has used so far."""
-        try:
-            f = Path(f"/proc/{p.pid}/stat").read_text().rsplit(")", 1)[1].split()
-            return (int(f[11]) + int(f[12])) / tick
-        except (OSError, IndexError, ValueError):
-            return float("nan")
+        return cpu_seconds(p.pid)
 
     probe = Probe("rtf_probe", domain_id=domain)
     try:
@@ -153,19 +155,11 @@ def measure_loop(lockstep: bool, seconds: float, domain: int, outdir: Path):
         args.append("--no-lockstep")
     run = LaunchedRun("robot", outdir / tag, args, env=dict(os.environ)).start()
     samples: list[tuple[float, float, float, list]] = []
-    tick = os.sysconf("SC_CLK_TCK")
     probe = None
     try:
         run.wait_started(60.0)
         pids = [run.node_pid("sim"), run.node_pid("base")]
-
-        def cpu(pid: int) -> float:
-            try:
-                f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-                return (int(f[11]) + int(f[12])) / tick
-            except (OSError, IndexError, ValueError):
-                return float("nan")
-
+        cpu = cpu_seconds
         probe = Probe("rtf_loop_probe", domain_id=domain)
 
         def on_diag(msg):

@@ -58,6 +58,7 @@ from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry as OdometryMsg
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from rclpy.qos import QoSProfile
 from rclpy.time import Time
 from sensor_msgs.msg import JointState
 
@@ -266,10 +267,16 @@ class BaseNode(Node):
         control period (:class:`TickInputs`), so the answer does not depend on arrival timing."""
         if not self.settings.lockstep:
             return create_draining_subscription(self, msg_type, topic, callback, qos)
+        # held until the tick: the queue must hold a period's burst (a sonar batch is 24 readings)
+        deep = QoSProfile(history=qos.history, depth=max(int(qos.depth), self.TICK_INPUT_DEPTH),
+                          reliability=qos.reliability, durability=qos.durability)
         sub = self._tick_helper().create_subscription(msg_type, self.resolve_topic_name(topic),
-                                                      lambda m: None, qos)
+                                                      lambda m: None, deep)
         self.tick_inputs.add(sub, callback)
         return sub
+
+    #: lockstep: queue depth of the inputs held until the tick
+    TICK_INPUT_DEPTH = 200
 
     def _tick_helper(self) -> Node:
         """Lockstep: the node that holds the tick and input subscriptions; no executor spins it."""
@@ -358,13 +365,13 @@ class BaseNode(Node):
             if t_ns < last:
                 self.diag.reject("wheels_out_of_order", f"tick {stamp:.6f} before {last * 1e-9:.6f}")
                 return
+        self.get_clock().set_ros_time_override(Time.from_msg(msg.header.stamp))
         self._odom_later = True                # odom goes out after the answer (off the critical path)
         try:
             self._odometry_step(msg, angles, stamp)
         finally:
             self._odom_later = False
         self._last_tick_ns = t_ns
-        self.get_clock().set_ros_time_override(Time.from_msg(msg.header.stamp))
         self.tick_inputs.handle()
         self._control(msg.header.stamp)
         self.ticks_answered += 1

@@ -113,3 +113,24 @@ def test_inputs_between_ticks_act_at_the_next_tick(stack):
     c = sim.tick()
     assert not any(c.velocity)                  # the e-stop in the same control cycle as the press
     assert base.autonomy.latch.active
+
+
+def test_a_sonar_batch_between_ticks_is_handled_whole(stack):
+    """The sim flushes 24 sonar readings at once (0.2 s of the ring): all reach the guard at the
+    next tick, none overwritten in the held queue."""
+    from sensor_msgs.msg import Range
+    sim, base, probe = stack
+    pub = probe.node.create_publisher(Range, "sonar/range", RELIABLE_QOS)
+    probe.wait_for(lambda: pub.get_subscription_count() > 0, 10.0, "base's sonar subscription")
+    for _ in range(3):
+        sim.tick()
+    t = sim.k * PERIOD_NS
+    for i in range(24):
+        m = Range(range=1.0 + 0.01 * i, field_of_view=0.52, min_range=0.15, max_range=10.0)
+        m.header.frame_id = f"sonar_{i % 12}"
+        m.header.stamp = Time(sec=0, nanosec=t - (24 - i) * 1_000_000)
+        pub.publish(m)
+    assert pub.wait_for_all_acked(Duration(seconds=5.0))
+    sim.tick()
+    # each sensor's newest reading is the second of its two (i = 12..23)
+    np.testing.assert_allclose(base.autonomy.guard.range, [1.0 + 0.01 * (12 + k) for k in range(12)])

@@ -415,6 +415,11 @@ class SimNode(Node):
                 if self._anchor_wall_ns is None:
                     self._anchor_wall_ns, self._anchor_steps = now_ns, self.clock.steps
                 due = self._anchor_steps + int((now_ns - self._anchor_wall_ns) * s.rate // self.clock.dt_ns)
+                if due - self.clock.steps > 10 * max(steps_per_tick, self._cap):
+                    # held up (a slow participant): go on at the rate from here, do not race to catch up
+                    self.overruns += 1
+                    self._anchor_wall_ns, self._anchor_steps = now_ns, self.clock.steps
+                    due = self.clock.steps + steps_per_tick
                 if self.clock.steps + steps_per_tick > due:
                     return                           # the timer comes back when the period is due
             if now - start >= self.LOCKSTEP_TURN_S:
