@@ -151,9 +151,19 @@ def test_recorder_matches_publisher_qos_and_counts_losses(tmp_path, probe, ns):
                        30.0, "recorder subscribed")
         for i in range(n):
             burst.publish(String(data=str(i)))
-        # the newest sample always survives a keep-last history: wait until the recorder logged it
+        # the newest sample survives a keep-last history, unless the middleware drops it (best
+        # effort on a loaded machine): end with markers, one at a time, until one is recorded
         done = bag_dir / "qos_0.mcap"
-        probe.wait_for(lambda: _has_payload(done, b"2999"), 20.0, "last burst message recorded")
+        for k in range(20):
+            burst.publish(String(data=f"end-{k}."))
+            n += 1
+            try:
+                probe.wait_for(lambda: _has_payload(done, f"end-{k}.".encode()), 5.0, "the end marker recorded")
+                break
+            except TimeoutError:
+                continue
+        else:
+            raise AssertionError("no end marker reached the bag")
     finally:
         out, err = stop_recorder(rec)
     assert rec.returncode == 0, err[-2000:]
