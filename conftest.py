@@ -15,6 +15,9 @@ def ros_domain_id() -> int:
     return int(os.environ["ROS_DOMAIN_ID"])
 
 
+_collected_at = 0
+
+
 @pytest.fixture(autouse=True)
 def _collect_closed_ros_contexts():
     """Before every test, collect garbage: a closed private rclpy context (Probe, NodeRunner)
@@ -22,5 +25,10 @@ def _collect_closed_ros_contexts():
     test's nodes in the ROS graph of the domain. A later test then saw the old in-process ``base``
     and its ``base/follow_path`` server beside the real one (its first goal went to the dead one)."""
     import gc
-    gc.collect()
+
+    from mobi_common import testing
+    global _collected_at
+    if testing.closed_contexts != _collected_at:    # only after a test closed one (a collection costs)
+        _collected_at = testing.closed_contexts
+        gc.collect()
     yield

@@ -142,7 +142,9 @@ def _commands_of_goal(launched, rate: float) -> list[tuple[int, tuple]]:
     p.wait_for(lambda: p.node.count_publishers("wheels/command") >= 1, WAIT, "base's wheels/command")
     fut = part.goal(0.8, start=0.5)
     part.part.release()
+    t0 = time.monotonic()
     res = p.wait_for_future(fut, WAIT, "goal result").result
+    wall = time.monotonic() - t0
     assert res.outcome == part.FP.Result.OUTCOME_SUCCEEDED, res.message
     end = stamp_ns(res.end_time)
     p.wait_for(lambda: any(stamp_ns(m.header.stamp) >= end for m in p.messages["wheels/command"]), WAIT,
@@ -150,12 +152,14 @@ def _commands_of_goal(launched, rate: float) -> list[tuple[int, tuple]]:
     cmds = [(stamp_ns(m.header.stamp), tuple(m.velocity)) for m in p.messages["wheels/command"]
             if 400_000_000 <= stamp_ns(m.header.stamp) <= end]
     stack.stop()
-    return cmds
+    return cmds, wall, end * 1e-9
 
 
 def test_rate0_and_rate1_same_wheel_commands(launched):
-    fast = _commands_of_goal(launched, 0.0)
-    real = _commands_of_goal(launched, 1.0)
+    fast, _, _ = _commands_of_goal(launched, 0.0)
+    real, wall, t_end = _commands_of_goal(launched, 1.0)
+    print(f"rate 1: the goal's {t_end:.2f} s of sim time took {wall:.2f} s of wall time")
+    assert wall >= 0.95 * t_end              # lockstep at rate 1: never faster than real time
     moving = [c for c in fast if any(abs(v) > 1e-6 for v in c[1])]
     print(f"{len(fast)} commands, {len(moving)} moving; rate 0 == rate 1: {fast == real}")
     assert len(moving) > 50

@@ -97,3 +97,5 @@ class PlayerHarness:
         rclpy.try_shutdown(context=self.context)
         self._spin.join(5)
         self.node.destroy_node()
+        from mobi_common.testing import note_closed
+        note_closed()

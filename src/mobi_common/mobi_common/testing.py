@@ -46,6 +46,16 @@ def pick_domain_id(worker: str = "") -> int:
     return 1 + (os.getpid() * 7 + w * 13) % 100
 
 
+#: private contexts closed so far (Probe, NodeRunner): a test session collects garbage when this
+#: changed, so that a closed context's DDS participant leaves the ROS graph (see the root conftest)
+closed_contexts = 0
+
+
+def note_closed() -> None:
+    global closed_contexts
+    closed_contexts += 1
+
+
 class NodeRunner:
     """A node under test built on its own private context and spun in a background thread.
 
@@ -75,6 +85,7 @@ class NodeRunner:
         finally:
             rclpy.try_shutdown(context=self.context)
             self.thread.join(timeout=5.0)
+            note_closed()
 
 
 class Probe:
@@ -191,6 +202,7 @@ class Probe:
         finally:
             rclpy.try_shutdown(context=self.context)
             self._thread.join(timeout=5.0)
+            note_closed()
 
     def __enter__(self) -> "Probe":
         return self

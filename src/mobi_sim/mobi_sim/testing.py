@@ -10,6 +10,7 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 
+from mobi_common.testing import note_closed
 from mobi_sim.sim_node import SimNode
 
 __all__ = ["running_sim"]
@@ -48,3 +49,4 @@ def running_sim(**params):
         th.join(5.0)
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
+        note_closed()
