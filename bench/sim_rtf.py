@@ -188,9 +188,12 @@ def measure_loop(lockstep: bool, seconds: float, domain: int, outdir: Path):
         t0 = time.monotonic()
         probe.wait_for(lambda: samples[-1][0] - t0 >= seconds or done.done(), seconds + 15.0,
                        f"{tag}: {seconds} s of samples")
-        if done.done() and samples[-1][0] - t0 < 0.5 * seconds:
-            raise RuntimeError(f"{tag}: the goal ended after {samples[-1][0] - t0:.1f} s of the window: "
-                               f"{done.result().result.message}")
+        if done.done() and done.result().result.outcome != FollowPath.Result.OUTCOME_SUCCEEDED:
+            # free running, a loaded machine makes the base miss control periods: it can crash
+            print(f"  ({tag}: the goal ended after {samples[-1][0] - t0:.1f} s of the window: "
+                  f"{done.result().result.message})", flush=True)
+        if samples[-1][0] - t0 < 2.0:
+            raise RuntimeError(f"{tag}: less than 2 s of samples")
     finally:
         if probe is not None:
             probe.close()

@@ -1,7 +1,8 @@
 """An offboard lockstep participant on an rclpy node (the demo, tests, later the planner).
 
 The simulator's tick is ``wheels/state`` (reliable); a participant other than the base answers
-on ``lockstep/ack`` with a std_msgs/Header (stamp = the tick's stamp, frame_id = its name). See
+on ``lockstep/ack`` with a std_msgs/Header (stamp = the tick's stamp, or later with a lookahead;
+frame_id = its name). See
 ``mobi_common.lockstep`` and docs/lockstep.md.
 
 :class:`LockstepParticipant` answers each tick one executor cycle after it arrived, so that
