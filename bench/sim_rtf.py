@@ -21,7 +21,7 @@ their arrival, so RTF = delta sim time / delta wall time over the window after a
 Figures are printed as ratios against real time (1x) and against the baseline run of this process,
 with the CPU seconds each process spends per sim second (what bounds the RTF when a core is free).
 
-    python bench/sim_rtf.py [--seconds 6] [--steps-per-spin 40] [--physics-rate 200] [--only-loop]
+    python bench/sim_rtf.py [--seconds 6] [--steps-per-spin 40] [--physics-rate 200] [--only-loop] [--tick-rate 50]
 """
 from __future__ import annotations
 
@@ -133,7 +133,7 @@ def measure(rate: float, with_base: bool, seconds: float, domain: int, sps: int,
     return (s1 - s0) / (w1 - w0), cpu_per_sim
 
 
-def measure_loop(lockstep: bool, seconds: float, domain: int, outdir: Path):
+def measure_loop(lockstep: bool, seconds: float, domain: int, outdir: Path, tick_rate: float = 50.0):
     """The robot profile (all sensors) with the base following a loop (two laps of 7 m x 0.3 m, 29 m),
     at rate 0: (RTF, waited on the base per wall second or None, [CPU s per sim s of sim, base])."""
     import math
@@ -150,7 +150,8 @@ def measure_loop(lockstep: bool, seconds: float, domain: int, outdir: Path):
     # link_timeout 0: no heartbeat sender here (a non-participant's heartbeat lags a rate-0 sim);
     # low slip: 30 m on odometry stays inside the 2 m hall
     args = ["--domain", str(domain), "--rate", "0", "--set", "base.safety.link_timeout=0.0",
-            "--set", "sim.slip_sigma=0.0045", "--set", "sim.radius_sigma=0.0001"]
+            "--set", "sim.slip_sigma=0.0045", "--set", "sim.radius_sigma=0.0001",
+            "--set", f"sim.wheel_state_rate={float(tick_rate)}"]
     if not lockstep:
         args.append("--no-lockstep")
     run = LaunchedRun("robot", outdir / tag, args, env=dict(os.environ)).start()
@@ -204,11 +205,16 @@ def measure_loop(lockstep: bool, seconds: float, domain: int, outdir: Path):
     return (s1 - s0) / (w1 - w0), waited, [(b - a) / (s1 - s0) for a, b in zip(c0, c1)]
 
 
-def loop_runs(seconds: float, domain: int, outdir: Path) -> None:
-    print("base closing the loop (robot profile, all sensors, FollowPath, rate 0):", flush=True)
-    free, _, cf = measure_loop(False, seconds, domain, outdir)
+def loop_runs(seconds: float, domain: int, outdir: Path, tick_rate: float = 50.0) -> None:
+    print(f"base closing the loop (robot profile, all sensors, FollowPath, rate 0, wheels/state and "
+          f"lockstep ticks at {tick_rate:g} Hz):", flush=True)
+    try:
+        free, _, cf = measure_loop(False, seconds, domain, outdir, tick_rate)
+    except RuntimeError as e:             # free running, the base may lose the loop at once
+        print(f"  free running: not measured ({e})", flush=True)
+        free, cf = float("nan"), [float("nan")] * 2
     print(f"  free running: {free:.2f}x", flush=True)
-    lock, waited, cl = measure_loop(True, seconds, domain, outdir)
+    lock, waited, cl = measure_loop(True, seconds, domain, outdir, tick_rate)
     print(f"  lockstep:     {lock:.2f}x", flush=True)
     print(f"\n{'configuration':34s} {'sim s / wall s':>15s} {'CPU s per sim s (sim + base)':>30s}")
     print(f"{'free running, base following':34s} {free:14.2f}x {cf[0]:>14.4f} + {cf[1]:.4f}")
@@ -236,11 +242,13 @@ def main() -> int:
     ap.add_argument("--domain", type=int, default=215 + os.getpid() % 18)
     ap.add_argument("--only-loop", action="store_true", help="measure only the base closing the loop "
                     "(free running and lockstep)")
+    ap.add_argument("--tick-rate", type=float, default=50.0, help="the sim's wheel_state_rate in the loop runs "
+                    "[Hz]: the lockstep control period (the trade of control rate against speed)")
     args = ap.parse_args()
     outdir = ROOT / "bench" / "out" / "sim_rtf"
     outdir.mkdir(parents=True, exist_ok=True)
     if args.only_loop:
-        loop_runs(args.seconds, args.domain, outdir)
+        loop_runs(args.seconds, args.domain, outdir, args.tick_rate)
         return 0
     has_base = (ROOT / "src/mobi_base/mobi_base/base_node.py").is_file()
     rows = []
@@ -291,7 +299,7 @@ def main() -> int:
     print("target >= 20x for sim + base at rate 0 without sensors (issue 2)")
     if has_base:
         print()
-        loop_runs(args.seconds, args.domain, outdir)
+        loop_runs(args.seconds, args.domain, outdir, args.tick_rate)
     print(f"node logs: {outdir}")
     return 0
 
