@@ -183,6 +183,9 @@ class SimNode(Node):
             self._ack_sub = self.create_subscription(Header, topics.LOCKSTEP_ACK, self._on_ack,
                                                      topics.LOCKSTEP_ACK_QOS)
             self._waiter = SubscriptionWaiter(self, [self._cmd_sub, self._ack_sub])
+        # the motors' command timeout; a lockstep base answers every period or is dropped (motors stop)
+        self._motor_watchdog = s.command_timeout > 0 and not (self._barrier is not None
+                                                               and "base" in self._barrier.names)
         self._tick_open = False
         self._flushed_block = 0
         self._tick_sent_wall = 0.0
@@ -500,9 +503,7 @@ class SimNode(Node):
         wheels/state to the caller (lockstep sends it as a period's last message)."""
         s = self.settings
         clk = self.clock
-        if self._barrier is not None and "base" in self._barrier.names:
-            pass                                     # lockstep: the base answers every period or is dropped
-        elif s.command_timeout > 0 and not self._timed_out and \
+        if self._motor_watchdog and not self._timed_out and \
                 (clk.t_ns - self._cmd_t_ns) * 1e-9 > s.command_timeout and \
                 time.monotonic() - self._cmd_wall > s.command_timeout:
             self._timed_out = True
