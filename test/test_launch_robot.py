@@ -184,8 +184,8 @@ def test_killed_base_is_reported_and_restarted(robot):
     ex = robot.node("base")["exits"][0]
     assert ex["pid"] == old and ex["exit_code"] == -9 and ex["signal"] == "SIGKILL"
     assert ex["during"] == "run" and ex["failed"]
-    assert any(f"base (pid {old}) FAILED: killed by signal 9 (SIGKILL), exit code -9" in ln
-               for ln in robot.lines)
+    # run.yaml is written before the line is printed: wait for the line (the console is read by a thread)
+    robot.wait_line(f"base (pid {old}) FAILED: killed by signal 9 (SIGKILL), exit code -9", WAIT)
     # restart: on-failure in the robot profile -> a new base process that publishes odom again
     robot.wait_for(lambda: robot.node("base").get("starts") == 2, WAIT, "the base restarted")
     new = robot.node_pid("base")
