@@ -138,7 +138,7 @@ class Barrier:
         if self.stamp_ns is None or stamp_ns < self.stamp_ns or (exact and stamp_ns != self.stamp_ns):
             self.stale[name] += 1
             return False
-        if name not in self.answer_wall and (exact or stamp_ns >= self.stamp_ns):
+        if name not in self.answer_wall:
             self.answer_wall[name] = self.opened if wall is None else float(wall)
         self.answered[name] = max(int(stamp_ns), self.answered.get(name, -1))
         self.dropped.discard(name)

@@ -387,8 +387,7 @@ class SimNode(Node):
         if self._wall_start is None:                 # t = 0: the first tick, the run starts when all joined
             self._wall_start = start
             self._anchor_wall_ns = None
-            self._publish_clock()
-            self._send_tick(start)
+            self._send_tick(start)                   # /clock and the tick at t = 0
         steps_per_tick = self._ws_period_ns // self.clock.dt_ns
         while self.context.ok():
             now = time.monotonic()
