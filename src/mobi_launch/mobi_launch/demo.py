@@ -28,6 +28,7 @@ import numpy as np
 
 DEMO_DOC = __doc__
 PARTICIPANT = "demo"                 # this program's name among the lockstep participants
+GOAL_RETRY_S = 5.0                   # [s wall] without an answer to a goal before it is sent again
 
 
 @dataclass(frozen=True)
@@ -225,8 +226,20 @@ def _drive(probe, s: LoopSettings, timeout: float, launcher, lockstep: bool = Tr
             goal.start_time = Time(sec=start_ns // 1_000_000_000, nanosec=start_ns % 1_000_000_000)
         goal.points = [Pose2D(x=float(here[0]), y=float(here[1]), theta=float(here[2])),
                        Pose2D(x=float(goal_pose[0]), y=float(goal_pose[1]), theta=float(goal_pose[2]))]
-        sent = probe.in_spin(lambda: client.send_goal_async(goal), 30.0, f"leg {i + 1} sent")
-        handle = probe.wait_for_future(sent, 30.0, f"leg {i + 1} accepted")
+        # server_is_ready() can be true before the base's request reader has matched ours: a request
+        # sent then is lost. No response within GOAL_RETRY_S: send it again (the newest accepted one
+        # is followed; an older one that also got through is preempted by it before it starts)
+        sent = []
+        for _ in range(6):
+            sent.append(probe.in_spin(lambda: client.send_goal_async(goal), 30.0, f"leg {i + 1} sent"))
+            try:
+                probe.wait_for(lambda: any(f.done() for f in sent), GOAL_RETRY_S, f"leg {i + 1} accepted")
+                break
+            except TimeoutError:
+                print(f"[demo] no answer to leg {i + 1} within {GOAL_RETRY_S:g} s: sending it again")
+        else:
+            raise TimeoutError(f"leg {i + 1} was never answered by the base")
+        handle = [f for f in sent if f.done()][-1].result()
         if not handle.accepted:
             return None
         state["done"], state["consumed"] = probe.in_spin(handle.get_result_async), False

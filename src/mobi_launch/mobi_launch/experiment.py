@@ -106,7 +106,8 @@ def _figure(results: list[dict], path: Path) -> Path:
     ax.set_xlabel("corner")
     ax.set_ylabel("lateral odometry error [cm]")
     ax.set_title("odometry − truth at each corner")
-    ax.legend(fontsize=7, ncol=2)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7, ncol=2)
     nees = [x["nees"] for r in results for x in r["corners"]]
     if nees:
         bx.hist(nees, bins=12, color="tab:blue", alpha=0.7)
