@@ -546,15 +546,16 @@ def _compile(c, name, ceiling, mats, walls, doors, posts_in, rooms, halls, build
     concave, concave_owner, concave_wedge = [], [], []
     convex, convex_owner, convex_wedge = [], [], []
     verticals, vertical_owner = [], []
-    # which side of a node counts: not the back of a closed door's recess, and (when the file
-    # labels any rooms or halls) not a wedge that opens onto space outside every room and hall
+    # which side of a node counts: every wedge, by geometry alone (the sonar model echoes a vertex
+    # only when the sensor is inside its free-space wedge and the path is clear; rooms and halls are
+    # labels and decide nothing), except the back of a closed door's recess: behind the wall face a
+    # wall is as thick as its recess there, so the jambs and the panel have no free space behind them
     door_nodes = []
     for dd in compiled_doors:
         if dd["state"] == "closed" and dd["recess"] > _TOL:
             A, B = dd["gap"]
             for q in (A, B, A + dd["recess"] * dd["recess_dir"], B + dd["recess"] * dd["recess_dir"]):
                 door_nodes.append((q, dd["recess_dir"]))
-    regions = list(rooms.values()) + list(halls.values())
 
     def keep(P, start_angle, wedge):
         half = start_angle + 0.5 * wedge
@@ -562,14 +563,6 @@ def _compile(c, name, ceiling, mats, walls, doors, posts_in, rooms, halls, build
         for q, dvec in door_nodes:
             if np.hypot(*(P - q)) <= 1e-7 and float(np.dot(bis, dvec)) > 0:
                 return False
-        if regions:
-            # probe points spread over the wedge's interior, 2 cm out
-            for f in np.linspace(0.1, 0.9, 9):
-                a = start_angle + f * wedge
-                probe = P + 0.02 * np.array([math.cos(a), math.sin(a)])
-                if any(point_in_polygon(probe, poly) for poly in regions):
-                    return True
-            return False
         return True
 
     _classify_nodes(wall_segs, wall_owner, [s[4] for s in segs[:n_wall_faces]],

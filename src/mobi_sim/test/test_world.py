@@ -155,7 +155,12 @@ def test_default_world_has_what_the_brief_asks():
         assert sum(1 for o in w.convex_owner if d["id"] in o) == 2
     # the L-turn: the inner corner (20, 1) is convex from the hall, the outer (22, -1) concave
     assert any(np.allclose(p, [20, 1]) for p in w.convex)
-    assert not any(np.allclose(p, [20, 1]) for p in w.concave)
+    # ... and concave only on its back, the closed pocket between north_block and hall2_west: that
+    # wedge opens north-west, away from both halls (kept by geometry; no sensor in a hall is inside it)
+    for p, (da, db) in zip(w.concave, w.concave_wedge):
+        if np.allclose(p, [20, 1]):
+            bis = da + db
+            assert bis[0] < 0 and bis[1] > 0
     assert any(np.allclose(p, [22, -1]) for p in w.concave)
     assert w.region_of(w.robot_start[:2]) == "corridor_1"
     # hallway is long
@@ -294,3 +299,69 @@ def test_crossing_walls_make_four_corners():
     assert len(at0) == 4 and not any(np.allclose(p, [0, 0]) for p in w.convex)
     assert any(np.allclose(p, [0, 0]) for p in w.verticals)
     assert len(w.convex) == 4   # the four free ends
+
+
+# ---- visibility by geometry, never by labels (issue 11) ----
+
+def _l_world(hall_polygon):
+    """An L-shaped pair of walls meeting at a concave corner (0, 2); the hall polygon may cover all,
+    part or none of the free space in front of it."""
+    data = {"format": "mobi_world/1", "materials": {"m": {"grey": 150, "specular": True}},
+            "walls": [{"id": "north", "points": [[-4.0, 2.0], [0.0, 2.0]], "material": "m"},
+                      {"id": "east", "points": [[0.0, 2.0], [0.0, -2.0]], "material": "m"}],
+            "robot_start": [-1.5, 0.5, 0.0]}
+    if hall_polygon is not None:
+        data["halls"] = [{"id": "h", "polygon": hall_polygon}]
+    return parse_world(data, "l.yaml")
+
+
+@pytest.mark.parametrize("hall", [None, [[-4, -2], [-2, -2], [-2, 2], [-4, 2]]],
+                         ids=["no_labels", "hall_misses_the_corner"])
+def test_a_corner_outside_every_hall_still_echoes(hall):
+    from mobi_common.description import load_robot
+    from mobi_sim.sonar_model import SonarModel, SonarModelSettings, SonarRing, SonarScene
+
+    w = _l_world(hall)
+    assert any(np.allclose(p, [0, 2]) for p in w.concave), "the concave corner must be in the scene"
+    model = SonarModel(SonarScene.from_world(w), SonarRing.from_robot(load_robot()),
+                       SonarModelSettings(fading_sigma=0.0, noise_rel=0.0))
+    S = np.array([[-1.5, 0.5]])
+    axis = math.atan2(2 - 0.5, 0 + 1.5)          # pointing at the vertex, 45 deg to both faces
+    rd = model.fire_at(S, np.array([axis]), np.random.default_rng(0))[0]
+    assert rd.mechanism == "dihedral" and "north" in rd.owner and "east" in rd.owner
+    assert rd.range == pytest.approx(math.hypot(1.5, 1.5), abs=1e-9)
+
+
+def test_a_corner_behind_a_wall_is_hidden_by_geometry():
+    """The same corner seen from behind the east wall (outside its wedge) never echoes."""
+    from mobi_common.description import load_robot
+    from mobi_sim.sonar_model import SonarModel, SonarModelSettings, SonarRing, SonarScene
+
+    w = _l_world(None)
+    model = SonarModel(SonarScene.from_world(w), SonarRing.from_robot(load_robot()),
+                       SonarModelSettings(fading_sigma=0.0, noise_rel=0.0))
+    S = np.array([[1.5, 3.5]])                     # north-east of the corner: the convex side
+    axis = math.atan2(2 - 3.5, 0 - 1.5)
+    rd = model.fire_at(S, np.array([axis]), np.random.default_rng(0))[0]
+    assert rd.mechanism != "dihedral"
+
+
+def test_default_hallway_echoes_unchanged_by_the_visibility_fix():
+    """Noise-free rotational scans at ten places of the default hallway equal those recorded before
+    the fix (test/data, made with the label-based rule): the new wedges never echo there."""
+    import json
+    from pathlib import Path
+
+    from mobi_common.description import load_robot
+    from mobi_sim.sonar_model import SonarModel, SonarModelSettings, SonarRing, SonarScene, rotational_scan
+
+    golden = json.loads((Path(__file__).parent / "data" / "default_hallway_echoes_noisefree.json").read_text())
+    w = load_world()
+    m = SonarModel(SonarScene.from_world(w), SonarRing.from_robot(load_robot()),
+                   SonarModelSettings(fading_sigma=0.0, noise_rel=0.0))
+    for key, want in golden.items():
+        x, y = (float(v) for v in key.split(","))
+        rows = rotational_scan(m, (x, y), 0.0, 6, math.radians(5), 1, np.random.default_rng(1))
+        got = [[round(r["reading"].range, 6) if np.isfinite(r["reading"].range) else str(r["reading"].range),
+                r["reading"].mechanism, r["reading"].owner] for r in rows]
+        assert got == want, key
