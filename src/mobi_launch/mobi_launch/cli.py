@@ -25,6 +25,12 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("mobi_launch.demo", "run the main job: the robot profile driving the default hallway"),
     "bag": ("mobi_bag.cli", "record, play and inspect MCAP bags (bag record|play|info --help)"),
     "experiment": ("mobi_launch.experiment", "many-seed measurements writing metrics and figures (experiment --help)"),
+    "topic": ("mobi_cli.topic", "topics: list|info|type|find|echo|hz|bw|pub, as ros2 topic (topic --help)"),
+    "node": ("mobi_cli.node", "nodes: list|info, as ros2 node"),
+    "param": ("mobi_cli.param", "parameters: list|get|set|describe|dump, as ros2 param"),
+    "service": ("mobi_cli.service", "services: list|type|find|call, as ros2 service"),
+    "action": ("mobi_cli.action", "actions: list|info|type|send_goal, as ros2 action"),
+    "teleop": ("mobi_cli.teleop", "drive the omni base from the keyboard (teleop --help)"),
 }
 
 

@@ -1,0 +1,114 @@
+"""Rate and bandwidth statistics of ``topic hz`` / ``topic bw`` (pure, no rclpy).
+
+``RateWindow`` is ros2cli's (and rostopic's) hz: the intervals between the arrival times of the
+last ``window`` messages; the average rate is 1 / mean interval, i.e. (n - 1) / (t_last - t_first)
+over the window; min, max and the standard deviation are those of the intervals.
+
+Times are seconds on whatever clock the caller stamps with: the ROS clock of the tool (sim time
+where the graph has /clock, which is what makes a run at ``--rate 0`` read at its sim-time rate),
+wall time, or the messages' own header stamps (``--use-header-stamp``). At ``--rate 0`` the
+simulator publishes batching devices (the sonar) in bursts at the end of each executor turn: by
+arrival they come many to one sim instant, so their intervals are 0 and the burst period; the
+average is still right, to about one burst over the window's span.
+"""
+from __future__ import annotations
+
+import collections
+import math
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class RateStats:
+    rate: float        # [Hz] 1 / mean interval
+    min_s: float       # [s] shortest interval
+    max_s: float       # [s] longest interval
+    std_s: float       # [s] standard deviation of the intervals (population)
+    window: int        # messages in the window
+
+    def format(self) -> str:
+        """ros2cli's two lines."""
+        return (f"average rate: {self.rate:.3f}\n"
+                f"\tmin: {self.min_s:.3f}s max: {self.max_s:.3f}s std dev: {self.std_s:.5f}s "
+                f"window: {self.window}")
+
+
+class RateWindow:
+    """Arrival times of the last ``window`` messages (``window`` >= 2)."""
+
+    def __init__(self, window: int = 10000):
+        if window < 2:
+            raise ValueError(f"window must be >= 2, got {window}")
+        self.window = int(window)
+        self._times: collections.deque[float] = collections.deque(maxlen=self.window)
+        self.count = 0            # messages seen in all
+        self.backwards = 0        # times that went back (a clock reset): the window restarted
+
+    def add(self, t: float) -> None:
+        if self._times and t < self._times[-1]:
+            self.backwards += 1
+            self._times.clear()
+        self._times.append(float(t))
+        self.count += 1
+
+    def stats(self) -> RateStats | None:
+        """None until two messages at distinct times are in the window."""
+        n = len(self._times)
+        if n < 2:
+            return None
+        span = self._times[-1] - self._times[0]
+        if span <= 0.0:
+            return None
+        ts = list(self._times)
+        d = [b - a for a, b in zip(ts, ts[1:])]
+        mean = span / (n - 1)
+        var = sum((x - mean) ** 2 for x in d) / len(d)
+        return RateStats(rate=1.0 / mean, min_s=min(d), max_s=max(d), std_s=math.sqrt(var), window=n)
+
+
+@dataclass(frozen=True)
+class BandwidthStats:
+    bytes_per_s: float
+    count: int
+    mean: float
+    min: int
+    max: int
+
+    def format(self) -> str:
+        """ros2cli's form: ``1.23 KB/s from 100 messages`` and the message sizes."""
+        return (f"{_human(self.bytes_per_s)}/s from {self.count} messages\n"
+                f"\tMessage size mean: {_human(self.mean)} min: {_human(self.min)} max: {_human(self.max)}")
+
+
+def _human(n: float) -> str:
+    if n < 1000:
+        return f"{n:.2f} B"
+    if n < 1000 ** 2:
+        return f"{n / 1000:.2f} KB"
+    return f"{n / 1000 ** 2:.2f} MB"
+
+
+class BandwidthWindow:
+    """(arrival time, size in bytes) of the last ``window`` messages."""
+
+    def __init__(self, window: int = 100):
+        if window < 2:
+            raise ValueError(f"window must be >= 2, got {window}")
+        self._items: collections.deque[tuple[float, int]] = collections.deque(maxlen=int(window))
+
+    def add(self, t: float, size: int) -> None:
+        if self._items and t < self._items[-1][0]:
+            self._items.clear()
+        self._items.append((float(t), int(size)))
+
+    def stats(self) -> BandwidthStats | None:
+        n = len(self._items)
+        if n < 2:
+            return None
+        span = self._items[-1][0] - self._items[0][0]
+        if span <= 0.0:
+            return None
+        sizes = [s for _, s in self._items]
+        # bytes that arrived after the first message, over the span they took
+        return BandwidthStats(bytes_per_s=sum(sizes[1:]) / span, count=n, mean=sum(sizes) / n,
+                              min=min(sizes), max=max(sizes))
