@@ -74,7 +74,7 @@ def test_single_is_uniform_along_and_across_the_bumper(k):
     assert n @ c.cov @ n == pytest.approx(np.sum(ll * (dd - m_d) ** 2) / np.sum(ll), rel=1e-4)
     assert n @ c.cov @ n == pytest.approx((D - T) ** 2 / 12, rel=0.01)   # ~ uniform over [t, d]
     assert t @ c.cov @ t == pytest.approx(np.mean(ll ** 3) / (12 * np.mean(ll)), rel=1e-6)
-    assert 0.75 * L * L / 12 < t @ c.cov @ t < 0.85 * L * L / 12    # ~0.79 of the whole edge
+    assert 0.7 * L * L / 12 < t @ c.cov @ t < 0.85 * L * L / 12     # 0.79 (long) / 0.73 (short) of L^2/12
     assert t @ c.cov @ n == pytest.approx(0.0, abs=1e-15)
     assert np.allclose(unit(c.normal), n)
     assert c.normal_sigma == pytest.approx(BETA / math.sqrt(3))
