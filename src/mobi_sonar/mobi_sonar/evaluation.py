@@ -1,0 +1,217 @@
+"""Scoring the sonar interpreter against the simulator's truth (tests, the experiment, the bench).
+
+Not used by any node: it imports the simulator's pure models to make seeded rotational scans offline
+(the same echo physics as ``mobi_sim``) and compares features with the truth labels. Everything is
+in the scan frame: base_link at the scan's start pose.
+
+A seeded scan: the robot turns in place at ``start`` (x, y, yaw in map) by ``step`` ``steps`` times;
+at each step every sensor fires ``reads`` times (paper Fig 7). The odometry the interpreter is given
+drifts from the truth by ``frac_i * e``, e ~ N(0, ``pose_cov_end``), frac_i = the fraction of the
+scan done, and reports covariance ``frac_i^2 * pose_cov_end``.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from mobi_common import se2
+
+from .features import Features, InterpretSettings, Ring, ScanData, interpret, prepare
+
+__all__ = ["SimScan", "simulate_scan", "score_scan", "ScanScore", "true_line", "DEFAULT_POSE_COV_END"]
+
+#: odometry drift over a full turn in place (x, y, yaw) [m^2, m^2, rad^2]
+DEFAULT_POSE_COV_END = np.diag([0.004 ** 2, 0.004 ** 2, math.radians(0.4) ** 2])
+
+
+@dataclass
+class SimScan:
+    data: ScanData
+    truth: list              # SonarReading (mobi_sim.sonar_model) per reading, in the order received
+    start: np.ndarray        # scan frame in map
+    world: object
+
+
+def _to_frame(start, xy):
+    """Map points (n, 2) into the frame whose pose in map is ``start``."""
+    c, s = math.cos(start[2]), math.sin(start[2])
+    d = np.asarray(xy, float) - start[:2]
+    return np.column_stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]])
+
+
+def simulate_scan(world, start, robot: dict, seed: int, steps: int = 72, step: float = math.radians(5),
+                  reads: int = 5, pose_cov_end=DEFAULT_POSE_COV_END, model_settings=None,
+                  settings: InterpretSettings | None = None) -> SimScan:
+    """A seeded rotational scan of ``world`` at ``start`` (module docstring), ready to interpret."""
+    from mobi_sim.sonar_model import SonarModel, SonarModelSettings, SonarRing, SonarScene
+
+    rng = np.random.default_rng(seed)
+    start = np.asarray(start, float)
+    ring = SonarRing.from_robot(robot)
+    model = SonarModel(SonarScene.from_world(world), ring, model_settings or SonarModelSettings())
+    P_end = np.asarray(pose_cov_end, float)
+    e = rng.multivariate_normal(np.zeros(3), P_end) if np.any(P_end) else np.zeros(3)
+    sensor, bearing, rngs, pose, pcov, truth = [], [], [], [], [], []
+    total = max(steps * reads - 1, 1)
+    for i in range(steps):
+        true_rel = np.array([0.0, 0.0, i * step])
+        true_map = se2.compose(start, true_rel)
+        S, th = ring.sensor_poses(true_map)
+        for rep in range(reads):
+            frac = (i * reads + rep) / total
+            rep_pose = true_rel - frac * e          # what odometry says, in the scan frame
+            reads_k = model.fire_at(S, th, rng, group=None)
+            for k, rd in enumerate(reads_k):
+                sensor.append(k)
+                bearing.append(rep_pose[2] + ring.angles[k])
+                rngs.append(rd.range)
+                pose.append(rep_pose)
+                pcov.append(frac ** 2 * P_end)
+                truth.append(rd)
+    data = prepare(np.array(sensor), np.array(bearing), np.array(rngs), np.array(pose), np.array(pcov),
+                   Ring.from_robot(robot), settings or InterpretSettings())
+    return SimScan(data=data, truth=truth, start=start, world=world)
+
+
+def true_line(seg, start):
+    """(rho, alpha) of a world face (x0, y0, x1, y1) in the scan frame, rho >= 0."""
+    a, b = _to_frame(start, np.array([seg[:2], seg[2:]]))
+    d = b - a
+    n = np.array([-d[1], d[0]]) / float(np.hypot(*d))
+    rho = float(n @ a)
+    if rho < 0:
+        n, rho = -n, -rho
+    return rho, math.atan2(n[1], n[0])
+
+
+@dataclass
+class ScanScore:
+    """Per-scan comparison with truth. Lists hold one entry per matched feature."""
+
+    line_err: list           # (d_rho, d_alpha, nees) per line matched to a true wall
+    lines_unmatched: int
+    corner_err: list         # position error [m] of certain corners matched to a true concave vertex
+    corner_nees: list
+    corners_false: int       # certain corners with no true concave vertex near
+    corners_seen: int        # true concave vertices that made a region of dihedral first echoes
+    corners_found: int       # ... of them found as a certain corner
+    corners_found_any: int   # ... found as a certain or ambiguous corner
+    spec_true: int           # readings whose truth is multipath / crosstalk
+    spec_flagged: int
+    spec_hits: int
+    free_intrusion: float    # deepest true-wall point inside the free-space polygon [m]
+
+
+def _majority(truth, idxs):
+    from collections import Counter
+
+    c = Counter((truth[i].mechanism, truth[i].owner) for i in idxs)
+    (mech, owner), n = c.most_common(1)[0]
+    return mech, owner, n / max(len(idxs), 1)
+
+
+def _nearest_face(world, start, hits):
+    """The world face nearest (median) to the truth hit points (map), index."""
+    P = np.median(np.asarray(hits, float), axis=0)
+    segs = world.segments
+    A, B = segs[:, :2], segs[:, 2:]
+    d = B - A
+    t = np.clip(np.einsum("ij,ij->i", P - A, d) / np.einsum("ij,ij->i", d, d), 0, 1)
+    dist = np.hypot(*(A + t[:, None] * d - P).T)
+    return int(np.argmin(dist))
+
+
+def _polygon_depth(poly: np.ndarray, pts: np.ndarray) -> float:
+    """Deepest of ``pts`` inside the polygon (distance to its boundary), 0 when none is inside."""
+    from matplotlib.path import Path
+
+    if len(poly) < 3 or not len(pts):
+        return 0.0
+    inside = Path(poly).contains_points(pts)
+    if not inside.any():
+        return 0.0
+    A, B = poly, np.roll(poly, -1, axis=0)
+    d = B - A
+    best = 0.0
+    for p in pts[inside]:
+        t = np.clip(np.einsum("ij,ij->i", p - A, d) / np.maximum(np.einsum("ij,ij->i", d, d), 1e-12), 0, 1)
+        best = max(best, float(np.min(np.hypot(*(A + t[:, None] * d - p).T))))
+    return best
+
+
+def score_scan(sim: SimScan, feats: Features, ring: Ring, settings: InterpretSettings | None = None,
+               corner_match: float = 0.15) -> ScanScore:
+    s = settings or InterpretSettings()
+    truth, world, start = sim.truth, sim.world, sim.start
+    # lines: majority truth of their readings is a plane echo of one face
+    line_err, unmatched = [], 0
+    for ln in feats.lines:
+        if ln.may_be_corner:
+            continue
+        mech, owner, frac = _majority(truth, ln.readings)
+        if mech not in ("plane", "diffuse") or frac < 0.6:
+            unmatched += 1
+            continue
+        k = _nearest_face(world, start, [truth[i].hit for i in ln.readings if truth[i].mechanism == mech])
+        rho, al = true_line(world.segments[k], start)
+        d = np.array([ln.rho - rho, float((ln.alpha - al + math.pi) % (2 * math.pi) - math.pi)])
+        line_err.append((float(d[0]), float(d[1]), float(d @ np.linalg.solve(ln.cov, d))))
+    # corners
+    V_true = _to_frame(start, world.concave) if len(world.concave) else np.zeros((0, 2))
+    corner_err, corner_nees, false = [], [], 0
+    for c in feats.corners:
+        if c.ambiguous:
+            continue
+        if not len(V_true):
+            false += 1
+            continue
+        dist = np.hypot(*(V_true - c.point).T)
+        j = int(np.argmin(dist))
+        if dist[j] > corner_match:
+            false += 1
+            continue
+        d = c.point - V_true[j]
+        corner_err.append(float(dist[j]))
+        corner_nees.append(float(d @ np.linalg.solve(c.cov, d)))
+    # which true vertices made a region: >= min_region_groups bearings led by dihedral echoes of it
+    from collections import defaultdict
+
+    pos = {int(ix): p for p, ix in enumerate(sim.data.index)}
+    per_vertex = defaultdict(set)
+    for i, rd in enumerate(truth):
+        if rd.mechanism == "dihedral" and math.isfinite(rd.range) and len(V_true) and i in pos:
+            hv = _to_frame(start, np.asarray(rd.hit, float)[None])[0]
+            j = int(np.argmin(np.hypot(*(V_true - hv).T)))
+            per_vertex[j].add(int(round(float(sim.data.bearing[pos[i]]) / math.radians(5))))
+    seen = {j for j, bs in per_vertex.items() if len(bs) >= s.min_region_groups}
+    found, found_any = 0, 0
+    for j in seen:
+        d_cert = [float(np.hypot(*(c.point - V_true[j]))) for c in feats.corners if not c.ambiguous]
+        d_any = [float(np.hypot(*(c.point - V_true[j]))) for c in feats.corners]
+        found += bool(d_cert) and min(d_cert) <= corner_match
+        found_any += bool(d_any) and min(d_any) <= corner_match
+    # specular / multipath readings
+    true_spec = {i for i, rd in enumerate(truth) if rd.mechanism in ("multipath", "crosstalk")}
+    flagged = set(feats.specular)
+    # free space: sample every face, find the deepest intrusion
+    pts = []
+    for seg in world.segments:
+        a, b = _to_frame(start, np.array([seg[:2], seg[2:]]))
+        n = max(2, int(math.ceil(float(np.hypot(*(b - a))) / 0.02)))
+        pts.append(a + np.linspace(0, 1, n)[:, None] * (b - a))
+    depth = _polygon_depth(feats.free_space, np.vstack(pts)) if pts else 0.0
+    return ScanScore(line_err=line_err, lines_unmatched=unmatched, corner_err=corner_err, corner_nees=corner_nees,
+                     corners_false=false, corners_seen=len(seen), corners_found=found, corners_found_any=found_any,
+                     spec_true=len(true_spec), spec_flagged=len(flagged), spec_hits=len(flagged & true_spec),
+                     free_intrusion=depth)
+
+
+def run_scan(world, start, robot, seed, settings=None, **kw):
+    """Simulate, interpret and score one scan: (SimScan, Features, ScanScore)."""
+    s = settings or InterpretSettings()
+    ring = Ring.from_robot(robot)
+    sim = simulate_scan(world, start, robot, seed, settings=s, **kw)
+    feats = interpret(sim.data, ring, s)
+    return sim, feats, score_scan(sim, feats, ring, s)

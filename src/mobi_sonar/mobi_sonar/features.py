@@ -1,0 +1,849 @@
+"""Sonar interpretation: a scan's readings become uncertain geometric features (paper §4.3, Figs 7-8;
+SCIENCE.md §5). Pure module: numpy only, no rclpy, no message types.
+
+Everything is 2-D in the *scan frame* (the frame the scan was taken in: base_link at its start, or
+odom) [m, rad]. A reading ``i`` is sensor ``k`` fired at robot pose ``p_i = (x, y, phi)`` (with
+covariance ``P_i``); the sensor sits at ``S_i = p_i.xy + m (cos b_i, sin b_i)`` on the ring of
+mount radius ``m`` with its axis at bearing ``b_i = phi_i + a_k`` and reads range ``r_i``
+(REP-117: +inf no echo, -inf closer than the minimum, NaN invalid). Range noise is
+``sigma_i = max(sigma_rel r_i, sigma_min)``.
+
+The steps, each a function below:
+
+1. **Bearing groups.** Readings are sorted by bearing and cut where consecutive bearings differ by
+   more than ``group_tol``; a group's range is the median of its finite readings, and a reading is
+   *consistent* with its group when within ``consistency_sigma`` sigma of that median.
+2. **Regions of constant depth** (Leonard & Durrant-Whyte). Consecutive groups (around the circle)
+   whose ranges differ by less than ``depth_tol_sigma`` sigma (plus the ring's own geometry) form a
+   region; regions of at least ``min_region_groups`` groups are kept. A specular plane echoes only
+   while its normal lies inside the cone, and a dihedral only while its vertex does: either makes a
+   region about one beam (2h = 30 deg) wide. A rough wall makes a wider one.
+3. **Two hypotheses per region**, each a weighted least-squares fit (Gauss-Newton) to its
+   consistent readings, combined with what the region's angular edges say:
+
+   * *plane* ``n(alpha) . x = rho``: every reading is tangent to it, ``r_i = rho - n(alpha) . S_i``
+     (the orthogonal distance from the sensor; the axis points of a specular wall lie on an arc, so
+     a line is fitted to the tangency condition, not to the axis points). The normal must lie
+     inside the cone of every reading of the region and outside those of its neighbours: ``alpha``
+     has a uniform prior over ``[b_max - h, b_min + h]`` widened by the bearing spacing, used as a
+     Gaussian of the same mean and variance;
+   * *corner* ``V``: ``r_i = |V - S_i|``, with the same prior on the direction of ``V``.
+
+   Covariances come from the range noise (``(J^T W J)^-1`` with the prior) plus the robot pose
+   covariance, propagated through the Jacobian of the fit with respect to a common pose error of
+   the region's readings (they are strongly correlated along one scan).
+4. **Plane or corner.** A region wider than ``beam_width_slack`` beyond one beam is a wall (rough
+   walls echo at any incidence). A one-beam region is a *corner* when its vertex lies on a wall
+   line found in the same scan (or given from a map), up to ``recess_max`` behind it and seen at
+   more than a half beam off that wall's normal (a door's recess corners, a hall's corners); it is
+   a *wall* when its line is parallel to another wall line across the robot (the two sides of a
+   hall) or when it is wider than one beam; otherwise it stays *ambiguous*: published as a line
+   with ``may_be_corner`` and as a candidate corner, until a second viewpoint decides
+   (:func:`resolve_two_views`).
+5. **Specular and multipath readings.** A reading whose axis point lies beyond a wall line (found or
+   given), by more than its own noise, where the axis crosses that line within ``mirror_reach`` of
+   the wall's seen extent, cannot be a first echo from in front: it came back by a mirror bounce
+   (a double bounce when it also lies within ``multipath_gate`` of a plane or a corner seen through
+   the mirror, the image-source test).
+6. **Free space.** A star polygon around the robot: along each bearing group of a region the
+   distance to the echo's foot (capped by every wall line the axis meets); elsewhere only the robot
+   body. Readings explained as specular add nothing.
+7. **Chord patches.** Every remaining finite reading becomes a Gaussian on its axis at its range:
+   sigma along the axis = the range noise, along the chord ``r sin(h) / sqrt(3)`` (SCIENCE.md §5).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields
+from typing import Sequence
+
+import numpy as np
+
+__all__ = ["InterpretSettings", "Ring", "ScanData", "Region", "Line", "Corner", "Features",
+           "interpret", "prepare", "bearing_groups", "regions", "fit_plane", "fit_corner",
+           "chord_patch", "resolve_two_views", "line_to_frame", "point_to_frame", "Rejected"]
+
+_TWO_PI = 2.0 * math.pi
+
+
+def _wrap(a):
+    return (np.asarray(a, float) + math.pi) % _TWO_PI - math.pi
+
+
+@dataclass(frozen=True)
+class InterpretSettings:
+    """Parameters of the sonar interpreter (see the module docstring for each step)."""
+
+    sigma_rel: float = field(default=0.01, metadata={"description": "range noise sigma as a fraction of the reading (Polaroid: 1 %)"})
+    sigma_min: float = field(default=0.003, metadata={"description": "floor on the range noise sigma [m]"})
+    group_tol: float = field(default=math.radians(1.5), metadata={"description": "bearings closer than this are one group [rad]"})
+    consistency_sigma: float = field(default=3.0, metadata={"description": "a reading within this many sigma of its group's median is consistent"})
+    depth_tol_sigma: float = field(default=4.0, metadata={"description": "neighbouring groups within this many sigma continue a region"})
+    min_region_groups: int = field(default=3, metadata={"description": "fewest bearing groups in a region of constant depth"})
+    beam_width_slack: float = field(default=math.radians(12.0), metadata={"description": "a region wider than one beam by more than this is a wall [rad]"})
+    recess_max: float = field(default=0.25, metadata={"description": "a vertex up to this far behind a wall line is a corner of it [m]"})
+    recess_front: float = field(default=0.05, metadata={"description": "... or this far in front of it [m]"})
+    parallel_tol: float = field(default=math.radians(6.0), metadata={"description": "two walls across the robot this close to parallel make a hall [rad]"})
+    mirror_margin_sigma: float = field(default=3.0, metadata={"description": "a reading beyond a wall by more than this many sigma (plus 2 cm) is specular"})
+    mirror_reach: float = field(default=1.5, metadata={"description": "a wall line counts as a mirror this far beyond its seen extent [m]"})
+    multipath_gate: float = field(default=0.15, metadata={"description": "image-source test: a double bounce reads within this of a plane or corner seen in the mirror [m]"})
+    min_fit_readings: int = field(default=4, metadata={"description": "fewest consistent readings to fit a region"})
+    max_iterations: int = field(default=10, metadata={"description": "Gauss-Newton iterations of a fit"})
+
+    def __post_init__(self):
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ValueError(f"{f.name}: must be a finite number, got {v!r}")
+            if v < 0:
+                raise ValueError(f"{f.name}: must be >= 0, got {v!r}")
+        if self.sigma_rel <= 0 and self.sigma_min <= 0:
+            raise ValueError("sigma_rel, sigma_min: one of them must be > 0")
+        if int(self.min_region_groups) < 2:
+            raise ValueError("min_region_groups: must be >= 2")
+
+
+@dataclass(frozen=True)
+class Ring:
+    """The sonar ring of the robot description: sensor k's axis at ``angles[k]`` in base_link, on a
+    circle of ``mount_radius`` [m], cone half angle ``half_angle`` [rad], ranges [m]."""
+
+    angles: np.ndarray
+    mount_radius: float
+    half_angle: float
+    min_range: float
+    max_range: float
+
+    @classmethod
+    def from_robot(cls, robot: dict) -> "Ring":
+        s = robot["sonar"]
+        n = int(s["count"])
+        ang = np.array([float(s["first_angle"]) + _TWO_PI * k / n for k in range(n)])
+        return cls(angles=ang, mount_radius=float(s["mount_radius"]), half_angle=0.5 * float(s["field_of_view"]),
+                   min_range=float(s["min_range"]), max_range=float(s["max_range"]))
+
+    @property
+    def count(self) -> int:
+        return len(self.angles)
+
+
+class Rejected(ValueError):
+    """A reading (or a scan) the interpreter refuses; ``reason`` is a short counter key."""
+
+    def __init__(self, reason: str, text: str):
+        super().__init__(text)
+        self.reason = reason
+
+
+@dataclass
+class ScanData:
+    """The accepted readings of one scan, as arrays (N = readings kept).
+
+    index: position of each reading in the scan as received (features refer to these);
+    sensor, bearing, range; pose (N, 3) and pose_cov (N, 3, 3) of base_link in the scan frame;
+    origin (N, 2) the sensor positions; sigma (N,) range noise [m]."""
+
+    index: np.ndarray
+    sensor: np.ndarray
+    bearing: np.ndarray
+    range: np.ndarray
+    pose: np.ndarray
+    pose_cov: np.ndarray
+    origin: np.ndarray
+    sigma: np.ndarray
+    rejected: dict
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+
+def prepare(sensor, bearing, rng, pose, pose_cov, ring: Ring, settings: InterpretSettings,
+            bearing_tol: float = math.radians(2.0)) -> ScanData:
+    """Check and arrange the readings of one scan. Refused readings are counted in ``rejected``
+    (reason -> count) and left out; a scan without a single usable reading is still a ScanData.
+
+    sensor (N,) ints; bearing (N,) [rad] axis in the scan frame; rng (N,) [m] REP-117;
+    pose (N, 3) base_link in the scan frame; pose_cov (N, 3, 3) or None (zeros)."""
+    sensor = np.asarray(sensor).reshape(-1)
+    n = len(sensor)
+    bearing = np.asarray(bearing, float).reshape(-1)
+    r = np.asarray(rng, float).reshape(-1)
+    pose = np.asarray(pose, float).reshape(-1, 3) if n else np.zeros((0, 3))
+    if pose_cov is None:
+        pose_cov = np.zeros((n, 3, 3))
+    pose_cov = np.asarray(pose_cov, float).reshape(-1, 3, 3) if n else np.zeros((0, 3, 3))
+    if not (len(bearing) == len(r) == len(pose) == len(pose_cov) == n):
+        raise Rejected("shape", f"scan arrays differ in length: sensor {n}, bearing {len(bearing)}, "
+                                f"range {len(r)}, pose {len(pose)}, pose_cov {len(pose_cov)}")
+    rejected: dict = {}
+
+    def drop(mask, reason):
+        c = int(np.count_nonzero(mask & keep))
+        if c:
+            rejected[reason] = rejected.get(reason, 0) + c
+        return keep & ~mask
+
+    keep = np.ones(n, bool)
+    bad_sensor = np.array([not (isinstance(k, (int, np.integer)) and 0 <= int(k) < ring.count) for k in sensor], bool) \
+        if n else np.zeros(0, bool)
+    keep = drop(bad_sensor, "bad_sensor")
+    keep = drop(~np.all(np.isfinite(pose), axis=1), "missing_pose")
+    cov_ok = np.all(np.isfinite(pose_cov.reshape(n, 9)), axis=1) & np.all(
+        np.diagonal(pose_cov, axis1=1, axis2=2) >= 0, axis=1)
+    keep = drop(~cov_ok, "bad_pose_covariance")
+    keep = drop(~np.isfinite(bearing), "bad_bearing")
+    keep = drop(np.isnan(r), "nan_range")
+    # REP-117: +inf / -inf are readings (no echo, too close), not errors; a finite range outside
+    # [min, max] or a negative one is out of the sensor's order and refused
+    finite = np.isfinite(r)
+    keep = drop(finite & ((r < ring.min_range - 1e-9) | (r > ring.max_range + 1e-9)), "range_out_of_limits")
+    # the bearing must be that of sensor k at the pose (a wrong frame or sensor index shows here)
+    ks = np.where(bad_sensor, 0, sensor.astype(int)) if n else np.zeros(0, int)
+    expect = pose[:, 2] + ring.angles[ks] if n else np.zeros(0)
+    keep = drop(np.abs(_wrap(bearing - expect)) > bearing_tol, "bearing_mismatch")
+    idx = np.nonzero(keep)[0]
+    p = pose[idx]
+    b = _wrap(bearing[idx])
+    origin = p[:, :2] + ring.mount_radius * np.column_stack([np.cos(b), np.sin(b)])
+    rr = r[idx]
+    sig = np.maximum(settings.sigma_rel * np.where(np.isfinite(rr), rr, 0.0), settings.sigma_min)
+    return ScanData(index=idx, sensor=sensor[idx].astype(int), bearing=b, range=rr, pose=p,
+                    pose_cov=pose_cov[idx], origin=origin, sigma=sig, rejected=rejected)
+
+
+# ----------------------------------------------------------------------------------------------
+# bearing groups and regions of constant depth
+
+@dataclass
+class Group:
+    bearing: float           # circular mean of its readings [rad]
+    members: np.ndarray      # indices into ScanData
+    range: float             # median of the finite readings (inf when none)
+    consistent: np.ndarray   # members within consistency_sigma of the median
+
+
+def bearing_groups(scan: ScanData, s: InterpretSettings) -> list[Group]:
+    """Readings clustered by bearing (sorted counter-clockwise from -pi)."""
+    if not len(scan):
+        return []
+    order = np.argsort(scan.bearing, kind="stable")
+    b = scan.bearing[order]
+    cuts = np.nonzero(np.diff(b) > s.group_tol)[0] + 1
+    parts = np.split(order, cuts)
+    # join the last and first parts across +-pi
+    if len(parts) > 1 and (b[0] + _TWO_PI - b[-1]) <= s.group_tol:
+        parts[0] = np.concatenate([parts[-1], parts[0]])
+        parts = parts[:-1]
+    out = []
+    for m in parts:
+        br = scan.bearing[m]
+        mean = math.atan2(float(np.mean(np.sin(br))), float(np.mean(np.cos(br))))
+        r = scan.range[m]
+        fin = np.isfinite(r)
+        if fin.any():
+            med = float(np.median(r[fin]))
+            sig = max(s.sigma_rel * med, s.sigma_min)
+            cons = m[fin & (np.abs(r - med) <= s.consistency_sigma * sig)]
+        else:
+            med, cons = math.inf, m[:0]
+        out.append(Group(mean, m, med, cons))
+    out.sort(key=lambda g: g.bearing)
+    return out
+
+
+@dataclass
+class Region:
+    """A region of constant depth: consecutive bearing groups (indices into the group list)."""
+
+    groups: list
+    readings: np.ndarray        # consistent readings of its groups (indices into ScanData)
+    b_min: float                # first and last bearing, counter-clockwise [rad] (b_max may exceed pi)
+    b_max: float
+    spacing: float              # typical bearing spacing at its edges [rad]
+
+    @property
+    def width(self) -> float:
+        return self.b_max - self.b_min + self.spacing
+
+    @property
+    def mid(self) -> float:
+        return 0.5 * (self.b_min + self.b_max)
+
+
+def _gap(a: float, b: float) -> float:
+    """Counter-clockwise angle from a to b in [0, 2 pi)."""
+    return (b - a) % _TWO_PI
+
+
+def regions(groups: list[Group], scan: ScanData, ring: Ring, s: InterpretSettings) -> list[Region]:
+    """Maximal circular runs of groups with finite, mutually continuous ranges."""
+    n = len(groups)
+    if n < s.min_region_groups:
+        return []
+    spacing = float(np.median([_gap(groups[i].bearing, groups[(i + 1) % n].bearing) for i in range(n)]))
+    max_gap = 1.6 * spacing + 1e-9
+
+    def link(i: int) -> bool:      # does group i continue into group i+1?
+        a, b = groups[i], groups[(i + 1) % n]
+        if not (math.isfinite(a.range) and math.isfinite(b.range)) or not len(a.consistent) or not len(b.consistent):
+            return False
+        if _gap(a.bearing, b.bearing) > max_gap:
+            return False
+        sig = max(s.sigma_rel * max(a.range, b.range), s.sigma_min)
+        # the ring's own geometry: a plane's range changes by up to m sin(h) per radian of rotation
+        slack = ring.mount_radius * math.sin(ring.half_angle) * _gap(a.bearing, b.bearing)
+        return abs(a.range - b.range) <= s.depth_tol_sigma * sig * math.sqrt(2) + slack
+
+    links = [link(i) for i in range(n)]
+    runs: list[list[int]] = []
+    if all(links):
+        runs = [list(range(n))]
+    else:
+        start = next(i for i in range(n) if not links[i - 1])   # a group not continued from before
+        cur: list[int] = []
+        for j in range(n):
+            i = (start + j) % n
+            ok = math.isfinite(groups[i].range) and len(groups[i].consistent) > 0
+            if cur and links[cur[-1]] and ok:
+                cur.append(i)
+            else:
+                if cur:
+                    runs.append(cur)
+                cur = [i] if ok else []
+        if cur:
+            runs.append(cur)
+    out = []
+    for run in runs:
+        if len(run) < s.min_region_groups:
+            continue
+        b0 = groups[run[0]].bearing
+        b1 = b0 + sum(_gap(groups[run[k]].bearing, groups[run[k + 1]].bearing) for k in range(len(run) - 1))
+        reads = np.concatenate([groups[i].consistent for i in run])
+        out.append(Region(groups=run, readings=reads, b_min=b0, b_max=b1, spacing=spacing))
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# the two hypotheses of a region
+
+@dataclass
+class Line:
+    """A wall in normal form ``x cos(alpha) + y sin(alpha) = rho`` (the scan frame), with the 2x2
+    covariance of (rho, alpha), the seen extent (start, end points) and its readings."""
+
+    rho: float
+    alpha: float
+    cov: np.ndarray
+    start: np.ndarray
+    end: np.ndarray
+    readings: np.ndarray
+    rms: float
+    residuals: np.ndarray = None
+    used: np.ndarray = None          # indices into ScanData of the readings fitted
+    may_be_corner: bool = False
+    region: int = -1
+
+
+@dataclass
+class Corner:
+    """A dihedral vertex (2,) with its 2x2 covariance; ``ambiguous`` when it may be a wall instead."""
+
+    point: np.ndarray
+    cov: np.ndarray
+    readings: np.ndarray
+    residuals: np.ndarray = None
+    used: np.ndarray = None
+    ambiguous: bool = False
+    region: int = -1
+
+
+def _prior(region: Region, ring: Ring):
+    """Mean and variance of the direction a region's normal or vertex can have: inside every cone
+    of the region (within h of its first and last bearing, give or take half the bearing spacing):
+    uniform over that interval, as a Gaussian of equal mean and variance. Its neighbours' cones say
+    nothing for sure (a closer echo may have hidden it there)."""
+    h = ring.half_angle
+    lo = region.b_max - h - 0.5 * region.spacing
+    hi = region.b_min + h + 0.5 * region.spacing
+    if hi < lo:            # wider than one beam (a rough wall): the whole region bounds it
+        lo, hi = region.b_min, region.b_max
+    mean = 0.5 * (lo + hi)
+    width = max(hi - lo, 0.25 * region.spacing)
+    return mean, width ** 2 / 12.0
+
+
+def _pose_jacobian_origin(scan: ScanData, idx: np.ndarray) -> np.ndarray:
+    """d S_i / d (common pose error dx, dy, dphi) of base_link, (n, 2, 3): a rigid shift and a
+    rotation of the whole scan about the robot centre."""
+    n = len(idx)
+    J = np.zeros((n, 2, 3))
+    J[:, 0, 0] = 1.0
+    J[:, 1, 1] = 1.0
+    rel = scan.origin[idx] - scan.pose[idx, :2]
+    J[:, 0, 2] = -rel[:, 1]
+    J[:, 1, 2] = rel[:, 0]
+    return J
+
+
+def _common_pose_cov(scan: ScanData, idx: np.ndarray) -> np.ndarray:
+    """The pose covariance of a region's readings, taken as one shared error (the readings of one
+    scan share the odometry's drift): their mean covariance."""
+    if not len(idx):
+        return np.zeros((3, 3))
+    return np.mean(scan.pose_cov[idx], axis=0)
+
+
+def _robust(fit, scan, region, ring, s, **kw):
+    """Fit, drop readings more than ``consistency_sigma`` sigma off the fit, fit again (twice)."""
+    idx = region.readings
+    out = None
+    for _ in range(3):
+        out = fit(scan, region, ring, s, idx, **kw)
+        if out is None:
+            return None
+        res = np.abs(out.residuals) / scan.sigma[idx]
+        keep = res <= s.consistency_sigma
+        if keep.all() or keep.sum() < s.min_fit_readings:
+            break
+        idx = idx[keep]
+    return out
+
+
+def fit_plane(scan: ScanData, region: Region, ring: Ring, s: InterpretSettings) -> Line | None:
+    """The plane hypothesis of a region, robustly (outliers dropped)."""
+    return _robust(_fit_plane, scan, region, ring, s)
+
+
+def fit_corner(scan: ScanData, region: Region, ring: Ring, s: InterpretSettings, host: Line | None = None
+               ) -> Corner | None:
+    """The corner hypothesis of a region, robustly (outliers dropped). ``host``: the wall the vertex
+    belongs to (a door recess or a hall corner): the vertex lies between ``recess_front`` in front
+    of it and ``recess_max`` behind it, uniform, used as a Gaussian with the line's own covariance."""
+    return _robust(_fit_corner, scan, region, ring, s, host=host)
+
+
+def _fit_plane(scan: ScanData, region: Region, ring: Ring, s: InterpretSettings, idx) -> Line | None:
+    """Weighted Gauss-Newton fit of ``r_i = rho - n(alpha) . S_i`` with the region's prior on alpha."""
+    if len(idx) < s.min_fit_readings:
+        return None
+    S, r, w = scan.origin[idx], scan.range[idx], 1.0 / scan.sigma[idx] ** 2
+    a0, var_a = _prior(region, ring)
+    a = a0
+    rho = float(np.median(r + S[:, 0] * math.cos(a) + S[:, 1] * math.sin(a)))
+    for _ in range(int(s.max_iterations)):
+        c, sn = math.cos(a), math.sin(a)
+        pred = rho - (S[:, 0] * c + S[:, 1] * sn)
+        res = r - pred
+        J = np.column_stack([np.ones(len(idx)), S[:, 0] * sn - S[:, 1] * c])
+        H = J.T @ (J * w[:, None]) + np.diag([0.0, 1.0 / var_a])
+        g = J.T @ (w * res) + np.array([0.0, (a0 - a) / var_a])
+        step = np.linalg.solve(H, g)
+        rho += float(step[0])
+        a += float(step[1])
+        if abs(step[0]) < 1e-7 and abs(step[1]) < 1e-8:
+            break
+    c, sn = math.cos(a), math.sin(a)
+    J = np.column_stack([np.ones(len(idx)), S[:, 0] * sn - S[:, 1] * c])
+    H = J.T @ (J * w[:, None]) + np.diag([0.0, 1.0 / var_a])
+    cov = np.linalg.inv(H)
+    # a common pose error moves every S_i: d(params) = -H^-1 J^T W (d pred / d pose) d pose
+    Jo = _pose_jacobian_origin(scan, idx)                       # (n, 2, 3)
+    dpred = -(c * Jo[:, 0, :] + sn * Jo[:, 1, :])               # (n, 3): d pred_i / d pose
+    # ... and rotates the bearings, hence the prior's centre, with dphi
+    G = -cov @ (J.T @ (dpred * w[:, None]))                     # (2, 3)
+    G[1, 2] += float(cov[1, 1] / var_a)
+    P = _common_pose_cov(scan, idx)
+    cov = cov + G @ P @ G.T
+    res = r - (rho - (S[:, 0] * c + S[:, 1] * sn))
+    if rho < 0:                                                  # keep rho >= 0
+        rho, a = -rho, a + math.pi
+    feet = S + r[:, None] * np.array([math.cos(a), math.sin(a)]) * (1 if rho >= 0 else -1)
+    t = np.array([-math.sin(a), math.cos(a)])
+    u = feet @ t
+    base = rho * np.array([math.cos(a), math.sin(a)])
+    start, end = base + float(u.min()) * t, base + float(u.max()) * t
+    return Line(rho=float(rho), alpha=float(_wrap(a)), cov=0.5 * (cov + cov.T), start=start, end=end,
+                readings=scan.index[idx], rms=float(np.sqrt(np.mean(res ** 2))), residuals=res, used=idx)
+
+
+def _fit_corner(scan: ScanData, region: Region, ring: Ring, s: InterpretSettings, idx, host=None) -> Corner | None:
+    """Weighted Gauss-Newton fit of ``r_i = |V - S_i|`` with the region's prior on V's direction
+    from the robot."""
+    if len(idx) < s.min_fit_readings:
+        return None
+    S, r, w = scan.origin[idx], scan.range[idx], 1.0 / scan.sigma[idx] ** 2
+    b0, var_b = _prior(region, ring)
+    C = np.mean(scan.pose[idx, :2], axis=0)
+    d0 = float(np.median(r)) + ring.mount_radius
+    V = C + d0 * np.array([math.cos(b0), math.sin(b0)])
+
+    def prior_terms(V):
+        q = V - C
+        d2 = float(q @ q)
+        beta = math.atan2(q[1], q[0])
+        jb = np.array([-q[1], q[0]]) / d2       # d beta / d V
+        return float(_wrap(b0 - beta)), jb
+
+    def host_terms(V):
+        """Residual, Jacobian and variance of the host-wall offset prior (zeros without a host)."""
+        if host is None:
+            return 0.0, np.zeros(2), 1.0
+        n = np.array([math.cos(host.alpha), math.sin(host.alpha)])
+        t = np.array([-n[1], n[0]])
+        mean = 0.5 * (s.recess_max - s.recess_front)
+        var = (s.recess_max + s.recess_front) ** 2 / 12.0
+        j = np.array([-1.0, float(t @ V)])            # d(n.V - rho) / d(rho, alpha)
+        var += float(j @ host.cov @ j)
+        return mean - (float(n @ V) - host.rho), n, var
+
+    def normal_eq(V):
+        D = V[None] - S
+        dist = np.hypot(D[:, 0], D[:, 1])
+        J = D / dist[:, None]
+        res = r - dist
+        eb, jb = prior_terms(V)
+        eh, jh, vh = host_terms(V)
+        H = J.T @ (J * w[:, None]) + np.outer(jb, jb) / var_b + np.outer(jh, jh) / vh
+        g = J.T @ (w * res) + jb * eb / var_b + jh * eh / vh
+        return H, g, J, jb
+
+    for _ in range(int(s.max_iterations)):
+        H, g, J, jb = normal_eq(V)
+        step = np.linalg.solve(H, g)
+        V = V + step
+        if float(np.hypot(*step)) < 1e-7:
+            break
+    H, g, J, jb = normal_eq(V)
+    cov = np.linalg.inv(H)
+    Jo = _pose_jacobian_origin(scan, idx)
+    dpred = -np.einsum("nk,nkj->nj", J, Jo)                       # d |V - S_i| / d pose
+    G = -cov @ (J.T @ (dpred * w[:, None]))                       # (2, 3)
+    # the prior's direction turns with dphi: d beta0 = dphi moves V tangentially
+    G[:, 2] += cov @ jb / var_b
+    P = _common_pose_cov(scan, idx)
+    cov = cov + G @ P @ G.T
+    res = r - np.hypot(*(V[None] - S).T)
+    return Corner(point=V, cov=0.5 * (cov + cov.T), readings=scan.index[idx], residuals=res, used=idx)
+
+
+def chord_patch(origin, bearing: float, r: float, sigma_r: float, half_angle: float):
+    """The Gaussian of an unexplained reading: mean on the axis at range r, sigma_r along the axis,
+    ``r sin(h) / sqrt(3)`` along the chord (SCIENCE.md §5). Returns (mean (2,), cov (2, 2))."""
+    u = np.array([math.cos(bearing), math.sin(bearing)])
+    t = np.array([-u[1], u[0]])
+    mean = np.asarray(origin, float) + r * u
+    sc = r * math.sin(half_angle) / math.sqrt(3.0)
+    cov = sigma_r ** 2 * np.outer(u, u) + sc ** 2 * np.outer(t, t)
+    return mean, cov
+
+
+# ----------------------------------------------------------------------------------------------
+# the whole scan
+
+@dataclass
+class Features:
+    """What one scan says (all in the scan frame). ``specular``/``multipath``/``patch_readings``
+    index the scan's readings as received."""
+
+    lines: list
+    corners: list
+    free_space: np.ndarray          # (K, 2) polygon, counter-clockwise
+    specular: list
+    multipath: list
+    patches: list                   # (mean (2,), cov (2, 2))
+    patch_readings: list
+    regions: list
+    rejected: dict
+
+    @property
+    def n_rejected(self) -> int:
+        return int(sum(self.rejected.values()))
+
+
+def _line_point_offset(line_rho: float, line_alpha: float, p) -> float:
+    """Signed distance of p beyond the line (positive: on the far side from the origin side where
+    n . x < rho)."""
+    return float(p[0] * math.cos(line_alpha) + p[1] * math.sin(line_alpha) - line_rho)
+
+
+def _angle_between_dirs(a: float, b: float) -> float:
+    return abs(float(_wrap(a - b)))
+
+
+def _hosts(line: Line, corner: Corner, reg: Region, h: float, s: InterpretSettings) -> bool:
+    """Does the wall ``line`` host the vertex of ``corner`` (a door recess or a hall corner): the
+    vertex on the line or up to recess_max behind it, seen more than a half beam off its normal."""
+    off = _line_point_offset(line.rho, line.alpha, corner.point)
+    return -s.recess_front <= off <= s.recess_max and _angle_between_dirs(reg.mid, line.alpha) > h
+
+
+def _classify(scan, regs, planes, corners, ring, s, map_lines):
+    """Decide per region (step 4): "plane", "corner", "?" (one beam wide, either), "point" (narrower
+    than a beam: a convex edge or a post, left to chord patches) or "specular" (its echoes lie
+    beyond a wall: they came back by a mirror)."""
+    h = ring.half_angle
+    kinds = []
+    for reg, pl, co in zip(regs, planes, corners):
+        if pl is None or co is None:
+            kinds.append("point")
+        elif reg.width > 2 * h + s.beam_width_slack:
+            kinds.append("plane")
+        elif reg.width < 2 * h - s.beam_width_slack:
+            kinds.append("point")
+        else:
+            kinds.append("?")
+    n = len(regs)
+    known = list(map_lines)
+
+    # walls across the robot: two one-beam regions whose lines are antiparallel
+    for i in range(n):
+        for j in range(i + 1, n):
+            if kinds[i] in ("?", "plane") and kinds[j] in ("?", "plane") and \
+                    _angle_between_dirs(planes[i].alpha + math.pi, planes[j].alpha) <= s.parallel_tol:
+                for q in (i, j):
+                    if kinds[q] == "?":
+                        kinds[q] = "plane"
+    hosts: dict = {}
+    C = np.mean(scan.pose[:, :2], axis=0) if len(scan) else np.zeros(2)
+
+    def ghost(q) -> bool:
+        """Region q's vertex lies behind a wall (found or known) on the robot's far side: an image
+        seen through a mirror, never a host nor a corner."""
+        for w in [planes[k] for k in range(n) if kinds[k] == "plane" and k != q] + known:
+            if _line_point_offset(w.rho, w.alpha, C) < 0 and \
+                    _line_point_offset(w.rho, w.alpha, corners[q].point) > s.recess_max:
+                return True
+        return False
+
+    changed = True
+    while changed:
+        changed = False
+        ghosts = {q for q in range(n) if kinds[q] == "?" and ghost(q)}
+        # mutual support: a one-beam line hosting another region's vertex is a wall, that one a corner
+        for i in range(n):
+            if kinds[i] not in ("?", "plane") or i in ghosts:
+                continue
+            for j in range(n):
+                if j == i or kinds[j] != "?" or j in ghosts:
+                    continue
+                if _hosts(planes[i], corners[j], regs[j], h, s):
+                    if kinds[i] == "?":
+                        kinds[i] = "plane"
+                    kinds[j] = "corner"
+                    hosts[j] = planes[i]
+                    changed = True
+        for q in range(n):
+            if kinds[q] != "?" or q in ghosts:
+                continue
+            for ml in known:
+                if _hosts(ml, corners[q], regs[q], h, s):
+                    kinds[q] = "corner"
+                    hosts[q] = ml
+                    changed = True
+                    break
+    return kinds, hosts
+
+
+def _as_line(m) -> Line:
+    """A known wall (rho, alpha[, start, end[, cov (2, 2)]]) as a Line."""
+    rho, alpha = float(m[0]), float(m[1])
+    st = np.asarray(m[2], float) if len(m) > 2 and m[2] is not None else None
+    en = np.asarray(m[3], float) if len(m) > 3 and m[3] is not None else None
+    cov = np.asarray(m[4], float) if len(m) > 4 else np.diag([0.01 ** 2, math.radians(0.5) ** 2])
+    return Line(rho=rho, alpha=alpha, cov=cov, start=st, end=en, readings=np.zeros(0, int), rms=0.0)
+
+
+def _image_supported(P, rho, alpha, corner_pts, target_lines, gate_pt, gate_line) -> bool:
+    """Image-source test: P mirrored through the line (rho, alpha) lands on a corner or a wall seen
+    directly (the second surface of a double bounce)."""
+    n = np.array([math.cos(alpha), math.sin(alpha)])
+    P_img = P - 2.0 * (float(P @ n) - rho) * n
+    if any(float(np.hypot(*(P_img - T))) <= gate_pt for T in corner_pts):
+        return True
+    return any(abs(float(P_img @ np.array([math.cos(a2), math.sin(a2)])) - r2) <= gate_line
+               and abs(float(_wrap(a2 - alpha))) > 1e-6 for r2, a2 in target_lines)
+
+
+def _axis_crossing(S, u, rho, alpha):
+    """Distance t along the axis from S where it meets the line, or inf when it moves away."""
+    n = np.array([math.cos(alpha), math.sin(alpha)])
+    den = float(u @ n)
+    if den <= 1e-9:
+        return math.inf
+    t = (rho - float(S @ n)) / den
+    return t if t > 0 else math.inf
+
+
+def interpret(scan: ScanData, ring: Ring, s: InterpretSettings | None = None,
+              map_lines: Sequence = ()) -> Features:
+    """Interpret one scan (module docstring). ``map_lines``: known walls ``(rho, alpha[, start,
+    end[, cov]])`` in the scan frame, from the world model once a map exists: mirrors and hosts of
+    corners."""
+    s = s or InterpretSettings()
+    known = [_as_line(m) for m in map_lines]
+    groups = bearing_groups(scan, s)
+    regs = regions(groups, scan, ring, s)
+    planes = [fit_plane(scan, r, ring, s) for r in regs]
+    corners = [fit_corner(scan, r, ring, s) for r in regs]
+    kinds, hosts = _classify(scan, regs, planes, corners, ring, s, known)
+    for q, host in hosts.items():                 # a corner of a wall: refit with the wall's prior
+        c = fit_corner(scan, regs[q], ring, s, host=host)
+        if c is not None:
+            corners[q] = c
+    walls = [planes[q] for q in range(len(regs)) if kinds[q] == "plane"] + known
+    corner_pts = [corners[q].point for q in range(len(regs)) if kinds[q] == "corner"]
+    target_lines = [(w.rho, w.alpha) for w in walls]
+    h = ring.half_angle
+
+    def mirror_of(P, S, u, r, margin, check_extent):
+        """The wall that explains point P (read at range r along u from S) as a double bounce."""
+        for w in walls:
+            t = _axis_crossing(S, u, w.rho, w.alpha)
+            if not (t + margin < r):
+                continue
+            if check_extent and w.start is not None and w.end is not None:
+                X = S + t * u
+                tt = np.array([-math.sin(w.alpha), math.cos(w.alpha)])
+                lo, hi = sorted((float(w.start @ tt), float(w.end @ tt)))
+                if not (lo - s.mirror_reach <= float(X @ tt) <= hi + s.mirror_reach):
+                    continue
+            if _image_supported(P, w.rho, w.alpha, corner_pts, target_lines,
+                                s.multipath_gate + r * math.sin(h), s.multipath_gate):
+                return w
+        return None
+
+    # one-beam regions behind a wall whose mirror image lands on something seen: specular
+    C = np.mean(scan.pose[:, :2], axis=0) if len(scan) else np.zeros(2)
+    for q, reg in enumerate(regs):
+        if kinds[q] != "?":
+            continue
+        V = corners[q].point
+        d = float(np.hypot(*(V - C)))
+        u = (V - C) / max(d, 1e-9)
+        if mirror_of(V, C, u, d, s.recess_max, False) is not None:
+            kinds[q] = "specular"
+    lines_out, corners_out = [], []
+    explained = np.zeros(len(scan), bool)
+    forced = np.zeros(len(scan), bool)
+    for q, (reg, kind) in enumerate(zip(regs, kinds)):
+        if kind == "point":
+            continue
+        if kind == "specular":
+            forced[reg.readings] = True
+            continue
+        if kind in ("plane", "?"):
+            ln = planes[q]
+            ln.may_be_corner = kind == "?"
+            ln.region = q
+            lines_out.append(ln)
+        if kind in ("corner", "?"):
+            c = corners[q]
+            c.ambiguous = kind == "?"
+            c.region = q
+            corners_out.append(c)
+        explained[reg.readings] = True
+    specular, multipath = [], []
+    for p in range(len(scan)):
+        if explained[p] or not math.isfinite(scan.range[p]):
+            continue
+        S = scan.origin[p]
+        u = np.array([math.cos(scan.bearing[p]), math.sin(scan.bearing[p])])
+        r = float(scan.range[p])
+        margin = s.mirror_margin_sigma * scan.sigma[p] + 0.02
+        w = mirror_of(S + r * u, S, u, r, margin, not forced[p])
+        if w is not None or forced[p]:
+            specular.append(int(scan.index[p]))
+            multipath.append(int(scan.index[p]))     # every explained one is a double bounce
+            explained[p] = True
+    patches, patch_readings = [], []
+    for p in range(len(scan)):
+        if explained[p] or not math.isfinite(scan.range[p]):
+            continue
+        patches.append(chord_patch(scan.origin[p], float(scan.bearing[p]), float(scan.range[p]),
+                                   float(scan.sigma[p]), h))
+        patch_readings.append(int(scan.index[p]))
+    free = _free_space(scan, groups, regs, kinds, lines_out, ring)
+    return Features(lines=lines_out, corners=corners_out, free_space=free, specular=specular,
+                    multipath=multipath, patches=patches, patch_readings=patch_readings, regions=regs,
+                    rejected=dict(scan.rejected))
+
+
+def _free_space(scan, groups, regs, kinds, lines, ring) -> np.ndarray:
+    """Star polygon of the space the explained echoes swept clear (step 6)."""
+    if not len(scan):
+        return np.zeros((0, 2))
+    C = np.mean(scan.pose[:, :2], axis=0)
+    radius = {}
+    for reg, kind in zip(regs, kinds):
+        for gi in reg.groups:
+            g = groups[gi]
+            radius[gi] = ring.mount_radius + g.range
+    walls = [(ln.rho, ln.alpha) for ln in lines]
+    pts = []
+    for gi, g in enumerate(groups):
+        u = np.array([math.cos(g.bearing), math.sin(g.bearing)])
+        rad = radius.get(gi, ring.mount_radius)
+        for rho, alpha in walls:
+            t = _axis_crossing(C, u, rho, alpha)
+            rad = min(rad, t)
+        pts.append(C + max(rad, ring.mount_radius) * u)
+    return np.array(pts)
+
+
+# ----------------------------------------------------------------------------------------------
+# frames and the second viewpoint
+
+def line_to_frame(rho: float, alpha: float, cov, T, T_cov=None):
+    """A line (rho, alpha) in frame B, given T = pose of B in A (x, y, phi): the same line in A,
+    with its covariance (the line's own plus T's, through the Jacobians)."""
+    x, y, phi = (float(v) for v in T)
+    a2 = alpha + phi
+    rho2 = rho + x * math.cos(a2) + y * math.sin(a2)
+    Jl = np.array([[1.0, -x * math.sin(a2) + y * math.cos(a2)], [0.0, 1.0]])
+    JT = np.array([[math.cos(a2), math.sin(a2), -x * math.sin(a2) + y * math.cos(a2)], [0.0, 0.0, 1.0]])
+    c = Jl @ np.asarray(cov, float) @ Jl.T
+    if T_cov is not None:
+        c = c + JT @ np.asarray(T_cov, float) @ JT.T
+    if rho2 < 0:
+        rho2, a2 = -rho2, a2 + math.pi
+    return float(rho2), float(_wrap(a2)), c
+
+
+def point_to_frame(p, cov, T, T_cov=None):
+    """A point in frame B to frame A (T = pose of B in A), with covariance."""
+    x, y, phi = (float(v) for v in T)
+    c, s_ = math.cos(phi), math.sin(phi)
+    R = np.array([[c, -s_], [s_, c]])
+    p = np.asarray(p, float)
+    q = np.array([x, y]) + R @ p
+    C = R @ np.asarray(cov, float) @ R.T
+    if T_cov is not None:
+        JT = np.array([[1.0, 0.0, -s_ * p[0] - c * p[1]], [0.0, 1.0, c * p[0] - s_ * p[1]]])
+        C = C + JT @ np.asarray(T_cov, float) @ JT.T
+    return q, C
+
+
+_CHI2_2_95 = 5.991464547107979
+
+
+def resolve_two_views(line_a: Line, corner_a: Corner, line_b: Line, corner_b: Corner, T_ab, T_ab_cov=None,
+                      gate: float = _CHI2_2_95):
+    """Decide a one-beam region seen from two viewpoints: A's hypotheses (line_a, corner_a) in
+    frame A, B's (line_b, corner_b) in frame B, T_ab the pose of B in A. A plane's tangent lines
+    coincide from both places; a corner's vertices coincide. Returns ("plane" | "corner" |
+    "ambiguous", d2_plane, d2_corner), the squared Mahalanobis distances of each hypothesis'
+    disagreement (2 dof)."""
+    rho_b, al_b, cl_b = line_to_frame(line_b.rho, line_b.alpha, line_b.cov, T_ab, T_ab_cov)
+    dl = np.array([rho_b - line_a.rho, float(_wrap(al_b - line_a.alpha))])
+    if abs(dl[1]) > math.pi / 2:          # the same line seen with the opposite normal
+        dl = np.array([-rho_b - line_a.rho, float(_wrap(al_b + math.pi - line_a.alpha))])
+    d2_plane = float(dl @ np.linalg.solve(line_a.cov + cl_b, dl))
+    pb, cb = point_to_frame(corner_b.point, corner_b.cov, T_ab, T_ab_cov)
+    dc = pb - corner_a.point
+    d2_corner = float(dc @ np.linalg.solve(corner_a.cov + cb, dc))
+    ok_p, ok_c = d2_plane <= gate, d2_corner <= gate
+    if ok_p and not ok_c:
+        return "plane", d2_plane, d2_corner
+    if ok_c and not ok_p:
+        return "corner", d2_plane, d2_corner
+    return "ambiguous", d2_plane, d2_corner
