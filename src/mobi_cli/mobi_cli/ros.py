@@ -114,6 +114,7 @@ class Cli:
         self.spin_time = float(getattr(args, "spin_time", DEFAULT_SPIN_TIME))
         self.clock_mode = getattr(args, "clock", "auto")
         self.use_sim = False
+        self.started = time.monotonic()
 
     # --- spinning ---------------------------------------------------------------------------
     def ok(self) -> bool:
@@ -189,7 +190,12 @@ class Cli:
         from rclpy.parameter import Parameter
         if self.clock_mode == "wall":
             return False
-        has_clock = CLOCK_TYPE in self.topic_types().get(CLOCK_TOPIC, [])
+        def clock_known():
+            return CLOCK_TYPE in self.topic_types().get(CLOCK_TOPIC, [])
+        has_clock = clock_known()
+        if not has_clock and self.clock_mode == "auto":      # discovery may have ended early
+            left = MIN_DISCOVERY - (time.monotonic() - self.started)
+            has_clock = bool(self.spin_until(clock_known, left)) if left > 0 else False
         if self.clock_mode == "auto" and not has_clock:
             return False
         self.node.set_parameters([Parameter("use_sim_time", Parameter.Type.BOOL, True)])
@@ -290,3 +296,36 @@ def gid_text(gid: Iterable[int]) -> str:
 def fail(prog: str, text: str, code: int = 1) -> int:
     print(f"{prog}: error: {text}", file=sys.stderr)
     return code
+
+
+#: the base's link watchdog input (mobi_base.topics.HEARTBEAT; docs/base_autonomy.md)
+HEARTBEAT_TOPIC = "/base/heartbeat"
+HEARTBEAT_PERIOD = 0.1  # [s] ROS time (sim time on a simulator): 10 Hz, as the integration tests send
+
+
+def heartbeat_wanted(cli: Cli, choice: str | None) -> str | None:
+    """The topic to send link heartbeats on: ``choice`` ('' = none), else HEARTBEAT_TOPIC when some
+    node subscribes to it (the base's link watchdog stops a goal or cmd_vel after 1 s without)."""
+    if choice is not None:
+        return fq(choice) if choice else None
+    subs = cli.node.get_subscriptions_info_by_topic(HEARTBEAT_TOPIC)
+    return HEARTBEAT_TOPIC if subs else None
+
+
+def start_heartbeat(cli: Cli, topic: str | None, period: float = HEARTBEAT_PERIOD):
+    """Publish std_msgs/Header (stamp = now, ROS time) on ``topic`` every ``period``; returns the timer."""
+    if not topic:
+        return None
+    from std_msgs.msg import Header
+
+    from mobi_common.node_util import SENSOR_QOS
+    pub = cli.node.create_publisher(Header, topic, SENSOR_QOS)
+
+    def beat() -> None:
+        h = Header()
+        h.stamp = cli.node.get_clock().now().to_msg()
+        h.frame_id = cli.node.get_name()
+        pub.publish(h)
+
+    beat()
+    return cli.node.create_timer(period, beat)

@@ -1,15 +1,20 @@
 """Rate and bandwidth statistics of ``topic hz`` / ``topic bw`` (pure, no rclpy).
 
 ``RateWindow`` is ros2cli's (and rostopic's) hz: the intervals between the arrival times of the
-last ``window`` messages; the average rate is 1 / mean interval, i.e. (n - 1) / (t_last - t_first)
-over the window; min, max and the standard deviation are those of the intervals.
+last ``window`` messages; min, max and the standard deviation are those of the intervals. The
+average rate is the least-squares slope of the message count over arrival time: for evenly spaced
+arrivals exactly ros2cli's 1 / mean interval, (n - 1) / (t_last - t_first); for jittered ones the
+same in expectation; for bursts (below) the slope through the steps of the staircase.
 
 Times are seconds on whatever clock the caller stamps with: the ROS clock of the tool (sim time
 where the graph has /clock, which is what makes a run at ``--rate 0`` read at its sim-time rate),
-wall time, or the messages' own header stamps (``--use-header-stamp``). At ``--rate 0`` the
-simulator publishes batching devices (the sonar) in bursts at the end of each executor turn: by
-arrival they come many to one sim instant, so their intervals are 0 and the burst period; the
-average is still right, to about one burst over the window's span.
+wall time, or the messages' own header stamps (``--use-header-stamp``). At ``--rate 0`` (and in
+lockstep at any rate) the simulator publishes batching devices (the sonar) in bursts, 24 readings
+every 0.2 s of sim time: by arrival they come many to one sim instant, so their intervals are 0 and
+the burst period. ros2cli's (n - 1) / span then counts the first burst's readings without its
+period (+5 % over a 4 s window of sonar), and a burst split by a /clock update between its
+readings moves the window's ends by up to a burst period. The slope fits the whole staircase and
+is thrown by neither (sonar/range in sim time: 119.9 Hz of 120 after 2 s; docs/cli.md).
 """
 from __future__ import annotations
 
@@ -17,10 +22,12 @@ import collections
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 
 @dataclass(frozen=True)
 class RateStats:
-    rate: float        # [Hz] 1 / mean interval
+    rate: float        # [Hz] slope of the message count over time (1 / mean interval when even)
     min_s: float       # [s] shortest interval
     max_s: float       # [s] longest interval
     std_s: float       # [s] standard deviation of the intervals (population)
@@ -45,7 +52,7 @@ class RateWindow:
         self.backwards = 0        # times that went back (a clock reset): the window restarted
 
     def add(self, t: float) -> None:
-        if self._times and t < self._times[-1]:
+        if self._times and t < self._times[-1] - 1.0:     # the clock went back (a restarted sim)
             self.backwards += 1
             self._times.clear()
         self._times.append(float(t))
@@ -56,14 +63,20 @@ class RateWindow:
         n = len(self._times)
         if n < 2:
             return None
-        span = self._times[-1] - self._times[0]
+        ts = sorted(self._times)            # header stamps may come slightly out of order
+        span = ts[-1] - ts[0]
         if span <= 0.0:
             return None
-        ts = list(self._times)
-        d = [b - a for a, b in zip(ts, ts[1:])]
-        mean = span / (n - 1)
-        var = sum((x - mean) ** 2 for x in d) / len(d)
-        return RateStats(rate=1.0 / mean, min_s=min(d), max_s=max(d), std_s=math.sqrt(var), window=n)
+        d = np.diff(ts)
+        # the slope of the message count over arrival time (least squares): for evenly spaced
+        # arrivals exactly ros2cli's (n - 1) / span; for bursts it fits the staircase's mid-points
+        t = np.asarray(ts) - ts[0]
+        i = np.arange(n, dtype=float)
+        tc = t - t.mean()
+        slope = float(np.dot(tc, i - i.mean()) / np.dot(tc, tc))
+        mean = 1.0 / slope
+        var = float(np.mean((d - span / (n - 1)) ** 2))
+        return RateStats(rate=slope, min_s=float(d.min()), max_s=float(d.max()), std_s=math.sqrt(var), window=n)
 
 
 @dataclass(frozen=True)
