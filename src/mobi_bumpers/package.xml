@@ -10,10 +10,13 @@
   <exec_depend>rclpy</exec_depend>
   <exec_depend>mobi_common</exec_depend>
   <exec_depend>mobi_interfaces</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-scipy</test_depend>
+  <test_depend>mobi_sim</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

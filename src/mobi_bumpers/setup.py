@@ -19,5 +19,5 @@ setup(
     maintainer_email="mobi@example.com",
     description="Bumper interpretation: contacts to Gaussian contact features.",
     license="Apache-2.0",
-    entry_points={"console_scripts": []},
+    entry_points={"console_scripts": ["bumpers_node = mobi_bumpers.bumpers_node:main"]},
 )
