@@ -19,5 +19,5 @@ setup(
     maintainer_email="mobi@example.com",
     description="Sonar interpretation: scans to lines, corners, free space, specularities, patches.",
     license="Apache-2.0",
-    entry_points={"console_scripts": []},
+    entry_points={"console_scripts": ["sonar_node = mobi_sonar.sonar_node:main"]},
 )

@@ -30,3 +30,10 @@ nodes:
     restart: on-failure
     max_restarts: 3
     restart_delay: 0.5
+  - name: sonar
+    module: mobi_sonar.sonar_node
+    host: offboard               # the Lisp machine's sonar model
+    params: [pkg://mobi_sonar/config/sonar.yaml]
+    restart: on-failure
+    max_restarts: 3
+    restart_delay: 0.5

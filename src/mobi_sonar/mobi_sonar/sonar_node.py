@@ -1,0 +1,372 @@
+"""The ``sonar`` node: range readings + odometry -> rotational scans and their features (the Lisp
+machine's sonar model, paper §4.3, Fig 7).
+
+Subscribes ``sonar/range`` (sensor_msgs/Range, ``frame_id`` = ``<frame_prefix>k``) and ``odom``
+(nav_msgs/Odometry: the pose and covariance each reading is tagged with, interpolated at its stamp).
+
+Serves ``sonar/rotational_scan`` (mobi_interfaces/action/RotationalScan): the base ROTATEs in place
+by ``step_angle`` ``steps`` times through ``base/follow_path``; after each step has ended (plus
+``settle``) the node takes the next ``readings_per_step`` firings of every sensor. The scan frame
+is base_link at the scan's start; every reading carries its odometry pose and covariance in it.
+At the end it publishes ``sonar/scan`` (SonarScan) and ``sonar/features`` (SonarFeatures, from
+:mod:`mobi_sonar.features`), both latched, and returns them.
+
+Serves ``sonar/passive_scan`` (std_srvs/Trigger): the readings since the previous passive scan (a
+stretch of travel), each with its odometry pose in ``odom``, published and interpreted the same
+way; with ``passive_period`` > 0 one is made every that many seconds of sim time.
+
+Rejected with a counted diagnostic (/diagnostics): a Range whose frame is not a sonar of the ring
+(``wrong_frame``), NaN (``nan_range``), a finite range outside [min_range, max_range]
+(``range_out_of_limits``), readings with no odometry around their stamp (``missing_pose``), and
+what the interpreter refuses.
+"""
+from __future__ import annotations
+
+if __name__ == "__main__":
+    from mobi_common.signals import note_sigint
+    note_sigint()
+
+import bisect
+import math
+import sys
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import Pose2D
+from nav_msgs.msg import Odometry
+from rclpy.action import ActionClient, ActionServer, CancelResponse, GoalResponse
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.node import Node
+from sensor_msgs.msg import Range
+from std_srvs.srv import Trigger
+
+from mobi_common import se2
+from mobi_common.description import load_robot
+from mobi_common.node_util import LATCHED_QOS, SENSOR_QOS, Diagnostics, declare_settings, run_node
+from mobi_interfaces.action import FollowPath, RotationalScan
+from mobi_interfaces.msg import SonarFeatures, SonarReading, SonarScan
+
+from . import topics
+from .convert import features_message, odom_pose, scan_arrays
+from .features import InterpretSettings, Rejected, Ring, interpret, prepare
+
+
+@dataclass(frozen=True)
+class SonarNodeSettings:
+    step_angle_deg: float = field(default=5.0, metadata={"description": "rotation per step of a rotational scan [deg]"})
+    steps: int = field(default=72, metadata={"description": "orientations of a rotational scan (72 x 5 deg: a full turn)"})
+    readings_per_step: int = field(default=5, metadata={"description": "firings of each sensor taken per orientation"})
+    yaw_rate: float = field(default=0.5, metadata={"description": "yaw rate of the rotation steps [rad/s]"})
+    settle: float = field(default=0.05, metadata={"description": "wait after a step has ended before readings count [s, sim]"})
+    start_margin: float = field(default=0.1, metadata={"description": "a step starts this long after the last reading of the previous one [s, sim]"})
+    step_timeout: float = field(default=60.0, metadata={"description": "give up a scan when one step takes longer [s, wall]"})
+    frame_prefix: str = field(default="sonar_", metadata={"description": "sensor k's frame is <frame_prefix>k"})
+    odom_frame: str = field(default="odom", metadata={"description": "frame of odometry and of passive scans"})
+    passive_period: float = field(default=0.0, metadata={"description": "make a passive scan every this many seconds [s, sim] (0: on request)"})
+    buffer_seconds: float = field(default=120.0, metadata={"description": "readings and odometry kept [s, sim]"})
+    robot_description: str = field(default="", metadata={"description": "robot.yaml path ('' = the shipped one)"})
+
+    def __post_init__(self):
+        if not (self.step_angle_deg != 0 and math.isfinite(self.step_angle_deg)):
+            raise ValueError("step_angle_deg must be finite and non-zero")
+        if self.steps < 1 or self.readings_per_step < 1:
+            raise ValueError("steps and readings_per_step must be >= 1")
+        if not (self.yaw_rate > 0 and self.step_timeout > 0 and self.buffer_seconds > 0):
+            raise ValueError("yaw_rate, step_timeout and buffer_seconds must be > 0")
+        if self.settle < 0 or self.start_margin < 0 or self.passive_period < 0:
+            raise ValueError("settle, start_margin and passive_period must be >= 0")
+
+
+def _ns(stamp) -> int:
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def _time(ns: int) -> Time:
+    return Time(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))
+
+
+class ScanAborted(RuntimeError):
+    pass
+
+
+class SonarNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("sonar", **kwargs)
+        self.s = declare_settings(self, SonarNodeSettings)
+        self.core = declare_settings(self, InterpretSettings, prefix="interpret.")
+        self.ring = Ring.from_robot(load_robot(self.s.robot_description or None))
+        self.diag = Diagnostics(self, title="sonar inputs")
+        self._cond = threading.Condition()
+        self._reads: deque = deque()          # (t_ns, sensor, range), in arrival order
+        self._odom_t: list[int] = []
+        self._odom: list[tuple[np.ndarray, np.ndarray]] = []
+        self._passive_from = 0
+        self._scans = 0
+        self._busy = threading.Lock()
+        g_in = MutuallyExclusiveCallbackGroup()
+        g_act = ReentrantCallbackGroup()
+        self.scan_pub = self.create_publisher(SonarScan, topics.SCAN, LATCHED_QOS)
+        self.feat_pub = self.create_publisher(SonarFeatures,
+                                              topics.FEATURES, LATCHED_QOS)
+        self.create_subscription(Range, topics.SONAR_RANGE, self._on_range, SENSOR_QOS, callback_group=g_in)
+        self.create_subscription(Odometry, topics.ODOM, self._on_odom, SENSOR_QOS, callback_group=g_in)
+        self.follow = ActionClient(self, FollowPath, topics.FOLLOW_PATH, callback_group=g_act)
+        self._server = ActionServer(self, RotationalScan, topics.ROTATIONAL_SCAN, self._execute,
+                                    goal_callback=self._on_goal, cancel_callback=lambda _: CancelResponse.ACCEPT,
+                                    callback_group=g_act)
+        self.create_service(Trigger, topics.PASSIVE_SCAN, self._on_passive, callback_group=g_act)
+        if self.s.passive_period > 0:
+            self.create_timer(self.s.passive_period, lambda: self.passive_scan(), callback_group=g_act)
+
+    # ------------------------------------------------------------------ inputs
+    def _on_range(self, msg: Range) -> None:
+        fid = msg.header.frame_id
+        k = -1
+        if fid.startswith(self.s.frame_prefix) and fid[len(self.s.frame_prefix):].isdigit():
+            k = int(fid[len(self.s.frame_prefix):])
+        if not 0 <= k < self.ring.count:
+            self.diag.reject("wrong_frame", f"sonar/range frame_id {fid!r} is no sensor of the ring")
+            return
+        r = float(msg.range)
+        if math.isnan(r):
+            self.diag.reject("nan_range", f"{fid}: NaN range (REP-117 invalid)")
+            return
+        if math.isfinite(r) and not (self.ring.min_range - 1e-9 <= r <= self.ring.max_range + 1e-9):
+            self.diag.reject("range_out_of_limits", f"{fid}: range {r:g} m outside [{self.ring.min_range:g}, "
+                                                   f"{self.ring.max_range:g}] (REP-117 wants +-inf)")
+            return
+        t = _ns(msg.header.stamp)
+        with self._cond:
+            self._reads.append((t, k, r))
+            horizon = t - int(self.s.buffer_seconds * 1e9)
+            while self._reads and self._reads[0][0] < horizon:
+                self._reads.popleft()
+            self._cond.notify_all()
+
+    def _on_odom(self, msg: Odometry) -> None:
+        t, pose, cov = odom_pose(msg)
+        if not (np.all(np.isfinite(pose)) and np.all(np.isfinite(cov))):
+            self.diag.reject("bad_odom", "odom with a non-finite pose or covariance")
+            return
+        with self._cond:
+            if self._odom_t and t <= self._odom_t[-1]:
+                if t < self._odom_t[-1]:
+                    self._odom_t.clear()      # time went back (a new run): start again
+                    self._odom.clear()
+                else:
+                    return
+            self._odom_t.append(t)
+            self._odom.append((pose, cov))
+            horizon = t - int(self.s.buffer_seconds * 1e9)
+            cut = bisect.bisect_left(self._odom_t, horizon)
+            if cut > 0:
+                del self._odom_t[:cut]
+                del self._odom[:cut]
+            self._cond.notify_all()
+
+    def _pose_at(self, t: int):
+        """Odometry pose and covariance at ``t`` (interpolated), None when not bracketed."""
+        i = bisect.bisect_left(self._odom_t, t)
+        if i < len(self._odom_t) and self._odom_t[i] == t:
+            return self._odom[i]
+        if i == 0 or i >= len(self._odom_t):
+            return None
+        t0, t1 = self._odom_t[i - 1], self._odom_t[i]
+        (p0, c0), (p1, c1) = self._odom[i - 1], self._odom[i]
+        f = (t - t0) / (t1 - t0)
+        p = p0 + f * np.array([p1[0] - p0[0], p1[1] - p0[1], se2.wrap(p1[2] - p0[2])])
+        p[2] = se2.wrap(p[2])
+        return p, (1 - f) * c0 + f * c1
+
+    def _wait(self, pred, timeout: float, what: str):
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while True:
+                v = pred()
+                if v:
+                    return v
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise ScanAborted(f"timed out after {timeout:g} s waiting for {what}")
+                self._cond.wait(min(left, 0.1))
+
+    # ------------------------------------------------------------------ rotational scan
+    def _on_goal(self, goal) -> GoalResponse:
+        if self._busy.locked():
+            self.get_logger().warning("rotational scan refused: one is running")
+            return GoalResponse.REJECT
+        if not (math.isfinite(goal.step_angle) and abs(goal.step_angle) <= math.pi / 2):
+            self.diag.reject("bad_goal", f"rotational scan step_angle {goal.step_angle!r} not finite or beyond 90 deg")
+            return GoalResponse.REJECT
+        return GoalResponse.ACCEPT
+
+    def _rotate(self, angle: float, start_ns: int) -> int:
+        """One rotation step through the base; returns the sim time [ns] it ended."""
+        if not self.follow.wait_for_server(timeout_sec=self.s.step_timeout):
+            raise ScanAborted("base/follow_path is not available")
+        g = FollowPath.Goal(frame_id=self.s.odom_frame, mode=FollowPath.Goal.MODE_ROTATE, rotate_angle=float(angle),
+                            max_yaw_rate=float(self.s.yaw_rate), start_time=_time(start_ns))
+        done = threading.Event()
+        box = {}
+
+        def on_result(fut):
+            box["result"] = fut.result()
+            done.set()
+
+        def on_goal(fut):
+            h = fut.result()
+            if not h.accepted:
+                box["rejected"] = True
+                done.set()
+                return
+            h.get_result_async().add_done_callback(on_result)
+
+        sent = 0
+        while not done.is_set():
+            if sent >= 3:
+                raise ScanAborted("base/follow_path never answered the rotation goal")
+            self.follow.send_goal_async(g).add_done_callback(on_goal)
+            sent += 1
+            done.wait(self.s.step_timeout / 3)
+        if box.get("rejected"):
+            raise ScanAborted("base/follow_path rejected the rotation step")
+        res = box["result"].result
+        if res.outcome != FollowPath.Result.OUTCOME_SUCCEEDED:
+            raise ScanAborted(f"rotation step ended {res.outcome}: {res.message}")
+        return _ns(res.end_time)
+
+    def _take(self, after_ns: int, per_sensor: int):
+        """The first ``per_sensor`` readings of every sensor stamped at or after ``after_ns``."""
+        def ready():
+            got = {}
+            for t, k, r in self._reads:
+                if t >= after_ns and len(got.setdefault(k, [])) < per_sensor:
+                    got[k].append((t, k, r))
+            if len(got) == self.ring.count and all(len(v) == per_sensor for v in got.values()):
+                return sorted((x for v in got.values() for x in v), key=lambda x: (x[0], x[1]))
+            return None
+        return self._wait(ready, self.s.step_timeout, f"{per_sensor} readings of every sensor")
+
+    def _execute(self, handle):
+        g = handle.request
+        step = g.step_angle if g.step_angle != 0 else math.radians(self.s.step_angle_deg)
+        steps = int(g.steps or self.s.steps)
+        per = int(g.readings_per_step or self.s.readings_per_step)
+        result = RotationalScan.Result()
+        with self._busy:
+            self._scans += 1
+            frame = g.frame_id or f"scan_{self._scans}"
+            try:
+                p0 = self._wait(lambda: self._odom_t and (self._odom_t[-1], *self._odom[-1]), 10.0, "odometry")
+                t_start, pose0, cov0 = p0
+                rows = []
+                after = t_start
+                for j in range(steps):
+                    if handle.is_cancel_requested:
+                        handle.canceled()
+                        result.message = "canceled"
+                        return result
+                    if j > 0:
+                        after = self._rotate(step, after) + int(self.s.settle * 1e9)
+                    got = self._take(after, per)
+                    rows.extend(got)
+                    after = got[-1][0] + int(self.s.start_margin * 1e9)
+                    fb = RotationalScan.Feedback(step=j + 1, steps=steps, readings=len(rows))
+                    handle.publish_feedback(fb)
+                scan = self._scan_message(rows, frame, pose0, cov0, relative=True)
+            except ScanAborted as e:
+                self.get_logger().error(f"rotational scan {frame}: {e}")
+                handle.abort()
+                result.success, result.message = False, str(e)
+                return result
+        feats = self._publish(scan)
+        handle.succeed()
+        result.success = True
+        result.scan, result.features = scan, feats
+        result.message = (f"{len(scan.readings)} readings, {len(feats.lines)} lines, {len(feats.corners)} corners, "
+                          f"{len(feats.specular)} specular, {len(feats.patches)} patches")
+        self.get_logger().info(f"rotational scan {frame}: {result.message}")
+        return result
+
+    def _scan_message(self, rows, frame: str, pose0, cov0, relative: bool) -> SonarScan:
+        """SonarScan of readings (t_ns, k, r); poses in the frame of ``pose0`` (relative) or odom."""
+        msg = SonarScan(sensor_frame_prefix=self.s.frame_prefix, field_of_view=2.0 * self.ring.half_angle,
+                        min_range=self.ring.min_range, max_range=self.ring.max_range)
+        msg.header.frame_id = frame
+        msg.header.stamp = _time(rows[0][0] if rows else 0)
+        inv0 = se2.inverse(pose0) if relative else None
+        c0, s0 = math.cos(pose0[2]), math.sin(pose0[2])
+        R0 = np.array([[c0, s0, 0.0], [-s0, c0, 0.0], [0.0, 0.0, 1.0]])   # map -> frame 0, for covariances
+        missing = 0
+        with self._cond:
+            for t, k, r in rows:
+                pc = self._pose_at(t)
+                rd = SonarReading(stamp=_time(t), sensor=int(k), range=float(r))
+                if pc is None:
+                    missing += 1
+                    rd.robot_pose = Pose2D(x=math.nan, y=math.nan, theta=math.nan)
+                    rd.robot_pose_covariance = [math.nan] * 9
+                else:
+                    p, c = pc
+                    if relative:
+                        p = se2.compose(inv0, p)
+                        c = R0 @ (c - cov0) @ R0.T
+                        w, v = np.linalg.eigh(0.5 * (c + c.T))
+                        c = (v * np.maximum(w, 0.0)) @ v.T
+                    rd.robot_pose = Pose2D(x=float(p[0]), y=float(p[1]), theta=float(p[2]))
+                    rd.robot_pose_covariance = [float(x) for x in np.asarray(c).reshape(-1)]
+                    rd.bearing = float(se2.wrap(p[2] + self.ring.angles[k]))
+                msg.readings.append(rd)
+        if missing:
+            self.diag.reject("missing_pose", f"{missing} readings of {frame} have no odometry around their stamp")
+        return msg
+
+    def _publish(self, scan: SonarScan):
+        try:
+            data = prepare(*scan_arrays(scan), self.ring, self.core)
+        except Rejected as e:
+            self.diag.reject(e.reason, str(e))
+            data = prepare([], [], [], np.zeros((0, 3)), None, self.ring, self.core)
+        for reason, n in data.rejected.items():
+            for _ in range(n):
+                self.diag.reject(reason, f"scan {scan.header.frame_id}: a reading refused ({reason})")
+        feats = interpret(data, self.ring, self.core)
+        msg = features_message(feats, scan.header)
+        self.scan_pub.publish(scan)
+        self.feat_pub.publish(msg)
+        self.diag.set_value("sonar.scans", self._scans)
+        return msg
+
+    # ------------------------------------------------------------------ passive scans
+    def passive_scan(self):
+        with self._cond:
+            rows = [x for x in self._reads if x[0] >= self._passive_from and
+                    (self._odom_t and x[0] <= self._odom_t[-1])]
+        if not rows:
+            return None
+        self._passive_from = rows[-1][0] + 1
+        self._scans += 1
+        scan = self._scan_message(rows, self.s.odom_frame, np.zeros(3), np.zeros((3, 3)), relative=False)
+        return scan, self._publish(scan)
+
+    def _on_passive(self, request, response):
+        out = self.passive_scan()
+        if out is None:
+            response.success, response.message = False, "no readings with odometry since the last passive scan"
+            return response
+        scan, feats = out
+        response.success = True
+        response.message = f"{len(scan.readings)} readings, {len(feats.lines)} lines, {len(feats.corners)} corners"
+        return response
+
+
+def main(args=None) -> None:
+    sys.exit(run_node(SonarNode, args=args, multithreaded=True))
+
+
+if __name__ == "__main__":
+    main()

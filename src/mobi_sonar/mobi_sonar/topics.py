@@ -1,0 +1,8 @@
+"""Topic, service and action names of mobi_sonar (relative; remap freely)."""
+SONAR_RANGE = "sonar/range"
+ODOM = "odom"
+SCAN = "sonar/scan"
+FEATURES = "sonar/features"
+ROTATIONAL_SCAN = "sonar/rotational_scan"
+PASSIVE_SCAN = "sonar/passive_scan"
+FOLLOW_PATH = "base/follow_path"
