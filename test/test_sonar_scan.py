@@ -55,3 +55,59 @@ def test_rotational_scan_through_the_base_publishes_features(launched):
     got = probe.wait_for(lambda: probe.last("sonar/features"), WAIT, "sonar/features")
     assert got.header.frame_id == "stop_0" and len(got.lines) == len(feats.lines)
     assert len(probe.wait_for(lambda: probe.last("sonar/scan"), WAIT, "sonar/scan").readings) == len(scan.readings)
+
+
+def test_bumper_contact_on_the_topic_matches_the_truth(launched):
+    """Drive into corridor_north on cmd_vel: the bumpers node publishes a contact on
+    bumpers/contacts whose point lies within 3 sigma of the simulator's true contact (sim/truth/
+    contacts, read by the test only) and whose normal points at the wall."""
+    import json
+
+    import numpy as np
+    from geometry_msgs.msg import TwistStamped
+    from std_msgs.msg import String
+
+    from mobi_common.node_util import RELIABLE_QOS, SENSOR_QOS
+    from mobi_interfaces.msg import BumperState, ContactArray
+
+    stack = launched("sim", rate=0.0)
+    probe = stack.probe
+    probe.subscribe("bumpers/contacts", ContactArray, RELIABLE_QOS)
+    probe.subscribe("bumpers", BumperState, SENSOR_QOS)
+    probe.subscribe("sim/truth/contacts", String, RELIABLE_QOS)
+    pub = probe.node.create_publisher(TwistStamped, "cmd_vel", RELIABLE_QOS)
+
+    def push():
+        m = TwistStamped()
+        m.header.stamp = probe.node.get_clock().now().to_msg()
+        m.header.frame_id = "base_link"
+        m.twist.linear.y = 0.25                   # facing east: +y of base_link is north, at the wall
+        pub.publish(m)
+
+    timer = probe.in_spin(lambda: probe.node.create_timer(0.05, push))
+    try:
+        got = probe.wait_for(lambda: next((m for m in probe.messages.get("bumpers/contacts", []) if m.contacts),
+                                          None), WAIT, "a contact on bumpers/contacts")
+    finally:
+        probe.in_spin(timer.cancel)
+    c = got.contacts[0]
+    assert c.kind in (c.KIND_SINGLE, c.KIND_CORNER, c.KIND_PLANAR)
+    assert abs(math.remainder(c.normal - math.pi / 2, 2 * math.pi)) <= 3 * max(c.normal_sigma, 1e-3) + 1e-6
+    press = next(m for m in probe.messages["bumpers"] if any(m.pressed))
+    assert list(c.bumpers) == [k for k, p in enumerate(press.pressed) if p] or c.kind == c.KIND_SINGLE
+
+    def truth_for_stamp():
+        for m in probe.messages.get("sim/truth/contacts", []):
+            d = json.loads(m.data)
+            if abs(float(d.get("stamp", -1)) - (got.header.stamp.sec + 1e-9 * got.header.stamp.nanosec)) < 1e-6:
+                return d
+        return None
+    truth = probe.wait_for(truth_for_stamp, WAIT, "the truth label of the press")
+    x, y, yaw = truth["pose"]
+    R = np.array([[math.cos(yaw), math.sin(yaw)], [-math.sin(yaw), math.cos(yaw)]])   # map -> base_link
+    pts = [R @ (np.asarray(p["point"], float) - [x, y]) for p in truth["contacts"]]
+    assert pts, truth
+    P = np.array([c.point.x, c.point.y])
+    C = np.asarray(c.point.covariance, float).reshape(2, 2)
+    d2 = min(float((p - P) @ np.linalg.solve(C, p - P)) for p in pts)
+    assert d2 <= 13.8, (d2, P.tolist(), [p.tolist() for p in pts])     # chi2(2) at 99.9 %

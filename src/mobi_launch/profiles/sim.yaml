@@ -37,3 +37,10 @@ nodes:
     restart: on-failure
     max_restarts: 3
     restart_delay: 0.5
+  - name: bumpers
+    module: mobi_bumpers.bumpers_node
+    host: offboard               # the Lisp machine's bumper model
+    params: [pkg://mobi_bumpers/config/bumpers.yaml]
+    restart: on-failure
+    max_restarts: 3
+    restart_delay: 0.5

@@ -215,3 +215,116 @@ def run_scan(world, start, robot, seed, settings=None, **kw):
     sim = simulate_scan(world, start, robot, seed, settings=s, **kw)
     feats = interpret(sim.data, ring, s)
     return sim, feats, score_scan(sim, feats, ring, s)
+
+
+# ----------------------------------------------------------------------------------------------
+# many seeds, several worlds
+
+#: the worlds of the experiment and where the robot may stand in each (label polygons, used only
+#: to place the robot): the default hallway, a T-junction with deeper door recesses, a room of posts
+CASES = {
+    "default_hallway": ("corridor_1", "corridor_2"),
+    "t_junction": ("main_hall", "branch"),
+    "room_posts": ("hall_room",),
+}
+
+
+def world_path(name: str):
+    from mobi_sim.world import default_world_path
+
+    return default_world_path().parent / f"{name}.yaml"
+
+
+def random_stop(world, regions, rng, clearance: float = 0.55, tries: int = 2000) -> np.ndarray:
+    """A pose (x, y, yaw) inside one of the labelled ``regions`` at least ``clearance`` from every
+    face and post."""
+    from matplotlib.path import Path
+
+    polys = [world.halls.get(r, world.rooms.get(r)) for r in regions]
+    polys = [np.asarray(p, float) for p in polys if p is not None]
+    segs = world.segments
+    A, D = segs[:, :2], segs[:, 2:] - segs[:, :2]
+    for _ in range(tries):
+        poly = polys[int(rng.integers(len(polys)))]
+        lo, hi = poly.min(axis=0), poly.max(axis=0)
+        p = lo + rng.random(2) * (hi - lo)
+        if not Path(poly).contains_point(p):
+            continue
+        t = np.clip(np.einsum("ij,ij->i", p - A, D) / np.einsum("ij,ij->i", D, D), 0, 1)
+        if np.min(np.hypot(*(A + t[:, None] * D - p).T)) < clearance:
+            continue
+        if len(world.posts) and np.min(np.hypot(*(world.posts[:, :2] - p).T) - world.posts[:, 2]) < clearance:
+            continue
+        return np.array([p[0], p[1], float(rng.uniform(-math.pi, math.pi))])
+    raise RuntimeError(f"no free stop found in {regions}")
+
+
+def evaluate(seeds, worlds=tuple(CASES), robot=None, steps: int = 72, reads: int = 5,
+             settings: InterpretSettings | None = None, progress=None) -> dict:
+    """Seeded scans (one random stop per seed and world), interpreted and scored; the metrics of
+    issue 11 as a dict (see docs/sonar.md)."""
+    from mobi_common.description import load_robot
+    from mobi_sim.world import load_world
+
+    robot = robot or load_robot()
+    s = settings or InterpretSettings()
+    rows = []
+    total = len(seeds) * len(worlds)
+    for wi, name in enumerate(worlds):
+        world = load_world(world_path(name))
+        for si, seed in enumerate(seeds):
+            rng = np.random.default_rng(10_000 + int(seed))
+            stop = random_stop(world, CASES[name], rng)
+            _, feats, sc = run_scan(world, stop, robot, int(seed), settings=s, steps=steps, reads=reads)
+            rows.append((name, int(seed), stop, sc, feats))
+            if progress:
+                progress(wi * len(seeds) + si + 1, total, name, int(seed))
+    return summarize(rows)
+
+
+def summarize(rows) -> dict:
+    from scipy.stats import chi2
+
+    le = np.array([e for r in rows for e in r[3].line_err]).reshape(-1, 3)
+    med_scan_ang = [float(np.median(np.abs(np.degrees(np.array(r[3].line_err)[:, 1])))) for r in rows if r[3].line_err]
+    med_scan_off = [float(np.median(np.abs(np.array(r[3].line_err)[:, 0]))) for r in rows if r[3].line_err]
+    n = len(le)
+    band = (chi2.ppf(0.025, 2 * n) / n, chi2.ppf(0.975, 2 * n) / n) if n else (math.nan, math.nan)
+    cn = np.array([v for r in rows for v in r[3].corner_nees])
+    nc = len(cn)
+    cband = (chi2.ppf(0.025, 2 * nc) / nc, chi2.ppf(0.975, 2 * nc) / nc) if nc else (math.nan, math.nan)
+    matched = sum(len(r[3].corner_err) for r in rows)
+    false = sum(r[3].corners_false for r in rows)
+    seen = sum(r[3].corners_seen for r in rows)
+    found = sum(r[3].corners_found for r in rows)
+    found_any = sum(r[3].corners_found_any for r in rows)
+    sp_t = sum(r[3].spec_true for r in rows)
+    sp_f = sum(r[3].spec_flagged for r in rows)
+    sp_h = sum(r[3].spec_hits for r in rows)
+    intr = [r[3].free_intrusion for r in rows]
+    ce = [e for r in rows for e in r[3].corner_err]
+    return {
+        "scans": len(rows),
+        "lines": {"matched": n, "unmatched": int(sum(r[3].lines_unmatched for r in rows)),
+                  "angle_err_deg_median_over_scans": float(np.median(med_scan_ang)) if med_scan_ang else math.nan,
+                  "offset_err_m_median_over_scans": float(np.median(med_scan_off)) if med_scan_off else math.nan,
+                  "angle_err_deg_median": float(np.median(np.abs(np.degrees(le[:, 1])))) if n else math.nan,
+                  "offset_err_m_median": float(np.median(np.abs(le[:, 0]))) if n else math.nan,
+                  "nees_mean": float(np.mean(le[:, 2])) if n else math.nan,
+                  "nees_band_95": [float(band[0]), float(band[1])],
+                  "nees_median": float(np.median(le[:, 2])) if n else math.nan},
+        "corners": {"certain": matched + false, "matched": matched, "false": false,
+                    "precision": matched / (matched + false) if matched + false else math.nan,
+                    "seen": seen, "found": found, "recall": found / seen if seen else math.nan,
+                    "recall_incl_ambiguous": found_any / seen if seen else math.nan,
+                    "position_err_m_median": float(np.median(ce)) if ce else math.nan,
+                    "nees_mean": float(np.mean(cn)) if nc else math.nan,
+                    "nees_band_95": [float(cband[0]), float(cband[1])]},
+        "specular": {"true": sp_t, "flagged": sp_f, "hits": sp_h,
+                     "precision": sp_h / sp_f if sp_f else math.nan, "recall": sp_h / sp_t if sp_t else math.nan},
+        "free_space": {"max_intrusion_m": float(max(intr)) if intr else 0.0,
+                       "scans_over_5cm": int(sum(1 for v in intr if v > 0.05))},
+        "per_scan": [{"world": r[0], "seed": r[1], "stop": [float(v) for v in r[2]],
+                      "lines": len(r[4].lines), "corners": len(r[4].corners),
+                      "free_intrusion_m": r[3].free_intrusion} for r in rows],
+    }
