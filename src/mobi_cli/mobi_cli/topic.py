@@ -3,7 +3,10 @@
 Verbs, flags and output formats follow ros2cli (Jazzy); see docs/cli.md. Differences: there is no
 daemon (each command discovers the graph for at most ``--spin-time``); rates, bandwidths and pub
 timers run on sim time where the graph has ``/clock`` (``--clock wall`` for wall time), and hz and bw
-say which; ``hz --use-header-stamp`` measures the messages' own stamps.
+say which. In sim time ``hz`` measures a message's ``header.stamp`` when its type has one: arrival
+times in sim time are those of the last /clock the tool has taken, which at ``--rate 0`` (the sim
+runs ~10x faster than real time and publishes the sonar in bursts) put the rate off by 6 %
+(measured, docs/cli.md); ``--use-receipt-time`` keeps ros2cli's arrival times.
 """
 from __future__ import annotations
 
@@ -69,7 +72,11 @@ def _parser() -> argparse.ArgumentParser:
     v.add_argument("--filter", metavar="EXPR", help="Python expression in m; count only when true")
     v.add_argument("--wall-time", action="store_true", help="wall time even when the graph has /clock")
     v.add_argument("--use-header-stamp", action="store_true",
-                   help="the messages' header.stamp instead of their arrival time")
+                   help="the messages' header.stamp instead of their arrival time (the default in "
+                        "sim time for a type with a std_msgs/Header)")
+    v.add_argument("--use-receipt-time", action="store_true",
+                   help="arrival times even in sim time (quantized by /clock's delivery: at --rate 0 "
+                        "off by several %%, docs/cli.md)")
     ros.add_qos(v, default_depth=1000)
     ros.add_common(v)
 
@@ -116,6 +123,11 @@ def _resolve_type(cli: ros.Cli, topic: str, given: str | None) -> tuple[str, typ
     if len(types) > 1:
         raise LookupError(f"{topic} has several types {types}; give one")
     return types[0], get_message(types[0])
+
+
+def _fields_of(msg_type: type) -> dict:
+    from .yaml_msg import fields_of
+    return fields_of(msg_type)
 
 
 def _compile_filter(expr: str | None):
@@ -309,8 +321,15 @@ def cmd_hz(cli: ros.Cli, args) -> int:
         return ros.fail(PROG, "--window must be >= 2", 2)
     window = RateWindow(args.window)
     keep = _compile_filter(args.filter)
-    need_msg = keep is not None or args.use_header_stamp
-    base = "header stamps" if args.use_header_stamp else cli.time_base()
+    has_header = _fields_of(msg_type).get("header") == "std_msgs/Header"
+    stamps = args.use_header_stamp or (cli.use_sim and has_header and not args.use_receipt_time)
+    if stamps and not has_header:
+        return ros.fail(PROG, f"--use-header-stamp: {topic} has no std_msgs/Header", 2)
+    need_msg = keep is not None or stamps
+    if stamps:
+        base = "sim time (header stamps)" if cli.use_sim else "header stamps"
+    else:
+        base = cli.time_base() + " (arrival)"
     print(f"measuring {topic} in {base}", flush=True)
     qos = ros.qos_from_args(args, cli.node.get_publishers_info_by_topic(topic), default_depth=1000)
     clock = cli.node.get_clock()
@@ -319,7 +338,7 @@ def cmd_hz(cli: ros.Cli, args) -> int:
     def on_msg(msg) -> None:
         if keep is not None and not keep(msg):
             return
-        if args.use_header_stamp:
+        if stamps:
             st = msg.header.stamp
             window.add(st.sec + 1e-9 * st.nanosec)
         else:

@@ -1,0 +1,467 @@
+"""mobi's ros2cli verbs and the teleop against the running stack (real launcher, real processes).
+
+Two stacks, each started once for the module (their start is most of the cost):
+
+* ``sim`` profile (sim, base, stereo) at ``--rate 0`` in lockstep: ``topic list`` against the
+  graph, ``echo --once`` YAML round trips, ``hz`` at rate 0, ``param`` set/get and rejections;
+* ``robot`` profile (sim, base) at ``--rate 1``: ``hz`` at rate 1, ``action send_goal``, and the
+  teleop in tmux (send-keys, capture-pane) against the simulator's truth.
+
+The tools run as the user runs them (``python -m mobi_launch.cli topic ...``, i.e. ``scripts/mobi``),
+on the session's domain through ``--domain``. Waits are bounded: on the probe's messages
+(Probe.wait_for), on the tools' output lines (a reader thread per tool), on tmux's screen.
+"""
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+import uuid
+from pathlib import Path
+
+import pytest
+import yaml
+
+from mobi_launch.harness import LaunchedRun
+from mobi_launch.profile import module_exists
+
+pytestmark = [
+    pytest.mark.integration,
+    pytest.mark.skipif(not (module_exists("mobi_sim.sim_node") and module_exists("mobi_base.base_node")),
+                       reason="needs mobi_sim and mobi_base"),
+]
+
+START_TIMEOUT = 60.0
+WAIT = 30.0          # [s] wall bound on any single wait
+SONAR_HZ = 12 * 10.0  # 12 sensors at robot.yaml's sonar.rate_per_sensor (10 Hz), sim time
+BUMPERS_HZ = 50.0     # the sim's bumpers.rate (no contact in the open hallway: no extra messages)
+
+
+# ------------------------------------------------------------------------------------ the stacks
+
+class Stack:
+    def __init__(self, run: LaunchedRun, probe, domain: int):
+        self.run, self.probe, self.domain = run, probe, domain
+
+
+def _start(profile: str, rate: float, run_dir: Path, domain: int) -> Stack:
+    from mobi_common.testing import Probe
+    run = LaunchedRun(profile, run_dir, ["--domain", str(domain), "--rate", repr(rate)]).start()
+    try:
+        summary = run.wait_started(START_TIMEOUT)
+        names = [n for n, rec in summary["nodes"].items() if "--ros-args" in rec["command"]]
+        probe = Probe(f"probe_cli_{os.getpid()}_{profile}", use_sim_time=True, domain_id=domain)
+        probe.wait_for(lambda: set(names) <= set(probe.node.get_node_names()), START_TIMEOUT,
+                       f"nodes {names} in the graph")
+        probe.wait_for(lambda: probe.node.get_clock().now().nanoseconds > 0, START_TIMEOUT, "/clock")
+    except BaseException:
+        tail = run.console_tail(40)
+        run.stop(40.0)
+        run.close()
+        raise RuntimeError(f"{profile} did not come up; launcher console:\n{tail}")
+    return Stack(run, probe, domain)
+
+
+def _stop(stack: Stack) -> None:
+    stack.probe.close()
+    stack.run.stop(40.0)
+    left = stack.run.leftovers()
+    stack.run.close()
+    assert not left, f"processes left behind: {left}"
+
+
+@pytest.fixture(scope="class")
+def sim0(tmp_path_factory, ros_domain_id):
+    stack = _start("sim", 0.0, tmp_path_factory.mktemp("cli") / "sim_rate0", ros_domain_id)
+    yield stack
+    _stop(stack)
+
+
+@pytest.fixture(scope="class")
+def robot1(tmp_path_factory, ros_domain_id):
+    # a domain of its own: nothing of the first stack can linger in this one's graph
+    stack = _start("robot", 1.0, tmp_path_factory.mktemp("cli") / "robot_rate1", 1 + ros_domain_id % 100)
+    yield stack
+    _stop(stack)
+
+
+# ------------------------------------------------------------------------------------ the tools
+
+def mobi_argv(domain: int, *args: str) -> list[str]:
+    verb, rest = args[0], list(args[1:])
+    return [sys.executable, "-m", "mobi_launch.cli", verb, *rest, "--domain", str(domain)]
+
+
+def mobi(domain: int, *args: str, timeout: float = WAIT) -> subprocess.CompletedProcess:
+    """Run one tool to its end; its output as text."""
+    return subprocess.run(mobi_argv(domain, *args), capture_output=True, text=True, timeout=timeout,
+                          stdin=subprocess.DEVNULL)
+
+
+class Tool:
+    """A long-running tool (hz, echo) whose stdout lines wake ``wait_line``."""
+
+    def __init__(self, domain: int, *args: str):
+        self.proc = subprocess.Popen(mobi_argv(domain, *args), stdout=subprocess.PIPE,
+                                     stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, text=True)
+        self.lines: list[str] = []
+        self._cond = threading.Condition()
+        self._t = threading.Thread(target=self._read, daemon=True)
+        self._t.start()
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            with self._cond:
+                self.lines.append(line.rstrip("\n"))
+                self._cond.notify_all()
+        with self._cond:
+            self.lines.append("<eof>")
+            self._cond.notify_all()
+
+    def wait_for(self, predicate, timeout: float, what: str):
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while True:
+                v = predicate(self.lines)
+                if v:
+                    return v
+                left = deadline - time.monotonic()
+                if left <= 0 or (self.lines and self.lines[-1] == "<eof>"):
+                    raise TimeoutError(f"{what}: output so far:\n" + "\n".join(self.lines[-20:]))
+                self._cond.wait(left)
+
+    def stop(self) -> str:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(10.0)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5.0)
+        self._t.join(5.0)
+        return "\n".join(self.lines)
+
+
+def hz_reports(lines: list[str]) -> list[tuple[float, int]]:
+    """(average rate, window) of every complete hz report."""
+    out = []
+    for a, b in zip(lines, lines[1:]):
+        if a.startswith("average rate: ") and b.startswith("\tmin: "):
+            out.append((float(a.split(": ")[1]), int(b.rsplit("window: ", 1)[1])))
+    return out
+
+
+def measure_hz(domain: int, topics_windows: dict[str, int]) -> dict[str, tuple[float, list[str]]]:
+    """Run ``topic hz`` on each topic at once; the first report whose window holds its count."""
+    tools = {t: Tool(domain, "topic", "hz", t, "--window", str(n)) for t, n in topics_windows.items()}
+    out = {}
+    try:
+        for t, n in topics_windows.items():
+            reps = tools[t].wait_for(lambda ls, n=n: [r for r in hz_reports(ls) if r[1] >= n], 90.0,
+                                     f"hz {t} with a window of {n}")
+            out[t] = (reps[0][0], list(tools[t].lines))
+    finally:
+        for tool in tools.values():
+            tool.stop()
+    return out
+
+
+def stamp_s(st) -> float:
+    return st.sec + 1e-9 * st.nanosec
+
+
+def yaw_of(msg) -> float:
+    q = msg.pose.pose.orientation
+    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+
+
+# ============================================================================== sim at rate 0
+
+class TestSimAtRate0:
+    """The sim profile at --rate 0 (lockstep)."""
+
+    def test_topic_list_equals_the_graph(self, sim0):
+        """``topic list -t`` prints exactly the graph's (non-hidden) topics with their types."""
+        probe = sim0.probe
+
+        def graph():
+            return {t: tuple(ts) for t, ts in probe.node.get_topic_names_and_types()
+                    if not any(p.startswith("_") for p in t.split("/") if p)}
+        for attempt in range(3):
+            before = graph()
+            res = mobi(sim0.domain, "topic", "list", "-t")
+            after = graph()
+            assert res.returncode == 0, res.stderr
+            listed = {}
+            for line in res.stdout.splitlines():
+                name, _, types = line.partition(" [")
+                listed[name] = tuple(types.rstrip("]").split(", "))
+            if before == after:       # the graph held still while the tool looked at it
+                break
+        assert before == after, "the graph kept changing"
+        # the probe's own endpoints (its /clock subscription) are in both views: the graph is shared
+        assert listed == before
+        assert {"/odom", "/bumpers", "/sonar/range", "/clock", "/cmd_vel", "/base/estop"} <= set(listed)
+        assert listed["/odom"] == ("nav_msgs/msg/Odometry",)
+        assert listed["/bumpers"] == ("mobi_interfaces/msg/BumperState",)
+        plain = mobi(sim0.domain, "topic", "list")
+        assert plain.stdout.split() == sorted(before)
+
+
+    def test_echo_once_round_trips(self, sim0):
+        """``echo --once`` of odom, bumpers, stereo/verticals and sonar/range parses back into the very
+        message the probe received (matched by stamp and frame); the YAML of the project's own types
+        included."""
+        from mobi_cli.yaml_msg import get_message, messages_equal, set_message_fields
+        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+        probe = sim0.probe
+        topics = {"odom": "nav_msgs/msg/Odometry", "bumpers": "mobi_interfaces/msg/BumperState",
+                  "sonar/range": "sensor_msgs/msg/Range"}
+        if "stereo" in probe.node.get_node_names():
+            topics["stereo/verticals"] = "mobi_interfaces/msg/VerticalEdgeArray"
+        assert "stereo/verticals" in topics, "the sim profile runs the stereo node"
+        reliable = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000, reliability=ReliabilityPolicy.RELIABLE,
+                              durability=DurabilityPolicy.VOLATILE)
+        for t, ty in topics.items():
+            if t not in probe.messages:
+                probe.subscribe(t, get_message(ty), reliable, keep=5000)
+        for t in topics:
+            probe.wait_for_messages(t, 1, WAIT)
+        procs = {t: subprocess.Popen(mobi_argv(sim0.domain, "topic", "echo", t, "--once"), stdout=subprocess.PIPE,
+                                     stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL) for t in topics}
+        outs = {}
+        for t, p in procs.items():
+            out, err = p.communicate(timeout=60.0)
+            assert p.returncode == 0, f"echo {t}: {err}"
+            outs[t] = out
+        for t, out in outs.items():
+            assert out.endswith("---\n") and out.count("\n---\n") == 1, out
+            data = yaml.safe_load(out[: -len("---\n")])
+            msg = set_message_fields(get_message(topics[t])(), data)
+
+            def same(_t=t, _msg=msg):
+                return [m for m in probe.messages[_t] if stamp_s(m.header.stamp) == stamp_s(_msg.header.stamp)
+                        and m.header.frame_id == _msg.header.frame_id and messages_equal(m, _msg)]
+            probe.wait_for(same, WAIT, f"the probe's copy of the echoed {t} message")
+
+
+    def test_hz_at_rate_0_within_2_percent_of_sim_time_rate(self, sim0):
+        res = measure_hz(sim0.domain, {"sonar/range": 1200, "bumpers": 500})
+        for topic, want in (("sonar/range", SONAR_HZ), ("bumpers", BUMPERS_HZ)):
+            rate, lines = res[topic]
+            assert lines[0] == f"measuring /{topic} in sim time (header stamps)"
+            err = (rate - want) / want
+            print(f"hz {topic} at rate 0: {rate:.3f} Hz vs {want:g} ({100 * err:+.2f} %)")
+            assert abs(err) < 0.02, lines[-6:]
+
+
+    def test_param_set_get_and_rejections(self, sim0):
+        d = sim0.domain
+        assert mobi(d, "param", "get", "/base", "limits.max_speed").stdout == "Double value is: 0.4\n"
+        res = mobi(d, "param", "set", "/base", "limits.max_speed", "0.3")
+        assert (res.returncode, res.stdout) == (0, "Set parameter successful\n")
+        assert mobi(d, "param", "get", "base", "limits.max_speed").stdout == "Double value is: 0.3\n"
+        bad = mobi(d, "param", "set", "/base", "limits.max_speed", "fast")
+        assert bad.returncode == 1
+        assert bad.stdout == "Setting parameter failed: Wrong parameter type, expected 'Type.DOUBLE' got 'Type.STRING'\n"
+        ro = mobi(d, "param", "set", "/sim", "rate", "2.0")      # the sim refuses changes after start
+        assert ro.returncode == 1 and ro.stdout.startswith("Setting parameter failed: sim parameters are read at start only")
+        assert mobi(d, "param", "get", "/base", "limits.max_speed").stdout == "Double value is: 0.3\n"
+        dump = yaml.safe_load(mobi(d, "param", "dump", "/base").stdout)
+        assert dump["/base"]["ros__parameters"]["limits"]["max_speed"] == 0.3
+        assert "  limits.max_speed" in mobi(d, "param", "list", "/base").stdout.splitlines()
+        assert mobi(d, "param", "set", "/base", "limits.max_speed", "0.4").returncode == 0
+
+
+# ---------------------------------------------------------------------------------- teleop in tmux
+
+class Tmux:
+    """One teleop in a private tmux server: ``keys(k)``, ``screen()``, ``pid``."""
+
+    def __init__(self, domain: int):
+        self.sock = f"mobi-cli-{uuid.uuid4().hex[:8]}"
+        cmd = "exec " + " ".join(mobi_argv(domain, "teleop"))
+        subprocess.run(["tmux", "-L", self.sock, "new-session", "-d", "-s", "t", "-x", "220", "-y", "20", cmd],
+                       check=True, env=dict(os.environ))
+        self.pid = int(self._tmux("display-message", "-p", "-t", "t", "#{pane_pid}").strip())
+
+    def _tmux(self, *args: str) -> str:
+        return subprocess.run(["tmux", "-L", self.sock, *args], capture_output=True, text=True,
+                              timeout=10.0).stdout
+
+    def keys(self, *keys: str) -> None:
+        self._tmux("send-keys", "-t", "t", "-l", *keys)
+
+    def screen(self) -> str:
+        return self._tmux("capture-pane", "-p", "-t", "t")
+
+    def wait_screen(self, needle: str, timeout: float) -> str:
+        """Bounded wait for ``needle`` on the screen (tmux has no event for a redraw: re-read at 20 Hz)."""
+        deadline = time.monotonic() + timeout
+        while True:
+            s = self.screen()
+            if needle in s:
+                return s
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"{needle!r} not on the teleop's screen:\n{s}")
+            threading.Event().wait(0.05)
+
+    def close(self) -> None:
+        subprocess.run(["tmux", "-L", self.sock, "kill-server"], capture_output=True, timeout=10.0)
+
+
+class Repeater:
+    """A held key: the key sent every 0.1 s (a terminal's auto-repeat) until ``release()``."""
+
+    def __init__(self, tmux: Tmux, key: str):
+        self._stop = threading.Event()
+        self.last_sent = None
+        self._t = threading.Thread(target=self._run, args=(tmux, key), daemon=True)
+        self._t.start()
+
+    def _run(self, tmux: Tmux, key: str) -> None:
+        while not self._stop.is_set():
+            tmux.keys(key)
+            self.last_sent = time.monotonic()
+            self._stop.wait(0.1)
+
+    def release(self) -> None:
+        self._stop.set()
+        self._t.join(5.0)
+
+
+# ============================================================================== robot at rate 1
+
+class TestRobotAtRate1:
+    """The robot profile at --rate 1 (lockstep)."""
+
+    def test_hz_at_rate_1_within_2_percent_of_sim_time_rate(self, robot1):
+        res = measure_hz(robot1.domain, {"sonar/range": 600, "bumpers": 250})
+        for topic, want in (("sonar/range", SONAR_HZ), ("bumpers", BUMPERS_HZ)):
+            rate, lines = res[topic]
+            err = (rate - want) / want
+            print(f"hz {topic} at rate 1: {rate:.3f} Hz vs {want:g} ({100 * err:+.2f} %)")
+            assert abs(err) < 0.02, lines[-6:]
+
+
+    def test_action_send_goal_moves_the_robot_and_prints_feedback(self, robot1):
+        from nav_msgs.msg import Odometry
+
+        from mobi_common.node_util import SENSOR_QOS
+        probe = robot1.probe
+        for t in ("odom", "sim/ground_truth"):
+            if t not in probe.messages:
+                probe.subscribe(t, Odometry, SENSOR_QOS, keep=2000)
+        od = probe.wait_for_messages("odom", 1, WAIT)[-1]
+        gt0 = probe.wait_for_messages("sim/ground_truth", 1, WAIT)[-1]
+        x, y, th = od.pose.pose.position.x, od.pose.pose.position.y, yaw_of(od)
+        ex, ey = x + 0.4 * math.cos(th), y + 0.4 * math.sin(th)
+        goal = (f"{{frame_id: odom, mode: 1, points: [{{x: {x!r}, y: {y!r}}}, {{x: {ex!r}, y: {ey!r}}}], "
+                f"max_speed: 0.3, max_accel: 0.3, max_lat_accel: 0.3, max_lat_jerk: 1.0, max_yaw_rate: 0.5}}")
+        res = mobi(robot1.domain, "action", "send_goal", "base/follow_path", "mobi_interfaces/action/FollowPath",
+                   goal, "--feedback", timeout=60.0)
+        assert res.returncode == 0, res.stdout + res.stderr
+        assert "Goal accepted with ID: " in res.stdout
+        assert res.stdout.count("Feedback:\n    progress: ") >= 3
+        assert res.stdout.rstrip().endswith("Goal finished with status: SUCCEEDED")
+        result = yaml.safe_load(res.stdout.split("Result:\n    ", 1)[1].split("\n\nGoal finished")[0])
+        assert result["outcome"] == 0
+        gt1 = probe.messages["sim/ground_truth"][-1]
+        moved = math.hypot(gt1.pose.pose.position.x - gt0.pose.pose.position.x,
+                           gt1.pose.pose.position.y - gt0.pose.pose.position.y)
+        assert moved == pytest.approx(0.4, abs=0.03)
+
+    @pytest.mark.skipif(shutil.which("tmux") is None, reason="needs tmux")
+    def test_teleop_drives_stops_on_release_and_when_killed(self, robot1):
+        from nav_msgs.msg import Odometry
+
+        from mobi_common.node_util import SENSOR_QOS
+        from mobi_launch.harness import process_alive, wait_gone
+        probe = robot1.probe
+        if "sim/ground_truth" not in probe.messages:
+            probe.subscribe("sim/ground_truth", Odometry, SENSOR_QOS, keep=2000)
+        gt = lambda: probe.messages["sim/ground_truth"][-1]           # noqa: E731
+        speed = lambda m: math.hypot(m.twist.twist.linear.x, m.twist.twist.linear.y)  # noqa: E731
+        probe.wait_for_messages("sim/ground_truth", 1, WAIT)
+
+        def stopped():
+            m = gt()
+            return speed(m) < 0.005 and abs(m.twist.twist.angular.z) < 0.01
+
+        def sim_now():
+            return probe.node.get_clock().now().nanoseconds * 1e-9
+
+        tmux = Tmux(robot1.domain)
+        try:
+            screen = tmux.wait_screen("e-stop: clear", 20.0)
+            assert "speed 0.20 m/s  turn 0.30 rad/s | stopped" in screen
+            assert "sim time (/clock)" in screen
+            probe.wait_for(lambda: any(e.node_name.startswith("_mobi_cli_teleop")
+                                       for e in probe.node.get_publishers_info_by_topic("/cmd_vel")),
+                           WAIT, "the teleop's cmd_vel publisher")
+
+            def drive(key: str, check) -> None:
+                probe.wait_for(stopped, WAIT, "the robot at rest")
+                m0 = gt()
+                x0, y0, th0 = m0.pose.pose.position.x, m0.pose.pose.position.y, yaw_of(m0)
+                held = Repeater(tmux, key)
+                try:
+                    def progressed():
+                        m = gt()
+                        dx, dy = m.pose.pose.position.x - x0, m.pose.pose.position.y - y0
+                        bx = math.cos(th0) * dx + math.sin(th0) * dy         # body frame at the start
+                        by = -math.sin(th0) * dx + math.cos(th0) * dy
+                        dth = math.remainder(yaw_of(m) - th0, 2 * math.pi)
+                        return (bx, by, dth) if check(bx, by, dth) is not None else None
+                    moved = probe.wait_for(progressed, WAIT, f"the robot moving on key {key!r}")
+                    assert check(*moved), (key, moved)
+                    assert NAMES[key] in tmux.screen()
+                finally:
+                    held.release()
+                released = sim_now()
+                probe.wait_for(stopped, WAIT, f"the robot stopping after key {key!r} was released")
+                # key timeout 0.6 s (wall), then zero commands decelerating at limits.max_accel
+                assert sim_now() - released < 2.5
+                tmux.wait_screen("| stopped |", 5.0)
+
+            from mobi_cli.teleop_keys import NAMES
+
+            def ahead(bx, by, dth):           # forward 10 cm, sideways and turn small
+                return (abs(by) < 0.02 and abs(dth) < 0.05) if bx > 0.1 else None
+
+            def left(bx, by, dth):
+                return (abs(bx) < 0.02 and abs(dth) < 0.05) if by > 0.1 else None
+
+            def ccw(bx, by, dth):
+                return (math.hypot(bx, by) < 0.02) if dth > 0.25 else None
+
+            drive("i", ahead)
+            drive("j", left)
+            drive("a", ccw)
+
+            tmux.keys("R")                                   # nothing latched: nothing to confirm
+            tmux.wait_screen("no latched e-stop to reset", 5.0)
+
+            # killed while driving: the base's cmd_vel timeout stops the robot
+            probe.wait_for(stopped, WAIT, "the robot at rest")
+            held = Repeater(tmux, "i")
+            try:
+                probe.wait_for(lambda: speed(gt()) > 0.15, WAIT, "the robot driving forward")
+                os.kill(tmux.pid, signal.SIGKILL)
+                killed = sim_now()
+                assert wait_gone(tmux.pid, 10.0) and not process_alive(tmux.pid)
+            finally:
+                held.release()
+            probe.wait_for(stopped, WAIT, "the robot stopping after the teleop was killed")
+            took = sim_now() - killed
+            print(f"teleop killed at {speed(gt()):.3f} m/s: stopped {took:.2f} s (sim) later")
+            # cmd_timeout 0.1 s + stop_time 0.15 s + the wheels' lag (docs/base.md: < 0.45 s), and
+            # well under the 0.6 s key timeout a live teleop would take
+            assert took < 0.6
+        finally:
+            tmux.close()
