@@ -401,7 +401,7 @@ class TestRobotAtRate1:
             screen = tmux.wait_screen("e-stop: clear", 20.0)
             assert "speed 0.20 m/s  turn 0.30 rad/s | stopped" in screen
             assert "sim time (/clock)" in screen
-            probe.wait_for(lambda: any(e.node_name.startswith("_mobi_cli_teleop")
+            probe.wait_for(lambda: any(e.node_name.startswith("_mobi_teleop_")
                                        for e in probe.node.get_publishers_info_by_topic("/cmd_vel")),
                            WAIT, "the teleop's cmd_vel publisher")
 
@@ -453,13 +453,13 @@ class TestRobotAtRate1:
             try:
                 probe.wait_for(lambda: speed(gt()) > 0.15, WAIT, "the robot driving forward")
                 os.kill(tmux.pid, signal.SIGKILL)
-                killed = sim_now()
+                killed, v_kill = sim_now(), speed(gt())
                 assert wait_gone(tmux.pid, 10.0) and not process_alive(tmux.pid)
             finally:
                 held.release()
             probe.wait_for(stopped, WAIT, "the robot stopping after the teleop was killed")
             took = sim_now() - killed
-            print(f"teleop killed at {speed(gt()):.3f} m/s: stopped {took:.2f} s (sim) later")
+            print(f"teleop killed at {v_kill:.3f} m/s: stopped {took:.2f} s (sim) later")
             # cmd_timeout 0.1 s + stop_time 0.15 s + the wheels' lag (docs/base.md: < 0.45 s), and
             # well under the 0.6 s key timeout a live teleop would take
             assert took < 0.6

@@ -106,7 +106,7 @@ class Cli:
         # verb can clean up over ROS (cancel its goal, send a last zero command)
         rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
         # a leading underscore hides the tool's own node, as ros2cli's daemon is hidden
-        unique = f"_{name}_{os.getpid()}"
+        unique = f"_mobi_{name}_{os.getpid()}"
         self.node = Node(unique, context=self.context, enable_rosout=False,
                          start_parameter_services=False)
         self.executor = SingleThreadedExecutor(context=self.context)
