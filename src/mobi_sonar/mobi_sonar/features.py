@@ -82,13 +82,15 @@ class InterpretSettings:
     min_region_groups: int = field(default=3, metadata={"description": "fewest bearing groups in a region of constant depth"})
     beam_width_slack: float = field(default=math.radians(12.0), metadata={"description": "a region wider than one beam by more than this is a wall [rad]"})
     recess_max: float = field(default=0.25, metadata={"description": "a vertex up to this far behind a wall line is a corner of it [m]"})
-    recess_front: float = field(default=0.05, metadata={"description": "... or this far in front of it [m]"})
+    recess_front: float = field(default=0.05, metadata={"description": "a vertex where two walls meet may lie this far in front of them [m]"})
+    recess_min: float = field(default=0.02, metadata={"description": "a door's recess corner lies at least this far behind its wall (a jamb's convex edge lies on it) [m]"})
     parallel_tol: float = field(default=math.radians(6.0), metadata={"description": "two walls across the robot this close to parallel make a hall [rad]"})
     mirror_margin_sigma: float = field(default=3.0, metadata={"description": "a reading beyond a wall by more than this many sigma (plus 2 cm) is specular"})
     mirror_reach: float = field(default=1.5, metadata={"description": "a wall line counts as a mirror this far beyond its seen extent [m]"})
     multipath_gate: float = field(default=0.15, metadata={"description": "image-source test: a double bounce reads within this of a plane or corner seen in the mirror [m]"})
     min_fit_readings: int = field(default=4, metadata={"description": "fewest consistent readings to fit a region"})
     max_iterations: int = field(default=10, metadata={"description": "Gauss-Newton iterations of a fit"})
+    curvature_chi2: float = field(default=6.0, metadata={"description": "|chi2(plane) - chi2(corner)| that decides a one-beam region by its ranges alone"})
 
     def __post_init__(self):
         for f in fields(self):
@@ -260,6 +262,7 @@ class Region:
     b_min: float                # first and last bearing, counter-clockwise [rad] (b_max may exceed pi)
     b_max: float
     spacing: float              # typical bearing spacing at its edges [rad]
+    outer: "Region | None" = None   # for the core window of a wide region: the whole region
 
     @property
     def width(self) -> float:
@@ -321,6 +324,24 @@ def regions(groups: list[Group], scan: ScanData, ring: Ring, s: InterpretSetting
         reads = np.concatenate([groups[i].consistent for i in run])
         out.append(Region(groups=run, readings=reads, b_min=b0, b_max=b1, spacing=spacing))
     return out
+
+
+def core_window(region: Region, groups: list[Group], ring: Ring) -> Region:
+    """The one-beam window of a wide region with the shortest ranges: where a rough face's normal
+    lies (off-normal its echoes come from the cone's edge, farther). The fit uses this core; the
+    whole region is kept as ``outer``."""
+    m = max(2, int(round(2 * ring.half_angle / region.spacing)) + 1)
+    gs = region.groups
+    if len(gs) <= m:
+        return region
+    rng = [groups[g].range for g in gs]
+    sums = [sum(rng[i:i + m]) for i in range(len(gs) - m + 1)]
+    i0 = int(np.argmin(sums))
+    win = gs[i0:i0 + m]
+    b0 = region.b_min + sum(_gap(groups[gs[k]].bearing, groups[gs[k + 1]].bearing) for k in range(i0))
+    b1 = b0 + sum(_gap(groups[win[k]].bearing, groups[win[k + 1]].bearing) for k in range(len(win) - 1))
+    reads = np.concatenate([groups[g].consistent for g in win])
+    return Region(groups=win, readings=reads, b_min=b0, b_max=b1, spacing=region.spacing, outer=region)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -414,11 +435,11 @@ def fit_plane(scan: ScanData, region: Region, ring: Ring, s: InterpretSettings) 
     return _robust(_fit_plane, scan, region, ring, s)
 
 
-def fit_corner(scan: ScanData, region: Region, ring: Ring, s: InterpretSettings, host: Line | None = None
-               ) -> Corner | None:
-    """The corner hypothesis of a region, robustly (outliers dropped). ``host``: the wall the vertex
-    belongs to (a door recess or a hall corner): the vertex lies between ``recess_front`` in front
-    of it and ``recess_max`` behind it, uniform, used as a Gaussian with the line's own covariance."""
+def fit_corner(scan: ScanData, region: Region, ring: Ring, s: InterpretSettings, host=None) -> Corner | None:
+    """The corner hypothesis of a region, robustly (outliers dropped). ``host``: the walls the
+    vertex belongs to, [(Line, lo, hi)]: the vertex lies between lo and hi behind each (a door's
+    recess: recess_min..recess_max; where two walls meet: -+recess_front), uniform, used as a
+    Gaussian together with the line's own covariance."""
     return _robust(_fit_corner, scan, region, ring, s, host=host)
 
 
@@ -484,17 +505,21 @@ def _fit_corner(scan: ScanData, region: Region, ring: Ring, s: InterpretSettings
         jb = np.array([-q[1], q[0]]) / d2       # d beta / d V
         return float(_wrap(b0 - beta)), jb
 
+    hosts = list(host or [])
+
     def host_terms(V):
-        """Residual, Jacobian and variance of the host-wall offset prior (zeros without a host)."""
-        if host is None:
-            return 0.0, np.zeros(2), 1.0
-        n = np.array([math.cos(host.alpha), math.sin(host.alpha)])
-        t = np.array([-n[1], n[0]])
-        mean = 0.5 * (s.recess_max - s.recess_front)
-        var = (s.recess_max + s.recess_front) ** 2 / 12.0
-        j = np.array([-1.0, float(t @ V)])            # d(n.V - rho) / d(rho, alpha)
-        var += float(j @ host.cov @ j)
-        return mean - (float(n @ V) - host.rho), n, var
+        """Normal-equation terms of the host-wall priors: the vertex's offset behind each host
+        line uniform in [lo, hi], as a Gaussian, plus the line's own uncertainty."""
+        Hh, gh = np.zeros((2, 2)), np.zeros(2)
+        for line, lo, hi in hosts:
+            n = np.array([math.cos(line.alpha), math.sin(line.alpha)])
+            t = np.array([-n[1], n[0]])
+            j = np.array([-1.0, float(t @ V)])            # d(n.V - rho) / d(rho, alpha)
+            var = (hi - lo) ** 2 / 12.0 + float(j @ line.cov @ j)
+            e = 0.5 * (lo + hi) - (float(n @ V) - line.rho)
+            Hh += np.outer(n, n) / var
+            gh += n * e / var
+        return Hh, gh
 
     def normal_eq(V):
         D = V[None] - S
@@ -502,9 +527,9 @@ def _fit_corner(scan: ScanData, region: Region, ring: Ring, s: InterpretSettings
         J = D / dist[:, None]
         res = r - dist
         eb, jb = prior_terms(V)
-        eh, jh, vh = host_terms(V)
-        H = J.T @ (J * w[:, None]) + np.outer(jb, jb) / var_b + np.outer(jh, jh) / vh
-        g = J.T @ (w * res) + jb * eb / var_b + jh * eh / vh
+        Hh, gh = host_terms(V)
+        H = J.T @ (J * w[:, None]) + np.outer(jb, jb) / var_b + Hh
+        g = J.T @ (w * res) + jb * eb / var_b + gh
         return H, g, J, jb
 
     for _ in range(int(s.max_iterations)):
@@ -571,76 +596,146 @@ def _angle_between_dirs(a: float, b: float) -> float:
 
 
 def _hosts(line: Line, corner: Corner, reg: Region, h: float, s: InterpretSettings) -> bool:
-    """Does the wall ``line`` host the vertex of ``corner`` (a door recess or a hall corner): the
-    vertex on the line or up to recess_max behind it, seen more than a half beam off its normal."""
+    """Does the wall ``line`` host the vertex of ``corner`` as a door's recess corner: the vertex
+    between recess_min and recess_max behind the line, seen more than a half beam off its normal."""
     off = _line_point_offset(line.rho, line.alpha, corner.point)
-    return -s.recess_front <= off <= s.recess_max and _angle_between_dirs(reg.mid, line.alpha) > h
+    return s.recess_min <= off <= s.recess_max and _angle_between_dirs(reg.mid, line.alpha) > h
+
+
+def curvature_test(scan: ScanData, region: Region, plane: Line, corner: Corner) -> float:
+    """Delta chi^2 = chi^2(plane) - chi^2(corner) of a region's readings (data only, each term
+    capped at 16): the ring's offset from the turning centre makes a plane's ranges and a
+    corner's differ by up to m^2 sin^2(h) / 2D, a few mm within a metre. Strongly negative: a
+    plane; strongly positive: a corner; near zero (far away): the ranges cannot tell."""
+    idx = region.readings
+    S, r, sg = scan.origin[idx], scan.range[idx], scan.sigma[idx]
+    n = np.array([math.cos(plane.alpha), math.sin(plane.alpha)])
+    ep = (r - (plane.rho - S @ n)) / sg
+    ec = (r - np.hypot(*(corner.point[None] - S).T)) / sg
+    keep = (np.abs(ep) < 4) | (np.abs(ec) < 4)
+    return float(np.sum(np.minimum(ep[keep] ** 2, 16)) - np.sum(np.minimum(ec[keep] ** 2, 16)))
+
+
+def rough_test(scan: ScanData, outer: Region, plane: Line, ring: Ring, s: InterpretSettings) -> float:
+    """Delta chi^2 = chi^2(rough plane) - chi^2(point) over a wide region's readings: a rough face
+    echoes from the cone's edge off its normal, r = d / cos(|b - alpha| - h) beyond h, while a small
+    object stays at |V - S|. Positive: the point explains the ranges better."""
+    pt = fit_corner(scan, outer, ring, s)
+    if pt is None:
+        return 0.0
+    idx = outer.readings
+    S, r, sg, b = scan.origin[idx], scan.range[idx], scan.sigma[idx], scan.bearing[idx]
+    n = np.array([math.cos(plane.alpha), math.sin(plane.alpha)])
+    off = np.maximum(np.abs(_wrap(b - plane.alpha)) - ring.half_angle, 0.0)
+    pred = (plane.rho - S @ n) / np.cos(np.minimum(off, 1.4))
+    ep = (r - pred) / sg
+    ec = (r - np.hypot(*(pt.point[None] - S).T)) / sg
+    return float(np.sum(np.minimum(ep ** 2, 16)) - np.sum(np.minimum(ec ** 2, 16)))
+
+
+def _intersection(l1: Line, l2: Line):
+    """Where two lines meet, or None when they are within 30 deg of parallel."""
+    A = np.array([[math.cos(l1.alpha), math.sin(l1.alpha)], [math.cos(l2.alpha), math.sin(l2.alpha)]])
+    if abs(np.linalg.det(A)) < math.sin(math.radians(30)):
+        return None
+    return np.linalg.solve(A, np.array([l1.rho, l2.rho]))
 
 
 def _classify(scan, regs, planes, corners, ring, s, map_lines):
     """Decide per region (step 4): "plane", "corner", "?" (one beam wide, either), "point" (narrower
-    than a beam: a convex edge or a post, left to chord patches) or "specular" (its echoes lie
-    beyond a wall: they came back by a mirror)."""
+    than a beam: a convex edge or a post, left to chord patches) or "specular" (decided later).
+    Returns (kinds, hosts: region -> [(wall Line, lo, hi)] its corner belongs to)."""
     h = ring.half_angle
     kinds = []
+    curved: set = set()
     for reg, pl, co in zip(regs, planes, corners):
         if pl is None or co is None:
             kinds.append("point")
-        elif reg.width > 2 * h + s.beam_width_slack:
-            kinds.append("plane")
+        elif reg.outer is not None:
+            # a wide region (a rough face, echoing off-normal too): a plane, unless its ranges
+            # look like a point's (a small rough object: a column, a post)
+            kinds.append("point" if rough_test(scan, reg.outer, pl, ring, s) > s.curvature_chi2 else "plane")
         elif reg.width < 2 * h - s.beam_width_slack:
             kinds.append("point")
         else:
-            kinds.append("?")
+            dchi = curvature_test(scan, reg, pl, co)
+            # only a plane is certified by its ranges: a rough face or a convex edge curves like a
+            # corner; a region that curves so is never made a plane by the rules below
+            kinds.append("plane" if dchi < -s.curvature_chi2 else "?")
+            if dchi > s.curvature_chi2:
+                curved.add(len(kinds) - 1)
     n = len(regs)
     known = list(map_lines)
-
-    # walls across the robot: two one-beam regions whose lines are antiparallel
-    for i in range(n):
-        for j in range(i + 1, n):
-            if kinds[i] in ("?", "plane") and kinds[j] in ("?", "plane") and \
-                    _angle_between_dirs(planes[i].alpha + math.pi, planes[j].alpha) <= s.parallel_tol:
-                for q in (i, j):
-                    if kinds[q] == "?":
-                        kinds[q] = "plane"
     hosts: dict = {}
     C = np.mean(scan.pose[:, :2], axis=0) if len(scan) else np.zeros(2)
 
+    def certain_walls(skip=-1):
+        return [planes[k] for k in range(n) if kinds[k] == "plane" and k != skip] + known
+
     def ghost(q) -> bool:
-        """Region q's vertex lies behind a wall (found or known) on the robot's far side: an image
-        seen through a mirror, never a host nor a corner."""
-        for w in [planes[k] for k in range(n) if kinds[k] == "plane" and k != q] + known:
+        """Region q's vertex lies behind a certain wall on the robot's far side: an image seen
+        through a mirror, never a host nor a corner."""
+        for w in certain_walls(q):
             if _line_point_offset(w.rho, w.alpha, C) < 0 and \
                     _line_point_offset(w.rho, w.alpha, corners[q].point) > s.recess_max:
                 return True
         return False
 
+    # walls across the robot: a one-beam region antiparallel to a certain wall
+    for i in range(n):
+        if kinds[i] != "plane" or planes[i] is None:
+            continue
+        for j in range(n):
+            if kinds[j] == "?" and _angle_between_dirs(planes[i].alpha + math.pi, planes[j].alpha) <= s.parallel_tol \
+                    and not ghost(j) and j not in curved:
+                kinds[j] = "plane"
     changed = True
     while changed:
         changed = False
-        ghosts = {q for q in range(n) if kinds[q] == "?" and ghost(q)}
-        # mutual support: a one-beam line hosting another region's vertex is a wall, that one a corner
-        for i in range(n):
-            if kinds[i] not in ("?", "plane") or i in ghosts:
-                continue
-            for j in range(n):
-                if j == i or kinds[j] != "?" or j in ghosts:
-                    continue
-                if _hosts(planes[i], corners[j], regs[j], h, s):
-                    if kinds[i] == "?":
-                        kinds[i] = "plane"
-                    kinds[j] = "corner"
-                    hosts[j] = planes[i]
-                    changed = True
+        ghosts = {q for q in range(n) if kinds[q] in ("?", "corner") and ghost(q)}
+        for q in ghosts:
+            if kinds[q] == "corner":       # a corner behind a wall is an image: let the mirror test decide
+                kinds[q] = "?"
+        # corners of certain walls
         for q in range(n):
             if kinds[q] != "?" or q in ghosts:
                 continue
-            for ml in known:
-                if _hosts(ml, corners[q], regs[q], h, s):
+            for w in certain_walls(q):
+                if _hosts(w, corners[q], regs[q], h, s):
                     kinds[q] = "corner"
-                    hosts[q] = ml
+                    hosts[q] = [(w, s.recess_min, s.recess_max)]
                     changed = True
                     break
+        # two one-beam walls meeting at a third region's vertex: a room or hall corner
+        amb = [q for q in range(n) if kinds[q] == "?" and q not in ghosts and q not in curved]
+        for i in amb:
+            for j in amb:
+                if j <= i or kinds[i] != "?" or kinds[j] != "?":
+                    continue
+                X = _intersection(planes[i], planes[j])
+                if X is None:
+                    continue
+                for k in range(n):
+                    if k in (i, j) or kinds[k] not in ("?", "corner") or k in ghosts:
+                        continue
+                    ck = corners[k]
+                    d = ck.point - X
+                    # the vertex where both walls meet, seen between their normals (a concave corner)
+                    between = abs(_angle_between_dirs(regs[k].mid, planes[i].alpha) +
+                                  _angle_between_dirs(regs[k].mid, planes[j].alpha) -
+                                  _angle_between_dirs(planes[i].alpha, planes[j].alpha)) < 1e-6
+                    if between and float(d @ np.linalg.solve(ck.cov + np.eye(2) * s.recess_front ** 2, d)) <= 9.0 and \
+                            _angle_between_dirs(regs[k].mid, planes[i].alpha) > h and \
+                            _angle_between_dirs(regs[k].mid, planes[j].alpha) > h:
+                        kinds[i] = kinds[j] = "plane"
+                        kinds[k] = "corner"
+                        hosts[k] = [(planes[i], -s.recess_front, s.recess_front),
+                                    (planes[j], -s.recess_front, s.recess_front)]
+                        changed = True
+                        break
+    for q in range(n):
+        if kinds[q] == "corner" and q not in hosts and ghost(q):
+            kinds[q] = "?"
     return kinds, hosts
 
 
@@ -683,6 +778,8 @@ def interpret(scan: ScanData, ring: Ring, s: InterpretSettings | None = None,
     known = [_as_line(m) for m in map_lines]
     groups = bearing_groups(scan, s)
     regs = regions(groups, scan, ring, s)
+    wide = [r for r in regs if r.width > 2 * ring.half_angle + s.beam_width_slack]
+    regs = [core_window(r, groups, ring) if r in wide else r for r in regs]
     planes = [fit_plane(scan, r, ring, s) for r in regs]
     corners = [fit_corner(scan, r, ring, s) for r in regs]
     kinds, hosts = _classify(scan, regs, planes, corners, ring, s, known)
