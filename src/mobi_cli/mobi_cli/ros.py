@@ -115,8 +115,23 @@ class Cli:
         self.clock_mode = getattr(args, "clock", "auto")
         self.use_sim = False
         self.started = time.monotonic()
+        # Ctrl-C / SIGTERM: noted by a Python handler and raised as KeyboardInterrupt from
+        # spin_until, between executor turns. Raised by Python's default handler it can land inside
+        # rclpy's C++ take call, which turns it into a RuntimeError with a traceback.
+        self.interrupted = False
+        self._wake = self.node.create_guard_condition(lambda: None)
+        import signal
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self._on_signal)
 
     # --- spinning ---------------------------------------------------------------------------
+    def _on_signal(self, signum, frame) -> None:
+        self.interrupted = True
+        try:
+            self._wake.trigger()
+        except Exception:  # noqa: BLE001 - the node is already gone
+            pass
+
     def ok(self) -> bool:
         return self.context.ok()
 
@@ -128,6 +143,8 @@ class Cli:
         [s, wall; None = forever]; returns the last value."""
         deadline = None if timeout is None else time.monotonic() + timeout
         while self.ok():
+            if self.interrupted:
+                raise KeyboardInterrupt
             value = predicate()
             if value:
                 return value
@@ -167,6 +184,8 @@ class Cli:
         sig, since = self._graph_signature(), start
         own = (self.node.get_name(), self.node.get_namespace())
         while self.ok():
+            if self.interrupted:
+                raise KeyboardInterrupt
             now = time.monotonic()
             if until is not None and until():
                 return

@@ -204,6 +204,7 @@ def _drive(cli: ros.Cli, args, settings: TeleopSettings, tty: bool) -> int:
         if tty:
             out.write("\n")
         # a clean exit stops the robot at once rather than by the base's timeout
+        cli.interrupted = False            # a Ctrl-C ended the loop: the stop below still runs
         if cli.ok():
             for _ in range(3):
                 publish((0.0, 0.0, 0.0))
