@@ -137,12 +137,16 @@ def cmd_send_goal(cli: ros.Cli, args) -> int:
         cli.spin_until(result.done, None)
     except KeyboardInterrupt:
         print("Canceling goal...", flush=True)
+        cli.interrupted = False             # wait for the cancel's answer (a second Ctrl-C ends it)
         cancel = handle.cancel_goal_async()
         cli.spin_until(cancel.done, 5.0)
         if cancel.done() and cancel.result().goals_canceling:
             print("Goal canceled.")
         else:
             print("Failed to cancel goal")
+        end = result.done() or cli.spin_until(result.done, 5.0)
+        if end:
+            print(f"Goal finished with status: {STATUS.get(result.result().status, '?')}")
         return 130
     res = result.result()
     print(f"Result:\n    {message_to_yaml(res.result)}")
