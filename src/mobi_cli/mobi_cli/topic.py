@@ -62,7 +62,7 @@ def _parser() -> argparse.ArgumentParser:
     v.add_argument("--flow-style", action="store_true", help="one line per message")
     v.add_argument("--filter", metavar="EXPR", help="Python expression in m; print only when true")
     v.add_argument("--raw", action="store_true", help="print the serialized bytes")
-    ros.add_qos(v, default_depth=100)
+    ros.add_qos(v, default_depth=1000)
     ros.add_common(v)
 
     v = sub.add_parser("hz", help="the rate of a topic (min/max/std of the intervals)")
@@ -271,7 +271,7 @@ def cmd_echo(cli: ros.Cli, args) -> int:
     except (LookupError, ValueError) as e:
         return ros.fail(PROG, str(e))
     cli.setup_clock()
-    qos = ros.qos_from_args(args, cli.node.get_publishers_info_by_topic(topic), default_depth=100)
+    qos = ros.qos_from_args(args, cli.node.get_publishers_info_by_topic(topic), default_depth=1000)
     truncate = None if args.full_length or args.truncate_length <= 0 else args.truncate_length
     keep = _compile_filter(args.filter)
     state = {"count": 0, "done": False}
@@ -329,7 +329,7 @@ def cmd_hz(cli: ros.Cli, args) -> int:
     if stamps:
         base = "sim time (header stamps)" if cli.use_sim else "header stamps"
     else:
-        base = cli.time_base() + " (arrival)"
+        base = ("sim time (/clock, arrival times)" if cli.use_sim else "wall time (arrival times)")
     print(f"measuring {topic} in {base}", flush=True)
     qos = ros.qos_from_args(args, cli.node.get_publishers_info_by_topic(topic), default_depth=1000)
     clock = cli.node.get_clock()
