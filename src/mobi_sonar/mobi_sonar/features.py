@@ -78,7 +78,7 @@ class InterpretSettings:
     sigma_min: float = field(default=0.003, metadata={"description": "floor on the range noise sigma [m]"})
     group_tol: float = field(default=math.radians(1.5), metadata={"description": "bearings closer than this are one group [rad]"})
     consistency_sigma: float = field(default=3.0, metadata={"description": "a reading within this many sigma of its group's median is consistent"})
-    depth_tol_sigma: float = field(default=4.0, metadata={"description": "neighbouring groups within this many sigma continue a region"})
+    depth_tol_sigma: float = field(default=3.0, metadata={"description": "neighbouring groups within this many sigma continue a region"})
     min_region_groups: int = field(default=3, metadata={"description": "fewest bearing groups in a region of constant depth"})
     beam_width_slack: float = field(default=math.radians(12.0), metadata={"description": "a region wider than one beam by more than this is a wall [rad]"})
     recess_max: float = field(default=0.25, metadata={"description": "a vertex up to this far behind a wall line is a corner of it [m]"})
@@ -86,11 +86,13 @@ class InterpretSettings:
     recess_min: float = field(default=0.02, metadata={"description": "a door's recess corner lies at least this far behind its wall (a jamb's convex edge lies on it) [m]"})
     parallel_tol: float = field(default=math.radians(6.0), metadata={"description": "two walls across the robot this close to parallel make a hall [rad]"})
     mirror_margin_sigma: float = field(default=3.0, metadata={"description": "a reading beyond a wall by more than this many sigma (plus 2 cm) is specular"})
-    mirror_reach: float = field(default=1.5, metadata={"description": "a wall line counts as a mirror this far beyond its seen extent [m]"})
+    mirror_reach: float = field(default=2.0, metadata={"description": "a wall line counts as a mirror this far beyond its seen extent [m]"})
     multipath_gate: float = field(default=0.15, metadata={"description": "image-source test: a double bounce reads within this of a plane or corner seen in the mirror [m]"})
     min_fit_readings: int = field(default=4, metadata={"description": "fewest consistent readings to fit a region"})
     max_iterations: int = field(default=10, metadata={"description": "Gauss-Newton iterations of a fit"})
     curvature_chi2: float = field(default=6.0, metadata={"description": "|chi2(plane) - chi2(corner)| that decides a one-beam region by its ranges alone"})
+    prior_gate: float = field(default=3.0, metadata={"description": "a fit whose direction the ranges pull more than this many sigma from the region's bearings is a mixture [sigma]"})
+    lean_chi2: float = field(default=1.0, metadata={"description": "a region whose ranges favour a point by more than this is never made a wall by context"})
 
     def __post_init__(self):
         for f in fields(self):
@@ -363,6 +365,7 @@ class Line:
     used: np.ndarray = None          # indices into ScanData of the readings fitted
     may_be_corner: bool = False
     region: int = -1
+    prior_z: float = 0.0             # how far the ranges pulled alpha from the region's bearings [sigma]
 
 
 @dataclass
@@ -376,6 +379,7 @@ class Corner:
     used: np.ndarray = None
     ambiguous: bool = False
     region: int = -1
+    prior_z: float = 0.0             # how far the ranges pulled the vertex's direction from the region's bearings [sigma]
 
 
 def _prior(region: Region, ring: Ring):
@@ -476,15 +480,18 @@ def _fit_plane(scan: ScanData, region: Region, ring: Ring, s: InterpretSettings,
     P = _common_pose_cov(scan, idx)
     cov = cov + G @ P @ G.T
     res = r - (rho - (S[:, 0] * c + S[:, 1] * sn))
+    rho_sign = 1
     if rho < 0:                                                  # keep rho >= 0
-        rho, a = -rho, a + math.pi
+        rho, a, rho_sign = -rho, a + math.pi, -1
     feet = S + r[:, None] * np.array([math.cos(a), math.sin(a)]) * (1 if rho >= 0 else -1)
     t = np.array([-math.sin(a), math.cos(a)])
     u = feet @ t
     base = rho * np.array([math.cos(a), math.sin(a)])
     start, end = base + float(u.min()) * t, base + float(u.max()) * t
+    z = float(_wrap(a - a0)) / math.sqrt(var_a) if rho_sign > 0 else float(_wrap(a - math.pi - a0)) / math.sqrt(var_a)
     return Line(rho=float(rho), alpha=float(_wrap(a)), cov=0.5 * (cov + cov.T), start=start, end=end,
-                readings=scan.index[idx], rms=float(np.sqrt(np.mean(res ** 2))), residuals=res, used=idx)
+                readings=scan.index[idx], rms=float(np.sqrt(np.mean(res ** 2))), residuals=res, used=idx,
+                prior_z=z)
 
 
 def _fit_corner(scan: ScanData, region: Region, ring: Ring, s: InterpretSettings, idx, host=None) -> Corner | None:
@@ -548,7 +555,9 @@ def _fit_corner(scan: ScanData, region: Region, ring: Ring, s: InterpretSettings
     P = _common_pose_cov(scan, idx)
     cov = cov + G @ P @ G.T
     res = r - np.hypot(*(V[None] - S).T)
-    return Corner(point=V, cov=0.5 * (cov + cov.T), readings=scan.index[idx], residuals=res, used=idx)
+    eb, _ = prior_terms(V)
+    return Corner(point=V, cov=0.5 * (cov + cov.T), readings=scan.index[idx], residuals=res, used=idx,
+                  prior_z=-eb / math.sqrt(var_b))
 
 
 def chord_patch(origin, bearing: float, r: float, sigma_r: float, half_angle: float):
@@ -651,6 +660,8 @@ def _classify(scan, regs, planes, corners, ring, s, map_lines):
     for reg, pl, co in zip(regs, planes, corners):
         if pl is None or co is None:
             kinds.append("point")
+        elif abs(pl.prior_z) > s.prior_gate and abs(co.prior_z) > s.prior_gate:
+            kinds.append("point")          # the ranges disagree with the bearings: a mixture of echoes
         elif reg.outer is not None:
             # a wide region (a rough face, echoing off-normal too): a plane, unless its ranges
             # look like a point's (a small rough object: a column, a post)
@@ -662,7 +673,7 @@ def _classify(scan, regs, planes, corners, ring, s, map_lines):
             # only a plane is certified by its ranges: a rough face or a convex edge curves like a
             # corner; a region that curves so is never made a plane by the rules below
             kinds.append("plane" if dchi < -s.curvature_chi2 else "?")
-            if dchi > s.curvature_chi2:
+            if dchi > s.lean_chi2:         # leaning towards a point: never promoted to a plane
                 curved.add(len(kinds) - 1)
     n = len(regs)
     known = list(map_lines)
@@ -792,20 +803,30 @@ def interpret(scan: ScanData, ring: Ring, s: InterpretSettings | None = None,
     target_lines = [(w.rho, w.alpha) for w in walls]
     h = ring.half_angle
 
-    def mirror_of(P, S, u, r, margin, check_extent):
-        """The wall that explains point P (read at range r along u from S) as a double bounce."""
+    def mirror_of(P, S, u, r, margin, cone=True):
+        """The wall that explains point P (read at range r along u from S) as a double bounce:
+        P lies behind it, and either its mirror image lands on something seen directly (the
+        image-source test) or the axis meets the wall within ``mirror_reach`` of where it was seen
+        (farther along, an unseen opening could let a direct echo through)."""
+        b = math.atan2(u[1], u[0])
         for w in walls:
             t = _axis_crossing(S, u, w.rho, w.alpha)
             if not (t + margin < r):
                 continue
-            if check_extent and w.start is not None and w.end is not None:
+            if cone:
+                # could any point of the cone's arc at range r be a direct echo, in front of the
+                # wall or in a recess of it? (the arc's nearest point to the robot's side)
+                worst = min(abs(float(_wrap(b - w.alpha))) + h, math.pi)
+                if _line_point_offset(w.rho, w.alpha, S) + r * math.cos(worst) <= s.recess_max:
+                    continue
+            near = True
+            if w.start is not None and w.end is not None:
                 X = S + t * u
                 tt = np.array([-math.sin(w.alpha), math.cos(w.alpha)])
                 lo, hi = sorted((float(w.start @ tt), float(w.end @ tt)))
-                if not (lo - s.mirror_reach <= float(X @ tt) <= hi + s.mirror_reach):
-                    continue
-            if _image_supported(P, w.rho, w.alpha, corner_pts, target_lines,
-                                s.multipath_gate + r * math.sin(h), s.multipath_gate):
+                near = lo - s.mirror_reach <= float(X @ tt) <= hi + s.mirror_reach
+            if near or _image_supported(P, w.rho, w.alpha, corner_pts, target_lines,
+                                        s.multipath_gate + r * math.sin(h), s.multipath_gate):
                 return w
         return None
 
@@ -817,7 +838,7 @@ def interpret(scan: ScanData, ring: Ring, s: InterpretSettings | None = None,
         V = corners[q].point
         d = float(np.hypot(*(V - C)))
         u = (V - C) / max(d, 1e-9)
-        if mirror_of(V, C, u, d, s.recess_max, False) is not None:
+        if mirror_of(V, C, u, d, s.recess_max, cone=False) is not None:
             kinds[q] = "specular"
     lines_out, corners_out = [], []
     explained = np.zeros(len(scan), bool)
@@ -847,7 +868,7 @@ def interpret(scan: ScanData, ring: Ring, s: InterpretSettings | None = None,
         u = np.array([math.cos(scan.bearing[p]), math.sin(scan.bearing[p])])
         r = float(scan.range[p])
         margin = s.mirror_margin_sigma * scan.sigma[p] + 0.02
-        w = mirror_of(S + r * u, S, u, r, margin, not forced[p])
+        w = mirror_of(S + r * u, S, u, r, margin)
         if w is not None or forced[p]:
             specular.append(int(scan.index[p]))
             multipath.append(int(scan.index[p]))     # every explained one is a double bounce
@@ -859,32 +880,43 @@ def interpret(scan: ScanData, ring: Ring, s: InterpretSettings | None = None,
         patches.append(chord_patch(scan.origin[p], float(scan.bearing[p]), float(scan.range[p]),
                                    float(scan.sigma[p]), h))
         patch_readings.append(int(scan.index[p]))
-    free = _free_space(scan, groups, regs, kinds, lines_out, ring)
+    free = _free_space(scan, groups, regs, kinds, lines_out, corners, ring)
     return Features(lines=lines_out, corners=corners_out, free_space=free, specular=specular,
                     multipath=multipath, patches=patches, patch_readings=patch_readings, regions=regs,
                     rejected=dict(scan.rejected))
 
 
-def _free_space(scan, groups, regs, kinds, lines, ring) -> np.ndarray:
-    """Star polygon of the space the explained echoes swept clear (step 6)."""
+def _free_space(scan, groups, regs, kinds, lines, corners, ring) -> np.ndarray:
+    """Star polygon of the space the explained echoes swept clear (step 6), around the turning
+    centre: along the bearings of a wall's region the reading's range (the axis point lies in front
+    of the wall), capped by every line the axis meets; towards a corner (or a one-beam region that
+    may be one) only the echo's own path, to its vertex; elsewhere the robot's body."""
     if not len(scan):
         return np.zeros((0, 2))
     C = np.mean(scan.pose[:, :2], axis=0)
-    radius = {}
-    for reg, kind in zip(regs, kinds):
-        for gi in reg.groups:
-            g = groups[gi]
-            radius[gi] = ring.mount_radius + g.range
+    body = ring.mount_radius
     walls = [(ln.rho, ln.alpha) for ln in lines]
-    pts = []
+    radius = {}
+    apex = []
+    for q, (reg, kind) in enumerate(zip(regs, kinds)):
+        if kind == "plane":
+            for gi in reg.groups:
+                radius[gi] = body + groups[gi].range
+        elif kind in ("corner", "?") and corners[q] is not None:
+            V = corners[q].point
+            d = float(np.hypot(*(V - C)))
+            sig = math.sqrt(max(float(np.max(np.linalg.eigvalsh(corners[q].cov))), 0.0))
+            apex.append((math.atan2(V[1] - C[1], V[0] - C[0]), max(body, d - 3.0 * sig - 0.02)))
+    verts = []
     for gi, g in enumerate(groups):
         u = np.array([math.cos(g.bearing), math.sin(g.bearing)])
-        rad = radius.get(gi, ring.mount_radius)
+        rad = radius.get(gi, body)
         for rho, alpha in walls:
-            t = _axis_crossing(C, u, rho, alpha)
-            rad = min(rad, t)
-        pts.append(C + max(rad, ring.mount_radius) * u)
-    return np.array(pts)
+            rad = min(rad, _axis_crossing(C, u, rho, alpha))
+        verts.append((g.bearing, max(rad, body)))
+    verts += apex
+    verts.sort()
+    return np.array([C + r * np.array([math.cos(b), math.sin(b)]) for b, r in verts])
 
 
 # ----------------------------------------------------------------------------------------------
