@@ -179,8 +179,9 @@ class Diagnostics:
         self._pub = node.create_publisher(DiagnosticArray, "/diagnostics", RELIABLE_QOS)
         self._timer = node.create_timer(period, self.publish)
 
-    def reject(self, reason: str, detail: str = "") -> None:
-        self.counts[reason] = self.counts.get(reason, 0) + 1
+    def reject(self, reason: str, detail: str = "", count: int = 1) -> None:
+        """Count ``count`` rejected inputs under ``reason`` and log it (throttled)."""
+        self.counts[reason] = self.counts.get(reason, 0) + int(count)
         self._node.get_logger().warning(
             f"rejected input ({reason}): {detail} [count {self.counts[reason]}]",
             throttle_duration_sec=1.0)

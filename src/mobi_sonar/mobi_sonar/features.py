@@ -92,6 +92,7 @@ class InterpretSettings:
     max_iterations: int = field(default=10, metadata={"description": "Gauss-Newton iterations of a fit"})
     curvature_chi2: float = field(default=6.0, metadata={"description": "|chi2(plane) - chi2(corner)| that decides a one-beam region by its ranges alone"})
     prior_gate: float = field(default=3.0, metadata={"description": "a fit whose direction the ranges pull more than this many sigma from the region's bearings is a mixture [sigma]"})
+    corner_cov_inflation: float = field(default=1.25, metadata={"description": "a vertex fit's covariance from the ranges and the direction prior, times this: the linearised uniform prior is overconfident by about a quarter (measured, docs/sonar.md)"})
     lean_chi2: float = field(default=1.0, metadata={"description": "a region whose ranges favour a point by more than this is never made a wall by context"})
 
     def __post_init__(self):
@@ -382,18 +383,20 @@ class Corner:
     prior_z: float = 0.0             # how far the ranges pulled the vertex's direction from the region's bearings [sigma]
 
 
-def _prior(region: Region, ring: Ring):
+def _prior(region: Region, ring: Ring, half: float | None = None):
     """Mean and variance of the direction a region's normal or vertex can have: inside every cone
-    of the region (within h of its first and last bearing, give or take half the bearing spacing):
-    uniform over that interval, as a Gaussian of equal mean and variance. Its neighbours' cones say
-    nothing for sure (a closer echo may have hidden it there)."""
-    h = ring.half_angle
+    of the region (within ``half`` of its first and last bearing, give or take half the bearing
+    spacing): uniform over that interval, as a Gaussian of equal mean and variance. Its neighbours'
+    cones say nothing for sure (a closer echo may have hidden it there). ``half``: the cone's half
+    angle seen from the turning centre: h for a plane's normal, less for a vertex (the sensor sits
+    off the centre)."""
+    h = ring.half_angle if half is None else half
     lo = region.b_max - h - 0.5 * region.spacing
     hi = region.b_min + h + 0.5 * region.spacing
     if hi < lo:            # wider than one beam (a rough wall): the whole region bounds it
         lo, hi = region.b_min, region.b_max
     mean = 0.5 * (lo + hi)
-    width = max(hi - lo, 0.25 * region.spacing)
+    width = max(hi - lo, region.spacing)    # the edges are known to a bearing step at best
     return mean, width ** 2 / 12.0
 
 
@@ -500,9 +503,12 @@ def _fit_corner(scan: ScanData, region: Region, ring: Ring, s: InterpretSettings
     if len(idx) < s.min_fit_readings:
         return None
     S, r, w = scan.origin[idx], scan.range[idx], 1.0 / scan.sigma[idx] ** 2
-    b0, var_b = _prior(region, ring)
     C = np.mean(scan.pose[idx, :2], axis=0)
     d0 = float(np.median(r)) + ring.mount_radius
+    # a vertex at D from the centre is inside a sensor's cone while it is within
+    # h - asin(m sin h / D) of the sensor's bearing (the sensor sits m off the centre)
+    half = ring.half_angle - math.asin(min(1.0, ring.mount_radius * math.sin(ring.half_angle) / d0))
+    b0, var_b = _prior(region, ring, half)
     V = C + d0 * np.array([math.cos(b0), math.sin(b0)])
 
     def prior_terms(V):
@@ -553,7 +559,7 @@ def _fit_corner(scan: ScanData, region: Region, ring: Ring, s: InterpretSettings
     # the prior's direction turns with dphi: d beta0 = dphi moves V tangentially
     G[:, 2] += cov @ jb / var_b
     P = _common_pose_cov(scan, idx)
-    cov = cov + G @ P @ G.T
+    cov = s.corner_cov_inflation * cov + G @ P @ G.T
     res = r - np.hypot(*(V[None] - S).T)
     eb, _ = prior_terms(V)
     return Corner(point=V, cov=0.5 * (cov + cov.T), readings=scan.index[idx], residuals=res, used=idx,

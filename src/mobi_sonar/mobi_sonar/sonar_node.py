@@ -332,8 +332,7 @@ class SonarNode(Node):
             self.diag.reject(e.reason, str(e))
             data = prepare([], [], [], np.zeros((0, 3)), None, self.ring, self.core)
         for reason, n in data.rejected.items():
-            for _ in range(n):
-                self.diag.reject(reason, f"scan {scan.header.frame_id}: a reading refused ({reason})")
+            self.diag.reject(reason, f"scan {scan.header.frame_id}: {n} readings refused ({reason})", count=n)
         feats = interpret(data, self.ring, self.core)
         msg = features_message(feats, scan.header)
         self.scan_pub.publish(scan)

@@ -1,0 +1,199 @@
+"""The pure sonar interpreter: each step on synthetic readings with known answers (fits, covariances by
+Monte Carlo, frame changes by finite differences, rejections), then on seeded scans of the simulator's
+echo physics against its truth labels (the interpreter never reads them)."""
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from mobi_common.description import load_robot
+from mobi_sonar.features import (Corner, InterpretSettings, Line, Region, Ring, chord_patch, fit_corner, fit_plane,
+                                 interpret, line_to_frame, point_to_frame, prepare, resolve_two_views)
+
+ROBOT = load_robot()
+RING = Ring.from_robot(ROBOT)
+S = InterpretSettings()
+
+
+def test_module_does_not_import_rclpy():
+    code = "import sys, mobi_sonar.features, mobi_sonar.evaluation; print('rclpy' in sys.modules)"
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip() == "False"
+
+
+def turn_in_place(steps=72, step=math.radians(5), reads=2):
+    """Sensor/bearing/pose arrays of a rotational scan at the origin (readings filled by the caller)."""
+    sensor, bearing, pose = [], [], []
+    for i in range(steps):
+        yaw = i * step
+        for _ in range(reads):
+            for k in range(RING.count):
+                sensor.append(k)
+                bearing.append(yaw + RING.angles[k])
+                pose.append([0.0, 0.0, yaw])
+    return np.array(sensor), np.array(bearing), np.array(pose, float)
+
+
+def synthetic(rho=None, alpha=None, vertex=None, seed=0, sigma_rel=0.01, steps=72):
+    """Readings of one specular plane (rho, alpha) or one dihedral vertex, first echo where the normal /
+    the vertex lies inside the cone; +inf elsewhere."""
+    rng = np.random.default_rng(seed)
+    sensor, bearing, pose = turn_in_place(steps)
+    origin = pose[:, :2] + RING.mount_radius * np.column_stack([np.cos(bearing), np.sin(bearing)])
+    r = np.full(len(sensor), np.inf)
+    for i, (Sx, Sy) in enumerate(origin):
+        if rho is not None:
+            off = abs(math.remainder(bearing[i] - alpha, 2 * math.pi))
+            if off <= RING.half_angle:
+                r[i] = rho - (Sx * math.cos(alpha) + Sy * math.sin(alpha))
+        else:
+            d = np.asarray(vertex) - [Sx, Sy]
+            if abs(math.remainder(math.atan2(d[1], d[0]) - bearing[i], 2 * math.pi)) <= RING.half_angle:
+                r[i] = float(np.hypot(*d))
+    fin = np.isfinite(r)
+    r[fin] = r[fin] * (1 + sigma_rel * rng.standard_normal(fin.sum()))
+    return prepare(sensor, bearing, r, pose, None, RING, S)
+
+
+def one_region(scan):
+    from mobi_sonar.features import bearing_groups, regions
+    regs = regions(bearing_groups(scan, S), scan, RING, S)
+    assert len(regs) == 1, [(math.degrees(r.b_min), math.degrees(r.b_max)) for r in regs]
+    return regs[0]
+
+
+def test_plane_fit_recovers_the_wall_and_its_covariance_is_consistent():
+    rho, alpha = 1.0, math.radians(80.0)
+    nees = []
+    for seed in range(200):
+        scan = synthetic(rho=rho, alpha=alpha, seed=seed)
+        ln = fit_plane(scan, one_region(scan), RING, S)
+        d = np.array([ln.rho - rho, math.remainder(ln.alpha - alpha, 2 * math.pi)])
+        nees.append(float(d @ np.linalg.solve(ln.cov, d)))
+    # 200 fits: the mean NEES of 2 dof inside its 99 % band (chi2(400)/200)
+    assert 1.67 < np.mean(nees) < 2.37, np.mean(nees)
+    # noise-free: exact
+    scan = synthetic(rho=rho, alpha=alpha, sigma_rel=0.0)
+    ln = fit_plane(scan, one_region(scan), RING, S)
+    assert ln.rho == pytest.approx(rho, abs=1e-6)
+
+
+def test_corner_fit_recovers_the_vertex_and_its_covariance_is_consistent():
+    V = np.array([1.2, 0.9])
+    nees = []
+    for seed in range(200):
+        scan = synthetic(vertex=V, seed=seed)
+        c = fit_corner(scan, one_region(scan), RING, S)
+        d = c.point - V
+        nees.append(float(d @ np.linalg.solve(c.cov, d)))
+    assert 1.67 < np.mean(nees) < 2.37, np.mean(nees)
+
+
+def test_near_plane_and_corner_are_told_apart_by_their_ranges():
+    from mobi_sonar.features import curvature_test
+    plane = synthetic(rho=0.9, alpha=0.3, seed=1)
+    reg = one_region(plane)
+    assert curvature_test(plane, reg, fit_plane(plane, reg, RING, S), fit_corner(plane, reg, RING, S)) < -S.curvature_chi2
+    f = interpret(plane, RING, S)
+    assert len(f.lines) == 1 and not f.lines[0].may_be_corner and not f.corners
+    # far away the ranges cannot tell: one ambiguous line and one ambiguous corner
+    far = synthetic(rho=5.0, alpha=0.3, seed=1)
+    f = interpret(far, RING, S)
+    assert len(f.lines) == 1 and f.lines[0].may_be_corner and len(f.corners) == 1 and f.corners[0].ambiguous
+
+
+def test_chord_patch_is_the_arc_as_a_gaussian():
+    mean, cov = chord_patch([0.0, 0.0], 0.0, 2.0, 0.02, math.radians(15))
+    assert mean == pytest.approx([2.0, 0.0])
+    assert cov[0, 0] == pytest.approx(0.02 ** 2)
+    assert math.sqrt(cov[1, 1]) == pytest.approx(2.0 * math.sin(math.radians(15)) / math.sqrt(3))
+
+
+def _num_jac(f, x, eps=1e-6):
+    x = np.asarray(x, float)
+    cols = []
+    for i in range(len(x)):
+        d = np.zeros(len(x))
+        d[i] = eps
+        cols.append((np.asarray(f(x + d)) - np.asarray(f(x - d))) / (2 * eps))
+    return np.column_stack(cols)
+
+
+def test_frame_changes_match_finite_differences():
+    T = np.array([0.7, -0.4, 0.5])
+    l_cov = np.diag([1e-4, 1e-5])
+    T_cov = np.diag([1e-3, 2e-3, 1e-4])
+    rho2, a2, c = line_to_frame(1.3, 0.2, l_cov, T, T_cov)
+    # the same line: points on it in B land on it in A
+    p_b = np.array([1.3 * math.cos(0.2), 1.3 * math.sin(0.2)]) + 0.8 * np.array([-math.sin(0.2), math.cos(0.2)])
+    q, _ = point_to_frame(p_b, np.zeros((2, 2)), T)
+    assert q @ [math.cos(a2), math.sin(a2)] == pytest.approx(rho2, abs=1e-12)
+    J = _num_jac(lambda v: line_to_frame(v[0], v[1], np.zeros((2, 2)), v[2:])[:2], [1.3, 0.2, *T])
+    want = J[:, :2] @ l_cov @ J[:, :2].T + J[:, 2:] @ T_cov @ J[:, 2:].T
+    np.testing.assert_allclose(c, want, rtol=1e-5, atol=1e-12)
+    Jp = _num_jac(lambda v: point_to_frame(v[:2], np.zeros((2, 2)), v[2:])[0], [*p_b, *T])
+    _, cp = point_to_frame(p_b, np.eye(2) * 1e-4, T, T_cov)
+    np.testing.assert_allclose(cp, Jp[:, :2] @ (np.eye(2) * 1e-4) @ Jp[:, :2].T + Jp[:, 2:] @ T_cov @ Jp[:, 2:].T,
+                               rtol=1e-5, atol=1e-12)
+
+
+def _view(world_pose, rho=None, alpha=None, vertex=None, seed=0):
+    """Both hypotheses of the one region a plane / vertex (given in map) makes from ``world_pose``,
+    expressed in that view's frame."""
+    x, y, th = world_pose
+    c, s = math.cos(th), math.sin(th)
+    if rho is not None:
+        a_b = alpha - th
+        r_b = rho - (x * math.cos(alpha) + y * math.sin(alpha))
+        scan = synthetic(rho=r_b, alpha=a_b, seed=seed)
+    else:
+        d = np.asarray(vertex) - [x, y]
+        scan = synthetic(vertex=[c * d[0] + s * d[1], -s * d[0] + c * d[1]], seed=seed)
+    reg = one_region(scan)
+    return fit_plane(scan, reg, RING, S), fit_corner(scan, reg, RING, S)
+
+
+@pytest.mark.parametrize("truth", ["plane", "corner"])
+def test_two_viewpoints_resolve_a_one_beam_segment(truth):
+    """Seen from 5 m, a wall and a corner make the same one-beam segment (ambiguous); seen again from
+    a stop 1.5 m aside (with the motion's uncertainty), only the right hypothesis agrees."""
+    A, B = np.array([0.0, 0.0, 0.0]), np.array([0.3, 1.5, 0.2])
+    T_cov = np.diag([0.02 ** 2, 0.02 ** 2, math.radians(1.0) ** 2])
+    kw = {"rho": 5.0, "alpha": 0.1} if truth == "plane" else {"vertex": [5.0, 0.5]}
+    la, ca = _view(A, seed=1, **kw)
+    lb, cb = _view(B, seed=2, **kw)
+    kind, d2p, d2c = resolve_two_views(la, ca, lb, cb, B, T_cov)
+    assert kind == truth, (d2p, d2c)
+
+
+def test_bad_readings_are_refused_and_counted():
+    sensor, bearing, pose = turn_in_place(steps=2, reads=1)
+    r = np.full(len(sensor), 2.0)
+    r[0] = np.nan                                      # REP-117 invalid
+    r[1] = 50.0                                        # beyond max_range: should have been +inf
+    r[2] = 0.01                                        # below min_range: should have been -inf
+    r[3] = np.inf                                      # no echo: a reading, not an error
+    r[4] = -np.inf
+    pose = pose.copy()
+    pose[5] = np.nan                                   # a reading with no pose
+    bearing = bearing.copy()
+    bearing[6] += 1.0                                  # not sensor k's bearing at that pose (a wrong frame)
+    sensor = sensor.copy()
+    sensor[7] = 40                                     # no such sensor
+    cov = np.zeros((len(sensor), 3, 3))
+    cov[8] = np.nan
+    scan = prepare(sensor, bearing, r, pose, cov, RING, S)
+    assert scan.rejected == {"nan_range": 1, "range_out_of_limits": 2, "missing_pose": 1, "bearing_mismatch": 1,
+                             "bad_sensor": 1, "bad_pose_covariance": 1}
+    assert len(scan) == len(sensor) - 7
+    f = interpret(scan, RING, S)                       # and interpreting the rest does not fail
+    assert f.n_rejected == 7
+    assert interpret(prepare([], [], [], np.zeros((0, 3)), None, RING, S), RING, S).lines == []
+
+
+def test_settings_refuse_nonsense():
+    with pytest.raises(ValueError, match="sigma_rel"):
+        InterpretSettings(sigma_rel=float("nan"))
+    with pytest.raises(ValueError, match="min_region_groups"):
+        InterpretSettings(min_region_groups=1)
