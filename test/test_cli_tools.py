@@ -201,8 +201,12 @@ class TestSimAtRate0:
             for line in res.stdout.splitlines():
                 name, _, types = line.partition(" [")
                 listed[name] = tuple(types.rstrip("]").split(", "))
-            if before == after:       # the graph held still while the tool looked at it
+            if before == after and listed == before:
                 break
+            # the graph changed while the tool looked, or the tool missed a participant that
+            # answered discovery late (a loaded machine): look again, at most three times
+            print(f"topic list attempt {attempt + 1}: graph still {before == after}, "
+                  f"missing {sorted(set(before) - set(listed))}, extra {sorted(set(listed) - set(before))}")
         assert before == after, "the graph kept changing"
         # the probe's own endpoints (its /clock subscription) are in both views: the graph is shared
         assert listed == before
@@ -300,12 +304,14 @@ class Tmux:
     def screen(self) -> str:
         return self._tmux("capture-pane", "-p", "-t", "t")
 
-    def wait_screen(self, needle: str, timeout: float) -> str:
-        """Bounded wait for ``needle`` on the screen (tmux has no event for a redraw: re-read at 20 Hz)."""
+    def wait_screen(self, needle, timeout: float) -> str:
+        """Bounded wait for ``needle`` (or any of a tuple of them) on the screen (tmux has no event
+        for a redraw: re-read at 20 Hz)."""
+        needles = (needle,) if isinstance(needle, str) else tuple(needle)
         deadline = time.monotonic() + timeout
         while True:
             s = self.screen()
-            if needle in s:
+            if any(n in s for n in needles):
                 return s
             if time.monotonic() > deadline:
                 raise TimeoutError(f"{needle!r} not on the teleop's screen:\n{s}")
@@ -398,7 +404,10 @@ class TestRobotAtRate1:
 
         tmux = Tmux(robot1.domain)
         try:
-            screen = tmux.wait_screen("e-stop: clear", 20.0)
+            # the status line once base/estop is heard: clear, or the link watchdog's stop (an
+            # earlier test's heartbeats ended), which the first motion key clears; never latched
+            screen = tmux.wait_screen(("e-stop: clear", "e-stop: link watchdog"), 20.0)
+            assert "LATCHED" not in screen and "unknown" not in screen, screen
             assert "speed 0.20 m/s  turn 0.30 rad/s | stopped" in screen
             assert "sim time (/clock)" in screen
             probe.wait_for(lambda: any(e.node_name.startswith("_mobi_teleop_")
