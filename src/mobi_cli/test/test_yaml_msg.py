@@ -97,3 +97,17 @@ def test_type_lookup():
     with pytest.raises(ValueError):
         get_message("not a type")
     assert yaml.safe_load(message_to_yaml(_odom()))["pose"]["covariance"][0] == 1.5e-7
+
+
+def test_interface_show_expands_nested_types():
+    from mobi_cli.interface import interfaces, show
+    text = show("nav_msgs/msg/Odometry")
+    assert "std_msgs/Header header\n\tbuiltin_interfaces/Time stamp\n\t\tint32 sec\n\t\tuint32 nanosec\n\tstring frame_id" in text
+    assert text.startswith("# This represents an estimate")
+    action = show("mobi_interfaces/action/FollowPath", comments="none").split("\n---\n")
+    assert len(action) == 3
+    assert "geometry_msgs/Pose2D[] points\n\tfloat64 x\n\tfloat64 y\n\tfloat64 theta" in action[0]
+    assert action[2].startswith("float64 progress")
+    assert "srv/Trigger" in interfaces()["std_srvs"]
+    with pytest.raises(ValueError):
+        show("nav_msgs/msg/Nope")

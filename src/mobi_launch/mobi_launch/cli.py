@@ -30,6 +30,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "param": ("mobi_cli.param", "parameters: list|get|set|describe|dump, as ros2 param"),
     "service": ("mobi_cli.service", "services: list|type|find|call, as ros2 service"),
     "action": ("mobi_cli.action", "actions: list|info|type|send_goal, as ros2 action"),
+    "interface": ("mobi_cli.interface", "interface definitions: list|packages|package|show, as ros2 interface"),
     "teleop": ("mobi_cli.teleop", "drive the omni base from the keyboard (teleop --help)"),
 }
 
