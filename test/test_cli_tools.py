@@ -157,8 +157,9 @@ def hz_reports(lines: list[str]) -> list[tuple[float, int]]:
 
 
 def measure_hz(domain: int, topics_windows: dict[str, int]) -> dict[str, tuple[float, list[str]]]:
-    """Run ``topic hz`` on each topic at once; the first report whose window holds its count."""
-    tools = {t: Tool(domain, "topic", "hz", t, "--window", str(n)) for t, n in topics_windows.items()}
+    """Run ``topic hz`` on each topic at once (a key ``"TOPIC --flag"`` adds the flag); the first
+    report whose window holds its count."""
+    tools = {t: Tool(domain, "topic", "hz", *t.split(), "--window", str(n)) for t, n in topics_windows.items()}
     out = {}
     try:
         for t, n in topics_windows.items():
@@ -347,12 +348,19 @@ class TestRobotAtRate1:
     """The robot profile at --rate 1 (lockstep)."""
 
     def test_hz_at_rate_1_within_2_percent_of_sim_time_rate(self, robot1):
-        res = measure_hz(robot1.domain, {"sonar/range": 600, "bumpers": 250})
-        for topic, want in (("sonar/range", SONAR_HZ), ("bumpers", BUMPERS_HZ)):
+        # header stamps (the default in sim time): within 2 %. ros2cli's arrival times, in sim time
+        # as the tool's last /clock gives it, read to a few % over 5 s (+1.5 % seen with three tools
+        # at once); only a gross error is checked there (wall time would read the same at rate 1)
+        res = measure_hz(robot1.domain, {"sonar/range": 600, "bumpers": 250,
+                                         "sonar/range --use-receipt-time": 600})
+        for topic, want in (("sonar/range", SONAR_HZ), ("bumpers", BUMPERS_HZ),
+                            ("sonar/range --use-receipt-time", SONAR_HZ)):
             rate, lines = res[topic]
+            base = "sim time (/clock, arrival times)" if "receipt" in topic else "sim time (header stamps)"
+            assert lines[0] == f"measuring /{topic.split()[0]} in {base}"
             err = (rate - want) / want
             print(f"hz {topic} at rate 1: {rate:.3f} Hz vs {want:g} ({100 * err:+.2f} %)")
-            assert abs(err) < 0.02, lines[-6:]
+            assert abs(err) < (0.05 if "receipt" in topic else 0.02), lines[-6:]
 
 
     def test_action_send_goal_moves_the_robot_and_prints_feedback(self, robot1):
