@@ -289,7 +289,7 @@ def cmd_echo(cli: ros.Cli, args) -> int:
                 try:
                     data = _field(data, args.field)
                 except (KeyError, IndexError) as e:
-                    print(f"{PROG} echo: {e}", file=sys.stderr)
+                    print(f"{PROG} echo: {e.args[0] if e.args else e}", file=sys.stderr)
                     state["done"], state["error"] = True, True
                     return
             sys.stdout.write(format_value(data, args.flow_style) + "---\n")
