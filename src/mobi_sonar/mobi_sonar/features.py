@@ -886,7 +886,7 @@ def interpret(scan: ScanData, ring: Ring, s: InterpretSettings | None = None,
         patches.append(chord_patch(scan.origin[p], float(scan.bearing[p]), float(scan.range[p]),
                                    float(scan.sigma[p]), h))
         patch_readings.append(int(scan.index[p]))
-    free = _free_space(scan, groups, regs, kinds, lines_out, corners, ring)
+    free = _free_space(scan, groups, regs, kinds, lines_out, corners_out, ring)
     return Features(lines=lines_out, corners=corners_out, free_space=free, specular=specular,
                     multipath=multipath, patches=patches, patch_readings=patch_readings, regions=regs,
                     rejected=dict(scan.rejected))
@@ -894,33 +894,46 @@ def interpret(scan: ScanData, ring: Ring, s: InterpretSettings | None = None,
 
 def _free_space(scan, groups, regs, kinds, lines, corners, ring) -> np.ndarray:
     """Star polygon of the space the explained echoes swept clear (step 6), around the turning
-    centre: along the bearings of a wall's region the reading's range (the axis point lies in front
-    of the wall), capped by every line the axis meets; towards a corner (or a one-beam region that
-    may be one) only the echo's own path, to its vertex; elsewhere the robot's body."""
+    centre. Only what an echo's own path certifies: for a wall, the feet of its readings on it (the
+    region between the robot and the segment it saw); for a corner, or a one-beam region that may
+    be one, its vertex; everywhere else the robot's body. A reading's axis point certifies nothing
+    (a rough face echoes from the cone's edge, past walls nearer along the axis)."""
     if not len(scan):
         return np.zeros((0, 2))
     C = np.mean(scan.pose[:, :2], axis=0)
     body = ring.mount_radius
-    walls = [(ln.rho, ln.alpha) for ln in lines]
-    radius = {}
-    apex = []
-    for q, (reg, kind) in enumerate(zip(regs, kinds)):
-        if kind == "plane":
-            for gi in reg.groups:
-                radius[gi] = body + groups[gi].range
-        elif kind in ("corner", "?") and corners[q] is not None:
-            V = corners[q].point
-            d = float(np.hypot(*(V - C)))
-            sig = math.sqrt(max(float(np.max(np.linalg.eigvalsh(corners[q].cov))), 0.0))
-            apex.append((math.atan2(V[1] - C[1], V[0] - C[0]), max(body, d - 3.0 * sig - 0.02)))
-    verts = []
-    for gi, g in enumerate(groups):
-        u = np.array([math.cos(g.bearing), math.sin(g.bearing)])
-        rad = radius.get(gi, body)
-        for rho, alpha in walls:
-            rad = min(rad, _axis_crossing(C, u, rho, alpha))
-        verts.append((g.bearing, max(rad, body)))
-    verts += apex
+    pos = {int(ix): p for p, ix in enumerate(scan.index)}
+    verts, spans = [], []
+
+    def add(P, shrink):
+        d = float(np.hypot(*(P - C)))
+        b = math.atan2(P[1] - C[1], P[0] - C[0])
+        verts.append((b, max(body, d - shrink)))
+        return b
+
+    for ln in lines:
+        if ln.may_be_corner:              # either hypothesis puts an echo at the vertex: only that
+            continue
+        n = np.array([math.cos(ln.alpha), math.sin(ln.alpha)])
+        sig = math.sqrt(max(float(ln.cov[0, 0]), 0.0))
+        ps = [pos[int(i)] for i in ln.readings if int(i) in pos]
+        if not ps:
+            continue
+        feet = scan.origin[ps] + (ln.rho - scan.origin[ps] @ n)[:, None] * n
+        t = feet @ np.array([-n[1], n[0]])
+        order = np.argsort(t)
+        pick = order[np.linspace(0, len(order) - 1, min(len(order), 7)).astype(int)]
+        bs = [add(feet[k], 3.0 * sig + 0.02) for k in pick]
+        rel = [float(_wrap(b - bs[0])) for b in bs]          # around the first foot (no +-pi jump)
+        spans.append((bs[0] + 0.5 * (min(rel) + max(rel)), 0.5 * (max(rel) - min(rel))))
+    for c in corners:
+        sig = math.sqrt(max(float(np.max(np.linalg.eigvalsh(c.cov))), 0.0))
+        b = add(c.point, 3.0 * sig + 0.02)
+        spans.append((b, 0.0))
+    for g in groups:                      # the body elsewhere (outside every feature's span)
+        if not any(abs(float(_wrap(g.bearing - mid))) <= half + 1e-9 for mid, half in spans):
+            verts.append((g.bearing, body))
+    verts = [(float(_wrap(b)), r) for b, r in verts]
     verts.sort()
     return np.array([C + r * np.array([math.cos(b), math.sin(b)]) for b, r in verts])
 
