@@ -32,6 +32,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "action": ("mobi_cli.action", "actions: list|info|type|send_goal, as ros2 action"),
     "interface": ("mobi_cli.interface", "interface definitions: list|packages|package|show, as ros2 interface"),
     "teleop": ("mobi_cli.teleop", "drive the omni base from the keyboard (teleop --help)"),
+    "sonar": ("mobi_sonar.cli", "rotational scans and their Fig 7 figure, from a bag or live (sonar --help)"),
 }
 
 

@@ -10,6 +10,16 @@ Experiments:
                 it goes. Exit code 0 when every seed's demo exited 0.
 
     mobi experiment demo_seeds [--seeds 1-10] [--out DIR]
+
+``sonar_features``  the sonar interpreter (mobi_sonar.features) on seeded rotational scans (72 x 5
+                deg, 5 readings per step, the simulator's echo physics) at one random stop per
+                seed in each of the default hallway, a T-junction with deeper door recesses and a
+                room of posts, scored against the simulator's truth labels: wall lines (angle,
+                offset, NEES), corners (precision, recall, position), specular / multipath flags,
+                free space. Writes ``metrics.json``, ``sonar_features.png`` and one Fig 7 replica
+                per world. Exit code 0 when it ran (the numbers are the result).
+
+    mobi experiment sonar_features [--seeds 1-50] [--out DIR]
 """
 from __future__ import annotations
 
@@ -21,7 +31,8 @@ import sys
 import time
 from pathlib import Path
 
-EXPERIMENTS = {"demo_seeds": "the main job for each seed: exit codes, corner errors, NEES (metrics + figure)"}
+EXPERIMENTS = {"demo_seeds": "the main job for each seed: exit codes, corner errors, NEES (metrics + figure)",
+               "sonar_features": "sonar interpretation on seeded scans of three worlds against truth (metrics + figures)"}
 
 _CORNER = re.compile(r"corner (\d): odom \(\s*([-\d.]+),\s*([-\d.]+),\s*([-\d.]+) deg\)\s+truth \(\s*([-\d.]+),"
                      r"\s*([-\d.]+),\s*([-\d.]+) deg\)\s+error \(\s*([-\d.]+) cm,\s*([-\d.]+) cm,\s*([-\d.]+) deg\)"
@@ -84,6 +95,31 @@ def demo_seeds(seeds: list[int], out: Path, extra: list[str]) -> int:
     return 0 if passed == len(seeds) else 1
 
 
+def sonar_features(seeds: list[int], out: Path) -> int:
+    from mobi_sonar.evaluation import evaluate, figures
+
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.monotonic()
+
+    def progress(i, n, world, seed):
+        print(f"[experiment] scan {i}/{n}: {world} seed {seed} ({time.monotonic() - t0:.0f} s)", flush=True)
+
+    metrics, rows = evaluate(seeds, progress=progress, keep_rows=True)
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    paths = figures(metrics, rows, out)
+    ln, c, sp = metrics["lines"], metrics["corners"], metrics["specular"]
+    print(f"[experiment] walls: {ln['matched']} matched, angle error median {ln['angle_err_deg_median_over_scans']:.2f} deg, "
+          f"offset {100 * ln['offset_err_m_median_over_scans']:.2f} cm (median over scans), NEES mean "
+          f"{ln['nees_mean']:.2f} (95 % band {ln['nees_band_95'][0]:.2f}-{ln['nees_band_95'][1]:.2f})")
+    print(f"[experiment] corners: precision {c['precision']:.3f}, recall {c['recall']:.3f} "
+          f"({c['recall_within_3m']:.3f} within 3 m), position error median {100 * c['position_err_m_median']:.1f} cm")
+    print(f"[experiment] specular: precision {sp['precision']:.3f}, recall {sp['recall']:.3f}; free space: deepest "
+          f"wall {100 * metrics['free_space']['max_intrusion_m']:.1f} cm inside")
+    print(f"[experiment] wrote {out / 'metrics.json'} and {', '.join(str(p) for p in paths)} "
+          f"in {time.monotonic() - t0:.0f} s")
+    return 0
+
+
 def _figure(results: list[dict], path: Path) -> Path:
     import matplotlib
     matplotlib.use("Agg")
@@ -137,6 +173,8 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(str(e))
     out = Path(args.out or Path("runs") / time.strftime(f"experiment-{args.name}-%Y%m%d-%H%M%S")).resolve()
     print(f"[experiment] {args.name}: seeds {seeds}; writing to {out}", flush=True)
+    if args.name == "sonar_features":
+        return sonar_features(seeds, out)
     return demo_seeds(seeds, out, ["--no-record"] if args.no_record else [])
 
 

@@ -102,6 +102,9 @@ class ScanScore:
     spec_flagged: int
     spec_hits: int
     free_intrusion: float    # deepest true-wall point inside the free-space polygon [m]
+    corners_seen_near: int = 0    # true vertices seen within ``near`` of the robot
+    corners_found_near: int = 0   # ... of them found as a certain corner
+    corner_err_near: list = None  # position errors of matched certain corners within ``near``
 
 
 def _majority(truth, idxs):
@@ -142,7 +145,7 @@ def _polygon_depth(poly: np.ndarray, pts: np.ndarray) -> float:
 
 
 def score_scan(sim: SimScan, feats: Features, ring: Ring, settings: InterpretSettings | None = None,
-               corner_match: float = 0.15) -> ScanScore:
+               corner_match: float = 0.15, near: float = 3.0) -> ScanScore:
     s = settings or InterpretSettings()
     truth, world, start = sim.truth, sim.world, sim.start
     # lines: majority truth of their readings is a plane echo of one face
@@ -187,10 +190,22 @@ def score_scan(sim: SimScan, feats: Features, ring: Ring, settings: InterpretSet
             per_vertex[j].add(int(round(float(sim.data.bearing[pos[i]]) / math.radians(5))))
     seen = {j for j, bs in per_vertex.items() if len(bs) >= s.min_region_groups}
     found, found_any = 0, 0
+    close = {j for j in seen if float(np.hypot(*V_true[j])) <= near}
+    found_near = 0
+    err_near = []
+    for c in feats.corners:
+        if c.ambiguous or not len(V_true):
+            continue
+        dist = np.hypot(*(V_true - c.point).T)
+        j = int(np.argmin(dist))
+        if dist[j] <= corner_match and float(np.hypot(*V_true[j])) <= near:
+            err_near.append(float(dist[j]))
     for j in seen:
         d_cert = [float(np.hypot(*(c.point - V_true[j]))) for c in feats.corners if not c.ambiguous]
         d_any = [float(np.hypot(*(c.point - V_true[j]))) for c in feats.corners]
-        found += bool(d_cert) and min(d_cert) <= corner_match
+        hit = bool(d_cert) and min(d_cert) <= corner_match
+        found += hit
+        found_near += hit and j in close
         found_any += bool(d_any) and min(d_any) <= corner_match
     # specular / multipath readings
     true_spec = {i for i, rd in enumerate(truth) if rd.mechanism in ("multipath", "crosstalk")}
@@ -204,6 +219,7 @@ def score_scan(sim: SimScan, feats: Features, ring: Ring, settings: InterpretSet
     depth = _polygon_depth(feats.free_space, np.vstack(pts)) if pts else 0.0
     return ScanScore(line_err=line_err, lines_unmatched=unmatched, corner_err=corner_err, corner_nees=corner_nees,
                      corners_false=false, corners_seen=len(seen), corners_found=found, corners_found_any=found_any,
+                     corners_seen_near=len(close), corners_found_near=found_near, corner_err_near=err_near,
                      spec_true=len(true_spec), spec_flagged=len(flagged), spec_hits=len(flagged & true_spec),
                      free_intrusion=depth)
 
@@ -260,7 +276,7 @@ def random_stop(world, regions, rng, clearance: float = 0.55, tries: int = 2000)
 
 
 def evaluate(seeds, worlds=tuple(CASES), robot=None, steps: int = 72, reads: int = 5,
-             settings: InterpretSettings | None = None, progress=None) -> dict:
+             settings: InterpretSettings | None = None, progress=None, keep_rows: bool = False):
     """Seeded scans (one random stop per seed and world), interpreted and scored; the metrics of
     issue 11 as a dict (see docs/sonar.md)."""
     from mobi_common.description import load_robot
@@ -275,11 +291,11 @@ def evaluate(seeds, worlds=tuple(CASES), robot=None, steps: int = 72, reads: int
         for si, seed in enumerate(seeds):
             rng = np.random.default_rng(10_000 + int(seed))
             stop = random_stop(world, CASES[name], rng)
-            _, feats, sc = run_scan(world, stop, robot, int(seed), settings=s, steps=steps, reads=reads)
-            rows.append((name, int(seed), stop, sc, feats))
+            sim, feats, sc = run_scan(world, stop, robot, int(seed), settings=s, steps=steps, reads=reads)
+            rows.append((name, int(seed), stop, sc, feats, sim if keep_rows else None))
             if progress:
                 progress(wi * len(seeds) + si + 1, total, name, int(seed))
-    return summarize(rows)
+    return (summarize(rows), rows) if keep_rows else summarize(rows)
 
 
 def summarize(rows) -> dict:
@@ -318,6 +334,11 @@ def summarize(rows) -> dict:
                     "seen": seen, "found": found, "recall": found / seen if seen else math.nan,
                     "recall_incl_ambiguous": found_any / seen if seen else math.nan,
                     "position_err_m_median": float(np.median(ce)) if ce else math.nan,
+                    "seen_within_3m": int(sum(r[3].corners_seen_near for r in rows)),
+                    "recall_within_3m": (sum(r[3].corners_found_near for r in rows) /
+                                         max(1, sum(r[3].corners_seen_near for r in rows))),
+                    "position_err_m_median_within_3m": float(np.median([e for r in rows for e in r[3].corner_err_near]))
+                    if any(r[3].corner_err_near for r in rows) else math.nan,
                     "nees_mean": float(np.mean(cn)) if nc else math.nan,
                     "nees_band_95": [float(cband[0]), float(cband[1])]},
         "specular": {"true": sp_t, "flagged": sp_f, "hits": sp_h,
@@ -328,3 +349,57 @@ def summarize(rows) -> dict:
                       "lines": len(r[4].lines), "corners": len(r[4].corners),
                       "free_intrusion_m": r[3].free_intrusion} for r in rows],
     }
+
+
+def figures(metrics: dict, rows, out) -> list:
+    """The experiment's figures in ``out``: one Fig 7 replica per world (its first seed) and a
+    summary of the errors against truth. Returns the paths."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from pathlib import Path
+
+    from .figure import plot_scan
+
+    out = Path(out)
+    paths = []
+    done = set()
+    for name, seed, stop, sc, feats, sim in rows:
+        if name in done or sim is None:
+            continue
+        done.add(name)
+        segs = np.column_stack([_to_frame(sim.start, sim.world.segments[:, :2]),
+                                _to_frame(sim.start, sim.world.segments[:, 2:])])
+        p = out / f"fig7_{name}.png"
+        plot_scan(sim.data, feats, p, title=f"Rotational scan, {name}, seed {seed} (paper Fig 7)", world_segments=segs)
+        paths.append(p)
+    le = np.array([e for r in rows for e in r[3].line_err]).reshape(-1, 3)
+    fig, axs = plt.subplots(2, 2, figsize=(11, 8), dpi=110)
+    if len(le):
+        axs[0, 0].hist(np.degrees(le[:, 1]), bins=40, color="tab:blue")
+        axs[0, 0].set_title(f"wall angle error [deg]: median |e| {metrics['lines']['angle_err_deg_median']:.2f}")
+        axs[0, 1].hist(100 * le[:, 0], bins=40, color="tab:green")
+        axs[0, 1].set_title(f"wall offset error [cm]: median |e| {100 * metrics['lines']['offset_err_m_median']:.2f}")
+        nees = np.sort(le[:, 2])
+        axs[1, 0].plot(nees, np.linspace(0, 1, len(nees)), label="(rho, alpha) NEES")
+        x = np.linspace(0, max(12, float(nees[int(0.95 * len(nees))])), 200)
+        axs[1, 0].plot(x, 1 - np.exp(-x / 2), "k--", label="chi-square(2)")
+        axs[1, 0].set_xlim(0, x[-1])
+        axs[1, 0].legend()
+        b = metrics["lines"]["nees_band_95"]
+        axs[1, 0].set_title(f"line NEES: mean {metrics['lines']['nees_mean']:.2f} (95 % band {b[0]:.2f}-{b[1]:.2f})")
+    c, sp = metrics["corners"], metrics["specular"]
+    vals = [c["precision"], c["recall"], c["recall_within_3m"], sp["precision"], sp["recall"]]
+    axs[1, 1].bar(range(5), vals, color=["tab:purple"] * 3 + ["tab:red"] * 2)
+    axs[1, 1].axhline(0.9, color="k", ls=":", lw=0.8)
+    axs[1, 1].set_xticks(range(5), ["corner\nprecision", "corner\nrecall", "recall\n<= 3 m", "specular\nprecision",
+                                    "specular\nrecall"], fontsize=8)
+    axs[1, 1].set_ylim(0, 1)
+    axs[1, 1].set_title(f"{metrics['scans']} scans; free space: deepest wall {100 * metrics['free_space']['max_intrusion_m']:.1f} cm in")
+    fig.tight_layout()
+    p = out / "sonar_features.png"
+    fig.savefig(p)
+    plt.close(fig)
+    paths.append(p)
+    return paths
