@@ -64,15 +64,34 @@ def _start(profile: str, rate: float, run_dir: Path, domain: int) -> Stack:
         run.stop(40.0)
         run.close()
         raise RuntimeError(f"{profile} did not come up; launcher console:\n{tail}")
-    return Stack(run, probe, domain)
+    stack = Stack(run, probe, domain)
+    _live.append(stack)
+    return stack
 
 
 def _stop(stack: Stack) -> None:
+    if stack in _live:
+        _live.remove(stack)
     stack.probe.close()
     stack.run.stop(40.0)
     left = stack.run.leftovers()
     stack.run.close()
     assert not left, f"processes left behind: {left}"
+
+
+_live: list[Stack] = []
+
+
+@pytest.fixture(autouse=True)
+def _node_logs_on_failure(request):
+    """A failed test prints the tail of every node's log of the running stacks (pytest shows a
+    failed test's captured teardown output)."""
+    failed = request.session.testsfailed
+    yield
+    if request.session.testsfailed != failed:
+        for stack in _live:
+            for title, text in stack.run.log_tails(30):
+                print(f"===== {stack.run.run_dir.name}: {title}\n{text}")
 
 
 @pytest.fixture(scope="class")
@@ -84,8 +103,9 @@ def sim0(tmp_path_factory, ros_domain_id):
 
 @pytest.fixture(scope="class")
 def robot1(tmp_path_factory, ros_domain_id):
-    # a domain of its own: nothing of the first stack can linger in this one's graph
-    stack = _start("robot", 1.0, tmp_path_factory.mktemp("cli") / "robot_rate1", 1 + ros_domain_id % 100)
+    # a domain of its own, so nothing of the first stack can linger in this one's graph; from the
+    # upper range (215..232), which pick_domain_id never gives another test session
+    stack = _start("robot", 1.0, tmp_path_factory.mktemp("cli") / "robot_rate1", 215 + ros_domain_id % 18)
     yield stack
     _stop(stack)
 
