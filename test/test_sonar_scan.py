@@ -24,29 +24,29 @@ def test_rotational_scan_through_the_base_publishes_features(launched):
     from mobi_interfaces.action import RotationalScan
     from mobi_interfaces.msg import SonarFeatures, SonarScan
 
-    stack = launched("sim", rate=0.0)
+    stack = launched("sim", rate=0.0, record=True)
     probe = stack.probe
     probe.subscribe("sonar/features", SonarFeatures, LATCHED_QOS)
     probe.subscribe("sonar/scan", SonarScan, LATCHED_QOS)
     client = probe.in_spin(lambda: ActionClient(probe.node, RotationalScan, "sonar/rotational_scan"))
     probe.wait_for(client.server_is_ready, WAIT, "the sonar node's rotational_scan server")
-    # six 5-degree steps: with twelve sensors 30 degrees apart, every bearing at 5-degree spacing
-    goal = RotationalScan.Goal(step_angle=math.radians(5.0), steps=6, readings_per_step=2, frame_id="stop_0")
+    # twelve 5-degree steps: with twelve sensors 30 degrees apart, every bearing at 5-degree spacing, twice
+    goal = RotationalScan.Goal(step_angle=math.radians(5.0), steps=12, readings_per_step=3, frame_id="stop_0")
     handle = probe.wait_for_future(probe.in_spin(lambda: client.send_goal_async(goal)), WAIT, "goal accepted")
     assert handle.accepted
     res = probe.wait_for_future(probe.in_spin(handle.get_result_async), WAIT, "scan result").result
     assert res.success, res.message
     scan, feats = res.scan, res.features
-    assert scan.header.frame_id == "stop_0" and len(scan.readings) == 6 * 2 * 12
-    # the base really turned: the last step's readings were taken about 25 deg from the first
+    assert scan.header.frame_id == "stop_0" and len(scan.readings) == 12 * 3 * 12
+    # the base really turned: the last step's readings were taken about 55 deg from the first
     thetas = [r.robot_pose.theta for r in scan.readings]
-    assert math.degrees(max(thetas) - min(thetas)) == pytest.approx(25.0, abs=2.0)
+    assert math.degrees(max(thetas) - min(thetas)) == pytest.approx(55.0, abs=4.0)   # each step ends within ~0.3 deg
     assert all(len(r.robot_pose_covariance) == 9 for r in scan.readings)
     # the robot starts in corridor_1 (2 m wide) at y = 0, facing east: both side walls as lines 1 m
-    # away with normals at +-90 deg in the scan frame (base_link at the start)
-    walls = [ln for ln in feats.lines if not ln.may_be_corner]
+    # away with normals at +-90 deg in the scan frame (base_link at the start); with this short a
+    # scan they may stay "wall or corner" (may_be_corner): the full 72-step scan decides them
     for want in (math.pi / 2, -math.pi / 2):
-        near = [ln for ln in walls if abs(math.remainder(ln.alpha - want, 2 * math.pi)) < math.radians(3)]
+        near = [ln for ln in feats.lines if abs(math.remainder(ln.alpha - want, 2 * math.pi)) < math.radians(3)]
         assert near, f"no wall line with normal {math.degrees(want):.0f} deg: {[(l.rho, l.alpha) for l in feats.lines]}"
         assert near[0].rho == pytest.approx(1.0, abs=0.05)
         assert near[0].covariance[0] > 0 and near[0].covariance[3] > 0
@@ -55,6 +55,27 @@ def test_rotational_scan_through_the_base_publishes_features(launched):
     got = probe.wait_for(lambda: probe.last("sonar/features"), WAIT, "sonar/features")
     assert got.header.frame_id == "stop_0" and len(got.lines) == len(feats.lines)
     assert len(probe.wait_for(lambda: probe.last("sonar/scan"), WAIT, "sonar/scan").readings) == len(scan.readings)
+    # the run's bag holds the scan, and the Fig 7 tool draws it from there
+    from diagnostic_msgs.msg import DiagnosticArray
+    heard = {}
+
+    def on_diag(msg):
+        for st in msg.status:
+            if st.name.startswith("bag_recorder"):
+                for kv in st.values:
+                    if kv.key.endswith(".messages"):
+                        heard[kv.key[:-len(".messages")]] = int(kv.value)
+    probe.node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 50)
+    probe.wait_for(lambda: heard.get("/sonar/scan", 0) >= 1 and heard.get("/sonar/features", 0) >= 1, WAIT,
+                   "the recorder counting sonar/scan and sonar/features")
+    assert stack.stop() == 0
+    import subprocess
+    import sys
+    out = stack.run_dir / "fig7.png"
+    run = subprocess.run([sys.executable, "-m", "mobi_sonar.cli", "figure", "--bag", str(stack.run_dir / "bag"),
+                          "--out", str(out)], capture_output=True, text=True, timeout=WAIT)
+    assert run.returncode == 0, run.stderr
+    assert out.stat().st_size > 10_000 and "1 of 1 in the bag" in run.stdout, run.stdout
 
 
 def test_bumper_contact_on_the_topic_matches_the_truth(launched):

@@ -663,11 +663,16 @@ def _classify(scan, regs, planes, corners, ring, s, map_lines):
     h = ring.half_angle
     kinds = []
     curved: set = set()
+    no_plane: set = set()
     for reg, pl, co in zip(regs, planes, corners):
         if pl is None or co is None:
             kinds.append("point")
         elif abs(pl.prior_z) > s.prior_gate and abs(co.prior_z) > s.prior_gate:
             kinds.append("point")          # the ranges disagree with the bearings: a mixture of echoes
+        elif abs(pl.prior_z) > s.prior_gate:
+            kinds.append("?")              # not a plane (its normal would leave the bearings): a corner at most
+            no_plane.add(len(kinds) - 1)
+            curved.add(len(kinds) - 1)
         elif reg.outer is not None:
             # a wide region (a rough face, echoing off-normal too): a plane, unless its ranges
             # look like a point's (a small rough object: a column, a post)
@@ -753,6 +758,9 @@ def _classify(scan, regs, planes, corners, ring, s, map_lines):
     for q in range(n):
         if kinds[q] == "corner" and q not in hosts and ghost(q):
             kinds[q] = "?"
+    for q in no_plane:                     # a one-beam region that cannot be a wall stays a corner candidate
+        if kinds[q] == "?":
+            kinds[q] = "?corner"
     return kinds, hosts
 
 
@@ -839,7 +847,7 @@ def interpret(scan: ScanData, ring: Ring, s: InterpretSettings | None = None,
     # one-beam regions behind a wall whose mirror image lands on something seen: specular
     C = np.mean(scan.pose[:, :2], axis=0) if len(scan) else np.zeros(2)
     for q, reg in enumerate(regs):
-        if kinds[q] != "?":
+        if kinds[q] not in ("?", "?corner"):
             continue
         V = corners[q].point
         d = float(np.hypot(*(V - C)))
@@ -860,9 +868,9 @@ def interpret(scan: ScanData, ring: Ring, s: InterpretSettings | None = None,
             ln.may_be_corner = kind == "?"
             ln.region = q
             lines_out.append(ln)
-        if kind in ("corner", "?"):
+        if kind in ("corner", "?", "?corner"):
             c = corners[q]
-            c.ambiguous = kind == "?"
+            c.ambiguous = kind != "corner"
             c.region = q
             corners_out.append(c)
         explained[reg.readings] = True
