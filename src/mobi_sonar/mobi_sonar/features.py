@@ -93,11 +93,16 @@ class InterpretSettings:
     curvature_chi2: float = field(default=6.0, metadata={"description": "|chi2(plane) - chi2(corner)| that decides a one-beam region by its ranges alone"})
     prior_gate: float = field(default=3.0, metadata={"description": "a fit whose direction the ranges pull more than this many sigma from the region's bearings is a mixture [sigma]"})
     corner_cov_inflation: float = field(default=1.25, metadata={"description": "a vertex fit's covariance from the ranges and the direction prior, times this: the linearised uniform prior is overconfident by about a quarter (measured, docs/sonar.md)"})
+    mutual_support: bool = field(default=False, metadata={"description": "a one-beam line hosting another region's vertex as a recess makes both (wall, corner); off: measured worse (corner precision 0.78 vs 0.92 over 16 seeds)"})
     lean_chi2: float = field(default=1.0, metadata={"description": "a region whose ranges favour a point by more than this is never made a wall by context"})
 
     def __post_init__(self):
         for f in fields(self):
             v = getattr(self, f.name)
+            if f.name == "mutual_support":
+                if not isinstance(v, bool):
+                    raise ValueError(f"{f.name}: must be a bool, got {v!r}")
+                continue
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise ValueError(f"{f.name}: must be a finite number, got {v!r}")
             if v < 0:
@@ -728,6 +733,19 @@ def _classify(scan, regs, planes, corners, ring, s, map_lines):
                     hosts[q] = [(w, s.recess_min, s.recess_max)]
                     changed = True
                     break
+        # mutual support: a one-beam region whose line would host another's vertex as a door's
+        # recess (and whose own ranges do not lean to a point) is a wall, the other its corner
+        if s.mutual_support:
+            for i in range(n):
+                if kinds[i] != "?" or i in ghosts or i in curved:
+                    continue
+                for j in range(n):
+                    if j != i and kinds[j] == "?" and j not in ghosts and _hosts(planes[i], corners[j], regs[j], h, s):
+                        kinds[i] = "plane"
+                        kinds[j] = "corner"
+                        hosts[j] = [(planes[i], s.recess_min, s.recess_max)]
+                        changed = True
+                        break
         # two one-beam walls meeting at a third region's vertex: a room or hall corner
         amb = [q for q in range(n) if kinds[q] == "?" and q not in ghosts and q not in curved]
         for i in amb:
