@@ -1,0 +1,108 @@
+"""The sonar interpreter on seeded scans of the simulator's echo physics (mobi_sim.sonar_model, the
+same model the sim node runs) in three worlds, scored against the simulator's truth labels (which
+the interpreter never reads). A small seeded subset of ``mobi experiment sonar_features`` (50 seeds,
+docs/sonar.md); the floors below are what the interpreter achieves, the experiment records how far
+that is from the issue's targets."""
+import math
+
+import numpy as np
+import pytest
+
+from mobi_common.description import load_robot
+from mobi_sim.world import load_world
+from mobi_sonar.evaluation import evaluate, simulate_scan, _majority
+from mobi_sonar.features import InterpretSettings, Ring, interpret, resolve_two_views
+
+ROBOT = load_robot()
+RING = Ring.from_robot(ROBOT)
+
+
+@pytest.fixture(scope="module")
+def metrics():
+    return evaluate(list(range(6)), robot=ROBOT)
+
+
+def test_wall_lines_match_the_true_walls(metrics):
+    ln = metrics["lines"]
+    assert ln["matched"] >= 20
+    assert ln["angle_err_deg_median_over_scans"] <= 1.0            # issue 11: <= 1 deg
+    assert ln["offset_err_m_median_over_scans"] <= 0.02            # issue 11: <= 2 cm
+    assert ln["unmatched"] <= 0.1 * ln["matched"]
+    # the covariance: the median NEES of 2 dof is ln 4 = 1.39 for a consistent estimator
+    assert 0.9 <= ln["nees_median"] <= 2.2
+
+
+def test_corners_are_rarely_invented(metrics):
+    c = metrics["corners"]
+    assert c["certain"] >= 10
+    assert c["precision"] >= 0.75          # 50 seeds: 0.91 (docs/sonar.md)
+    assert c["recall_within_3m"] >= 0.3
+    assert c["position_err_m_median"] <= 0.08
+
+
+def test_specular_flags_and_free_space(metrics):
+    sp = metrics["specular"]
+    assert sp["precision"] >= 0.8 and sp["recall"] >= 0.5
+    # no true wall inside the free-space polygon by more than 5 cm, in any scan
+    assert metrics["free_space"]["max_intrusion_m"] <= 0.05
+
+
+def _hypotheses(world, pose, seed):
+    """(line, corner, truth mechanism) of every one-beam region of a scan at ``pose`` (map), in map."""
+    from mobi_sonar.features import bearing_groups, fit_corner, fit_plane, regions
+
+    sim = simulate_scan(world, pose, ROBOT, seed, pose_cov_end=np.zeros((3, 3)))
+    s = InterpretSettings()
+    regs = regions(bearing_groups(sim.data, s), sim.data, RING, s)
+    out = []
+    for r in regs:
+        if abs(r.width - 2 * RING.half_angle) > s.beam_width_slack:
+            continue
+        ln, co = fit_plane(sim.data, r, RING, s), fit_corner(sim.data, r, RING, s)
+        if ln is None or co is None:
+            continue
+        mech, owner, frac = _majority(sim.truth, [int(sim.data.index[i]) for i in r.readings])
+        if frac >= 0.9 and mech in ("plane", "dihedral"):
+            out.append((ln, co, mech, owner))
+    return out
+
+
+def test_two_viewpoints_resolve_one_beam_segments_of_the_hallway():
+    """From a stop in the default hallway and three others 1 m or so away, the one-beam segments seen
+    from both (wall echoes and door-corner echoes alike) are resolved into the class the truth says,
+    or left ambiguous; never the wrong one. The motion between the stops is known exactly here."""
+    from mobi_common import se2
+
+    world = load_world()
+    A = np.array([2.0, 0.0, 0.0])
+    ha = _hypotheses(world, A, 11)
+    resolved = {"plane": 0, "corner": 0}
+    for k, B in enumerate(([3.0, -0.2, 0.3], [1.0, 0.2, 0.3], [1.2, -0.3, 0.0])):
+        B = np.array(B)
+        hb = _hypotheses(world, B, 12 + k)
+        T_ab = se2.compose(se2.inverse(A), B)
+        for la, ca, mech, owner in ha:
+            for lb, cb, mech_b, owner_b in hb:
+                if owner_b != owner or mech_b != mech:
+                    continue
+                kind, _, _ = resolve_two_views(la, ca, lb, cb, T_ab, np.diag([1e-6, 1e-6, 1e-8]))
+                want = "corner" if mech == "dihedral" else "plane"
+                assert kind in (want, "ambiguous"), (B, owner, mech, kind)
+                resolved[want] += kind == want
+    assert resolved["corner"] >= 2 and resolved["plane"] >= 2, resolved
+
+
+def test_the_experiment_command_writes_metrics_and_figures(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    out = tmp_path / "exp"
+    run = subprocess.run([sys.executable, "-m", "mobi_launch.cli", "experiment", "sonar_features", "--seeds", "3",
+                          "--out", str(out)], capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-2000:]
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["scans"] == 3 and m["lines"]["matched"] > 0
+    for name in ("sonar_features.png", "fig7_default_hallway.png", "fig7_t_junction.png", "fig7_room_posts.png"):
+        assert (out / name).stat().st_size > 10_000, name
+    assert "[experiment] walls:" in run.stdout and "scan 3/3" in run.stdout
