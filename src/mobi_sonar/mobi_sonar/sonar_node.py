@@ -46,7 +46,7 @@ from std_srvs.srv import Trigger
 
 from mobi_common import se2
 from mobi_common.description import load_robot
-from mobi_common.node_util import LATCHED_QOS, SENSOR_QOS, Diagnostics, declare_settings, run_node
+from mobi_common.node_util import LATCHED_QOS, Diagnostics, declare_settings, run_node
 from mobi_interfaces.action import FollowPath, RotationalScan
 from mobi_interfaces.msg import SonarFeatures, SonarReading, SonarScan
 
@@ -112,8 +112,8 @@ class SonarNode(Node):
         self.scan_pub = self.create_publisher(SonarScan, topics.SCAN, LATCHED_QOS)
         self.feat_pub = self.create_publisher(SonarFeatures,
                                               topics.FEATURES, LATCHED_QOS)
-        self.create_subscription(Range, topics.SONAR_RANGE, self._on_range, SENSOR_QOS, callback_group=g_in)
-        self.create_subscription(Odometry, topics.ODOM, self._on_odom, SENSOR_QOS, callback_group=g_in)
+        self.create_subscription(Range, topics.SONAR_RANGE, self._on_range, topics.INPUT_QOS, callback_group=g_in)
+        self.create_subscription(Odometry, topics.ODOM, self._on_odom, topics.INPUT_QOS, callback_group=g_in)
         self.follow = ActionClient(self, FollowPath, topics.FOLLOW_PATH, callback_group=g_act)
         self._server = ActionServer(self, RotationalScan, topics.ROTATIONAL_SCAN, self._execute,
                                     goal_callback=self._on_goal, cancel_callback=lambda _: CancelResponse.ACCEPT,

@@ -1,4 +1,6 @@
-"""Topic, service and action names of mobi_sonar (relative; remap freely)."""
+"""Topic, service and action names of mobi_sonar (relative; remap freely) and the QoS of its inputs."""
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
 SONAR_RANGE = "sonar/range"
 ODOM = "odom"
 SCAN = "sonar/scan"
@@ -6,3 +8,8 @@ FEATURES = "sonar/features"
 ROTATIONAL_SCAN = "sonar/rotational_scan"
 PASSIVE_SCAN = "sonar/passive_scan"
 FOLLOW_PATH = "base/follow_path"
+
+#: best effort (REP-2003 sensor data at the consumer) with a deep queue: the simulator publishes the
+#: firings of a burst of physics steps together (up to 64 readings), odometry at 50 Hz
+INPUT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=500,
+                       reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE)

@@ -1,0 +1,106 @@
+"""The sonar node in-process with a Probe standing in for the simulator and the base: bad readings
+are refused and counted on /diagnostics without a crash; a passive scan tags readings with the
+odometry pose interpolated at their stamps and publishes features."""
+import math
+import threading
+
+import pytest
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from nav_msgs.msg import Odometry
+from rclpy.context import Context
+from rclpy.executors import MultiThreadedExecutor
+from sensor_msgs.msg import Range
+from std_srvs.srv import Trigger
+
+from mobi_common.node_util import LATCHED_QOS, RELIABLE_QOS, SENSOR_PUB_QOS
+from mobi_common.testing import Probe
+from mobi_interfaces.msg import SonarFeatures, SonarScan
+from mobi_sonar.sonar_node import SonarNode
+
+
+@pytest.fixture
+def sonar_node():
+    ctx = Context()
+    rclpy.init(context=ctx)
+    node = SonarNode(context=ctx)
+    ex = MultiThreadedExecutor(num_threads=3, context=ctx)
+    ex.add_node(node)
+    th = threading.Thread(target=ex.spin, daemon=True)
+    th.start()
+    try:
+        yield node
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+        th.join(timeout=5.0)
+
+
+def rng_msg(k, r, t_ns, frame=None):
+    m = Range()
+    m.header.stamp.sec, m.header.stamp.nanosec = divmod(int(t_ns), 1_000_000_000)
+    m.header.frame_id = frame if frame is not None else f"sonar_{k}"
+    m.range = float(r)
+    return m
+
+
+def odom_msg(t_ns, x, yaw):
+    m = Odometry()
+    m.header.stamp.sec, m.header.stamp.nanosec = divmod(int(t_ns), 1_000_000_000)
+    m.header.frame_id = "odom"
+    m.pose.pose.position.x = float(x)
+    m.pose.pose.orientation.z, m.pose.pose.orientation.w = math.sin(yaw / 2), math.cos(yaw / 2)
+    cov = [0.0] * 36
+    cov[0] = cov[7] = 1e-4
+    cov[35] = 1e-5
+    m.pose.covariance = cov
+    return m
+
+
+def test_bad_readings_are_counted_and_a_passive_scan_is_interpreted(sonar_node):
+    with Probe("sonar_probe") as probe:
+        probe.subscribe("/diagnostics", DiagnosticArray, RELIABLE_QOS)
+        probe.subscribe("sonar/features", SonarFeatures, LATCHED_QOS)
+        probe.subscribe("sonar/scan", SonarScan, LATCHED_QOS)
+        pr = probe.node.create_publisher(Range, "sonar/range", SENSOR_PUB_QOS)
+        po = probe.node.create_publisher(Odometry, "odom", SENSOR_PUB_QOS)
+        cli = probe.node.create_client(Trigger, "sonar/passive_scan")
+        probe.wait_for(lambda: pr.get_subscription_count() and po.get_subscription_count() and cli.service_is_ready(),
+                       10.0, "discovery")
+        for t in range(0, 11):                      # 1 s of odometry at 10 Hz, moving along x
+            po.publish(odom_msg(t * 100_000_000, 0.1 * t, 0.0))
+        probe.wait_for(lambda: len(sonar_node._odom_t) == 11, 10.0, "odometry")
+        pr.publish(rng_msg(0, math.nan, 50_000_000))                       # NaN: invalid
+        pr.publish(rng_msg(0, 50.0, 60_000_000))                           # beyond max: should be +inf
+        pr.publish(rng_msg(0, 2.0, 70_000_000, frame="camera_left"))       # not a sonar
+        pr.publish(rng_msg(0, 2.0, 70_000_000, frame="sonar_99"))          # no such sensor
+        probe.wait_for(lambda: sum(sonar_node.diag.counts.values()) == 4, 10.0, "four rejections")
+        assert sonar_node.diag.counts == {"nan_range": 1, "range_out_of_limits": 1, "wrong_frame": 2}
+        # the rejections reach /diagnostics
+        def reported():
+            for m in probe.messages.get("/diagnostics", []):
+                for st in m.status:
+                    kv = {v.key: v.value for v in st.values}
+                    if kv.get("rejected.wrong_frame") == "2":
+                        return True
+            return False
+        probe.wait_for(reported, 10.0, "rejections on /diagnostics")
+        # good readings: +inf is a reading (no echo), finite ones in limits
+        for i in range(24):
+            pr.publish(rng_msg(i % 12, 1.5 if i % 3 else math.inf, 100_000_000 + i * 30_000_000))
+        probe.wait_for(lambda: len(sonar_node._reads) == 24, 10.0, "24 readings")
+        res = probe.wait_for_future(cli.call_async(Trigger.Request()), 10.0, "passive scan")
+        assert res.success, res.message
+        scan = probe.wait_for(lambda: probe.last("sonar/scan"), 10.0, "sonar/scan")
+        assert scan.header.frame_id == "odom" and len(scan.readings) == 24
+        r0 = scan.readings[0]                          # stamp 0.1 s: odometry x = 0.1 exactly
+        assert r0.robot_pose.x == pytest.approx(0.1) and r0.bearing == pytest.approx(0.0)
+        r5 = scan.readings[5]                          # stamp 0.25 s: interpolated between 0.2 and 0.3
+        assert r5.robot_pose.x == pytest.approx(0.25) and r5.bearing == pytest.approx(5 * math.pi / 6)
+        assert r5.robot_pose_covariance[0] == pytest.approx(1e-4)
+        feats = probe.wait_for(lambda: probe.last("sonar/features"), 10.0, "sonar/features")
+        assert feats.header.frame_id == "odom" and feats.rejected == 0
+        # nothing new since: the next passive scan says so
+        res = probe.wait_for_future(cli.call_async(Trigger.Request()), 10.0, "passive scan")
+        assert not res.success and "no readings" in res.message
