@@ -328,7 +328,8 @@ def summarize(rows) -> dict:
                   "offset_err_m_median": float(np.median(np.abs(le[:, 0]))) if n else math.nan,
                   "nees_mean": float(np.mean(le[:, 2])) if n else math.nan,
                   "nees_band_95": [float(band[0]), float(band[1])],
-                  "nees_median": float(np.median(le[:, 2])) if n else math.nan},
+                  "nees_median": float(np.median(le[:, 2])) if n else math.nan,
+                  "nees_frac_over_chi2_95": float(np.mean(le[:, 2] > 5.991)) if n else math.nan},
         "corners": {"certain": matched + false, "matched": matched, "false": false,
                     "precision": matched / (matched + false) if matched + false else math.nan,
                     "seen": seen, "found": found, "recall": found / seen if seen else math.nan,
@@ -340,6 +341,8 @@ def summarize(rows) -> dict:
                     "position_err_m_median_within_3m": float(np.median([e for r in rows for e in r[3].corner_err_near]))
                     if any(r[3].corner_err_near for r in rows) else math.nan,
                     "nees_mean": float(np.mean(cn)) if nc else math.nan,
+                    "nees_median": float(np.median(cn)) if nc else math.nan,
+                    "nees_frac_over_chi2_95": float(np.mean(cn > 5.991)) if nc else math.nan,
                     "nees_band_95": [float(cband[0]), float(cband[1])]},
         "specular": {"true": sp_t, "flagged": sp_f, "hits": sp_h,
                      "precision": sp_h / sp_f if sp_f else math.nan, "recall": sp_h / sp_t if sp_t else math.nan},

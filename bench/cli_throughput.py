@@ -15,7 +15,7 @@ the lockstep simulator). Prints messages per second handled and published, and t
 Lockstep (the default): /clock goes out once per wheels/state tick (50 Hz of sim time);
 ``--no-lockstep``: /clock every physics step (200 Hz).
 
-    python src/mobi_cli/bench/cli_throughput.py [--seconds 10] [--domain 90] [--no-lockstep]
+    python bench/cli_throughput.py [--seconds 10] [--domain 90] [--no-lockstep]
 """
 from __future__ import annotations
 
