@@ -20,6 +20,12 @@ Experiments:
                 per world. Exit code 0 when it ran (the numbers are the result).
 
     mobi experiment sonar_features [--seeds 1-50] [--out DIR]
+
+``fig11``       the world model (mobi_worldmodel.fig11): 8 stops along a hallway, stereo at several
+                head pans, correspondence, the pairwise / full / batch merges against truth.
+                Writes per-seed JSON, ``metrics.json``, Fig 11, Fig 10 and Fig 4 (docs/worldmodel.md).
+
+    mobi experiment fig11 [--seeds 1-50] [--out DIR] [--world FILE]
 """
 from __future__ import annotations
 
@@ -32,7 +38,8 @@ import time
 from pathlib import Path
 
 EXPERIMENTS = {"demo_seeds": "the main job for each seed: exit codes, corner errors, NEES (metrics + figure)",
-               "sonar_features": "sonar interpretation on seeded scans of three worlds against truth (metrics + figures)"}
+               "sonar_features": "sonar interpretation on seeded scans of three worlds against truth (metrics + figures)",
+               "fig11": "the world model's Fig 11: 8 stops, stereo, correspondence, pairwise / full / batch merge against truth"}
 
 _CORNER = re.compile(r"corner (\d): odom \(\s*([-\d.]+),\s*([-\d.]+),\s*([-\d.]+) deg\)\s+truth \(\s*([-\d.]+),"
                      r"\s*([-\d.]+),\s*([-\d.]+) deg\)\s+error \(\s*([-\d.]+) cm,\s*([-\d.]+) cm,\s*([-\d.]+) deg\)"
@@ -166,6 +173,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", default="1-10", help="seeds: N, N-M or a comma list (default 1-10)")
     ap.add_argument("--out", default=None, help="output directory (default runs/experiment-<name>-<time>)")
     ap.add_argument("--no-record", action="store_true", help="do not record a bag per run")
+    ap.add_argument("--world", default=None, help="fig11: world file (default: the shipped hallway)")
     args = ap.parse_args(argv)
     try:
         seeds = parse_seeds(args.seeds)
@@ -175,6 +183,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"[experiment] {args.name}: seeds {seeds}; writing to {out}", flush=True)
     if args.name == "sonar_features":
         return sonar_features(seeds, out)
+    if args.name == "fig11":
+        from mobi_worldmodel.fig11 import run as fig11_run
+        return fig11_run(seeds, out, args.world)
     return demo_seeds(seeds, out, ["--no-record"] if args.no_record else [])
 
 

@@ -1,0 +1,468 @@
+"""The Fig 11 experiment, offline and in-process (no ROS): `mobi experiment fig11`.
+
+Per seed: the robot stops 8 times about 1.2 m apart along a hallway. Its true legs follow the
+hallway (small seeded jitter); the odometry reading of each leg is the true leg plus an error
+drawn from the base's covariance model (mobi_base.odometry, the defaults fitted to mobi_sim's
+slip), so odometry-only chaining drifts as in the sim (about 3° heading sigma after 8.4 m). At
+each stop the head pans to ``pans`` (both walls, ahead and behind); each pair is rendered by
+mobi_sim.camera_model at the true pose and pan and processed by the real mobi_stereo pipeline with
+the head angles the encoders report (true + N(0, angle_sigma), one draw per view, as the sim's
+pan_tilt/state). Edges are put into correspondence (mobi_worldmodel.correspond) against the
+pairwise filter's prediction of the previous stop's points and against the earlier views of the
+same stop, and merged with (a) the pairwise filter online; (b) the full joint filter and (c) the
+batch optimum then run on the same recorded problem. Truth (sim poses, truth_verticals) is used
+only to score. The same images are then re-used with the odometry heading noise scaled 4x
+(q x 16): plain single-step EKF against the IEKF.
+
+Writes DIR/seed<N>.json (the problem, the decisions, the estimates, the truth; schema in
+docs/worldmodel.md), DIR/metrics.json, DIR/fig11.png, DIR/fig10.png, DIR/fig4.png.
+"""
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Dict, List, Optional
+
+import numpy as np
+from scipy.stats import chi2
+
+from mobi_common import se2
+
+from .correspond import CorrespondSettings, Edge, correspond
+from .merge import Estimate, MergeSettings, PairwiseFilter, batch, full_ekf, odometry_only, pairwise
+from .problem import Observation, Problem, View
+
+__all__ = ["Fig11Settings", "stereo_run", "build_problem", "run_seed", "run"]
+
+
+@dataclass(frozen=True)
+class Fig11Settings:
+    """The experiment's settings."""
+
+    n_stops: int = 8
+    spacing: float = 1.2                   # [m] between stops
+    pans: tuple = (0.0, 0.75, -0.75, 1.5, -1.5, 2.3, -2.3)   # [rad] head pans per stop
+    max_range: float = 8.0                 # [m] edges farther than this are not used
+    jitter_xy: float = 0.05                # [m] truth path jitter (uniform half-width)
+    jitter_yaw: float = 0.02               # [rad]
+    heading_scale: float = 1.0             # scales the odometry heading sigma (q by its square)
+    coarse_gate_scale: float = 9.0         # pass-1 motion covariance inflation (<= 1: one pass only)
+    merge: MergeSettings = MergeSettings()
+    correspond: CorrespondSettings = CorrespondSettings()
+
+
+def _rig():
+    from mobi_common.description import load_robot
+    from mobi_sim.camera_model import Rig
+    return Rig.from_description(load_robot())
+
+
+def _truth_path(world, s: Fig11Settings, rng) -> np.ndarray:
+    """(n, 3) true stop poses in map along the start heading."""
+    x0 = np.array(world.robot_start, dtype=float)
+    out = [x0]
+    c, sn = math.cos(x0[2]), math.sin(x0[2])
+    for i in range(1, s.n_stops):
+        a = s.spacing * i + rng.uniform(-s.jitter_xy, s.jitter_xy)
+        b = rng.uniform(-s.jitter_xy, s.jitter_xy)
+        out.append(np.array([x0[0] + c * a - sn * b, x0[1] + sn * a + c * b,
+                             se2.wrap(x0[2] + rng.uniform(-s.jitter_yaw, s.jitter_yaw))]))
+    return np.array(out)
+
+
+def view_covariance(res, cam, pan: float, pan_sigma: float, tilt_sigma: float) -> np.ndarray:
+    """Joint (2m, 2m) covariance of one view's edges: the stereo's 2x2 blocks on the diagonal and
+    the common head error off it, σ_pan² g_i g_jᵀ + σ_tilt² k_i k_jᵀ, with g = perp(p) and
+    k = kz (cos pan, sin pan), kz = -Z y_row / f: the pan and tilt sensitivities of
+    mobi_stereo.triangulation.head_to_base (pan axis at the base_link origin)."""
+    m = len(res)
+    if m == 0:
+        return np.zeros((0, 0))
+    g = np.column_stack([-res.xy[:, 1], res.xy[:, 0]])
+    y_row = 0.5 * (res.left.row_top + res.left.row_bottom) + (res.row_offset - cam.cy)
+    kz = -res.head_xz[:, 1] * y_row / cam.f
+    k = kz[:, None] * np.array([math.cos(pan), math.sin(pan)])[None, :]
+    G, Kv = g.reshape(-1), k.reshape(-1)
+    R = pan_sigma ** 2 * np.outer(G, G) + tilt_sigma ** 2 * np.outer(Kv, Kv)
+    for i in range(m):
+        R[2 * i:2 * i + 2, 2 * i:2 * i + 2] = res.cov[i]
+    return 0.5 * (R + R.T)
+
+
+def stereo_run(world, seed: int, s: Fig11Settings = Fig11Settings()) -> dict:
+    """Render and process every view of one seed's path. Returns truth poses and per stop a list
+    of views {pan, pan_measured, xy, cov (2x2 blocks), R (joint), chars, truth ids}."""
+    from mobi_sim.camera_model import RenderSettings, Scene, render_pair, truth_verticals
+    from mobi_stereo.pipeline import CameraModel, StereoSettings, process_pair
+
+    rig = _rig()
+    cam = CameraModel(rig.f, rig.cx, rig.cy, rig.width, rig.height, rig.baseline)
+    scene = Scene.from_world(world)
+    st_all = RenderSettings(truth_min_contrast=0.0)
+    settings = StereoSettings()
+    rng = np.random.default_rng([seed, 11])
+    poses = _truth_path(world, s, rng)
+    stops = []
+    for i, pose in enumerate(poses):
+        views = []
+        for pan in s.pans:
+            left, right = render_pair(scene, pose, pan, 0.0, rig, RenderSettings(), rng)
+            pan_m = pan + rng.normal(0.0, rig.angle_sigma)
+            tilt_m = rng.normal(0.0, rig.angle_sigma)
+            res = process_pair(left, right, cam, pan_m, tilt_m, settings, rig.angle_sigma, rig.head_height)
+            keep = np.hypot(res.xy[:, 0], res.xy[:, 1]) <= s.max_range if len(res) else np.zeros(0, bool)
+            sig_tilt = math.hypot(rig.angle_sigma, tilt_m) if abs(tilt_m) < settings.detilt_min_tilt else rig.angle_sigma
+            R = view_covariance(res, cam, pan_m, rig.angle_sigma, sig_tilt)
+            idx = np.nonzero(keep)[0]
+            sel = np.concatenate([[2 * a, 2 * a + 1] for a in idx]).astype(int) if len(idx) else np.zeros(0, int)
+            truth = truth_verticals(scene, pose, pan, 0.0, rig, st_all)
+            A = np.array([[t.column_left, t.column_right] for t in truth]).reshape(-1, 2)
+            tids = []
+            for a in idx:
+                c = np.array([res.column_left[a], res.column_right[a]])
+                d = np.abs(A - c).max(axis=1) if len(A) else np.array([np.inf])
+                j = int(np.argmin(d))
+                tids.append(truth_id(truth[j]) if d[j] <= 2.0 else None)
+            views.append(dict(pan=float(pan), pan_measured=float(pan_m), xy=res.xy[idx], cov=res.cov[idx],
+                              R=R[np.ix_(sel, sel)], polarity=res.left.polarity[idx].astype(int),
+                              grey_left=res.left.grey_left[idx].astype(float),
+                              grey_right=res.left.grey_right[idx].astype(float),
+                              contrast=res.left.contrast[idx].astype(float), truth=tids))
+        stops.append(views)
+    return dict(poses=poses, stops=stops, rig=rig)
+
+
+def truth_id(t) -> str:
+    """Truth edge id: owner@x,y (map) for fixed verticals; a round post's silhouette (which moves
+    with the viewpoint) is one id per post and side, owner@silhouette."""
+    if ".silhouette_" in t.owner:
+        return f"{t.owner}@silhouette"
+    return f"{t.owner}@{t.map_xy[0]:.3f},{t.map_xy[1]:.3f}"
+
+
+def truth_verticals_all(scene):
+    """(id, map_xy) of every candidate vertical of the scene (ids as in :func:`stereo_run`)."""
+    return [(f"{o}@{v[0]:.3f},{v[1]:.3f}", (float(v[0]), float(v[1]))) for o, v in zip(scene.vertical_owner, scene.verticals)]
+
+
+def odometry_legs(poses: np.ndarray, seed: int, s: Fig11Settings):
+    """Odometry readings of the legs: true leg + a draw from the base's covariance model."""
+    from mobi_base.odometry import OdometrySettings, step_covariance
+
+    o = OdometrySettings()
+    o = replace(o, q=o.q * s.heading_scale ** 2, k_phi=o.k_phi * s.heading_scale ** 2)
+    rng = np.random.default_rng([seed, 7])
+    links, covs = [], []
+    for i in range(1, len(poses)):
+        true = se2.compose(se2.inverse(poses[i - 1]), poses[i])
+        d = np.array([true[0], true[1], true[2]])
+        C = step_covariance(d, o)
+        e = rng.multivariate_normal(np.zeros(3), C)
+        m = true + e
+        m[2] = se2.wrap(m[2])
+        links.append(m)
+        covs.append(C)
+    return np.array(links), np.array(covs)
+
+
+def coarse_motion(filt: PairwiseFilter, pred, last_obs, views, T, C, s: "Fig11Settings"):
+    """Pass 1 of the correspondence: unambiguous matches under the motion covariance inflated by
+    ``coarse_gate_scale``, and a provisional merge of the motion from them alone. The decisions
+    are then taken (pass 2) with the χ²₂ 95 % gate around the prediction through this motion, so
+    that one leg's large odometry error does not leave every re-observation outside the gate."""
+    import copy
+    pred_c = filt.predict(T, np.asarray(C) * s.coarse_gate_scale)
+    tracks, z, blocks = [], [], []
+    for vw in views:
+        cands = [Edge(m, c, last_obs[k].polarity, last_obs[k].grey_left, last_obs[k].grey_right,
+                      last_obs[k].contrast, k) for k, m, c in pred_c]
+        obs_e = [Edge(vw["xy"][a], vw["cov"][a], int(vw["polarity"][a]), float(vw["grey_left"][a]),
+                      float(vw["grey_right"][a]), float(vw["contrast"][a])) for a in range(len(vw["xy"]))]
+        cr = correspond(cands, obs_e, s.correspond)
+        sel = [a for a in range(len(obs_e)) if cr.assign[a] is not None and cr.assign[a] not in tracks]
+        for a in sel:
+            tracks.append(cr.assign[a])
+            z.append(vw["xy"][a])
+        idx = np.concatenate([[2 * a, 2 * a + 1] for a in sel]).astype(int) if sel else np.zeros(0, int)
+        blocks.append(vw["R"][np.ix_(idx, idx)])
+    if len(tracks) < 2:
+        return T, C
+    from scipy.linalg import block_diag
+    f = copy.deepcopy(filt)
+    info = f.step(T, C, tracks, np.concatenate(z), block_diag(*blocks))
+    return info["posterior"]
+
+
+def build_problem(run_data: dict, links: np.ndarray, covs: np.ndarray, s: Fig11Settings):
+    """Correspondence and the pairwise filter online, stop after stop. Returns (problem, filter, stats)."""
+    n = len(run_data["stops"])
+    prob = Problem(n, links, covs)
+    filt = PairwiseFilter(s.merge)
+    next_track = 0
+    counts = []
+    for i, views in enumerate(run_data["stops"]):
+        # characteristics of the tracks carried in the filter: those of their latest observation
+        last_obs: Dict[int, Observation] = {}
+        for o in prob.observations:
+            last_obs[o.track] = o
+        pred = []
+        if i > 0:
+            pred = filt.predict(links[i - 1], covs[i - 1])
+            if s.coarse_gate_scale > 1:
+                T_c, C_c = coarse_motion(filt, pred, last_obs, views, links[i - 1], covs[i - 1], s)
+                pred = filt.predict(T_c, C_c)
+        here: Dict[int, Observation] = {}         # tracks observed at this stop (first observation)
+        stop_tracks, stop_z, stop_obs = [], [], []
+        stop_counts = dict(matched=0, new=0, rejected=0, views=len(views), edges=0)
+        for vw in views:
+            m = len(vw["xy"])
+            stop_counts["edges"] += m
+            cands = []
+            for key, mean, cov in pred:
+                if key in here:
+                    continue
+                lo = last_obs[key]
+                cands.append(Edge(mean, cov, lo.polarity, lo.grey_left, lo.grey_right, lo.contrast, key))
+            for key, o in here.items():
+                cands.append(Edge(o.mean, o.cov, o.polarity, o.grey_left, o.grey_right, o.contrast, key))
+            obs_e = [Edge(vw["xy"][a], vw["cov"][a], int(vw["polarity"][a]), float(vw["grey_left"][a]),
+                          float(vw["grey_right"][a]), float(vw["contrast"][a])) for a in range(m)]
+            cr = correspond(cands, obs_e, s.correspond)
+            ids = []
+            for a in range(m):
+                if cr.assign[a] is None:
+                    t = next_track
+                    next_track += 1
+                else:
+                    t = cr.assign[a]
+                o = Observation(frame=i, view=len(prob.views), mean=np.array(vw["xy"][a]), cov=np.array(vw["cov"][a]),
+                                track=t, polarity=int(vw["polarity"][a]), grey_left=float(vw["grey_left"][a]),
+                                grey_right=float(vw["grey_right"][a]), contrast=float(vw["contrast"][a]),
+                                status=cr.status[a], truth=vw["truth"][a])
+                prob.observations.append(o)
+                ids.append(len(prob.observations) - 1)
+                here.setdefault(t, o)
+                stop_tracks.append(t)
+                stop_z.append(o.mean)
+                stop_counts[cr.status[a]] += 1
+            prob.views.append(View(frame=i, pan=vw["pan"], obs=ids, cov=vw["R"]))
+        from .merge import view_blocks
+        ks = [k for v in prob.views_of(i) for k in prob.views[v].obs]
+        z = np.concatenate(stop_z) if stop_z else np.zeros(0)
+        info = filt.step(None if i == 0 else links[i - 1], None if i == 0 else covs[i - 1], stop_tracks, z,
+                         view_blocks(prob, ks))
+        stop_counts["iterations"] = info["iterations"]
+        counts.append(stop_counts)
+    return prob, filt, counts
+
+
+def _truth_in_f0(run_data, world):
+    X0 = run_data["poses"][0]
+    return np.array([se2.compose(se2.inverse(X0), p) for p in run_data["poses"]])
+
+
+def _point_truth_f0(prob: Problem, X0) -> Dict[int, Optional[np.ndarray]]:
+    """track -> true position in F_0 (majority truth id of its observations; None if unlabelled or mixed)."""
+    out = {}
+    for t, ks in prob.tracks().items():
+        ids = [prob.observations[k].truth for k in ks]
+        if any(x is None for x in ids) or len(set(ids)) != 1 or ids[0].endswith("@silhouette"):
+            out[t] = None
+            continue
+        xy = np.array([float(v) for v in ids[0].rsplit("@", 1)[1].split(",")])
+        c, s = math.cos(X0[2]), math.sin(X0[2])
+        d = xy - X0[:2]
+        out[t] = np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]])
+    return out
+
+
+def score(prob: Problem, est: Estimate, truth_poses: np.ndarray, pts_truth, merged: set) -> dict:
+    e = se2.difference(est.poses[-1], truth_poses[-1])
+    C = est.pose_covs[-1]
+    nees = float(e @ np.linalg.solve(C, e)) if np.all(np.linalg.eigvalsh(C) > 0) else float("nan")
+    errs = [np.linalg.norm(est.points[t][0] - pts_truth[t]) for t in merged if pts_truth.get(t) is not None and t in est.points]
+    pn = [float((est.points[t][0] - pts_truth[t]) @ np.linalg.solve(est.points[t][1], est.points[t][0] - pts_truth[t]))
+          for t in merged if pts_truth.get(t) is not None and t in est.points and np.linalg.det(est.points[t][1]) > 0]
+    return {"final_pos_err_m": float(np.hypot(e[0], e[1])), "final_yaw_err_rad": float(abs(e[2])), "nees": nees,
+            "final_error": e.tolist(), "points_rms_m": float(np.sqrt(np.mean(np.square(errs)))) if errs else float("nan"),
+            "points_nees": float(np.mean(pn)) if pn else float("nan"), "n_points": len(errs)}
+
+
+def correspondence_score(prob: Problem) -> dict:
+    """Decided matches that are true (truth ids), and true re-observations that were matched.
+
+    A re-observation is an observation whose truth id was already observed at this stop by an
+    earlier view or at the previous stop (the candidates the correspondence is offered)."""
+    first_truth = {}
+    seen_at: Dict[str, set] = {}
+    tp = fp = reobs = reobs_matched = 0
+    order = sorted(range(len(prob.observations)), key=lambda k: (prob.observations[k].frame, prob.observations[k].view))
+    for k in order:
+        o = prob.observations[k]
+        if o.status == "matched":
+            ok = o.truth is not None and first_truth.get(o.track) == o.truth
+            tp += ok
+            fp += not ok
+        if o.truth is not None:
+            fr = seen_at.get(o.truth, set())
+            if o.frame in fr or (o.frame - 1) in fr:
+                reobs += 1
+                reobs_matched += o.status == "matched" and first_truth.get(o.track) == o.truth
+            seen_at.setdefault(o.truth, set()).add(o.frame)
+        first_truth.setdefault(o.track, o.truth)
+    return {"matches": tp + fp, "true_matches": tp, "precision": tp / (tp + fp) if tp + fp else float("nan"),
+            "reobservations": reobs, "reobservations_matched": reobs_matched,
+            "recall": reobs_matched / reobs if reobs else float("nan")}
+
+
+def run_seed(world, seed: int, s: Fig11Settings = Fig11Settings(), variants: bool = True) -> dict:
+    """One seed end to end; returns a dict with the problem, estimates, scores (JSON-ready parts)."""
+    t0 = time.monotonic()
+    rd = stereo_run(world, seed, s)
+    t_stereo = time.monotonic() - t0
+    truth = _truth_in_f0(rd, world)
+    links, covs = odometry_legs(rd["poses"], seed, s)
+    prob, filt, counts = build_problem(rd, links, covs, s)
+    est = {"odometry": odometry_only(prob), "pairwise": filt.estimate()}
+    t1 = time.monotonic()
+    est["full"] = full_ekf(prob, s.merge)
+    t2 = time.monotonic()
+    est["batch"] = batch(prob)
+    t3 = time.monotonic()
+    pts_truth = _point_truth_f0(prob, rd["poses"][0])
+    tracks = prob.tracks()
+    merged = {t for t, ks in tracks.items() if len({prob.observations[k].frame for k in ks}) > 1}
+    scores = {k: score(prob, e, truth, pts_truth, merged) for k, e in est.items()}
+    out = {"seed": seed, "problem": prob, "estimates": est, "truth_poses": truth, "points_truth": pts_truth,
+           "merged": merged, "scores": scores, "correspondence": correspondence_score(prob), "counts": counts,
+           "times_s": {"stereo": t_stereo, "correspond_pairwise": t1 - t0 - t_stereo, "full": t2 - t1, "batch": t3 - t2},
+           "run": rd}
+    if variants:            # heading noise x4 on the same images: single-step EKF against IEKF
+        s4 = replace(s, heading_scale=4.0 * s.heading_scale)
+        l4, c4 = odometry_legs(rd["poses"], seed, s4)
+        v = {}
+        for name, it in (("ekf_single_step", 1), ("iekf", s.merge.iterations)):
+            s_it = replace(s4, merge=replace(s.merge, iterations=it))
+            p4, f4, _ = build_problem(rd, l4, c4, s_it)
+            merged4 = {t for t, ks in p4.tracks().items() if len({p4.observations[k].frame for k in ks}) > 1}
+            v[name] = score(p4, f4.estimate(), truth, _point_truth_f0(p4, rd["poses"][0]), merged4)
+        odo = odometry_only(p4)
+        v["odometry"] = score(p4, odo, truth, {}, set())
+        v["max_heading_err_deg"] = float(np.degrees(np.max(np.abs(se2.wrap(odo.poses[:, 2] - truth[:, 2])))))
+        v["max_leg_heading_err_deg"] = float(np.degrees(np.max(np.abs(se2.wrap(
+            l4[:, 2] - np.array([se2.compose(se2.inverse(truth[i]), truth[i + 1])[2] for i in range(len(l4))]))))))
+        out["heading_x4"] = v
+    return out
+
+
+def seed_json(r: dict) -> dict:
+    prob: Problem = r["problem"]
+    d = prob.to_json()
+    d["seed"] = r["seed"]
+    d["per_stop_counts"] = r["counts"]
+    d["estimates"] = {}
+    for k, e in r["estimates"].items():
+        d["estimates"][k] = {"poses": e.poses.tolist(), "pose_covs": e.pose_covs.tolist(),
+                             "points": [{"track": t, "mean": p.tolist(), "cov": c.tolist(),
+                                         "frames_seen": len({prob.observations[j].frame for j in prob.tracks()[t]}),
+                                         "observations": len(prob.tracks()[t])}
+                                        for t, (p, c) in sorted(e.points.items())]}
+        if e.links is not None:
+            d["estimates"][k]["links"] = e.links.tolist()
+            d["estimates"][k]["link_covs"] = e.link_covs.tolist()
+    d["truth"] = {"poses": r["truth_poses"].tolist(), "poses_map": r["run"]["poses"].tolist(),
+                  "points": [{"track": t, "mean": (p.tolist() if p is not None else None)} for t, p in sorted(r["points_truth"].items())],
+                  "observations": [{"id": k, "truth": o.truth} for k, o in enumerate(prob.observations)]}
+    d["scores"] = r["scores"]
+    d["correspondence_score"] = r["correspondence"]
+    if "heading_x4" in r:
+        d["heading_x4"] = r["heading_x4"]
+    return d
+
+
+def summarize(results: List[dict], world_name: str) -> dict:
+    N = len(results)
+    names = ["odometry", "pairwise", "full", "batch"]
+    m = {"seeds": N, "world": world_name, "estimators": {}, "points_rms_m": {}}
+    for k in names:
+        sc = [r["scores"][k] for r in results]
+        m["estimators"][k] = {"final_pos_err_m": float(np.mean([x["final_pos_err_m"] for x in sc])),
+                              "final_yaw_err_rad": float(np.mean([x["final_yaw_err_rad"] for x in sc])),
+                              "nees": float(np.nanmean([x["nees"] for x in sc])),
+                              "final_pos_rmse_m": float(np.sqrt(np.mean([x["final_pos_err_m"] ** 2 for x in sc]))),
+                              "points_nees": float(np.nanmean([x["points_nees"] for x in sc])) if k != "odometry" else None}
+        m["points_rms_m"][k] = float(np.sqrt(np.nanmean([x["points_rms_m"] ** 2 for x in sc])))
+    lo, hi = chi2.ppf([0.025, 0.975], 3 * N) / N
+    m["nees_band_95"] = [float(lo), float(hi)]
+    e = m["estimators"]
+    m["ratios"] = {"pairwise_over_odometry": e["pairwise"]["final_pos_err_m"] / e["odometry"]["final_pos_err_m"],
+                   "pairwise_over_batch": e["pairwise"]["final_pos_err_m"] / e["batch"]["final_pos_err_m"],
+                   "full_over_batch": e["full"]["final_pos_err_m"] / e["batch"]["final_pos_err_m"]}
+    cs = [r["correspondence"] for r in results]
+    tm, mm = sum(c["true_matches"] for c in cs), sum(c["matches"] for c in cs)
+    rm, ro = sum(c["reobservations_matched"] for c in cs), sum(c["reobservations"] for c in cs)
+    m["correspondence"] = {"precision": tm / mm if mm else None, "recall": rm / ro if ro else None,
+                           "matches": mm, "reobservations": ro,
+                           "per_view_mean": {k: float(np.mean([c[k] / c["views"] for r in results for c in r["counts"]]))
+                                             for k in ("matched", "new", "rejected", "edges")}}
+    if all("heading_x4" in r for r in results):
+        v = {}
+        for k in ("odometry", "ekf_single_step", "iekf"):
+            sc = [r["heading_x4"][k] for r in results]
+            v[k] = {"final_pos_err_m": float(np.mean([x["final_pos_err_m"] for x in sc])),
+                    "final_yaw_err_rad": float(np.mean([x["final_yaw_err_rad"] for x in sc])),
+                    "nees": float(np.nanmean([x["nees"] for x in sc]))}
+        v["max_leg_heading_err_deg_mean"] = float(np.mean([r["heading_x4"]["max_leg_heading_err_deg"] for r in results]))
+        v["max_heading_err_deg_mean"] = float(np.mean([r["heading_x4"]["max_heading_err_deg"] for r in results]))
+        m["heading_noise_x4"] = v
+    m["per_seed"] = [{"seed": r["seed"], **{k: {kk: r["scores"][k][kk] for kk in ("final_pos_err_m", "final_yaw_err_rad", "nees", "points_rms_m")}
+                                            for k in names}, "correspondence": r["correspondence"]} for r in results]
+    m["times_s_mean"] = {k: float(np.mean([r["times_s"][k] for r in results])) for k in results[0]["times_s"]}
+    return m
+
+
+def run(seeds: List[int], out, world: Optional[str] = None, settings: Fig11Settings = Fig11Settings(),
+        variants: bool = True, figures: bool = True) -> int:
+    """The experiment command. Prints one line per seed; returns 0 when it ran."""
+    from mobi_sim.world import load_world
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    w = load_world(world) if world else load_world()
+    t0 = time.monotonic()
+    results = []
+    for n, seed in enumerate(seeds):
+        t = time.monotonic()
+        r = run_seed(w, seed, settings, variants)
+        (out / f"seed{seed}.json").write_text(json.dumps(seed_json(r)))
+        sc = r["scores"]
+        cs = r["correspondence"]
+        print(f"[fig11] {n + 1}/{len(seeds)} seed {seed}: final position error odometry "
+              f"{100 * sc['odometry']['final_pos_err_m']:.1f} cm, pairwise {100 * sc['pairwise']['final_pos_err_m']:.1f}, "
+              f"full {100 * sc['full']['final_pos_err_m']:.1f}, batch {100 * sc['batch']['final_pos_err_m']:.1f}; NEES "
+              f"{sc['pairwise']['nees']:.2f}/{sc['full']['nees']:.2f}/{sc['batch']['nees']:.2f}; matches "
+              f"{cs['true_matches']}/{cs['matches']} true, {cs['reobservations_matched']}/{cs['reobservations']} re-observations "
+              f"[{time.monotonic() - t:.1f} s]", flush=True)
+        if n == 0 and figures:
+            from .figures import fig4, fig10, fig11
+            paths = [fig11(r, w, out / "fig11.png"), fig10(r, out / "fig10.png"), fig4(r, out / "fig4.png")]
+            print(f"[fig11] figures of seed {seed}: {', '.join(str(p) for p in paths)}", flush=True)
+        for k in ("problem", "run"):
+            r.pop(k)
+        results.append(r)
+    m = summarize(results, w.name)
+    m["wall_s"] = time.monotonic() - t0
+    (out / "metrics.json").write_text(json.dumps(m, indent=2))
+    e = m["estimators"]
+    print(f"[fig11] {len(seeds)} seeds in {m['wall_s']:.0f} s: final position error (mean) odometry "
+          f"{100 * e['odometry']['final_pos_err_m']:.1f} cm, pairwise {100 * e['pairwise']['final_pos_err_m']:.2f}, "
+          f"full {100 * e['full']['final_pos_err_m']:.2f}, batch {100 * e['batch']['final_pos_err_m']:.2f}; "
+          f"NEES pairwise {e['pairwise']['nees']:.2f}, full {e['full']['nees']:.2f} (band {m['nees_band_95'][0]:.2f}.."
+          f"{m['nees_band_95'][1]:.2f}); merged points RMS pairwise {100 * m['points_rms_m']['pairwise']:.2f} cm, "
+          f"odometry {100 * m['points_rms_m']['odometry']:.2f} cm; correspondence precision "
+          f"{m['correspondence']['precision']:.3f}, recall {m['correspondence']['recall']:.3f}", flush=True)
+    print(f"[fig11] wrote {out / 'metrics.json'}", flush=True)
+    return 0
