@@ -48,15 +48,36 @@ class RateWindow:
             raise ValueError(f"window must be >= 2, got {window}")
         self.window = int(window)
         self._times: collections.deque[float] = collections.deque(maxlen=self.window)
+        self._seqs: collections.deque = collections.deque(maxlen=self.window)
         self.count = 0            # messages seen in all
         self.backwards = 0        # times that went back (a clock reset): the window restarted
 
-    def add(self, t: float) -> None:
+    def add(self, t: float, seq: int | None = None) -> None:
+        """One message at time ``t`` [s]; ``seq``: its publication sequence number (DDS), when known."""
         if self._times and t < self._times[-1] - 1.0:     # the clock went back (a restarted sim)
             self.backwards += 1
             self._times.clear()
+            self._seqs.clear()
         self._times.append(float(t))
+        self._seqs.append(None if seq is None else int(seq))
         self.count += 1
+
+    def lost(self) -> int:
+        """Messages of the window's publisher that never arrived (0 when sequence numbers are unknown
+        or come from more than one publisher)."""
+        seqs = self._single_publisher_seqs()
+        return 0 if seqs is None else int(seqs.max() - seqs.min() + 1 - len(seqs))
+
+    def _single_publisher_seqs(self):
+        if len(self._seqs) < 2 or any(q is None for q in self._seqs):
+            return None
+        seqs = np.asarray(self._seqs, dtype=float)
+        if len(np.unique(seqs)) != len(seqs):
+            return None                   # repeated numbers: several publishers
+        order = np.argsort(np.asarray(self._times), kind="stable")
+        if np.any(np.diff(seqs[order]) < 0) and np.mean(np.diff(seqs[order]) < 0) > 0.01:
+            return None                   # interleaved sequences: several publishers
+        return seqs
 
     def stats(self) -> RateStats | None:
         """None until two messages at distinct times are in the window."""
@@ -72,6 +93,12 @@ class RateWindow:
         # arrivals exactly ros2cli's (n - 1) / span; for bursts it fits the staircase's mid-points
         t = np.asarray(ts) - ts[0]
         i = np.arange(n, dtype=float)
+        seqs = self._single_publisher_seqs()
+        if seqs is not None:
+            # the publisher's own count (its sequence numbers) over time: messages lost on the way
+            # (a best-effort reader that fell behind) do not lower the rate
+            order = np.argsort(np.asarray(self._times), kind="stable")
+            i = seqs[order] - seqs.min()
         tc = t - t.mean()
         slope = float(np.dot(tc, i - i.mean()) / np.dot(tc, tc))
         mean = 1.0 / slope

@@ -166,6 +166,29 @@ def _subscribe(cli: ros.Cli, msg_type: type, topic: str, qos, callback, raw: boo
     return create_draining_subscription(cli.node, msg_type, topic, callback, qos, limit=1000)
 
 
+def _draining_with_info(cli: ros.Cli, msg_type: type, topic: str, qos, callback, raw: bool = False):
+    """A draining subscription whose callback gets (message, message info): the info holds the
+    publisher's sequence number, so a rate can count messages that never arrived."""
+    holder = {}
+
+    def on_message(msg, info):
+        callback(msg, info)
+        sub = holder["sub"]
+        try:
+            take = sub.handle.take_message
+        except AttributeError:
+            return
+        for _ in range(1000):
+            with sub.handle:
+                taken = take(sub.msg_type, sub.raw)
+            if taken is None:
+                return
+            callback(taken[0], taken[1])
+
+    holder["sub"] = cli.node.create_subscription(msg_type, topic, on_message, qos, raw=raw)
+    return holder["sub"]
+
+
 def _raw_draining(cli: ros.Cli, msg_type: type, topic: str, qos, callback):
     from mobi_common.node_util import take_queued
     holder = {}
@@ -335,19 +358,17 @@ def cmd_hz(cli: ros.Cli, args) -> int:
     clock = cli.node.get_clock()
     seen = {"last": 0}
 
-    def on_msg(msg) -> None:
+    def on_msg(msg, info=None) -> None:
+        seq = info.get("publication_sequence_number") if isinstance(info, dict) else None
         if keep is not None and not keep(msg):
             return
         if stamps:
             st = msg.header.stamp
-            window.add(st.sec + 1e-9 * st.nanosec)
+            window.add(st.sec + 1e-9 * st.nanosec, seq if keep is None else None)
         else:
-            window.add(clock.now().nanoseconds * 1e-9)
+            window.add(clock.now().nanoseconds * 1e-9, seq if keep is None else None)
 
-    if need_msg:
-        _subscribe(cli, msg_type, topic, qos, on_msg)
-    else:
-        _raw_draining(cli, msg_type, topic, qos, lambda _data: window.add(clock.now().nanoseconds * 1e-9))
+    _draining_with_info(cli, msg_type, topic, qos, on_msg, raw=not need_msg)
 
     def report() -> None:
         if window.count == seen["last"]:
@@ -357,6 +378,10 @@ def cmd_hz(cli: ros.Cli, args) -> int:
         s = window.stats()
         if s is not None:
             print(s.format(), flush=True)
+            lost = window.lost()
+            if lost:
+                print(f"\tlost: {lost} of {s.window + lost} in the window (the rate counts them: the "
+                      f"publisher's sequence numbers)", flush=True)
 
     cli.node.create_timer(1.0, report, clock=Clock(clock_type=ClockType.STEADY_TIME))
     cli.spin_until(lambda: False, None)

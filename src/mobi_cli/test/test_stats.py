@@ -59,3 +59,27 @@ def test_bandwidth():
     assert s.bytes_per_s == pytest.approx((1001 + 1002 + 1003 + 1004) / 2.0)
     assert (s.min, s.max, s.count) == (1000, 1004, 5) and math.isclose(s.mean, 1002)
     assert s.format().splitlines()[0] == "2.00 KB/s from 5 messages"
+
+
+def test_rate_counts_lost_messages_by_their_sequence_numbers():
+    """A best-effort reader that fell behind: every third message of a 100 Hz stream lost. The rate
+    from the publisher's sequence numbers stays 100 Hz and the loss is reported; without sequence
+    numbers the received rate is 2/3 of it."""
+    from mobi_cli.stats import RateWindow
+    with_seq, without = RateWindow(1000), RateWindow(1000)
+    for k in range(300):
+        if k % 3 == 2:
+            continue
+        with_seq.add(k * 0.01, seq=k + 1)
+        without.add(k * 0.01)
+    assert with_seq.stats().rate == pytest.approx(100.0, rel=1e-3)
+    assert with_seq.lost() == 99
+    assert without.stats().rate == pytest.approx(200.0 / 3, rel=0.02) and without.lost() == 0
+
+
+def test_several_publishers_fall_back_to_counting():
+    from mobi_cli.stats import RateWindow
+    w = RateWindow(1000)
+    for k in range(200):                       # two publishers, 50 Hz each, sequences interleaved
+        w.add(k * 0.01, seq=k // 2 + 1 + (1000 if k % 2 else 0))
+    assert w.lost() == 0 and w.stats().rate == pytest.approx(100.0, rel=1e-3)
