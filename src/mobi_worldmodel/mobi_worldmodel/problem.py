@@ -89,7 +89,8 @@ class Problem:
                            status=o.get("status", "")) for o in d["observations"]]
         for t in d.get("truth", {}).get("observations", []):
             obs[t["id"]].truth = t["truth"]
-        views = [View(frame=v["frame"], pan=v["pan"], obs=list(v["observations"]), cov=np.array(v["cov"], float))
+        views = [View(frame=v["frame"], pan=v["pan"], obs=list(v["observations"]),
+                      cov=np.array(v["cov"], float).reshape(2 * len(v["observations"]), 2 * len(v["observations"])))
                  for v in d["views"]]
         return cls(n, links, covs, obs, views)
 

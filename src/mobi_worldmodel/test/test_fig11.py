@@ -1,0 +1,72 @@
+"""The Fig 11 experiment through the real stereo pipeline (rendered frames, OpenCV), a seeded
+subset: correspondence precision / recall against the truth edge ids, the pairwise filter against
+odometry and the batch optimum, NEES not wildly off; the experiment command writes its outputs."""
+import json
+
+import numpy as np
+import pytest
+
+from mobi_sim.world import load_world
+from mobi_worldmodel import fig11
+from mobi_worldmodel.problem import Problem
+
+SEEDS = (1, 2, 3)
+
+
+@pytest.fixture(scope="module")
+def runs():
+    w = load_world()
+    return [fig11.run_seed(w, s, variants=False) for s in SEEDS]
+
+
+def test_correspondence_precision_and_recall(runs):
+    tm = sum(r["correspondence"]["true_matches"] for r in runs)
+    mm = sum(r["correspondence"]["matches"] for r in runs)
+    rm = sum(r["correspondence"]["reobservations_matched"] for r in runs)
+    ro = sum(r["correspondence"]["reobservations"] for r in runs)
+    print(f"precision {tm}/{mm}, recall {rm}/{ro}")
+    assert mm >= 200 and tm / mm >= 0.95
+    assert rm / ro >= 0.80
+    for r in runs:                      # counts per view add up
+        for c in r["counts"]:
+            assert c["matched"] + c["new"] + c["rejected"] == c["edges"]
+
+
+def test_pairwise_reduces_the_drift_and_stays_near_the_batch_optimum(runs):
+    odo = np.mean([r["scores"]["odometry"]["final_pos_err_m"] for r in runs])
+    pw = np.mean([r["scores"]["pairwise"]["final_pos_err_m"] for r in runs])
+    bt = np.mean([r["scores"]["batch"]["final_pos_err_m"] for r in runs])
+    full = np.mean([r["scores"]["full"]["final_pos_err_m"] for r in runs])
+    print(f"final position error: odometry {odo:.4f}, pairwise {pw:.4f}, full {full:.4f}, batch {bt:.4f} m")
+    assert pw <= 0.15 * odo
+    assert pw <= 1.5 * bt and full <= 1.25 * bt          # 3 seeds: looser than the 50-seed must-show
+    for r in runs:
+        for k in ("pairwise", "full", "batch"):
+            assert r["scores"][k]["nees"] < 30.0               # a gross inconsistency would show here
+        assert r["scores"]["pairwise"]["points_rms_m"] < 0.05
+
+
+def test_problem_json_round_trip(runs):
+    r = runs[0]
+    d = fig11.seed_json(r)
+    d2 = json.loads(json.dumps(d))
+    p = Problem.from_json(d2)
+    assert p.n_frames == r["problem"].n_frames == 8
+    assert len(p.observations) == len(r["problem"].observations)
+    from mobi_worldmodel.merge import batch
+    b = batch(p)
+    np.testing.assert_allclose(b.poses, r["estimates"]["batch"].poses, atol=1e-9)
+
+
+def test_experiment_command_writes_metrics_and_figures(tmp_path, capsys):
+    from mobi_launch.experiment import main
+    assert main(["fig11", "--seeds", "4", "--out", str(tmp_path)]) == 0
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["seeds"] == 1 and m["world"] == "default_hallway"
+    for k in ("odometry", "pairwise", "full", "batch"):
+        assert set(m["estimators"][k]) >= {"final_pos_err_m", "final_yaw_err_rad", "nees"}
+        assert k in m["points_rms_m"]
+    assert "heading_noise_x4" in m
+    for f in ("seed4.json", "fig11.png", "fig10.png", "fig4.png"):
+        assert (tmp_path / f).stat().st_size > 5000
+    assert "[fig11] 1/1 seed 4" in capsys.readouterr().out
