@@ -51,9 +51,16 @@ def test_rotational_scan_through_the_base_publishes_features(launched):
         assert near[0].rho == pytest.approx(1.0, abs=0.05)
         assert near[0].covariance[0] > 0 and near[0].covariance[3] > 0
     assert len(feats.free_space.points) >= 3
+    # a second scan from the same stop (turned by the first): combined with the first (two viewpoints;
+    # here the same place, so it fuses what both saw) and reported on /diagnostics
+    goal2 = RotationalScan.Goal(step_angle=math.radians(5.0), steps=12, readings_per_step=3, frame_id="stop_0b")
+    h2 = probe.wait_for_future(probe.in_spin(lambda: client.send_goal_async(goal2)), WAIT, "goal 2 accepted")
+    res2 = probe.wait_for_future(probe.in_spin(h2.get_result_async), WAIT, "scan 2 result").result
+    assert res2.success, res2.message
     # ... and the same on the latched topics
-    got = probe.wait_for(lambda: probe.last("sonar/features"), WAIT, "sonar/features")
-    assert got.header.frame_id == "stop_0" and len(got.lines) == len(feats.lines)
+    got = probe.wait_for(lambda: (m := probe.last("sonar/features")) and m.header.frame_id == "stop_0b" and m,
+                         WAIT, "sonar/features of the second scan")
+    assert len(got.lines) == len(res2.features.lines)
     assert len(probe.wait_for(lambda: probe.last("sonar/scan"), WAIT, "sonar/scan").readings) == len(scan.readings)
     # the run's bag holds the scan, and the Fig 7 tool draws it from there
     from diagnostic_msgs.msg import DiagnosticArray
@@ -66,8 +73,17 @@ def test_rotational_scan_through_the_base_publishes_features(launched):
                     if kv.key.endswith(".messages"):
                         heard[kv.key[:-len(".messages")]] = int(kv.value)
     probe.node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 50)
-    probe.wait_for(lambda: heard.get("/sonar/scan", 0) >= 1 and heard.get("/sonar/features", 0) >= 1, WAIT,
-                   "the recorder counting sonar/scan and sonar/features")
+    two = {}
+
+    def on_diag2(msg):
+        for st in msg.status:
+            for kv in st.values:
+                if kv.key == "sonar.two_views":
+                    two["v"] = kv.value
+    probe.node.create_subscription(DiagnosticArray, "/diagnostics", on_diag2, 50)
+    probe.wait_for(lambda: heard.get("/sonar/scan", 0) >= 2 and heard.get("/sonar/features", 0) >= 2 and two, WAIT,
+                   "the recorder counting both scans, and the two-view report on /diagnostics")
+    assert "corners_fused" in two["v"]
     assert stack.stop() == 0
     import subprocess
     import sys
@@ -75,7 +91,7 @@ def test_rotational_scan_through_the_base_publishes_features(launched):
     run = subprocess.run([sys.executable, "-m", "mobi_sonar.cli", "figure", "--bag", str(stack.run_dir / "bag"),
                           "--out", str(out)], capture_output=True, text=True, timeout=WAIT)
     assert run.returncode == 0, run.stderr
-    assert out.stat().st_size > 10_000 and "1 of 1 in the bag" in run.stdout, run.stdout
+    assert out.stat().st_size > 10_000 and "2 of 2 in the bag" in run.stdout, run.stdout
 
 
 def test_bumper_contact_on_the_topic_matches_the_truth(launched):

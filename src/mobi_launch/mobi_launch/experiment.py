@@ -17,7 +17,8 @@ Experiments:
                 room of posts, scored against the simulator's truth labels: wall lines (angle,
                 offset, NEES), corners (precision, recall, position), specular / multipath flags,
                 free space. Writes ``metrics.json``, ``sonar_features.png`` and one Fig 7 replica
-                per world. Exit code 0 when it ran (the numbers are the result).
+                per world; then the same with a second stop 1 m away whose scan is combined with the
+                first (``two_views`` in the metrics). Exit code 0 when it ran (the numbers are the result).
 
     mobi experiment sonar_features [--seeds 1-50] [--out DIR]
 
@@ -112,6 +113,9 @@ def sonar_features(seeds: list[int], out: Path) -> int:
         print(f"[experiment] scan {i}/{n}: {world} seed {seed} ({time.monotonic() - t0:.0f} s)", flush=True)
 
     metrics, rows = evaluate(seeds, progress=progress, keep_rows=True)
+    print("[experiment] the same stops again, each scored after a second stop 1 m away (two viewpoints)", flush=True)
+    metrics["two_views"] = evaluate(seeds, progress=progress, two_views=True)
+    metrics["two_views"].pop("per_scan", None)
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     paths = figures(metrics, rows, out)
     ln, c, sp = metrics["lines"], metrics["corners"], metrics["specular"]
@@ -120,6 +124,10 @@ def sonar_features(seeds: list[int], out: Path) -> int:
           f"{ln['nees_mean']:.2f} (95 % band {ln['nees_band_95'][0]:.2f}-{ln['nees_band_95'][1]:.2f})")
     print(f"[experiment] corners: precision {c['precision']:.3f}, recall {c['recall']:.3f} "
           f"({c['recall_within_3m']:.3f} within 3 m), position error median {100 * c['position_err_m_median']:.1f} cm")
+    c2 = metrics["two_views"]["corners"]
+    print(f"[experiment] corners with a second viewpoint: precision {c2['precision']:.3f}, recall {c2['recall']:.3f} "
+          f"({c2['recall_within_3m']:.3f} within 3 m), position error median {100 * c2['position_err_m_median']:.1f} cm, "
+          f"NEES mean {c2['nees_mean']:.2f}")
     print(f"[experiment] specular: precision {sp['precision']:.3f}, recall {sp['recall']:.3f}; free space: deepest "
           f"wall {100 * metrics['free_space']['max_intrusion_m']:.1f} cm inside")
     print(f"[experiment] wrote {out / 'metrics.json'} and {', '.join(str(p) for p in paths)} "

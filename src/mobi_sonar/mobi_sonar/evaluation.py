@@ -163,21 +163,38 @@ def score_scan(sim: SimScan, feats: Features, ring: Ring, settings: InterpretSet
         line_err.append((float(d[0]), float(d[1]), float(d @ np.linalg.solve(ln.cov, d))))
     # corners
     V_true = _to_frame(start, world.concave) if len(world.concave) else np.zeros((0, 2))
-    corner_err, corner_nees, false = [], [], 0
-    for c in feats.corners:
-        if c.ambiguous:
-            continue
+
+    def match(c):
+        """The true vertex a corner estimate is of: the nearest, when within ``corner_match`` or
+        within 50 cm and 99.9 % of its own covariance (a far corner seen at grazing incidence is
+        localised loosely, and says so); else None."""
         if not len(V_true):
-            false += 1
-            continue
+            return None
         dist = np.hypot(*(V_true - c.point).T)
         j = int(np.argmin(dist))
-        if dist[j] > corner_match:
+        d = c.point - V_true[j]
+        if dist[j] <= corner_match or (dist[j] <= 0.5 and float(d @ np.linalg.solve(c.cov, d)) <= 13.8):
+            return j
+        return None
+
+    corner_err, corner_nees, false = [], [], 0
+    err_near = []
+    found_by = {}                    # true vertex -> matched (certain, any)
+    for c in feats.corners:
+        j = match(c)
+        if j is not None:
+            cert, anyc = found_by.get(j, (False, False))
+            found_by[j] = (cert or not c.ambiguous, True)
+        if c.ambiguous:
+            continue
+        if j is None:
             false += 1
             continue
         d = c.point - V_true[j]
-        corner_err.append(float(dist[j]))
+        corner_err.append(float(np.hypot(*d)))
         corner_nees.append(float(d @ np.linalg.solve(c.cov, d)))
+        if float(np.hypot(*V_true[j])) <= near:
+            err_near.append(float(np.hypot(*d)))
     # which true vertices made a region: >= min_region_groups bearings led by dihedral echoes of it
     from collections import defaultdict
 
@@ -189,24 +206,10 @@ def score_scan(sim: SimScan, feats: Features, ring: Ring, settings: InterpretSet
             j = int(np.argmin(np.hypot(*(V_true - hv).T)))
             per_vertex[j].add(int(round(float(sim.data.bearing[pos[i]]) / math.radians(5))))
     seen = {j for j, bs in per_vertex.items() if len(bs) >= s.min_region_groups}
-    found, found_any = 0, 0
     close = {j for j in seen if float(np.hypot(*V_true[j])) <= near}
-    found_near = 0
-    err_near = []
-    for c in feats.corners:
-        if c.ambiguous or not len(V_true):
-            continue
-        dist = np.hypot(*(V_true - c.point).T)
-        j = int(np.argmin(dist))
-        if dist[j] <= corner_match and float(np.hypot(*V_true[j])) <= near:
-            err_near.append(float(dist[j]))
-    for j in seen:
-        d_cert = [float(np.hypot(*(c.point - V_true[j]))) for c in feats.corners if not c.ambiguous]
-        d_any = [float(np.hypot(*(c.point - V_true[j]))) for c in feats.corners]
-        hit = bool(d_cert) and min(d_cert) <= corner_match
-        found += hit
-        found_near += hit and j in close
-        found_any += bool(d_any) and min(d_any) <= corner_match
+    found = sum(1 for j in seen if found_by.get(j, (False, False))[0])
+    found_any = sum(1 for j in seen if found_by.get(j, (False, False))[1])
+    found_near = sum(1 for j in close if found_by.get(j, (False, False))[0])
     # specular / multipath readings
     true_spec = {i for i, rd in enumerate(truth) if rd.mechanism in ("multipath", "crosstalk")}
     flagged = set(feats.specular)
@@ -275,10 +278,59 @@ def random_stop(world, regions, rng, clearance: float = 0.55, tries: int = 2000)
     raise RuntimeError(f"no free stop found in {regions}")
 
 
+#: odometry between two stops about a metre apart (x, y, yaw) [m^2, m^2, rad^2]
+DEFAULT_MOTION_COV = np.diag([0.02 ** 2, 0.02 ** 2, math.radians(1.0) ** 2])
+
+
+def second_stop(world, regions, stop, rng, distance: float = 1.0, clearance: float = 0.55, tries: int = 400):
+    """A stop ``distance`` from ``stop`` in a free direction (clear of faces and posts by
+    ``clearance`` and with a clear straight path), any heading."""
+    from matplotlib.path import Path
+
+    from mobi_sim.world import segments_intersect
+
+    polys = [np.asarray(p, float) for p in (world.halls.get(r, world.rooms.get(r)) for r in regions) if p is not None]
+    segs = world.segments
+    A, D = segs[:, :2], segs[:, 2:] - segs[:, :2]
+    for _ in range(tries):
+        a = rng.uniform(-math.pi, math.pi)
+        p = stop[:2] + distance * np.array([math.cos(a), math.sin(a)])
+        if not any(Path(poly).contains_point(p) for poly in polys):
+            continue
+        t = np.clip(np.einsum("ij,ij->i", p - A, D) / np.einsum("ij,ij->i", D, D), 0, 1)
+        if np.min(np.hypot(*(A + t[:, None] * D - p).T)) < clearance:
+            continue
+        if len(world.posts) and np.min(np.hypot(*(world.posts[:, :2] - p).T) - world.posts[:, 2]) < clearance:
+            continue
+        if any(segments_intersect(stop[:2], p, s[:2], s[2:]) for s in segs):
+            continue
+        return np.array([p[0], p[1], float(rng.uniform(-math.pi, math.pi))])
+    return None
+
+
+def run_pair(world, stop_a, stop_b, robot, seed, settings=None, motion_cov=DEFAULT_MOTION_COV, **kw):
+    """Two scans, A then B, and B's features improved by A's (``combine_views``) with an odometry
+    estimate of the motion drawn from ``motion_cov``: (SimScan B, Features B, ScanScore B, counts)."""
+    from .features import combine_views
+
+    s = settings or InterpretSettings()
+    ring = Ring.from_robot(robot)
+    sim_a = simulate_scan(world, stop_a, robot, seed, settings=s, **kw)
+    sim_b = simulate_scan(world, stop_b, robot, seed + 100_000, settings=s, **kw)
+    fa, fb = interpret(sim_a.data, ring, s), interpret(sim_b.data, ring, s)
+    rng = np.random.default_rng(seed + 200_000)
+    T_true = se2.compose(se2.inverse(np.asarray(stop_a, float)), np.asarray(stop_b, float))
+    T_odo = T_true + rng.multivariate_normal(np.zeros(3), motion_cov)
+    counts = combine_views(fa, fb, T_odo, motion_cov)
+    return sim_b, fb, score_scan(sim_b, fb, ring, s), counts
+
+
 def evaluate(seeds, worlds=tuple(CASES), robot=None, steps: int = 72, reads: int = 5,
-             settings: InterpretSettings | None = None, progress=None, keep_rows: bool = False):
+             settings: InterpretSettings | None = None, progress=None, keep_rows: bool = False,
+             two_views: bool = False):
     """Seeded scans (one random stop per seed and world), interpreted and scored; the metrics of
-    issue 11 as a dict (see docs/sonar.md)."""
+    issue 11 as a dict (see docs/sonar.md). ``two_views``: each scored scan is the second of two
+    stops 1 m apart, its features combined with the first's (``combine_views``)."""
     from mobi_common.description import load_robot
     from mobi_sim.world import load_world
 
@@ -291,7 +343,13 @@ def evaluate(seeds, worlds=tuple(CASES), robot=None, steps: int = 72, reads: int
         for si, seed in enumerate(seeds):
             rng = np.random.default_rng(10_000 + int(seed))
             stop = random_stop(world, CASES[name], rng)
-            sim, feats, sc = run_scan(world, stop, robot, int(seed), settings=s, steps=steps, reads=reads)
+            if two_views:
+                stop_b = second_stop(world, CASES[name], stop, rng)
+                if stop_b is None:
+                    continue
+                sim, feats, sc, _ = run_pair(world, stop, stop_b, robot, int(seed), settings=s, steps=steps, reads=reads)
+            else:
+                sim, feats, sc = run_scan(world, stop, robot, int(seed), settings=s, steps=steps, reads=reads)
             rows.append((name, int(seed), stop, sc, feats, sim if keep_rows else None))
             if progress:
                 progress(wi * len(seeds) + si + 1, total, name, int(seed))

@@ -61,7 +61,7 @@ import numpy as np
 
 __all__ = ["InterpretSettings", "Ring", "ScanData", "Region", "Line", "Corner", "Features",
            "interpret", "prepare", "bearing_groups", "regions", "fit_plane", "fit_corner",
-           "chord_patch", "resolve_two_views", "line_to_frame", "point_to_frame", "Rejected"]
+           "chord_patch", "resolve_two_views", "combine_views", "line_to_frame", "point_to_frame", "Rejected"]
 
 _TWO_PI = 2.0 * math.pi
 
@@ -1021,3 +1021,101 @@ def resolve_two_views(line_a: Line, corner_a: Corner, line_b: Line, corner_b: Co
     if ok_c and not ok_p:
         return "corner", d2_plane, d2_corner
     return "ambiguous", d2_plane, d2_corner
+
+
+def _merge2(x1, c1, x2, c2):
+    """Kalman fusion of two independent 2-D estimates."""
+    k = np.linalg.solve((c1 + c2).T, c1.T).T
+    x = x1 + k @ (x2 - x1)
+    c = c1 - k @ c1
+    return x, 0.5 * (c + c.T)
+
+
+def _on_walls(V, walls, s: InterpretSettings) -> bool:
+    """Is V where a dihedral can be: between recess_min and recess_max behind a wall, or where two
+    walls (more than 30 deg apart) meet, within recess_front?"""
+    for rho, alpha in walls:
+        if s.recess_min <= _line_point_offset(rho, alpha, V) <= s.recess_max:
+            return True
+    for i in range(len(walls)):
+        for j in range(i + 1, len(walls)):
+            (r1, a1), (r2, a2) = walls[i], walls[j]
+            A = np.array([[math.cos(a1), math.sin(a1)], [math.cos(a2), math.sin(a2)]])
+            if abs(np.linalg.det(A)) < math.sin(math.radians(30)):
+                continue
+            X = np.linalg.solve(A, np.array([r1, r2]))
+            if float(np.hypot(*(X - V))) <= s.recess_front + 0.05:
+                return True
+    return False
+
+
+def combine_views(prev: Features, cur: Features, T_prev_cur, T_cov=None, gate: float = _CHI2_2_95,
+                  settings: InterpretSettings | None = None) -> dict:
+    """The second viewpoint (paper §4.3 f; SCIENCE.md §5): features of the scan before (``prev``,
+    in its frame A) decide the one-beam segments of this scan (``cur``, frame B), given the motion
+    ``T_prev_cur`` = pose of B in A with covariance ``T_cov``. ``cur`` is changed in place:
+
+    * an ambiguous region of B matched to one of A (ambiguous too, or certain) is resolved by
+      :func:`resolve_two_views`: a corner keeps its vertex, now certain and fused with A's (Kalman,
+      A's carried into B with the motion's covariance), and drops its line twin — if the vertex is
+      where a dihedral can be (behind a wall either view is sure of by a recess, or where two
+      meet; else it is a post or a convex edge and stays ambiguous); a wall keeps its line,
+      certain, and drops its corner twin;
+    * a certain corner of B that A saw too (gated) is fused with A's estimate (triangulated: the
+      two beams' uncertainty across the view lines differs).
+
+    Returns counts {"corners_resolved", "walls_resolved", "corners_fused"}."""
+    T = np.asarray(T_prev_cur, float)
+    Tc = np.zeros((3, 3)) if T_cov is None else np.asarray(T_cov, float)
+    from mobi_common import se2
+
+    T_ba, T_ba_cov = se2.inverse_cov(T, Tc)            # pose of A in B
+    lines_a = {ln.region: ln for ln in prev.lines}
+    corners_a = {c.region: c for c in prev.corners}
+    regions_a = sorted(set(lines_a) | set(corners_a))
+    counts = {"corners_resolved": 0, "walls_resolved": 0, "corners_fused": 0}
+    lines_b = {ln.region: ln for ln in cur.lines}
+    drop_lines, drop_corners = set(), set()
+    s_ = settings or InterpretSettings()
+    # the walls either view is sure of, in B
+    walls = [(ln.rho, ln.alpha) for ln in cur.lines if not ln.may_be_corner]
+    walls += [line_to_frame(ln.rho, ln.alpha, ln.cov, T_ba)[:2] for ln in prev.lines if not ln.may_be_corner]
+    for c in cur.corners:
+        twin = lines_b.get(c.region)
+        best = None
+        for q in regions_a:
+            la, ca = lines_a.get(q), corners_a.get(q)
+            if ca is None:
+                continue
+            pa, cpa = point_to_frame(ca.point, ca.cov, T_ba, T_ba_cov)
+            d = pa - c.point
+            d2c = float(d @ np.linalg.solve(cpa + c.cov, d))
+            if c.ambiguous and twin is not None and la is not None and la.may_be_corner:
+                kind, d2p, d2c2 = resolve_two_views(la, ca, twin, c, T, Tc, gate)
+                if kind != "ambiguous" and (best is None or min(d2p, d2c2) < best[0]):
+                    best = (min(d2p, d2c2), kind, pa, cpa)
+            elif d2c <= gate and not ca.ambiguous and (best is None or d2c < best[0]):
+                best = (d2c, "corner", pa, cpa)
+        if best is None:
+            continue
+        _, kind, pa, cpa = best
+        if kind == "corner" and c.ambiguous and not _on_walls(c.point, walls, s_):
+            # a point from both places, but not where walls meet or recede: a post or a convex
+            # edge, not a dihedral; it stays what it was
+            continue
+        if kind == "corner":
+            c.point, c.cov = _merge2(c.point, c.cov, pa, cpa)
+            if c.ambiguous:
+                counts["corners_resolved"] += 1
+                if twin is not None:
+                    drop_lines.add(id(twin))
+            else:
+                counts["corners_fused"] += 1
+            c.ambiguous = False
+        elif kind == "plane" and twin is not None:
+            twin.may_be_corner = False
+            drop_corners.add(id(c))
+            counts["walls_resolved"] += 1
+    cur.lines = [ln for ln in cur.lines if id(ln) not in drop_lines]
+    cur.corners = [c for c in cur.corners if id(c) not in drop_corners]
+    return counts

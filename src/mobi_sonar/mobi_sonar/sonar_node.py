@@ -52,7 +52,7 @@ from mobi_interfaces.msg import SonarFeatures, SonarReading, SonarScan
 
 from . import topics
 from .convert import features_message, odom_pose, scan_arrays
-from .features import InterpretSettings, Rejected, Ring, interpret, prepare
+from .features import InterpretSettings, Rejected, Ring, combine_views, interpret, prepare
 
 
 @dataclass(frozen=True)
@@ -67,6 +67,8 @@ class SonarNodeSettings:
     frame_prefix: str = field(default="sonar_", metadata={"description": "sensor k's frame is <frame_prefix>k"})
     odom_frame: str = field(default="odom", metadata={"description": "frame of odometry and of passive scans"})
     passive_period: float = field(default=0.0, metadata={"description": "make a passive scan every this many seconds [s, sim] (0: on request)"})
+    combine_previous: bool = field(default=True, metadata={"description": "decide one-beam segments with the previous rotational scan (a second viewpoint)"})
+    combine_max_distance: float = field(default=4.0, metadata={"description": "... when the two scans are at most this far apart by odometry [m]"})
     buffer_seconds: float = field(default=120.0, metadata={"description": "readings and odometry kept [s, sim]"})
     robot_description: str = field(default="", metadata={"description": "robot.yaml path ('' = the shipped one)"})
 
@@ -107,6 +109,8 @@ class SonarNode(Node):
         self._passive_from = 0
         self._scans = 0
         self._busy = threading.Lock()
+        self._previous = None                 # ((odom pose, cov) at its start, Features) of the last rotational scan
+        self._scan_origin = None
         g_in = MutuallyExclusiveCallbackGroup()
         g_act = ReentrantCallbackGroup()
         self.scan_pub = self.create_publisher(SonarScan, topics.SCAN, LATCHED_QOS)
@@ -278,12 +282,13 @@ class SonarNode(Node):
                     fb = RotationalScan.Feedback(step=j + 1, steps=steps, readings=len(rows))
                     handle.publish_feedback(fb)
                 scan = self._scan_message(rows, frame, pose0, cov0, relative=True)
+                self._scan_origin = (pose0, cov0)
             except ScanAborted as e:
                 self.get_logger().error(f"rotational scan {frame}: {e}")
                 handle.abort()
                 result.success, result.message = False, str(e)
                 return result
-        feats = self._publish(scan)
+        feats = self._publish(scan, origin=self._scan_origin)
         handle.succeed()
         result.success = True
         result.scan, result.features = scan, feats
@@ -325,7 +330,9 @@ class SonarNode(Node):
             self.diag.reject("missing_pose", f"{missing} readings of {frame} have no odometry around their stamp")
         return msg
 
-    def _publish(self, scan: SonarScan):
+    def _publish(self, scan: SonarScan, origin=None):
+        """Interpret, combine with the previous rotational scan (``origin``: this scan's odometry
+        pose and covariance at its start; None for a passive scan), publish."""
         try:
             data = prepare(*scan_arrays(scan), self.ring, self.core)
         except Rejected as e:
@@ -334,6 +341,22 @@ class SonarNode(Node):
         for reason, n in data.rejected.items():
             self.diag.reject(reason, f"scan {scan.header.frame_id}: {n} readings refused ({reason})", count=n)
         feats = interpret(data, self.ring, self.core)
+        if origin is not None:
+            if self.s.combine_previous and self._previous is not None:
+                (p_prev, c_prev), f_prev = self._previous
+                p_cur, c_cur = origin
+                T = se2.compose(se2.inverse(p_prev), p_cur)
+                if float(np.hypot(T[0], T[1])) <= self.s.combine_max_distance:
+                    c0, s0 = math.cos(p_prev[2]), math.sin(p_prev[2])
+                    R = np.array([[c0, s0, 0.0], [-s0, c0, 0.0], [0.0, 0.0, 1.0]])
+                    Tc = R @ (c_cur - c_prev) @ R.T
+                    w, v = np.linalg.eigh(0.5 * (Tc + Tc.T))
+                    Tc = (v * np.maximum(w, 1e-12)) @ v.T
+                    counts = combine_views(f_prev, feats, T, Tc, settings=self.core)
+                    self.diag.set_value("sonar.two_views", ", ".join(f"{k} {v}" for k, v in counts.items()))
+                    self.get_logger().info(f"scan {scan.header.frame_id} with the previous one "
+                                           f"({math.hypot(T[0], T[1]):.2f} m away): {counts}")
+            self._previous = (origin, feats)
         msg = features_message(feats, scan.header)
         self.scan_pub.publish(scan)
         self.feat_pub.publish(msg)
