@@ -918,12 +918,14 @@ def interpret(scan: ScanData, ring: Ring, s: InterpretSettings | None = None,
                     rejected=dict(scan.rejected))
 
 
-def _free_space(scan, groups, regs, kinds, lines, corners, ring) -> np.ndarray:
+def _free_space(scan, groups, regs, kinds, lines, corners, ring, free_reach: float = 3.0) -> np.ndarray:
     """Star polygon of the space the explained echoes swept clear (step 6), around the turning
     centre. Only what an echo's own path certifies: for a wall, the feet of its readings on it (the
     region between the robot and the segment it saw); for a corner, or a one-beam region that may
-    be one, its vertex; everywhere else the robot's body. A reading's axis point certifies nothing
-    (a rough face echoes from the cone's edge, past walls nearer along the axis)."""
+    be one, its vertex (an undecided one only within ``free_reach``: farther it may be a multipath
+    image behind a wall); everywhere else the robot's body. Each vertex is pulled in by 3 sigma +
+    3 cm. A reading's axis point certifies nothing (a rough face echoes from the cone's edge, past
+    walls nearer along the axis)."""
     if not len(scan):
         return np.zeros((0, 2))
     C = np.mean(scan.pose[:, :2], axis=0)
@@ -949,12 +951,14 @@ def _free_space(scan, groups, regs, kinds, lines, corners, ring) -> np.ndarray:
         t = feet @ np.array([-n[1], n[0]])
         order = np.argsort(t)
         pick = order[np.linspace(0, len(order) - 1, min(len(order), 7)).astype(int)]
-        bs = [add(feet[k], 3.0 * sig + 0.02) for k in pick]
+        bs = [add(feet[k], 3.0 * sig + 0.03) for k in pick]
         rel = [float(_wrap(b - bs[0])) for b in bs]          # around the first foot (no +-pi jump)
         spans.append((bs[0] + 0.5 * (min(rel) + max(rel)), 0.5 * (max(rel) - min(rel))))
     for c in corners:
+        if c.ambiguous and float(np.hypot(*(c.point - C))) > free_reach:
+            continue                      # far and undecided: may be a multipath image behind a wall
         sig = math.sqrt(max(float(np.max(np.linalg.eigvalsh(c.cov))), 0.0))
-        b = add(c.point, 3.0 * sig + 0.02)
+        b = add(c.point, 3.0 * sig + 0.03)
         spans.append((b, 0.0))
     for g in groups:                      # the body elsewhere (outside every feature's span)
         if not any(abs(float(_wrap(g.bearing - mid))) <= half + 1e-9 for mid, half in spans):
