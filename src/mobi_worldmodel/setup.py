@@ -19,5 +19,5 @@ setup(
     maintainer_email="mobi@example.com",
     description="Relational world model: frames, uncertain transforms, Kalman merging, hierarchy, map store.",
     license="Apache-2.0",
-    entry_points={"console_scripts": []},
+    entry_points={"console_scripts": ["worldmodel_node = mobi_worldmodel.worldmodel_node:main"]},
 )

@@ -1,0 +1,840 @@
+"""The ``worldmodel`` node: stop-and-sense, the relational map and the robot's pose in ``map``
+(paper §3, §5; docs/worldmodel.md "The node").
+
+Serves ``worldmodel/sense`` (mobi_interfaces/action/Sense). The caller has stopped the robot. The
+node (1) calls ``base/new_frame`` (T_{i-1,i} mean + 3x3 covariance from odometry; the first sense
+discards it and makes F_0 = ``map``); (2) for each requested head pan commands ``pan_tilt/command``
+(JointState pan, tilt), waits until ``pan_tilt/state`` has settled there (``settle_count`` states
+within ``settle_tolerance`` of the target and slower than ``settle_velocity``), calls
+``stereo/capture`` and takes the VerticalEdgeArray of that pair from ``stereo/verticals`` (matched
+by the stamp the capture reports); (3) optionally (``use_sonar``) runs ``sonar/rotational_scan``
+after the views and keeps its features attached to the frame (not merged); (4) puts the edges into
+correspondence and merges them with the pairwise filter (mobi_worldmodel.fig11/merge: the same
+code as the offline experiment, :class:`WorldModelCore`). The result carries the odometry prior
+and the merged posterior of T_{i-1,i} and the counts of new and merged points.
+
+Publishes ``worldmodel/map`` (WorldModel, latched: frames, the merged links T_{i-1,i} then the
+compounded map -> F_i, points in map with covariance and observation counts),
+``worldmodel/markers`` (MarkerArray, latched: 95 % ellipses of points and frames from the
+eigen-decomposition of their full 2x2 covariance), ``worldmodel/pose`` (PoseWithCovarianceStamped
+in map: at each stop, then between stops the last stop's pose compounded with the odometry since)
+and ``worldmodel/map_to_odom`` (TransformStamped ``map_frame`` -> ``odom_frame``, latched: the
+correction T_map,odom = X_i ⊕ ⊖O_i of the last stop, X_i its merged pose in map and O_i the odometry
+pose there; tf2_msgs has no wheel in this environment, so no /tf).
+
+Serves ``worldmodel/save`` / ``worldmodel/load`` (SaveMap / LoadMap): a file name inside
+``map_dir`` (no path separators, no escape from the directory; refused with a message otherwise).
+The file keeps the raw stops (odometry, views with their joint covariance and edge
+characteristics), from which load replays the same merge, and the problem in the JSON of
+docs/worldmodel.md.
+
+Rejected with a counted diagnostic (/diagnostics): verticals in another frame than ``base_frame``
+(``wrong_frame``), with non-finite head angles (``bad_head_angles``), edges with a non-finite
+position or a covariance that is not finite, symmetric positive definite (``bad_edge``, the edge is
+dropped), head states without pan/tilt or non-finite (``bad_head_state``), odometry with a
+non-finite pose or covariance (``bad_odom``), sense goals with pans outside the head's limits or not
+finite (``bad_goal``). No subscription to ``sim/*``.
+"""
+from __future__ import annotations
+
+if __name__ == "__main__":               # started as a node process: a SIGINT while importing stops it
+    from mobi_common.signals import note_sigint
+    note_sigint()
+
+import json
+import math
+import os
+import re
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Dict, List, Optional, Tuple
+
+import numpy as np
+
+from mobi_common import se2
+
+from .correspond import CorrespondSettings, Edge, correspond
+from .fig11 import Fig11Settings, coarse_motion
+from .merge import MergeSettings, PairwiseFilter, view_blocks
+from .problem import Observation, Problem, View
+
+CHI2_2_95 = 5.991464547107979
+MAP_FORMAT = "mobi_worldmodel_map/1"
+
+
+# ---------------------------------------------------------------------------------------------
+# the core (no rclpy): views from edge arrays, the online stop sequence, save/load data
+
+def view_from_edges(pan: float, tilt: float, xy: np.ndarray, cov: np.ndarray, column_left: np.ndarray,
+                    column_right: np.ndarray, row_top: np.ndarray, row_bottom: np.ndarray, polarity, grey_left,
+                    grey_right, contrast, f: float, cy: float, baseline: float, angle_sigma: float,
+                    detilt_min_tilt: float = 0.005, head_xy=(0.0, 0.0), max_range: float = 8.0,
+                    correlated: bool = True) -> dict:
+    """One stereo view as :func:`mobi_worldmodel.fig11.stereo_run` makes it, from published edges.
+
+    xy (m, 2) [m] and cov (m, 2, 2) [m²] in base_link; columns (m,) [px] in the level images;
+    rows (m,) [px] of the supporting run. Edges farther than ``max_range`` are left out. The joint
+    covariance R (2m', 2m') of the kept edges: the stereo's blocks on the diagonal and, with
+    ``correlated``, the view's common head error off it (fig11.view_covariance)::
+
+        R_ij = σ_pan² g_i g_jᵀ + σ_tilt² k_i k_jᵀ,  g = perp(p - head_xy),  k = -Z y_row / f (cos pan, sin pan)
+
+    with the depth Z = f B / (column_left - column_right), y_row = (row_top + row_bottom)/2 - c_y,
+    and σ_tilt = hypot(angle_sigma, tilt) when the pair was not de-tilted (|tilt| < detilt_min_tilt)."""
+    xy = np.asarray(xy, float).reshape(-1, 2)
+    cov = np.asarray(cov, float).reshape(-1, 2, 2)
+    keep = np.hypot(xy[:, 0], xy[:, 1]) <= max_range
+    idx = np.nonzero(keep)[0]
+    p, C = xy[idx], cov[idx]
+    m = len(idx)
+    R = np.zeros((2 * m, 2 * m))
+    if m and correlated:
+        rel = p - np.asarray(head_xy, float)
+        g = np.column_stack([-rel[:, 1], rel[:, 0]]).reshape(-1)
+        D = np.asarray(column_left, float)[idx] - np.asarray(column_right, float)[idx]
+        Z = f * baseline / D
+        y_row = 0.5 * (np.asarray(row_top, float)[idx] + np.asarray(row_bottom, float)[idx]) - cy
+        kz = -Z * y_row / f
+        k = (kz[:, None] * np.array([math.cos(pan), math.sin(pan)])[None, :]).reshape(-1)
+        sig_tilt = math.hypot(angle_sigma, tilt) if abs(tilt) < detilt_min_tilt else angle_sigma
+        R = angle_sigma ** 2 * np.outer(g, g) + sig_tilt ** 2 * np.outer(k, k)
+    for a in range(m):
+        R[2 * a:2 * a + 2, 2 * a:2 * a + 2] = C[a]
+    pick = lambda v, dt: np.asarray(v, dt)[idx] if m else np.zeros(0, dt)   # noqa: E731
+    return dict(pan=float(pan), tilt=float(tilt), xy=p, cov=C, R=0.5 * (R + R.T),
+                polarity=pick(polarity, int), grey_left=pick(grey_left, float), grey_right=pick(grey_right, float),
+                contrast=pick(contrast, float), truth=[None] * m)
+
+
+class WorldModelCore:
+    """The stop sequence online: per stop, correspondence (two passes, fig11.coarse_motion) against
+    the pairwise filter's prediction of the previous stop's points and against the earlier views
+    of the same stop, then the pairwise IEKF step. Stop after stop it makes the same decisions and
+    estimates as :func:`mobi_worldmodel.fig11.build_problem` on the same data (tested)."""
+
+    def __init__(self, settings: Fig11Settings = Fig11Settings()):
+        self.s = settings
+        self.prob = Problem(0, np.zeros((0, 3)), np.zeros((0, 3, 3)))
+        self.filt = PairwiseFilter(settings.merge)
+        self.next_track = 0
+        self.counts: List[dict] = []
+        self.stops: List[dict] = []          # raw input of every stop (save/load replays it)
+
+    @property
+    def n_frames(self) -> int:
+        return self.prob.n_frames
+
+    def add_stop(self, T, C, views: List[dict]) -> dict:
+        """Add frame i: odometry T_{i-1,i} (3,) ± C (3, 3) (None at the first stop) and its views
+        (dicts as :func:`view_from_edges` returns). Returns {frame, prior, posterior, points_new,
+        points_merged, counts}."""
+        s, prob, filt = self.s, self.prob, self.filt
+        i = prob.n_frames
+        if i > 0:
+            T = np.asarray(T, float).reshape(3)
+            C = np.asarray(C, float).reshape(3, 3)
+            prob.links = np.vstack([prob.links, T[None]])
+            prob.link_covs = np.concatenate([prob.link_covs, C[None]])
+        prob.n_frames = i + 1
+        self.stops.append({"T": None if i == 0 else T, "C": None if i == 0 else C, "views": views})
+        last_obs: Dict[int, Observation] = {}
+        for o in prob.observations:
+            last_obs[o.track] = o
+        pred = []
+        if i > 0:
+            pred = filt.predict(T, C)
+            if s.coarse_gate_scale > 1:
+                T_c, C_c = coarse_motion(filt, pred, last_obs, views, T, C, s)
+                pred = filt.predict(T_c, C_c)
+        here: Dict[int, Observation] = {}
+        stop_tracks, stop_z = [], []
+        cnt = dict(matched=0, new=0, rejected=0, views=len(views), edges=0)
+        for vw in views:
+            m = len(vw["xy"])
+            cnt["edges"] += m
+            cands = [Edge(mean, cov, last_obs[key].polarity, last_obs[key].grey_left, last_obs[key].grey_right,
+                          last_obs[key].contrast, key) for key, mean, cov in pred if key not in here]
+            cands += [Edge(o.mean, o.cov, o.polarity, o.grey_left, o.grey_right, o.contrast, key)
+                      for key, o in here.items()]
+            obs_e = [Edge(vw["xy"][a], vw["cov"][a], int(vw["polarity"][a]), float(vw["grey_left"][a]),
+                          float(vw["grey_right"][a]), float(vw["contrast"][a])) for a in range(m)]
+            cr = correspond(cands, obs_e, s.correspond)
+            ids = []
+            for a in range(m):
+                if cr.assign[a] is None:
+                    t = self.next_track
+                    self.next_track += 1
+                else:
+                    t = cr.assign[a]
+                o = Observation(frame=i, view=len(prob.views), mean=np.array(vw["xy"][a]), cov=np.array(vw["cov"][a]),
+                                track=t, polarity=int(vw["polarity"][a]), grey_left=float(vw["grey_left"][a]),
+                                grey_right=float(vw["grey_right"][a]), contrast=float(vw["contrast"][a]),
+                                status=cr.status[a], truth=None)
+                prob.observations.append(o)
+                ids.append(len(prob.observations) - 1)
+                here.setdefault(t, o)
+                stop_tracks.append(t)
+                stop_z.append(o.mean)
+                cnt[cr.status[a]] += 1
+            prob.views.append(View(frame=i, pan=vw["pan"], obs=ids, cov=vw["R"]))
+        ks = [k for v in prob.views_of(i) for k in prob.views[v].obs]
+        z = np.concatenate(stop_z) if stop_z else np.zeros(0)
+        info = filt.step(None if i == 0 else T, None if i == 0 else C, stop_tracks, z, view_blocks(prob, ks))
+        cnt["iterations"] = info["iterations"]
+        self.counts.append(cnt)
+        if i == 0:
+            prior = post = (np.zeros(3), np.zeros((3, 3)))
+        else:
+            prior, post = info["prior"], info["posterior"]
+        return {"frame": i, "prior": prior, "posterior": post, "points_new": len(info["new"]),
+                "points_merged": len(info["matched"]), "counts": cnt}
+
+    def estimate(self):
+        """The pairwise estimate: poses (n, 3) and covariances in map, points {track: (xy, cov)} in map."""
+        return self.filt.estimate()
+
+    def point_stats(self) -> Dict[int, Tuple[int, int, Observation]]:
+        """track -> (observations, frames seen, latest observation)."""
+        out = {}
+        for t, ks in self.prob.tracks().items():
+            out[t] = (len(ks), len({self.prob.observations[k].frame for k in ks}), self.prob.observations[ks[-1]])
+        return out
+
+    # ---- files
+    def to_json(self, names: List[str], odom_poses: List[Optional[list]]) -> dict:
+        def view_json(v):
+            return {k: (np.asarray(v[k]).tolist() if k not in ("pan", "tilt", "truth") else v[k])
+                    for k in ("pan", "tilt", "xy", "cov", "R", "polarity", "grey_left", "grey_right", "contrast")}
+        stops = [{"name": names[i], "odometry": None if st["T"] is None else
+                  {"mean": np.asarray(st["T"]).tolist(), "cov": np.asarray(st["C"]).tolist()},
+                  "odom_pose": odom_poses[i], "views": [view_json(v) for v in st["views"]]}
+                 for i, st in enumerate(self.stops)]
+        return {"format": MAP_FORMAT, "frames": list(names), "stops": stops, "problem": self.prob.to_json()}
+
+    @classmethod
+    def from_json(cls, d: dict, settings: Fig11Settings = Fig11Settings()):
+        """(core, names, odom poses) replayed from :meth:`to_json`'s data. Raises ValueError."""
+        if not isinstance(d, dict) or d.get("format") != MAP_FORMAT:
+            raise ValueError(f"not a {MAP_FORMAT} file")
+        core = cls(settings)
+        names, odo = [], []
+        try:
+            for st in d["stops"]:
+                views = []
+                for v in st["views"]:
+                    m = len(v["xy"])
+                    views.append(dict(pan=float(v["pan"]), tilt=float(v.get("tilt", 0.0)),
+                                      xy=np.asarray(v["xy"], float).reshape(m, 2),
+                                      cov=np.asarray(v["cov"], float).reshape(m, 2, 2),
+                                      R=np.asarray(v["R"], float).reshape(2 * m, 2 * m),
+                                      polarity=np.asarray(v["polarity"], int).reshape(m),
+                                      grey_left=np.asarray(v["grey_left"], float).reshape(m),
+                                      grey_right=np.asarray(v["grey_right"], float).reshape(m),
+                                      contrast=np.asarray(v["contrast"], float).reshape(m), truth=[None] * m))
+                od = st["odometry"]
+                T, C = (None, None) if od is None else (np.asarray(od["mean"], float), np.asarray(od["cov"], float))
+                if (T is None) != (core.n_frames == 0):
+                    raise ValueError("only the first stop has no odometry")
+                core.add_stop(T, C, views)
+                names.append(str(st["name"]))
+                odo.append(st.get("odom_pose"))
+        except (KeyError, TypeError, IndexError) as e:
+            raise ValueError(f"malformed map file: {type(e).__name__}: {e}") from None
+        return core, names, odo
+
+
+def confined_path(map_dir: str | os.PathLike, name: str) -> Path:
+    """The file ``name`` inside ``map_dir`` (``.json`` added when it has no suffix). Raises
+    ValueError when the name is empty, has a path separator or NUL, is '.'/'..', or would resolve
+    (symbolic links included) outside the directory."""
+    if not name or name in (".", "..") or "/" in name or "\\" in name or "\0" in name or os.sep in name:
+        raise ValueError(f"map name {name!r} refused: a plain file name inside the map directory is "
+                         f"needed (no path separators, not '.' or '..')")
+    base = Path(map_dir).expanduser().resolve()
+    p = base / (name if Path(name).suffix else name + ".json")
+    r = p.resolve()
+    if r.parent != base:
+        raise ValueError(f"map name {name!r} refused: it resolves to {r}, outside the map directory {base}")
+    return r
+
+
+def ellipse(cov2: np.ndarray, chi2: float = CHI2_2_95) -> Tuple[float, float, float]:
+    """(semi-major, semi-minor [m], angle of the major axis [rad]) of the ``chi2`` ellipse of a
+    2x2 covariance, from its eigen-decomposition C = V diag(λ) Vᵀ: semi-axes sqrt(chi2 λ)."""
+    w, V = np.linalg.eigh(0.5 * (np.asarray(cov2, float) + np.asarray(cov2, float).T))
+    w = np.maximum(w, 0.0)
+    return math.sqrt(chi2 * w[1]), math.sqrt(chi2 * w[0]), math.atan2(V[1, 1], V[0, 1])
+
+
+def map_to_odom(X, O) -> np.ndarray:
+    """T_map,odom = X ⊕ ⊖O: the robot's pose X (3,) in map and O (3,) in odom at the same instant."""
+    return se2.compose(np.asarray(X, float), se2.inverse(np.asarray(O, float)))
+
+
+def relative_odometry_cov(O_i, C_i, C_now) -> np.ndarray:
+    """Covariance (3, 3) of the odometry motion since pose O_i (covariance C_i in odom) to now
+    (C_now): (C_now - C_i) rotated into the frame of O_i, clipped positive semi-definite."""
+    c, s = math.cos(O_i[2]), math.sin(O_i[2])
+    R = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+    D = R @ (np.asarray(C_now) - np.asarray(C_i)) @ R.T
+    w, v = np.linalg.eigh(0.5 * (D + D.T))
+    return (v * np.maximum(w, 0.0)) @ v.T
+
+
+# ---------------------------------------------------------------------------------------------
+# the node
+
+from builtin_interfaces.msg import Time  # noqa: E402
+from geometry_msgs.msg import PoseWithCovarianceStamped, TransformStamped  # noqa: E402
+from nav_msgs.msg import Odometry  # noqa: E402
+from rclpy.action import ActionClient, ActionServer, CancelResponse, GoalResponse  # noqa: E402
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+from std_srvs.srv import Trigger  # noqa: E402
+
+from mobi_common.description import load_robot  # noqa: E402
+from mobi_common.node_util import Diagnostics, declare_settings, run_node  # noqa: E402
+from mobi_interfaces.action import RotationalScan, Sense  # noqa: E402
+from mobi_interfaces.msg import FrameTransform, Gaussian2, VerticalEdgeArray, WorldModel, WorldPoint  # noqa: E402
+from mobi_interfaces.srv import LoadMap, NewFrame, SaveMap  # noqa: E402
+
+from . import topics  # noqa: E402
+
+try:                                      # markers only where visualization_msgs is installed
+    from visualization_msgs.msg import Marker, MarkerArray
+except ImportError:                       # pragma: no cover - it is in this environment
+    Marker = MarkerArray = None
+
+
+@dataclass(frozen=True)
+class WorldModelNodeSettings:
+    map_frame: str = field(default="map", metadata={"description": "frame id of the map (= F_0, the first stop's base_link)"})
+    odom_frame: str = field(default="odom", metadata={"description": "frame id of odometry (child of the map->odom correction)"})
+    base_frame: str = field(default="base_link", metadata={"description": "frame the verticals must be in"})
+    map_dir: str = field(default="~/.mobi/maps", metadata={"description": "directory that save/load are confined to"})
+    default_pans: tuple = field(default=(0.0, 0.75, -0.75, 1.5, -1.5, 2.3, -2.3), metadata={
+        "description": "head pans of a sense goal that gives none [rad]"})
+    tilt: float = field(default=0.0, metadata={"description": "head tilt during the views [rad]"})
+    max_range: float = field(default=8.0, metadata={"description": "edges farther than this are not used [m]"})
+    view_correlation: bool = field(default=True, metadata={
+        "description": "joint noise of a view from the common head pan/tilt error (off: edges independent)"})
+    settle_tolerance: float = field(default=0.01, metadata={"description": "head state within this of the target [rad]"})
+    settle_velocity: float = field(default=0.01, metadata={"description": "head slower than this [rad/s]"})
+    settle_count: int = field(default=2, metadata={"description": "consecutive settled head states needed"})
+    settle_timeout: float = field(default=30.0, metadata={"description": "give up a view when the head has not settled [s, wall]"})
+    capture_timeout: float = field(default=30.0, metadata={"description": "wait for stereo/capture and its verticals [s, wall]"})
+    capture_attempts: int = field(default=3, metadata={"description": "captures tried per view (a pair from before the head settled is retaken)"})
+    service_timeout: float = field(default=15.0, metadata={"description": "wait for base/new_frame [s, wall]"})
+    scan_timeout: float = field(default=600.0, metadata={"description": "wait for a sonar rotational scan [s, wall]"})
+    pose_rate: float = field(default=10.0, metadata={"description": "worldmodel/pose between stops, at most [Hz, odom stamps] (0: at stops only)"})
+    planar_variance: float = field(default=1e-6, metadata={"description": "variance of z, roll, pitch in the 6x6 pose covariance"})
+    coarse_gate_scale: float = field(default=9.0, metadata={"description": "correspondence pass 1: motion covariance inflation (<= 1: one pass)"})
+    robot_description: str = field(default="", metadata={"description": "robot.yaml path ('' = the shipped one)"})
+
+    def __post_init__(self):
+        for n in ("map_frame", "odom_frame", "base_frame", "map_dir"):
+            if not getattr(self, n):
+                raise ValueError(f"{n} must not be empty")
+        if not all(math.isfinite(p) for p in self.default_pans):
+            raise ValueError("default_pans must be finite")
+        for n in ("max_range", "settle_tolerance", "settle_velocity", "settle_timeout", "capture_timeout",
+                  "service_timeout", "scan_timeout"):
+            if not getattr(self, n) > 0:
+                raise ValueError(f"{n} must be > 0")
+        if self.settle_count < 1 or self.capture_attempts < 1 or self.pose_rate < 0 or self.planar_variance < 0:
+            raise ValueError("settle_count, capture_attempts >= 1; pose_rate, planar_variance >= 0")
+
+
+class SenseFailed(RuntimeError):
+    pass
+
+
+def _ns(stamp) -> int:
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def _time(ns: int) -> Time:
+    return Time(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))
+
+
+def _yaw_quat(yaw: float):
+    return 0.0, 0.0, math.sin(0.5 * yaw), math.cos(0.5 * yaw)
+
+
+def _frame_transform(parent: str, child: str, T, C) -> FrameTransform:
+    return FrameTransform(parent=parent, child=child, x=float(T[0]), y=float(T[1]), theta=float(se2.wrap(T[2])),
+                          covariance=[float(v) for v in np.asarray(C, float).reshape(-1)])
+
+
+class WorldModelNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("worldmodel", **kwargs)
+        self.s = declare_settings(self, WorldModelNodeSettings)
+        merge = declare_settings(self, MergeSettings, prefix="merge.")
+        corr = declare_settings(self, CorrespondSettings, prefix="correspond.")
+        self.core_settings = Fig11Settings(max_range=self.s.max_range, coarse_gate_scale=self.s.coarse_gate_scale,
+                                           merge=merge, correspond=corr)
+        robot = load_robot(self.s.robot_description or None)
+        c, pt = robot["cameras"], robot["pan_tilt"]
+        self.f, self.cy = float(c["focal_length"]), (int(c["height"]) - 1) / 2.0
+        self.baseline = float(c["baseline"])
+        self.angle_sigma = float(pt.get("angle_sigma", 0.0))
+        self.pan_limits = tuple(float(v) for v in pt["pan_limits"])
+        self.diag = Diagnostics(self, title="worldmodel inputs")
+        self._cond = threading.Condition()
+        self._busy = threading.Lock()
+        self._states: list = []               # (stamp ns, pan, tilt, |velocity| max)
+        self._verticals: list = []            # (arrival index, stamp ns, pan, tilt, arrays dict)
+        self._n_verticals = 0
+        self._odom = None                     # (stamp ns, pose (3,), cov (3, 3))
+        self._last_pose_ns = None
+        self.core = WorldModelCore(self.core_settings)
+        self.names: List[str] = []
+        self.odom_at: List[Optional[list]] = []   # odometry pose (3,) and cov at each stop (or None)
+        self.sonar: Dict[str, object] = {}    # frame name -> SonarFeatures of its scan (attached, not merged)
+        self.T_map_odom = None
+        self._stop_pose = None
+        g_in = MutuallyExclusiveCallbackGroup()
+        g = ReentrantCallbackGroup()
+        self.pose_pub = self.create_publisher(PoseWithCovarianceStamped, topics.POSE, topics.POSE_QOS)
+        self.map_pub = self.create_publisher(WorldModel, topics.MAP, topics.MAP_QOS)
+        self.m2o_pub = self.create_publisher(TransformStamped, topics.MAP_TO_ODOM, topics.MAP_TO_ODOM_QOS)
+        self.marker_pub = (self.create_publisher(MarkerArray, topics.MARKERS, topics.MARKERS_QOS)
+                           if MarkerArray is not None else None)
+        self.cmd_pub = self.create_publisher(JointState, topics.PAN_TILT_COMMAND, topics.COMMAND_QOS)
+        self.create_subscription(JointState, topics.PAN_TILT_STATE, self._on_state, topics.STATE_QOS, callback_group=g_in)
+        self.create_subscription(VerticalEdgeArray, topics.VERTICALS, self._on_verticals, topics.VERTICALS_QOS,
+                                 callback_group=g_in)
+        self.create_subscription(Odometry, topics.ODOM, self._on_odom, topics.ODOM_QOS, callback_group=g_in)
+        self.new_frame = self.create_client(NewFrame, topics.NEW_FRAME, callback_group=g)
+        self.capture = self.create_client(Trigger, topics.CAPTURE, callback_group=g)
+        self.scan = ActionClient(self, RotationalScan, topics.ROTATIONAL_SCAN, callback_group=g)
+        self._server = ActionServer(self, Sense, topics.SENSE, self._execute, goal_callback=self._on_goal,
+                                    cancel_callback=lambda _: CancelResponse.ACCEPT, callback_group=g)
+        self.create_service(SaveMap, topics.SAVE, self._on_save, callback_group=g)
+        self.create_service(LoadMap, topics.LOAD, self._on_load, callback_group=g)
+        self.diag.set_value("frames", 0)
+
+    # ------------------------------------------------------------------ inputs
+    def _on_state(self, msg: JointState) -> None:
+        names = list(msg.name)
+        if "pan" not in names or "tilt" not in names or len(msg.position) != len(names):
+            self.diag.reject("bad_head_state", f"names {names}, {len(msg.position)} positions")
+            return
+        a, b = names.index("pan"), names.index("tilt")
+        pan, tilt = float(msg.position[a]), float(msg.position[b])
+        vel = list(msg.velocity)
+        v = max(abs(float(vel[a])), abs(float(vel[b]))) if len(vel) == len(names) else 0.0
+        if not (math.isfinite(pan) and math.isfinite(tilt) and math.isfinite(v)):
+            self.diag.reject("bad_head_state", "non-finite angle or velocity")
+            return
+        with self._cond:
+            self._states.append((_ns(msg.header.stamp), pan, tilt, v))
+            del self._states[:-200]
+            self._cond.notify_all()
+
+    def _on_verticals(self, msg: VerticalEdgeArray) -> None:
+        if msg.header.frame_id != self.s.base_frame:
+            self.diag.reject("wrong_frame", f"stereo/verticals in {msg.header.frame_id!r}, not {self.s.base_frame!r}")
+            return
+        if not (math.isfinite(msg.pan) and math.isfinite(msg.tilt)):
+            self.diag.reject("bad_head_angles", f"stereo/verticals pan {msg.pan}, tilt {msg.tilt}")
+            return
+        rows = []
+        bad = 0
+        for e in msg.edges:
+            C = np.asarray(e.covariance, float).reshape(2, 2)
+            vals = [e.x, e.y, e.column_left, e.column_right, e.row_top, e.row_bottom, e.contrast, e.grey_left, e.grey_right]
+            ok = (all(math.isfinite(v) for v in vals) and np.all(np.isfinite(C)) and abs(C[0, 1] - C[1, 0]) <= 1e-9 * (abs(C[0, 0]) + abs(C[1, 1]) + 1e-30)
+                  and C[0, 0] > 0 and np.linalg.det(C) > 0 and e.column_left > e.column_right)
+            if not ok:
+                bad += 1
+                continue
+            rows.append(e)
+        if bad:
+            self.diag.reject("bad_edge", f"{bad} of {len(msg.edges)} edges with a non-finite value, a covariance "
+                                         f"not symmetric positive definite or no positive disparity", count=bad)
+        arr = {"xy": np.array([[e.x, e.y] for e in rows]).reshape(-1, 2),
+               "cov": np.array([e.covariance for e in rows], float).reshape(-1, 2, 2),
+               "column_left": np.array([e.column_left for e in rows]), "column_right": np.array([e.column_right for e in rows]),
+               "row_top": np.array([e.row_top for e in rows]), "row_bottom": np.array([e.row_bottom for e in rows]),
+               "polarity": np.array([e.polarity for e in rows], int), "grey_left": np.array([e.grey_left for e in rows]),
+               "grey_right": np.array([e.grey_right for e in rows]), "contrast": np.array([e.contrast for e in rows])}
+        with self._cond:
+            self._n_verticals += 1
+            self._verticals.append((self._n_verticals, _ns(msg.header.stamp), float(msg.pan), float(msg.tilt), arr))
+            del self._verticals[:-50]
+            self._cond.notify_all()
+
+    def _on_odom(self, msg: Odometry) -> None:
+        p = msg.pose.pose
+        yaw = 2.0 * math.atan2(p.orientation.z, p.orientation.w)
+        pose = np.array([p.position.x, p.position.y, se2.wrap(yaw)])
+        c6 = np.asarray(msg.pose.covariance, float).reshape(6, 6)
+        cov = c6[np.ix_([0, 1, 5], [0, 1, 5])]
+        if not (np.all(np.isfinite(pose)) and np.all(np.isfinite(cov))):
+            self.diag.reject("bad_odom", "odom with a non-finite pose or covariance")
+            return
+        t = _ns(msg.header.stamp)
+        with self._cond:
+            self._odom = (t, pose, cov)
+            self._cond.notify_all()
+            due = (self.s.pose_rate > 0 and self.T_map_odom is not None and self.odom_at and self.odom_at[-1] is not None
+                   and (self._last_pose_ns is None or t - self._last_pose_ns >= 1e9 / self.s.pose_rate or t < self._last_pose_ns))
+            if due:
+                self._last_pose_ns = t
+        if due:
+            self._publish_pose_between(t, pose, cov)
+
+    def _wait(self, pred, timeout: float, what: str):
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while True:
+                v = pred()
+                if v:
+                    return v
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise SenseFailed(f"timed out after {timeout:g} s waiting for {what}")
+                self._cond.wait(min(left, 0.1))
+
+    def _call(self, client, request, timeout: float, what: str):
+        if not client.wait_for_service(timeout_sec=timeout):
+            raise SenseFailed(f"{what}: service {client.srv_name} not available")
+        done = threading.Event()
+        fut = client.call_async(request)
+        fut.add_done_callback(lambda _: done.set())
+        if not done.wait(timeout):
+            client.remove_pending_request(fut)
+            raise SenseFailed(f"{what}: no answer within {timeout:g} s")
+        if fut.exception() is not None:
+            raise SenseFailed(f"{what}: {fut.exception()}")
+        return fut.result()
+
+    # ------------------------------------------------------------------ sense
+    def _on_goal(self, goal) -> GoalResponse:
+        if self._busy.locked():
+            self.get_logger().warning("sense refused: one is running")
+            return GoalResponse.REJECT
+        lo, hi = self.pan_limits
+        bad = [p for p in goal.pan_angles if not (math.isfinite(p) and lo <= p <= hi)]
+        if bad:
+            self.diag.reject("bad_goal", f"sense pans {bad} not finite or outside the head's limits [{lo:.3f}, {hi:.3f}]")
+            return GoalResponse.REJECT
+        return GoalResponse.ACCEPT
+
+    def _view(self, pan: float) -> dict:
+        """Point the head at ``pan``, wait until it has settled, capture a pair; the view (dict)."""
+        tilt = float(self.s.tilt)
+        deadline = time.monotonic() + self.s.settle_timeout
+        while self.cmd_pub.get_subscription_count() == 0:      # a command before discovery would be lost
+            if time.monotonic() > deadline:
+                raise SenseFailed(f"nobody subscribes {topics.PAN_TILT_COMMAND}")
+            time.sleep(0.05)
+        t_cmd = self.get_clock().now().nanoseconds
+        cmd = JointState(name=["pan", "tilt"], position=[float(pan), tilt])
+        self.cmd_pub.publish(cmd)
+        tol, vtol, need = self.s.settle_tolerance, self.s.settle_velocity, self.s.settle_count
+        with self._cond:
+            del self._states[:]             # only states that arrive after the command count
+
+        def settled():
+            run, t_first = 0, None
+            for t, p, q, v in self._states:
+                if t >= t_cmd and abs(p - pan) <= tol and abs(q - tilt) <= tol and v <= vtol:
+                    run += 1
+                    t_first = t if run == 1 else t_first
+                    if run >= need:
+                        return (t_first,)
+                else:
+                    run = 0
+            return None
+        while True:                         # the command again every second (idempotent) until settled
+            try:
+                t_settled = self._wait(settled, min(1.0, max(deadline - time.monotonic(), 0.01)), "")[0]
+                break
+            except SenseFailed:
+                if time.monotonic() >= deadline:
+                    raise SenseFailed(f"timed out after {self.s.settle_timeout:g} s waiting for the head to settle "
+                                      f"at pan {pan:.3f}") from None
+                self.cmd_pub.publish(cmd)
+        for attempt in range(self.s.capture_attempts):
+            with self._cond:
+                seen = self._n_verticals
+            resp = self._call(self.capture, Trigger.Request(), self.s.capture_timeout, "stereo/capture")
+            if not resp.success:
+                raise SenseFailed(f"stereo/capture: {resp.message}")
+            m = re.search(r"stamp (\d+)\.(\d{9})", resp.message)
+            want = int(m.group(1)) * 1_000_000_000 + int(m.group(2)) if m else None
+
+            def mine():
+                for k, t, p, q, arr in self._verticals:
+                    if (want is not None and t == want) or (want is None and k > seen):
+                        return (t, p, q, arr)
+                return None
+            t, p, q, arr = self._wait(mine, self.s.capture_timeout, "the captured pair's stereo/verticals")
+            if t >= t_settled and abs(p - pan) <= tol:
+                return view_from_edges(p, q, arr["xy"], arr["cov"], arr["column_left"], arr["column_right"],
+                                       arr["row_top"], arr["row_bottom"], arr["polarity"], arr["grey_left"],
+                                       arr["grey_right"], arr["contrast"], self.f, self.cy, self.baseline,
+                                       self.angle_sigma, max_range=self.s.max_range,
+                                       correlated=self.s.view_correlation)
+            self.get_logger().warning(f"capture {attempt + 1} at pan {pan:.3f}: pair stamped {t} with pan {p:.3f} "
+                                      f"from before the head settled ({t_settled}); again")
+        raise SenseFailed(f"no pair at pan {pan:.3f} after the head settled in {self.s.capture_attempts} captures")
+
+    def _execute(self, handle):
+        g = handle.request
+        result = Sense.Result()
+        with self._busy:
+            i = self.core.n_frames
+            name = g.frame_name or f"F_{i}"
+            pans = list(g.pan_angles) if len(g.pan_angles) else list(self.s.default_pans)
+            steps = 2 + (len(pans) if g.use_stereo else 0) + (1 if g.use_sonar else 0)
+            done = [0]
+
+            def fb(stage):
+                handle.publish_feedback(Sense.Feedback(stage=stage, progress=done[0] / steps))
+                done[0] += 1
+            try:
+                fb("new_frame")
+                r = self._call(self.new_frame, NewFrame.Request(name=name), self.s.service_timeout, "base/new_frame")
+                if not r.success:
+                    raise SenseFailed(f"base/new_frame: {r.message}")
+                T = np.array([r.transform.x, r.transform.y, r.transform.theta])
+                C = np.asarray(r.transform.covariance, float).reshape(3, 3)
+                if i > 0 and not (np.all(np.isfinite(T)) and np.all(np.isfinite(C)) and np.all(np.linalg.eigvalsh(0.5 * (C + C.T)) > 0)):
+                    raise SenseFailed(f"base/new_frame gave a transform {T} with a covariance not positive definite")
+                with self._cond:
+                    odo = None if self._odom is None else (self._odom[1].copy(), self._odom[2].copy())
+                views = []
+                if g.use_stereo:
+                    for k, pan in enumerate(pans):
+                        if handle.is_cancel_requested:
+                            handle.canceled()
+                            result.message = "canceled (no frame added)"
+                            return result
+                        fb(f"view {k + 1}/{len(pans)} at pan {pan:.3f}")
+                        views.append(self._view(float(pan)))
+                feats = None
+                if g.use_sonar:
+                    fb("sonar scan")
+                    feats = self._sonar_scan(name)
+                fb("merge")
+                info = self.core.add_stop(None if i == 0 else T, None if i == 0 else C, views)
+            except SenseFailed as e:
+                self.get_logger().error(f"sense {name}: {e}")
+                handle.abort()
+                result.success, result.message = False, str(e)
+                return result
+            self.names.append(name)
+            self.odom_at.append(None if odo is None else [odo[0].tolist(), odo[1].tolist()])
+            if feats is not None:
+                self.sonar[name] = feats
+            self._publish_all()
+        parent = self.names[-2] if i > 0 else self.s.map_frame
+        result.success = True
+        result.frame = name
+        result.prior = _frame_transform(parent, name, *info["prior"])
+        result.posterior = _frame_transform(parent, name, *info["posterior"])
+        result.points_new, result.points_merged = int(info["points_new"]), int(info["points_merged"])
+        c = info["counts"]
+        result.message = (f"{name}: {c['views']} views, {c['edges']} edges: {c['matched']} matched, {c['new']} new, "
+                          f"{c['rejected']} rejected; {info['points_merged']} points merged, {info['points_new']} new"
+                          + (f"; sonar: {len(feats.lines)} lines, {len(feats.corners)} corners (attached)" if feats else ""))
+        self.get_logger().info(f"sense {result.message}")
+        handle.succeed()
+        return result
+
+    def _sonar_scan(self, name: str):
+        if not self.scan.wait_for_server(timeout_sec=self.s.service_timeout):
+            raise SenseFailed("sonar/rotational_scan is not available")
+        done = threading.Event()
+        box = {}
+
+        def on_result(fut):
+            box["result"] = fut.result()
+            done.set()
+
+        def on_goal(fut):
+            h = fut.result()
+            if not h.accepted:
+                box["rejected"] = True
+                done.set()
+                return
+            h.get_result_async().add_done_callback(on_result)
+        self.scan.send_goal_async(RotationalScan.Goal(frame_id=name)).add_done_callback(on_goal)
+        if not done.wait(self.s.scan_timeout):
+            raise SenseFailed(f"sonar/rotational_scan: no result within {self.s.scan_timeout:g} s")
+        if box.get("rejected"):
+            raise SenseFailed("sonar/rotational_scan rejected the goal")
+        res = box["result"].result
+        if not res.success:
+            raise SenseFailed(f"sonar/rotational_scan: {res.message}")
+        return res.features
+
+    # ------------------------------------------------------------------ outputs
+    def _publish_all(self) -> None:
+        est = self.core.estimate()
+        now = self.get_clock().now().to_msg()
+        n = self.core.n_frames
+        X, CX = est.poses[-1], est.pose_covs[-1]
+        odo = self.odom_at[-1]
+        with self._cond:
+            self._stop_pose = (X.copy(), CX.copy())
+        stamp = now if self._odom is None else _time(self._odom[0])
+        if odo is not None:
+            self.T_map_odom = map_to_odom(X, odo[0])
+            tf = TransformStamped()
+            tf.header.stamp, tf.header.frame_id, tf.child_frame_id = stamp, self.s.map_frame, self.s.odom_frame
+            tf.transform.translation.x, tf.transform.translation.y = float(self.T_map_odom[0]), float(self.T_map_odom[1])
+            q = _yaw_quat(float(self.T_map_odom[2]))
+            tf.transform.rotation.x, tf.transform.rotation.y, tf.transform.rotation.z, tf.transform.rotation.w = q
+            self.m2o_pub.publish(tf)
+        else:
+            self.T_map_odom = None
+        self.pose_pub.publish(self._pose_msg(stamp, X, CX))
+        wm = WorldModel()
+        wm.header.stamp, wm.header.frame_id = now, self.s.map_frame
+        wm.frames = list(self.names)
+        for k in range(1, n):
+            wm.transforms.append(_frame_transform(self.names[k - 1], self.names[k], est.links[k - 1], est.link_covs[k - 1]))
+        for k in range(n):
+            wm.transforms.append(_frame_transform(self.s.map_frame, self.names[k], est.poses[k], est.pose_covs[k]))
+        stats = self.core.point_stats()
+        for t, (p, Cp) in sorted(est.points.items()):
+            nobs, _, last = stats[t]
+            wm.points.append(WorldPoint(id=int(t), frame=self.s.map_frame, source=WorldPoint.SOURCE_STEREO,
+                                        position=Gaussian2(x=float(p[0]), y=float(p[1]),
+                                                           covariance=[float(v) for v in np.asarray(Cp).reshape(-1)]),
+                                        observations=int(nobs), contrast=float(last.contrast), polarity=int(last.polarity)))
+        self.map_pub.publish(wm)
+        if self.marker_pub is not None:
+            self.marker_pub.publish(self._markers(est, stats, now))
+        merged = sum(1 for t in est.points if stats[t][1] > 1)
+        self.diag.set_value("frames", n)
+        self.diag.set_value("points", len(est.points))
+        self.diag.set_value("points_merged", merged)
+
+    def _pose_msg(self, stamp, X, C) -> PoseWithCovarianceStamped:
+        m = PoseWithCovarianceStamped()
+        m.header.stamp, m.header.frame_id = stamp, self.s.map_frame
+        m.pose.pose.position.x, m.pose.pose.position.y = float(X[0]), float(X[1])
+        o = m.pose.pose.orientation
+        o.x, o.y, o.z, o.w = _yaw_quat(float(X[2]))
+        c6 = np.zeros((6, 6))
+        idx = [0, 1, 5]
+        c6[np.ix_(idx, idx)] = C
+        for k in (2, 3, 4):
+            c6[k, k] = self.s.planar_variance
+        m.pose.covariance = [float(v) for v in c6.reshape(-1)]
+        return m
+
+    def _publish_pose_between(self, t: int, pose, cov) -> None:
+        """Pose in map between stops: the last stop's merged pose ⊕ the odometry motion since it."""
+        with self._cond:
+            if self.T_map_odom is None or self._stop_pose is None or not self.odom_at or self.odom_at[-1] is None:
+                return
+            est_pose, est_cov = self._stop_pose
+            O_i, C_i = np.asarray(self.odom_at[-1][0]), np.asarray(self.odom_at[-1][1])
+        rel = se2.compose(se2.inverse(O_i), pose)
+        Crel = relative_odometry_cov(O_i, C_i, cov)
+        X, C = se2.compose_cov(est_pose, est_cov, rel, Crel)
+        self.pose_pub.publish(self._pose_msg(_time(t), X, C))
+
+    def _markers(self, est, stats, stamp):
+        arr = MarkerArray()
+        arr.markers.append(Marker(action=Marker.DELETEALL))
+        mid = 0
+
+        def ell(ns, xy, cov2, rgba, z=0.01):
+            nonlocal mid
+            a, b, ang = ellipse(cov2)
+            mk = Marker(ns=ns, id=mid, type=Marker.CYLINDER, action=Marker.ADD)
+            mid += 1
+            mk.header.frame_id, mk.header.stamp = self.s.map_frame, stamp
+            mk.pose.position.x, mk.pose.position.y = float(xy[0]), float(xy[1])
+            o = mk.pose.orientation
+            o.x, o.y, o.z, o.w = _yaw_quat(ang)
+            mk.scale.x, mk.scale.y, mk.scale.z = max(2 * a, 1e-4), max(2 * b, 1e-4), z
+            mk.color.r, mk.color.g, mk.color.b, mk.color.a = rgba
+            arr.markers.append(mk)
+        for t, (p, Cp) in sorted(est.points.items()):
+            merged = stats[t][1] > 1
+            ell("points_merged" if merged else "points_once", p, Cp, (0.1, 0.7, 0.1, 0.8) if merged else (0.9, 0.5, 0.1, 0.6))
+        for k in range(len(est.poses)):
+            ell("frames", est.poses[k][:2], est.pose_covs[k][:2, :2], (0.2, 0.3, 0.9, 0.6), z=0.02)
+            mk = Marker(ns="frame_axes", id=mid, type=Marker.ARROW, action=Marker.ADD)
+            mid += 1
+            mk.header.frame_id, mk.header.stamp = self.s.map_frame, stamp
+            mk.pose.position.x, mk.pose.position.y = float(est.poses[k][0]), float(est.poses[k][1])
+            o = mk.pose.orientation
+            o.x, o.y, o.z, o.w = _yaw_quat(float(est.poses[k][2]))
+            mk.scale.x, mk.scale.y, mk.scale.z = 0.3, 0.03, 0.03
+            mk.color.r, mk.color.g, mk.color.b, mk.color.a = 0.2, 0.3, 0.9, 1.0
+            arr.markers.append(mk)
+        return arr
+
+    # ------------------------------------------------------------------ files
+    def _on_save(self, request, response):
+        try:
+            path = confined_path(self.s.map_dir, request.name)
+        except ValueError as e:
+            self.diag.reject("bad_map_name", str(e))
+            response.success, response.message = False, str(e)
+            return response
+        with self._busy:
+            data = self.core.to_json(self.names, self.odom_at)
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_name(path.name + ".tmp")
+            tmp.write_text(json.dumps(data))
+            tmp.replace(path)
+        except OSError as e:
+            response.success, response.message = False, f"cannot write {path}: {e.strerror or e}"
+            return response
+        response.success, response.path = True, str(path)
+        response.message = f"{len(self.names)} frames, {len(self.core.prob.tracks())} points written"
+        return response
+
+    def _on_load(self, request, response):
+        try:
+            path = confined_path(self.s.map_dir, request.name)
+        except ValueError as e:
+            self.diag.reject("bad_map_name", str(e))
+            response.success, response.message = False, str(e)
+            return response
+        try:
+            core, names, odo = WorldModelCore.from_json(json.loads(path.read_text()), self.core_settings)
+        except OSError as e:
+            response.success, response.message = False, f"cannot read {path}: {e.strerror or e}"
+            return response
+        except ValueError as e:             # JSON errors are ValueErrors too
+            response.success, response.message = False, f"{path}: {e}"
+            return response
+        if not self._busy.acquire(blocking=False):
+            response.success, response.message = False, "a sense is running"
+            return response
+        try:
+            self.core, self.names, self.odom_at = core, names, odo
+            self.sonar = {}
+            if core.n_frames:
+                self._publish_all()
+        finally:
+            self._busy.release()
+        response.success = True
+        response.frames, response.points = core.n_frames, len(core.prob.tracks())
+        response.message = f"loaded {path}"
+        return response
+
+
+def main(args=None) -> None:
+    sys.exit(run_node(WorldModelNode, args=args, multithreaded=True))
+
+
+if __name__ == "__main__":
+    main()
