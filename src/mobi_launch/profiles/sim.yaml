@@ -44,3 +44,10 @@ nodes:
     restart: on-failure
     max_restarts: 3
     restart_delay: 0.5
+  - name: worldmodel
+    module: mobi_worldmodel.worldmodel_node
+    host: offboard               # the Lisp machine's world model
+    params: [pkg://mobi_worldmodel/config/worldmodel.yaml]
+    restart: on-failure
+    max_restarts: 3
+    restart_delay: 0.5

@@ -566,8 +566,9 @@ class WorldModelNode(Node):
             with self._cond:
                 seen = self._n_verticals
             resp = self._call(self.capture, Trigger.Request(), self.s.capture_timeout, "stereo/capture")
-            if not resp.success:
-                raise SenseFailed(f"stereo/capture: {resp.message}")
+            if not resp.success:             # e.g. the pair's head state was lost (best effort): take the next
+                self.get_logger().warning(f"capture {attempt + 1} at pan {pan:.3f}: stereo/capture: {resp.message}")
+                continue
             m = re.search(r"stamp (\d+)\.(\d{9})", resp.message)
             want = int(m.group(1)) * 1_000_000_000 + int(m.group(2)) if m else None
 

@@ -1,0 +1,134 @@
+"""The sim profile through the real launcher at rate 0 in lockstep (sim with the base): the robot
+drives the default hallway in Smooth Driver legs of 1.2 m (base/follow_path), and at each stop the
+worldmodel node senses (base/new_frame, the head to each pan, stereo/capture of the real rendered
+pair and the real stereo node) and merges. Only the test reads sim/ground_truth, to score.
+
+Real processes over DDS: sim, base, stereo, sonar, bumpers, worldmodel."""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+from mobi_launch.profile import module_exists
+
+pytestmark = [
+    pytest.mark.integration,
+    pytest.mark.skipif(not module_exists("mobi_worldmodel.worldmodel_node"), reason="needs mobi_worldmodel.worldmodel_node"),
+]
+
+WAIT = 120.0          # [s] wall, per step, on a loaded 2-core machine
+STOPS = 5             # stops 1.2 m apart along corridor_1 (4 legs)
+SPACING = 1.2         # [m]
+#: both walls, ahead and behind; the order alternates between stops so the head sweeps once per stop
+PANS = [2.3, 1.5, 0.75, -0.75, -1.5, -2.3]
+
+
+def _pose(msg) -> np.ndarray:
+    p = msg.pose.pose
+    return np.array([p.position.x, p.position.y, math.atan2(math.sin(2 * math.atan2(p.orientation.z, p.orientation.w)),
+                                                            math.cos(2 * math.atan2(p.orientation.z, p.orientation.w)))])
+
+
+def test_stop_and_sense_along_the_hallway_beats_odometry(launched):
+    from geometry_msgs.msg import Pose2D, PoseWithCovarianceStamped, TransformStamped
+    from nav_msgs.msg import Odometry
+    from rclpy.action import ActionClient
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    from mobi_common import se2
+    from mobi_common.node_util import LATCHED_QOS, RELIABLE_QOS, SENSOR_QOS
+    from mobi_interfaces.action import FollowPath, Sense
+    from mobi_interfaces.msg import WorldModel
+
+    t0 = time.monotonic()
+    # no offboard heartbeat here: the base's link watchdog is off (the legs are goals, the test holds the link)
+    stack = launched("sim", rate=0.0, sets=["sim.seed=3", "base.safety.link_timeout=0.0"])
+    probe = stack.probe
+    deep = QoSProfile(depth=2000, reliability=ReliabilityPolicy.RELIABLE)
+    probe.subscribe("sim/ground_truth", Odometry, deep, keep=2000)
+    probe.subscribe("odom", Odometry, SENSOR_QOS, keep=50)
+    probe.subscribe("worldmodel/map", WorldModel, LATCHED_QOS)
+    probe.subscribe("worldmodel/pose", PoseWithCovarianceStamped, RELIABLE_QOS, keep=5000)
+    probe.subscribe("worldmodel/map_to_odom", TransformStamped, LATCHED_QOS)
+    follow = probe.in_spin(lambda: ActionClient(probe.node, FollowPath, "base/follow_path"))
+    sense = probe.in_spin(lambda: ActionClient(probe.node, Sense, "worldmodel/sense"))
+    probe.wait_for(lambda: follow.server_is_ready() and sense.server_is_ready() and probe.last("odom")
+                   and probe.last("sim/ground_truth"), WAIT, "base/follow_path, worldmodel/sense, odom, truth")
+
+    def goal(client, g, what, timeout=WAIT):
+        h = probe.wait_for_future(probe.in_spin(lambda: client.send_goal_async(g)), WAIT, f"{what} accepted")
+        assert h.accepted, what
+        return probe.wait_for_future(probe.in_spin(h.get_result_async), timeout, f"{what} result").result
+
+    def still_truth():
+        """Ground truth once the robot is at rest (two messages 0.1 s of sim time apart agree)."""
+        def at_rest():
+            buf = probe.messages["sim/ground_truth"]
+            if len(buf) < 2:
+                return None
+            a, b = buf[-1], buf[-6] if len(buf) >= 6 else buf[0]
+            if np.allclose(_pose(a), _pose(b), atol=1e-5) and math.hypot(a.twist.twist.linear.x, a.twist.twist.linear.y) < 1e-3:
+                return (_pose(a),)
+            return None
+        return probe.wait_for(at_rest, WAIT, "the robot at rest")[0]
+
+    truth, priors, posts, results = [], [], [], []
+    for k in range(STOPS):
+        if k > 0:                              # drive the next leg on odometry, as the robot knows it
+            here = _pose(probe.last("odom"))
+            c, s = math.cos(here[2]), math.sin(here[2])
+            target = here + np.array([SPACING * c, SPACING * s, 0.0])
+            g = FollowPath.Goal(frame_id="odom", mode=FollowPath.Goal.MODE_SMOOTH_DRIVER,
+                                heading_mode=FollowPath.Goal.HEADING_FIXED, max_speed=0.4, max_accel=0.4,
+                                max_lat_accel=0.4, max_lat_jerk=1.0, max_yaw_rate=0.5)
+            g.points = [Pose2D(x=float(here[0]), y=float(here[1]), theta=float(here[2])),
+                        Pose2D(x=float(target[0]), y=float(target[1]), theta=float(here[2]))]
+            r = goal(follow, g, f"leg {k}")
+            assert r.outcome == FollowPath.Result.OUTCOME_SUCCEEDED, r.message
+        truth.append(still_truth())
+        pans = PANS if k % 2 == 0 else PANS[::-1]
+        r = goal(sense, Sense.Goal(use_stereo=True, use_sonar=False, pan_angles=pans), f"sense {k}")
+        assert r.success, r.message
+        print(f"[t={time.monotonic() - t0:5.1f} s] {r.message}")
+        results.append(r)
+        if k > 0:
+            priors.append(np.array([r.prior.x, r.prior.y, r.prior.theta]))
+            posts.append(np.array([r.posterior.x, r.posterior.y, r.posterior.theta]))
+    # truth relative to the first stop (= map)
+    X0 = truth[0]
+    true_f0 = [se2.compose(se2.inverse(X0), t) for t in truth]
+    odo, est = [np.zeros(3)], [np.zeros(3)]
+    for T, P in zip(priors, posts):
+        odo.append(se2.compose(odo[-1], T))
+        est.append(se2.compose(est[-1], P))
+    e_odo = np.array([se2.difference(o, t) for o, t in zip(odo, true_f0)])[1:]
+    e_est = np.array([se2.difference(e, t) for e, t in zip(est, true_f0)])[1:]
+    for i, (T, P) in enumerate(zip(priors, posts)):
+        tl = se2.compose(se2.inverse(true_f0[i]), true_f0[i + 1])
+        eo, ee = se2.difference(T, tl), se2.difference(P, tl)
+        print(f"stop {i + 1}: leg error odometry {100 * np.hypot(*eo[:2]):.2f} cm {math.degrees(eo[2]):.3f} deg, merged "
+              f"{100 * np.hypot(*ee[:2]):.2f} cm {math.degrees(ee[2]):.3f} deg; pose error in map odometry "
+              f"{100 * np.hypot(*e_odo[i, :2]):.2f} cm {math.degrees(e_odo[i, 2]):.2f} deg, merged "
+              f"{100 * np.hypot(*e_est[i, :2]):.2f} cm {math.degrees(e_est[i, 2]):.2f} deg")
+    rms = lambda e: (float(np.sqrt(np.mean(np.sum(e[:, :2] ** 2, 1)))), float(np.sqrt(np.mean(e[:, 2] ** 2))))  # noqa: E731
+    (po, ho), (pe, he) = rms(e_odo), rms(e_est)
+    print(f"pose error in map over the stops (RMS): odometry {100 * po:.2f} cm {math.degrees(ho):.2f} deg, "
+          f"merged {100 * pe:.2f} cm {math.degrees(he):.2f} deg")
+    assert pe < po and he < ho
+    assert math.hypot(*e_est[-1, :2]) < 0.03
+    est = est[-1]
+    assert sum(r.points_merged for r in results[1:]) > 0 and all(r.points_merged > 0 for r in results[1:])
+    # the latched map holds every frame and merged points; the pose is the last frame's in map
+    wm = probe.wait_for(lambda: (m := probe.last("worldmodel/map")) and len(m.frames) == STOPS and m, WAIT,
+                        f"worldmodel/map with {STOPS} frames")
+    assert sum(p.observations > 1 for p in wm.points) > 0
+    assert wm.transforms[-1].parent == "map" and wm.transforms[-1].x == pytest.approx(est[0], abs=1e-6)
+    tf = probe.wait_for(lambda: probe.last("worldmodel/map_to_odom"), WAIT, "map_to_odom")
+    T_mo = np.array([tf.transform.translation.x, tf.transform.translation.y,
+                     2 * math.atan2(tf.transform.rotation.z, tf.transform.rotation.w)])
+    np.testing.assert_allclose(se2.compose(T_mo, _pose(probe.last("odom")))[:2], est[:2], atol=2e-3)
+    print(f"wall time {time.monotonic() - t0:.1f} s")
+    assert stack.stop() == 0
