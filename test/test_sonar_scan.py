@@ -45,11 +45,19 @@ def test_rotational_scan_through_the_base_publishes_features(launched):
     # the robot starts in corridor_1 (2 m wide) at y = 0, facing east: both side walls as lines 1 m
     # away with normals at +-90 deg in the scan frame (base_link at the start); with this short a
     # scan they may stay "wall or corner" (may_be_corner): the full 72-step scan decides them
+    # (the sonar node is no lockstep participant: which firings a step gets depends on when its goal
+    # reached the base, so the fit is checked against its own covariance, at 4 sigma)
+    def fits(ln, want):
+        tol_a = max(math.radians(3), 4 * math.sqrt(ln.covariance[3]))
+        tol_r = max(0.05, 4 * math.sqrt(ln.covariance[0]))
+        return abs(math.remainder(ln.alpha - want, 2 * math.pi)) < tol_a and abs(ln.rho - 1.0) < tol_r
+
     for want in (math.pi / 2, -math.pi / 2):
-        near = [ln for ln in feats.lines if abs(math.remainder(ln.alpha - want, 2 * math.pi)) < math.radians(3)]
-        assert near, f"no wall line with normal {math.degrees(want):.0f} deg: {[(l.rho, l.alpha) for l in feats.lines]}"
-        assert near[0].rho == pytest.approx(1.0, abs=0.05)
+        near = [ln for ln in feats.lines if fits(ln, want)]
+        assert near, (f"no wall line with normal {math.degrees(want):.0f} deg: "
+                      f"{[(l.rho, l.alpha, math.sqrt(l.covariance[3])) for l in feats.lines]}")
         assert near[0].covariance[0] > 0 and near[0].covariance[3] > 0
+        print(f"wall {math.degrees(want):.0f}: alpha {math.degrees(near[0].alpha):.2f} deg, sigma {math.degrees(math.sqrt(near[0].covariance[3])):.2f}, rho {near[0].rho:.3f}")
     assert len(feats.free_space.points) >= 3
     # a second scan from the same stop (turned by the first): combined with the first (two viewpoints;
     # here the same place, so it fuses what both saw) and reported on /diagnostics
