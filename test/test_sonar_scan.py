@@ -112,13 +112,14 @@ def test_bumper_contact_on_the_topic_matches_the_truth(launched):
     from geometry_msgs.msg import TwistStamped
     from std_msgs.msg import String
 
-    from mobi_common.node_util import RELIABLE_QOS, SENSOR_QOS
+    from mobi_common.node_util import RELIABLE_QOS
     from mobi_interfaces.msg import BumperState, ContactArray
 
     stack = launched("sim", rate=0.0)
     probe = stack.probe
     probe.subscribe("bumpers/contacts", ContactArray, RELIABLE_QOS)
-    probe.subscribe("bumpers", BumperState, SENSOR_QOS)
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    probe.subscribe("bumpers", BumperState, QoSProfile(depth=500, reliability=ReliabilityPolicy.RELIABLE))
     probe.subscribe("sim/truth/contacts", String, RELIABLE_QOS)
     pub = probe.node.create_publisher(TwistStamped, "cmd_vel", RELIABLE_QOS)
 
@@ -138,8 +139,11 @@ def test_bumper_contact_on_the_topic_matches_the_truth(launched):
     c = got.contacts[0]
     assert c.kind in (c.KIND_SINGLE, c.KIND_CORNER, c.KIND_PLANAR)
     assert abs(math.remainder(c.normal - math.pi / 2, 2 * math.pi)) <= 3 * max(c.normal_sigma, 1e-3) + 1e-6
-    press = next(m for m in probe.messages["bumpers"] if any(m.pressed))
-    assert list(c.bumpers) == [k for k, p in enumerate(press.pressed) if p] or c.kind == c.KIND_SINGLE
+    # the contact answers the BumperState of its own stamp (a second switch may close a step later)
+    press = probe.wait_for(lambda: next((m for m in probe.messages["bumpers"] if m.header.stamp == got.header.stamp),
+                                        None), WAIT, "the BumperState of the contact's stamp")
+    assert sorted(k for cc in got.contacts for k in cc.bumpers) + list(got.ambiguous_bumpers) == \
+        [k for k, p in enumerate(press.pressed) if p]
 
     def truth_for_stamp():
         for m in probe.messages.get("sim/truth/contacts", []):

@@ -252,3 +252,41 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None, multith
             node.destroy_node()
         rclpy.try_shutdown()
     return code
+
+
+class GoalRejected(RuntimeError):
+    """The action server refused the goal."""
+
+
+def run_action(client, goal, timeout: float, attempts: int = 1):
+    """Send ``goal`` on action ``client`` from a worker thread (the node spins in an executor
+    elsewhere) and block until its result, at most ``timeout`` wall seconds per attempt. A goal
+    not answered in its attempt is sent again (a request sent before the server's reader matched is
+    lost); a later answer to an earlier copy counts too. Returns the result message (``.result`` of
+    the GetResult response); raises :class:`GoalRejected` or ``TimeoutError``."""
+    import threading
+
+    done = threading.Event()
+    box: dict = {}
+
+    def on_result(fut):
+        box["result"] = fut.result()
+        done.set()
+
+    def on_goal(fut):
+        h = fut.result()
+        if not h.accepted:
+            box["rejected"] = True
+            done.set()
+            return
+        h.get_result_async().add_done_callback(on_result)
+
+    for _ in range(max(1, int(attempts))):
+        client.send_goal_async(goal).add_done_callback(on_goal)
+        if done.wait(timeout):
+            break
+    else:
+        raise TimeoutError(f"no result within {attempts} x {timeout:g} s")
+    if box.get("rejected"):
+        raise GoalRejected("the goal was rejected")
+    return box["result"].result

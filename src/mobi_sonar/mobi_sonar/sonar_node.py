@@ -46,7 +46,7 @@ from std_srvs.srv import Trigger
 
 from mobi_common import se2
 from mobi_common.description import load_robot
-from mobi_common.node_util import LATCHED_QOS, Diagnostics, declare_settings, run_node
+from mobi_common.node_util import LATCHED_QOS, Diagnostics, GoalRejected, declare_settings, run_action, run_node
 from mobi_interfaces.action import FollowPath, RotationalScan
 from mobi_interfaces.msg import SonarFeatures, SonarReading, SonarScan
 
@@ -214,31 +214,12 @@ class SonarNode(Node):
             raise ScanAborted("base/follow_path is not available")
         g = FollowPath.Goal(frame_id=self.s.odom_frame, mode=FollowPath.Goal.MODE_ROTATE, rotate_angle=float(angle),
                             max_yaw_rate=float(self.s.yaw_rate), start_time=_time(start_ns))
-        done = threading.Event()
-        box = {}
-
-        def on_result(fut):
-            box["result"] = fut.result()
-            done.set()
-
-        def on_goal(fut):
-            h = fut.result()
-            if not h.accepted:
-                box["rejected"] = True
-                done.set()
-                return
-            h.get_result_async().add_done_callback(on_result)
-
-        sent = 0
-        while not done.is_set():
-            if sent >= 3:
-                raise ScanAborted("base/follow_path never answered the rotation goal")
-            self.follow.send_goal_async(g).add_done_callback(on_goal)
-            sent += 1
-            done.wait(self.s.step_timeout / 3)
-        if box.get("rejected"):
-            raise ScanAborted("base/follow_path rejected the rotation step")
-        res = box["result"].result
+        try:
+            res = run_action(self.follow, g, self.s.step_timeout / 3, attempts=3)
+        except TimeoutError:
+            raise ScanAborted("base/follow_path never answered the rotation goal") from None
+        except GoalRejected:
+            raise ScanAborted("base/follow_path rejected the rotation step") from None
         if res.outcome != FollowPath.Result.OUTCOME_SUCCEEDED:
             raise ScanAborted(f"rotation step ended {res.outcome}: {res.message}")
         return _ns(res.end_time)

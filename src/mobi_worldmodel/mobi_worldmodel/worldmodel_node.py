@@ -297,7 +297,7 @@ from sensor_msgs.msg import JointState  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
 from mobi_common.description import load_robot  # noqa: E402
-from mobi_common.node_util import Diagnostics, declare_settings, run_node  # noqa: E402
+from mobi_common.node_util import Diagnostics, GoalRejected, declare_settings, run_action, run_node  # noqa: E402
 from mobi_interfaces.action import RotationalScan, Sense  # noqa: E402
 from mobi_interfaces.msg import FrameTransform, Gaussian2, VerticalEdgeArray, WorldModel, WorldPoint  # noqa: E402
 from mobi_interfaces.srv import LoadMap, NewFrame, SaveMap  # noqa: E402
@@ -654,26 +654,12 @@ class WorldModelNode(Node):
     def _sonar_scan(self, name: str):
         if not self.scan.wait_for_server(timeout_sec=self.s.service_timeout):
             raise SenseFailed("sonar/rotational_scan is not available")
-        done = threading.Event()
-        box = {}
-
-        def on_result(fut):
-            box["result"] = fut.result()
-            done.set()
-
-        def on_goal(fut):
-            h = fut.result()
-            if not h.accepted:
-                box["rejected"] = True
-                done.set()
-                return
-            h.get_result_async().add_done_callback(on_result)
-        self.scan.send_goal_async(RotationalScan.Goal(frame_id=name)).add_done_callback(on_goal)
-        if not done.wait(self.s.scan_timeout):
-            raise SenseFailed(f"sonar/rotational_scan: no result within {self.s.scan_timeout:g} s")
-        if box.get("rejected"):
-            raise SenseFailed("sonar/rotational_scan rejected the goal")
-        res = box["result"].result
+        try:
+            res = run_action(self.scan, RotationalScan.Goal(frame_id=name), self.s.scan_timeout)
+        except TimeoutError:
+            raise SenseFailed(f"sonar/rotational_scan: no result within {self.s.scan_timeout:g} s") from None
+        except GoalRejected:
+            raise SenseFailed("sonar/rotational_scan rejected the goal") from None
         if not res.success:
             raise SenseFailed(f"sonar/rotational_scan: {res.message}")
         return res.features
