@@ -124,7 +124,12 @@ def sonar_features(seeds: list[int], out: Path) -> int:
           f"{ln['nees_mean']:.2f} (95 % band {ln['nees_band_95'][0]:.2f}-{ln['nees_band_95'][1]:.2f})")
     print(f"[experiment] corners: precision {c['precision']:.3f}, recall {c['recall']:.3f} "
           f"({c['recall_within_3m']:.3f} within 3 m), position error median {100 * c['position_err_m_median']:.1f} cm")
-    c2 = metrics["two_views"]["corners"]
+    c2, a2 = metrics["two_views"]["corners"], metrics["two_views"]["alone"]
+    sp2 = metrics["two_views"]["specular"]
+    print(f"[experiment] second stops alone: corner precision {a2['corners']['precision']:.3f}, recall within 3 m "
+          f"{a2['corners']['recall_within_3m']:.3f}; specular precision {a2['specular']['precision']:.3f}, recall "
+          f"{a2['specular']['recall']:.3f}; with the first stop's walls: specular precision {sp2['precision']:.3f}, "
+          f"recall {sp2['recall']:.3f}")
     print(f"[experiment] corners with a second viewpoint: precision {c2['precision']:.3f}, recall {c2['recall']:.3f} "
           f"({c2['recall_within_3m']:.3f} within 3 m), position error median {100 * c2['position_err_m_median']:.1f} cm, "
           f"NEES mean {c2['nees_mean']:.2f}")

@@ -310,19 +310,23 @@ def second_stop(world, regions, stop, rng, distance: float = 1.0, clearance: flo
 
 def run_pair(world, stop_a, stop_b, robot, seed, settings=None, motion_cov=DEFAULT_MOTION_COV, **kw):
     """Two scans, A then B, and B's features improved by A's (``combine_views``) with an odometry
-    estimate of the motion drawn from ``motion_cov``: (SimScan B, Features B, ScanScore B, counts)."""
-    from .features import combine_views
+    estimate of the motion drawn from ``motion_cov``: (SimScan B, Features B, ScanScore B, counts,
+    ScanScore of B alone, Features of B alone)."""
+    from .features import combine_views, walls_in_frame
 
     s = settings or InterpretSettings()
     ring = Ring.from_robot(robot)
     sim_a = simulate_scan(world, stop_a, robot, seed, settings=s, **kw)
     sim_b = simulate_scan(world, stop_b, robot, seed + 100_000, settings=s, **kw)
-    fa, fb = interpret(sim_a.data, ring, s), interpret(sim_b.data, ring, s)
     rng = np.random.default_rng(seed + 200_000)
     T_true = se2.compose(se2.inverse(np.asarray(stop_a, float)), np.asarray(stop_b, float))
     T_odo = T_true + rng.multivariate_normal(np.zeros(3), motion_cov)
+    fa = interpret(sim_a.data, ring, s)
+    T_ba, T_ba_cov = se2.inverse_cov(T_odo, motion_cov)
+    fb = interpret(sim_b.data, ring, s, map_lines=walls_in_frame(fa, T_ba, T_ba_cov))
     counts = combine_views(fa, fb, T_odo, motion_cov)
-    return sim_b, fb, score_scan(sim_b, fb, ring, s), counts
+    alone = interpret(sim_b.data, ring, s)
+    return sim_b, fb, score_scan(sim_b, fb, ring, s), counts, score_scan(sim_b, alone, ring, s), alone
 
 
 def evaluate(seeds, worlds=tuple(CASES), robot=None, steps: int = 72, reads: int = 5,
@@ -336,7 +340,7 @@ def evaluate(seeds, worlds=tuple(CASES), robot=None, steps: int = 72, reads: int
 
     robot = robot or load_robot()
     s = settings or InterpretSettings()
-    rows = []
+    rows, alone = [], []
     total = len(seeds) * len(worlds)
     for wi, name in enumerate(worlds):
         world = load_world(world_path(name))
@@ -347,13 +351,19 @@ def evaluate(seeds, worlds=tuple(CASES), robot=None, steps: int = 72, reads: int
                 stop_b = second_stop(world, CASES[name], stop, rng)
                 if stop_b is None:
                     continue
-                sim, feats, sc, _ = run_pair(world, stop, stop_b, robot, int(seed), settings=s, steps=steps, reads=reads)
+                sim, feats, sc, _, sc_alone, f_alone = run_pair(world, stop, stop_b, robot, int(seed), settings=s,
+                                                                 steps=steps, reads=reads)
+                alone.append((name, int(seed), stop_b, sc_alone, f_alone, None))
             else:
                 sim, feats, sc = run_scan(world, stop, robot, int(seed), settings=s, steps=steps, reads=reads)
             rows.append((name, int(seed), stop, sc, feats, sim if keep_rows else None))
             if progress:
                 progress(wi * len(seeds) + si + 1, total, name, int(seed))
-    return (summarize(rows), rows) if keep_rows else summarize(rows)
+    out = summarize(rows)
+    if two_views:                     # the same second stops, each scan alone: the paired baseline
+        out["alone"] = summarize(alone)
+        out["alone"].pop("per_scan", None)
+    return (out, rows) if keep_rows else out
 
 
 def summarize(rows) -> dict:

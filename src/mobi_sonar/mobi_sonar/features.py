@@ -61,7 +61,8 @@ import numpy as np
 
 __all__ = ["InterpretSettings", "Ring", "ScanData", "Region", "Line", "Corner", "Features",
            "interpret", "prepare", "bearing_groups", "regions", "fit_plane", "fit_corner",
-           "chord_patch", "resolve_two_views", "combine_views", "line_to_frame", "point_to_frame", "Rejected"]
+           "chord_patch", "resolve_two_views", "combine_views", "walls_in_frame", "line_to_frame", "point_to_frame",
+           "Rejected"]
 
 _TWO_PI = 2.0 * math.pi
 
@@ -87,6 +88,7 @@ class InterpretSettings:
     parallel_tol: float = field(default=math.radians(6.0), metadata={"description": "two walls across the robot this close to parallel make a hall [rad]"})
     mirror_margin_sigma: float = field(default=3.0, metadata={"description": "a reading beyond a wall by more than this many sigma (plus 2 cm) is specular"})
     mirror_reach: float = field(default=2.0, metadata={"description": "a wall line counts as a mirror this far beyond its seen extent [m]"})
+    map_mirror_reach: float = field(default=0.5, metadata={"description": "the same for a known wall (map_lines: seen from elsewhere) [m]"})
     multipath_gate: float = field(default=0.15, metadata={"description": "image-source test: a double bounce reads within this of a plane or corner seen in the mirror [m]"})
     min_fit_readings: int = field(default=4, metadata={"description": "fewest consistent readings to fit a region"})
     max_iterations: int = field(default=10, metadata={"description": "Gauss-Newton iterations of a fit"})
@@ -856,7 +858,8 @@ def interpret(scan: ScanData, ring: Ring, s: InterpretSettings | None = None,
                 X = S + t * u
                 tt = np.array([-math.sin(w.alpha), math.cos(w.alpha)])
                 lo, hi = sorted((float(w.start @ tt), float(w.end @ tt)))
-                near = lo - s.mirror_reach <= float(X @ tt) <= hi + s.mirror_reach
+                reach = s.map_mirror_reach if any(w is k for k in known) else s.mirror_reach
+                near = lo - reach <= float(X @ tt) <= hi + reach
             if near or _image_supported(P, w.rho, w.alpha, corner_pts, target_lines,
                                         s.multipath_gate + r * math.sin(h), s.multipath_gate):
                 return w
@@ -1123,3 +1126,18 @@ def combine_views(prev: Features, cur: Features, T_prev_cur, T_cov=None, gate: f
     cur.lines = [ln for ln in cur.lines if id(ln) not in drop_lines]
     cur.corners = [c for c in cur.corners if id(c) not in drop_corners]
     return counts
+
+
+def walls_in_frame(feats: Features, T, T_cov=None) -> list:
+    """The certain walls of ``feats`` (frame A) as known walls of frame B, for ``interpret``'s
+    ``map_lines``: ``(rho, alpha, start, end, cov)`` in B, given T = pose of A in B (and its
+    covariance)."""
+    out = []
+    for ln in feats.lines:
+        if ln.may_be_corner:
+            continue
+        rho, alpha, cov = line_to_frame(ln.rho, ln.alpha, ln.cov, T, T_cov)
+        st, _ = point_to_frame(ln.start, np.zeros((2, 2)), T)
+        en, _ = point_to_frame(ln.end, np.zeros((2, 2)), T)
+        out.append((rho, alpha, st, en, cov))
+    return out

@@ -52,7 +52,7 @@ from mobi_interfaces.msg import SonarFeatures, SonarReading, SonarScan
 
 from . import topics
 from .convert import features_message, odom_pose, scan_arrays
-from .features import InterpretSettings, Rejected, Ring, combine_views, interpret, prepare
+from .features import InterpretSettings, Rejected, Ring, combine_views, interpret, prepare, walls_in_frame
 
 
 @dataclass(frozen=True)
@@ -321,22 +321,29 @@ class SonarNode(Node):
             data = prepare([], [], [], np.zeros((0, 3)), None, self.ring, self.core)
         for reason, n in data.rejected.items():
             self.diag.reject(reason, f"scan {scan.header.frame_id}: {n} readings refused ({reason})", count=n)
-        feats = interpret(data, self.ring, self.core)
+        before = None                      # (T = this scan's start in the previous one's frame, cov, features)
+        if origin is not None and self.s.combine_previous and self._previous is not None:
+            (p_prev, c_prev), f_prev = self._previous
+            p_cur, c_cur = origin
+            T = se2.compose(se2.inverse(p_prev), p_cur)
+            if float(np.hypot(T[0], T[1])) <= self.s.combine_max_distance:
+                c0, s0 = math.cos(p_prev[2]), math.sin(p_prev[2])
+                R = np.array([[c0, s0, 0.0], [-s0, c0, 0.0], [0.0, 0.0, 1.0]])
+                Tc = R @ (c_cur - c_prev) @ R.T
+                w, v = np.linalg.eigh(0.5 * (Tc + Tc.T))
+                before = (T, (v * np.maximum(w, 1e-12)) @ v.T, f_prev)
+        known = []
+        if before is not None:              # the previous scan's walls: mirrors and corner hosts here
+            T_ba, T_ba_cov = se2.inverse_cov(before[0], before[1])
+            known = walls_in_frame(before[2], T_ba, T_ba_cov)
+        feats = interpret(data, self.ring, self.core, map_lines=known)
+        if before is not None:
+            T, Tc, f_prev = before
+            counts = combine_views(f_prev, feats, T, Tc, settings=self.core)
+            self.diag.set_value("sonar.two_views", ", ".join(f"{k} {v}" for k, v in counts.items()))
+            self.get_logger().info(f"scan {scan.header.frame_id} with the previous one "
+                                   f"({math.hypot(T[0], T[1]):.2f} m away): {counts}")
         if origin is not None:
-            if self.s.combine_previous and self._previous is not None:
-                (p_prev, c_prev), f_prev = self._previous
-                p_cur, c_cur = origin
-                T = se2.compose(se2.inverse(p_prev), p_cur)
-                if float(np.hypot(T[0], T[1])) <= self.s.combine_max_distance:
-                    c0, s0 = math.cos(p_prev[2]), math.sin(p_prev[2])
-                    R = np.array([[c0, s0, 0.0], [-s0, c0, 0.0], [0.0, 0.0, 1.0]])
-                    Tc = R @ (c_cur - c_prev) @ R.T
-                    w, v = np.linalg.eigh(0.5 * (Tc + Tc.T))
-                    Tc = (v * np.maximum(w, 1e-12)) @ v.T
-                    counts = combine_views(f_prev, feats, T, Tc, settings=self.core)
-                    self.diag.set_value("sonar.two_views", ", ".join(f"{k} {v}" for k, v in counts.items()))
-                    self.get_logger().info(f"scan {scan.header.frame_id} with the previous one "
-                                           f"({math.hypot(T[0], T[1]):.2f} m away): {counts}")
             self._previous = (origin, feats)
         msg = features_message(feats, scan.header)
         self.scan_pub.publish(scan)
