@@ -32,22 +32,28 @@ The steps, each a function below:
    Covariances come from the range noise (``(J^T W J)^-1`` with the prior) plus the robot pose
    covariance, propagated through the Jacobian of the fit with respect to a common pose error of
    the region's readings (they are strongly correlated along one scan).
-4. **Plane or corner.** A region wider than ``beam_width_slack`` beyond one beam is a wall (rough
-   walls echo at any incidence). A one-beam region is a *corner* when its vertex lies on a wall
-   line found in the same scan (or given from a map), up to ``recess_max`` behind it and seen at
-   more than a half beam off that wall's normal (a door's recess corners, a hall's corners); it is
-   a *wall* when its line is parallel to another wall line across the robot (the two sides of a
-   hall) or when it is wider than one beam; otherwise it stays *ambiguous*: published as a line
-   with ``may_be_corner`` and as a candidate corner, until a second viewpoint decides
-   (:func:`resolve_two_views`).
-5. **Specular and multipath readings.** A reading whose axis point lies beyond a wall line (found or
-   given), by more than its own noise, where the axis crosses that line within ``mirror_reach`` of
-   the wall's seen extent, cannot be a first echo from in front: it came back by a mirror bounce
-   (a double bounce when it also lies within ``multipath_gate`` of a plane or a corner seen through
-   the mirror, the image-source test).
-6. **Free space.** A star polygon around the robot: along each bearing group of a region the
-   distance to the echo's foot (capped by every wall line the axis meets); elsewhere only the robot
-   body. Readings explained as specular add nothing.
+4. **Plane or corner** (:func:`_classify`). The ranges decide near walls: the ring's offset from
+   the turning centre makes a plane's and a corner's ranges differ by up to m^2 sin^2 h / 2D
+   (:func:`curvature_test`; < -``curvature_chi2`` certifies a wall). A region wider than a beam by
+   ``beam_width_slack`` is a rough wall unless its ranges look like a point's (a small rough
+   object); narrower, a convex edge or a post (left to chord patches); a fit whose direction the
+   ranges pull more than ``prior_gate`` sigma off the bearings is a mixture. Context: a one-beam
+   region antiparallel to a certified wall is the hall's other side; a vertex ``recess_min`` ..
+   ``recess_max`` behind a certified (or known) wall, seen more than a half beam off its normal, is a
+   door's recess corner and is refitted with that prior; two one-beam lines meeting at a third
+   region's vertex, between their normals, are two walls and their corner. A region whose ranges
+   lean to a point (> ``lean_chi2``) is never made a wall by context, and a vertex behind a certified
+   wall is an image (a ghost). Everything else stays *ambiguous*: a line with ``may_be_corner`` and
+   a corner candidate, until a second viewpoint decides (:func:`resolve_two_views`,
+   :func:`combine_views`).
+5. **Specular and multipath readings.** A reading whose whole cone arc at its range lies more than
+   ``recess_max`` behind a certified or known wall, where either its mirror image lands on something
+   seen directly (the image-source test) or the axis meets the wall within ``mirror_reach`` of where
+   it was seen (``map_mirror_reach`` for a known wall), came back by a mirror: a double bounce. A
+   one-beam region behind a wall whose vertex passes that test is specular as a whole.
+6. **Free space.** A star polygon around the turning centre through only what echo paths certify:
+   the feet of a wall's readings, a corner's vertex (an undecided one within 3 m), each pulled in by
+   3 sigma + 3 cm; elsewhere the robot's body.
 7. **Chord patches.** Every remaining finite reading becomes a Gaussian on its axis at its range:
    sigma along the axis = the range noise, along the chord ``r sin(h) / sqrt(3)`` (SCIENCE.md §5).
 """
