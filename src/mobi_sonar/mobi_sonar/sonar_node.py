@@ -262,6 +262,11 @@ class SonarNode(Node):
                     after = got[-1][0] + int(self.s.start_margin * 1e9)
                     fb = RotationalScan.Feedback(step=j + 1, steps=steps, readings=len(rows))
                     handle.publish_feedback(fb)
+                # every reading's pose is interpolated between odometry messages: wait for the one
+                # after the last reading (it follows within a control period)
+                last = rows[-1][0]
+                self._wait(lambda: self._odom_t and self._odom_t[-1] >= last, self.s.step_timeout,
+                           "odometry after the last reading")
                 scan = self._scan_message(rows, frame, pose0, cov0, relative=True)
                 self._scan_origin = (pose0, cov0)
             except ScanAborted as e:
@@ -307,8 +312,8 @@ class SonarNode(Node):
                     rd.robot_pose_covariance = [float(x) for x in np.asarray(c).reshape(-1)]
                     rd.bearing = float(se2.wrap(p[2] + self.ring.angles[k]))
                 msg.readings.append(rd)
-        if missing:
-            self.diag.reject("missing_pose", f"{missing} readings of {frame} have no odometry around their stamp")
+        if missing:                        # counted as rejections when the scan is interpreted
+            self.get_logger().warning(f"{missing} readings of {frame} have no odometry around their stamp")
         return msg
 
     def _publish(self, scan: SonarScan, origin=None):
