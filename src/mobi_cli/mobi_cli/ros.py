@@ -17,6 +17,8 @@ import sys
 import time
 from typing import Any, Callable, Iterable
 
+from mobi_launch.cli import domain_arg   # the launcher's --domain parser
+
 #: ros2cli's default discovery time for a node started by the command itself
 DEFAULT_SPIN_TIME = 3.0
 #: discovery is settled once the graph has not changed for this long [s, wall] ...
@@ -27,16 +29,6 @@ SETTLE_TIME = 0.3
 MIN_DISCOVERY = 1.3
 CLOCK_TOPIC = "/clock"
 CLOCK_TYPE = "rosgraph_msgs/msg/Clock"
-
-
-def domain_arg(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if not (0 <= n <= 101 or 215 <= n <= 232):
-        raise argparse.ArgumentTypeError(f"{n}: a ROS domain id on one host is 0..101 or 215..232")
-    return n
 
 
 def positive_float(text: str) -> float:

@@ -290,3 +290,21 @@ def run_action(client, goal, timeout: float, attempts: int = 1):
     if box.get("rejected"):
         raise GoalRejected("the goal was rejected")
     return box["result"].result
+
+
+def wait_until(cond, pred, timeout: float, what: str, error=TimeoutError, poll: float = 0.1):
+    """Block on threading.Condition ``cond`` until ``pred()`` is truthy (checked under the lock
+    and on every notify, at least every ``poll`` s), at most ``timeout`` wall seconds; returns
+    its value, or raises ``error("timed out after ... waiting for <what>")``."""
+    import time
+
+    deadline = time.monotonic() + timeout
+    with cond:
+        while True:
+            v = pred()
+            if v:
+                return v
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise error(f"timed out after {timeout:g} s waiting for {what}")
+            cond.wait(min(left, poll))

@@ -15,7 +15,7 @@ from typing import Any, Callable
 
 import rclpy
 from rclpy.context import Context
-from rclpy.executors import SingleThreadedExecutor
+from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
 from rclpy.node import Node
 
 FAST_DISCOVERY_XML = Path(__file__).resolve().parent.parent / "config" / "fastdds_fast_discovery.xml"
@@ -59,14 +59,17 @@ def note_closed() -> None:
 class NodeRunner:
     """A node under test built on its own private context and spun in a background thread.
 
-    ``factory(context) -> Node``. ``close()`` destroys the node, shuts the context down and joins.
+    ``factory(context) -> Node``; ``threads`` > 1 spins it in a MultiThreadedExecutor (a node whose
+    action or service callbacks block). ``close()`` destroys the node, shuts the context down and
+    joins.
     """
 
-    def __init__(self, factory: Callable[[Context], Node]):
+    def __init__(self, factory: Callable[[Context], Node], threads: int = 1):
         self.context = Context()
         rclpy.init(context=self.context)
         self.node = factory(self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor = (SingleThreadedExecutor(context=self.context) if threads <= 1 else
+                         MultiThreadedExecutor(num_threads=threads, context=self.context))
         self.executor.add_node(self.node)
         self.thread = threading.Thread(target=self._spin, daemon=True)
         self.thread.start()

@@ -40,7 +40,8 @@ class UsageError(Exception):
     """A bad command line; the message says which option and why."""
 
 
-def _domain(text: str) -> int:
+def domain_arg(text: str) -> int:
+    """argparse type of ``--domain``: a ROS domain id usable on one host."""
     try:
         n = int(text)
     except ValueError:
@@ -79,7 +80,7 @@ def launch_parser(prog: str = "mobi launch") -> argparse.ArgumentParser:
     p.add_argument("--world", metavar="FILE", help="world file for the simulator (its parameter 'world')")
     p.add_argument("--rate", metavar="R", type=_nonneg_float,
                    help="real-time factor of the simulator (its parameter 'rate'); 0 = as fast as possible")
-    p.add_argument("--domain", metavar="N", type=_domain,
+    p.add_argument("--domain", metavar="N", type=domain_arg,
                    help="ROS_DOMAIN_ID for every node, with localhost-only discovery and the "
                         "fast-discovery Fast DDS profile")
     p.add_argument("--set", metavar="NODE.PARAM=VALUE", action="append", default=[], dest="sets",

@@ -30,7 +30,6 @@ import bisect
 import math
 import sys
 import threading
-import time
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -46,7 +45,8 @@ from std_srvs.srv import Trigger
 
 from mobi_common import se2
 from mobi_common.description import load_robot
-from mobi_common.node_util import LATCHED_QOS, Diagnostics, GoalRejected, declare_settings, run_action, run_node
+from mobi_common.node_util import (LATCHED_QOS, Diagnostics, GoalRejected, declare_settings, run_action, run_node,
+                                   wait_until)
 from mobi_interfaces.action import FollowPath, RotationalScan
 from mobi_interfaces.msg import SonarFeatures, SonarReading, SonarScan
 
@@ -187,16 +187,7 @@ class SonarNode(Node):
         return p, (1 - f) * c0 + f * c1
 
     def _wait(self, pred, timeout: float, what: str):
-        deadline = time.monotonic() + timeout
-        with self._cond:
-            while True:
-                v = pred()
-                if v:
-                    return v
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    raise ScanAborted(f"timed out after {timeout:g} s waiting for {what}")
-                self._cond.wait(min(left, 0.1))
+        return wait_until(self._cond, pred, timeout, what, ScanAborted)
 
     # ------------------------------------------------------------------ rotational scan
     def _on_goal(self, goal) -> GoalResponse:

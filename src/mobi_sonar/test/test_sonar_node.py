@@ -2,39 +2,27 @@
 are refused and counted on /diagnostics without a crash; a passive scan tags readings with the
 odometry pose interpolated at their stamps and publishes features."""
 import math
-import threading
 
 import pytest
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry
-from rclpy.context import Context
-from rclpy.executors import MultiThreadedExecutor
 from sensor_msgs.msg import Range
 from std_srvs.srv import Trigger
 
 from mobi_common.node_util import LATCHED_QOS, RELIABLE_QOS, SENSOR_PUB_QOS
-from mobi_common.testing import Probe
+from mobi_common.testing import NodeRunner, Probe
 from mobi_interfaces.msg import SonarFeatures, SonarScan
 from mobi_sonar.sonar_node import SonarNode
 
 
 @pytest.fixture
 def sonar_node():
-    ctx = Context()
-    rclpy.init(context=ctx)
-    node = SonarNode(context=ctx)
-    ex = MultiThreadedExecutor(num_threads=3, context=ctx)
-    ex.add_node(node)
-    th = threading.Thread(target=ex.spin, daemon=True)
-    th.start()
+    runner = NodeRunner(lambda ctx: SonarNode(context=ctx), threads=3)
     try:
-        yield node
+        yield runner.node
     finally:
-        ex.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown(context=ctx)
-        th.join(timeout=5.0)
+        runner.close()
 
 
 def rng_msg(k, r, t_ns, frame=None):

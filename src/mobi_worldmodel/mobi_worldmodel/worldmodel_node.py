@@ -297,7 +297,7 @@ from sensor_msgs.msg import JointState  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
 from mobi_common.description import load_robot  # noqa: E402
-from mobi_common.node_util import Diagnostics, GoalRejected, declare_settings, run_action, run_node  # noqa: E402
+from mobi_common.node_util import Diagnostics, GoalRejected, declare_settings, run_action, run_node, wait_until  # noqa: E402
 from mobi_interfaces.action import RotationalScan, Sense  # noqa: E402
 from mobi_interfaces.msg import FrameTransform, Gaussian2, VerticalEdgeArray, WorldModel, WorldPoint  # noqa: E402
 from mobi_interfaces.srv import LoadMap, NewFrame, SaveMap  # noqa: E402
@@ -491,16 +491,7 @@ class WorldModelNode(Node):
             self._publish_pose_between(t, pose, cov)
 
     def _wait(self, pred, timeout: float, what: str):
-        deadline = time.monotonic() + timeout
-        with self._cond:
-            while True:
-                v = pred()
-                if v:
-                    return v
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    raise SenseFailed(f"timed out after {timeout:g} s waiting for {what}")
-                self._cond.wait(min(left, 0.1))
+        return wait_until(self._cond, pred, timeout, what, SenseFailed)
 
     def _call(self, client, request, timeout: float, what: str):
         if not client.wait_for_service(timeout_sec=timeout):

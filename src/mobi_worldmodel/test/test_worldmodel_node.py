@@ -3,16 +3,14 @@ head, the stereo node answering stereo/capture with a VerticalEdgeArray of a kno
 pure core against the offline experiment's code."""
 import json
 import math
-import threading
 
 import numpy as np
 import pytest
 import rclpy
-from rclpy.context import Context
-from rclpy.executors import MultiThreadedExecutor
 
 from mobi_common import se2
 from mobi_common.description import load_robot
+from mobi_common.testing import NodeRunner
 from mobi_worldmodel.fig11 import Fig11Settings, build_problem, stereo_run, view_covariance
 from mobi_worldmodel.worldmodel_node import (WorldModelCore, confined_path, ellipse, map_to_odom, view_from_edges)
 
@@ -217,22 +215,14 @@ class Fakes:
 @pytest.fixture
 def node(tmp_path):
     from mobi_worldmodel.worldmodel_node import WorldModelNode
-    ctx = Context()
-    rclpy.init(context=ctx)
     P = rclpy.parameter.Parameter
-    n = WorldModelNode(context=ctx, parameter_overrides=[P("map_dir", value=str(tmp_path / "maps")),
-                                                         P("settle_timeout", value=10.0), P("capture_timeout", value=10.0)])
-    ex = MultiThreadedExecutor(num_threads=3, context=ctx)
-    ex.add_node(n)
-    th = threading.Thread(target=ex.spin, daemon=True)
-    th.start()
+    over = [P("map_dir", value=str(tmp_path / "maps")), P("settle_timeout", value=10.0),
+            P("capture_timeout", value=10.0)]
+    runner = NodeRunner(lambda ctx: WorldModelNode(context=ctx, parameter_overrides=over), threads=3)
     try:
-        yield n
+        yield runner.node
     finally:
-        ex.shutdown()
-        n.destroy_node()
-        rclpy.try_shutdown(context=ctx)
-        th.join(timeout=5.0)
+        runner.close()
 
 
 def _diag_counts(probe):
