@@ -33,7 +33,7 @@ from mobi_common import se2
 
 from .correspond import CorrespondSettings, Edge, correspond
 from .merge import Estimate, MergeSettings, PairwiseFilter, batch, full_ekf, odometry_only, pairwise
-from .problem import Observation, Problem, View
+from .problem import Problem
 
 __all__ = ["Fig11Settings", "stereo_run", "build_problem", "run_seed", "run"]
 
@@ -197,66 +197,14 @@ def coarse_motion(filt: PairwiseFilter, pred, last_obs, views, T, C, s: "Fig11Se
 
 
 def build_problem(run_data: dict, links: np.ndarray, covs: np.ndarray, s: Fig11Settings):
-    """Correspondence and the pairwise filter online, stop after stop. Returns (problem, filter, stats)."""
-    n = len(run_data["stops"])
-    prob = Problem(n, links, covs)
-    filt = PairwiseFilter(s.merge)
-    next_track = 0
-    counts = []
+    """Correspondence and the pairwise filter online, stop after stop (the node's own loop,
+    :class:`mobi_worldmodel.online.WorldModelCore`). Returns (problem, filter, stats)."""
+    from .online import WorldModelCore
+
+    core = WorldModelCore(s)
     for i, views in enumerate(run_data["stops"]):
-        # characteristics of the tracks carried in the filter: those of their latest observation
-        last_obs: Dict[int, Observation] = {}
-        for o in prob.observations:
-            last_obs[o.track] = o
-        pred = []
-        if i > 0:
-            pred = filt.predict(links[i - 1], covs[i - 1])
-            if s.coarse_gate_scale > 1:
-                T_c, C_c = coarse_motion(filt, pred, last_obs, views, links[i - 1], covs[i - 1], s)
-                pred = filt.predict(T_c, C_c)
-        here: Dict[int, Observation] = {}         # tracks observed at this stop (first observation)
-        stop_tracks, stop_z, stop_obs = [], [], []
-        stop_counts = dict(matched=0, new=0, rejected=0, views=len(views), edges=0)
-        for vw in views:
-            m = len(vw["xy"])
-            stop_counts["edges"] += m
-            cands = []
-            for key, mean, cov in pred:
-                if key in here:
-                    continue
-                lo = last_obs[key]
-                cands.append(Edge(mean, cov, lo.polarity, lo.grey_left, lo.grey_right, lo.contrast, key))
-            for key, o in here.items():
-                cands.append(Edge(o.mean, o.cov, o.polarity, o.grey_left, o.grey_right, o.contrast, key))
-            obs_e = [Edge(vw["xy"][a], vw["cov"][a], int(vw["polarity"][a]), float(vw["grey_left"][a]),
-                          float(vw["grey_right"][a]), float(vw["contrast"][a])) for a in range(m)]
-            cr = correspond(cands, obs_e, s.correspond)
-            ids = []
-            for a in range(m):
-                if cr.assign[a] is None:
-                    t = next_track
-                    next_track += 1
-                else:
-                    t = cr.assign[a]
-                o = Observation(frame=i, view=len(prob.views), mean=np.array(vw["xy"][a]), cov=np.array(vw["cov"][a]),
-                                track=t, polarity=int(vw["polarity"][a]), grey_left=float(vw["grey_left"][a]),
-                                grey_right=float(vw["grey_right"][a]), contrast=float(vw["contrast"][a]),
-                                status=cr.status[a], truth=vw["truth"][a])
-                prob.observations.append(o)
-                ids.append(len(prob.observations) - 1)
-                here.setdefault(t, o)
-                stop_tracks.append(t)
-                stop_z.append(o.mean)
-                stop_counts[cr.status[a]] += 1
-            prob.views.append(View(frame=i, pan=vw["pan"], obs=ids, cov=vw["R"]))
-        from .merge import view_blocks
-        ks = [k for v in prob.views_of(i) for k in prob.views[v].obs]
-        z = np.concatenate(stop_z) if stop_z else np.zeros(0)
-        info = filt.step(None if i == 0 else links[i - 1], None if i == 0 else covs[i - 1], stop_tracks, z,
-                         view_blocks(prob, ks))
-        stop_counts["iterations"] = info["iterations"]
-        counts.append(stop_counts)
-    return prob, filt, counts
+        core.add_stop(None if i == 0 else links[i - 1], None if i == 0 else covs[i - 1], views)
+    return core.prob, core.filt, core.counts
 
 
 def _truth_in_f0(run_data, world):
