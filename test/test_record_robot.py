@@ -6,9 +6,9 @@ import json
 
 import pytest
 import yaml
-from diagnostic_msgs.msg import DiagnosticArray
 from rosgraph_msgs.msg import Clock
 
+from mobi_bag.testing import recorder_message_counts
 from mobi_common.node_util import SENSOR_QOS
 
 pytestmark = pytest.mark.integration
@@ -28,16 +28,7 @@ def test_recording_robot_profile_keeps_every_message(launched):
     # DDS matching is per writer-reader pair and can lag the graph under load (a fresh-clone run
     # once recorded no camera_info at all in the window): start the window only when the
     # recorder's own /diagnostics count messages on every sim topic
-    heard = {}
-
-    def on_diag(msg):
-        for st in msg.status:
-            if st.name.startswith("bag_recorder"):
-                for kv in st.values:
-                    if kv.key.endswith(".messages"):
-                        heard[kv.key[:-len(".messages")]] = int(kv.value)
-
-    probe.node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 50)
+    heard = recorder_message_counts(probe.node)
     probe.wait_for(lambda: all(heard.get(t, 0) > 0 for t in SIM_TOPICS), 60.0,
                    "the recorder counting messages on every sim topic")
     probe.subscribe("/clock", Clock, qos=SENSOR_QOS, keep=1)

@@ -72,15 +72,9 @@ def test_rotational_scan_through_the_base_publishes_features(launched):
     assert len(probe.wait_for(lambda: probe.last("sonar/scan"), WAIT, "sonar/scan").readings) == len(scan.readings)
     # the run's bag holds the scan, and the Fig 7 tool draws it from there
     from diagnostic_msgs.msg import DiagnosticArray
-    heard = {}
 
-    def on_diag(msg):
-        for st in msg.status:
-            if st.name.startswith("bag_recorder"):
-                for kv in st.values:
-                    if kv.key.endswith(".messages"):
-                        heard[kv.key[:-len(".messages")]] = int(kv.value)
-    probe.node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 50)
+    from mobi_bag.testing import recorder_message_counts
+    heard = recorder_message_counts(probe.node)
     two = {}
 
     def on_diag2(msg):
@@ -117,10 +111,13 @@ def test_bumper_contact_on_the_topic_matches_the_truth(launched):
 
     stack = launched("sim", rate=0.0)
     probe = stack.probe
-    probe.subscribe("bumpers/contacts", ContactArray, RELIABLE_QOS)
+    # reliable and deep: the sim publishes bumpers and their truth at >= 50 Hz, and a loaded probe
+    # must not let a 10-deep queue overwrite the one message the test looks for
     from rclpy.qos import QoSProfile, ReliabilityPolicy
-    probe.subscribe("bumpers", BumperState, QoSProfile(depth=500, reliability=ReliabilityPolicy.RELIABLE))
-    probe.subscribe("sim/truth/contacts", String, RELIABLE_QOS)
+    deep = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+    probe.subscribe("bumpers/contacts", ContactArray, deep)
+    probe.subscribe("bumpers", BumperState, deep)
+    probe.subscribe("sim/truth/contacts", String, deep)
     pub = probe.node.create_publisher(TwistStamped, "cmd_vel", RELIABLE_QOS)
 
     def push():

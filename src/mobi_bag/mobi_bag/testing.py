@@ -99,3 +99,21 @@ class PlayerHarness:
         self.node.destroy_node()
         from mobi_common.testing import note_closed
         note_closed()
+
+
+def recorder_message_counts(node) -> dict:
+    """A dict that the recorder's ``/diagnostics`` keep filled on ``node``: topic -> messages
+    recorded so far (its ``<topic>.messages`` values). Wait on it to know a topic is in the bag."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    heard: dict = {}
+
+    def on_diag(msg):
+        for st in msg.status:
+            if st.name.startswith("bag_recorder"):
+                for kv in st.values:
+                    if kv.key.endswith(".messages"):
+                        heard[kv.key[:-len(".messages")]] = int(kv.value)
+
+    node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 50)
+    return heard
