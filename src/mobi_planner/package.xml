@@ -13,6 +13,8 @@
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <!-- only the plan drafting tool (mobi_planner.draft) reads world files -->
+  <exec_depend>mobi_sim</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

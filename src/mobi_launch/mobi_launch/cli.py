@@ -33,6 +33,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "interface": ("mobi_cli.interface", "interface definitions: list|packages|package|show, as ros2 interface"),
     "teleop": ("mobi_cli.teleop", "drive the omni base from the keyboard (teleop --help)"),
     "sonar": ("mobi_sonar.cli", "rotational scans and their Fig 7 figure, from a bag or live (sonar --help)"),
+    "plan": ("mobi_planner.cli", "a-priori plans: draft from a world file, check, show routes (plan --help)"),
 }
 
 
