@@ -33,12 +33,11 @@ the exact geometry.
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass
 
 import numpy as np
 
-from .plan import (DEFAULT_GOAL_DEPTH, Building, Door, Hall, Junction, JunctionEnd, Plan, PlanError,
+from .plan import (DEFAULT_GOAL_DEPTH, Building, Door, Hall, Junction, JunctionEnd, Plan,
                    Room, Start, parse_plan, plan_to_dict)
 
 __all__ = ["Blur", "draft_plan", "draft_plan_with_notes", "min_area_rect", "PSEUDO_HALL"]

@@ -1,6 +1,5 @@
 """mobi_planner.route: hierarchical routes in the default plan, closed doors, NoRoute reasons, and
 equality with flat A* on a synthetic building."""
-import copy
 
 import pytest
 
