@@ -38,7 +38,7 @@ def busy_loops(n: int = 2):
 
 
 def run_demo(run_dir, domain: int, seed: int) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "mobi_launch.cli", "demo", "--seed", str(seed),
+    return subprocess.run([sys.executable, "-m", "mobi_launch.cli", "loop", "--seed", str(seed),
                            "--domain", str(domain), "--run-dir", str(run_dir)],
                           capture_output=True, text=True, timeout=600)
 

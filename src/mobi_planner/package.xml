@@ -15,6 +15,10 @@
   <exec_depend>python3-yaml</exec_depend>
   <!-- only the plan drafting tool (mobi_planner.draft) reads world files -->
   <exec_depend>mobi_sim</exec_depend>
+  <exec_depend>mobi_base</exec_depend>
+  <exec_depend>nav_msgs</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>std_srvs</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -22,7 +22,8 @@ from .profile import (NodeSpec, Profile, ProfileError, ResolvedNode, find_profil
 RECORDER_MODULE = "mobi_bag.record"
 
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
-    "demo": ("mobi_launch.demo", "run the main job: the robot profile driving the default hallway"),
+    "demo": ("mobi_launch.demo", "run the main job: the paper's mission to a named office (demo --help)"),
+    "loop": ("mobi_launch.odometry_loop", "drive a rectangular loop on odometry alone, in lockstep (loop --help)"),
     "bag": ("mobi_bag.cli", "record, play and inspect MCAP bags (bag record|play|info --help)"),
     "experiment": ("mobi_launch.experiment", "many-seed measurements writing metrics and figures (experiment --help)"),
     "topic": ("mobi_cli.topic", "topics: list|info|type|find|echo|hz|bw|pub, as ros2 topic (topic --help)"),
@@ -79,6 +80,12 @@ def launch_parser(prog: str = "mobi launch") -> argparse.ArgumentParser:
                "launcher.log and run.yaml (nodes, pids, exit codes, restarts).")
     p.add_argument("profile", help="profile name (robot, sim) or path to a profile YAML file")
     p.add_argument("--world", metavar="FILE", help="world file for the simulator (its parameter 'world')")
+    p.add_argument("--plan", metavar="FILE",
+                   help="a-priori plan (mobi_plan/1) for the planner and the world model (their parameter "
+                        "'plan'); without it, a plan drafted from --world (blurred, --plan-seed) into "
+                        "<run-dir>/plan.yaml, or the shipped plan of the default building")
+    p.add_argument("--plan-seed", metavar="N", type=int, default=1,
+                   help="seed of the blur of a drafted plan (default 1)")
     p.add_argument("--rate", metavar="R", type=_nonneg_float,
                    help="real-time factor of the simulator (its parameter 'rate'); 0 = as fast as possible")
     p.add_argument("--domain", metavar="N", type=domain_arg,
@@ -155,6 +162,9 @@ def plan_launch(args: argparse.Namespace, environ: dict[str, str] | None = None)
     elif getattr(args, "lockstep_with", None):
         raise UsageError("--lockstep-with: " + ("--no-lockstep was given" if profile.lockstep is not None
                                                 else f"profile {profile.path} has no lockstep"))
+    run_dir = Path(args.run_dir).expanduser() if args.run_dir else default_run_dir()
+    run_dir = run_dir.resolve()
+    _plan_overrides(args, profile, overrides, run_dir)
     for expr in args.sets:
         node, param, value = parse_set(expr, profile)
         overrides.setdefault(node, {})[param] = value
@@ -165,8 +175,6 @@ def plan_launch(args: argparse.Namespace, environ: dict[str, str] | None = None)
         specs.append(n.with_parameters(overrides[n.name]) if n.name in overrides else n)
     if not specs:
         raise UsageError(f"--host {args.host}: profile {profile.path} has no node on that side")
-    run_dir = Path(args.run_dir).expanduser() if args.run_dir else default_run_dir()
-    run_dir = run_dir.resolve()
     if args.record:
         if not module_exists(RECORDER_MODULE):
             raise UsageError(f"--record: the bag recorder ({RECORDER_MODULE}) is not installed yet; "
@@ -180,6 +188,44 @@ def plan_launch(args: argparse.Namespace, environ: dict[str, str] | None = None)
     else:
         env = environ
     return LaunchPlan(profile=profile, nodes=nodes, env=env, run_dir=run_dir, duration=args.duration)
+
+
+#: nodes that read the a-priori plan (parameter ``plan``)
+PLAN_MODULES = ("mobi_planner.planner_node", "mobi_worldmodel.worldmodel_node")
+
+
+def _plan_overrides(args, profile: Profile, overrides: dict, run_dir: Path) -> None:
+    """Give every node that reads the a-priori plan the same file: --plan; else one drafted from
+    --world into the run directory (so any world file works); else the default building's."""
+    readers = [n.name for n in profile.nodes if n.module in PLAN_MODULES]
+    if not readers:
+        return
+    plan_arg = getattr(args, "plan", None)
+    if plan_arg:
+        path = Path(plan_arg).expanduser()
+        if not path.is_file():
+            raise UsageError(f"--plan {plan_arg}: no such file")
+        path = path.resolve()
+    elif args.world is not None:
+        path = run_dir / "plan.yaml"
+        if not args.dry_run:
+            from mobi_planner.draft import Blur, draft_plan_with_notes
+            from mobi_planner.plan import PlanError, save_plan
+            from mobi_sim.world import WorldError
+            seed = int(getattr(args, "plan_seed", 1))
+            try:
+                plan, notes = draft_plan_with_notes(str(Path(args.world).expanduser()), seed=seed, blur=Blur())
+            except (WorldError, PlanError) as e:
+                raise UsageError(f"--world {args.world}: cannot draft a plan from it: {e}") from None
+            run_dir.mkdir(parents=True, exist_ok=True)
+            save_plan(plan, path, "\n".join([f"mobi_plan/1 drafted by 'mobi launch' from {args.world}, blurred like a "
+                                              f"sketch, seed {seed} (no --plan was given)."]
+                                             + [f"note: {n}" for n in notes]))
+    else:
+        from mobi_planner.plan import default_plan_path
+        path = default_plan_path()
+    for name in readers:
+        overrides.setdefault(name, {})["plan"] = str(path)
 
 
 RECORDER_NODE = "bag_recorder"

@@ -2,14 +2,14 @@
 
 Experiments:
 
-``demo_seeds``  the main job (``mobi demo``, its defaults: lockstep at rate 0, the default hallway)
+``loop_seeds``  the odometry loop (``mobi loop``, its defaults: lockstep at rate 0, the default hallway)
                 for each seed: exit code, every corner's odometry error against the truth, its
-                1-sigma and NEES. Writes ``metrics.json`` and ``demo_seeds.png`` (the error at
+                1-sigma and NEES. Writes ``metrics.json`` and ``loop_seeds.png`` (the error at
                 each corner and the 1-sigma the base reported, per seed; the NEES against the
                 chi-square(3) band) into the output directory, and prints one line per seed as
                 it goes. Exit code 0 when every seed's demo exited 0.
 
-    mobi experiment demo_seeds [--seeds 1-10] [--out DIR]
+    mobi experiment loop_seeds [--seeds 1-10] [--out DIR]
 
 ``sonar_features``  the sonar interpreter (mobi_sonar.features) on seeded rotational scans (72 x 5
                 deg, 5 readings per step, the simulator's echo physics) at one random stop per
@@ -38,7 +38,7 @@ import sys
 import time
 from pathlib import Path
 
-EXPERIMENTS = {"demo_seeds": "the main job for each seed: exit codes, corner errors, NEES (metrics + figure)",
+EXPERIMENTS = {"loop_seeds": "the odometry loop for each seed: exit codes, corner errors, NEES (metrics + figure)",
                "sonar_features": "sonar interpretation on seeded scans of three worlds against truth (metrics + figures)",
                "fig11": "the world model's Fig 11: 8 stops, stereo, correspondence, pairwise / full / batch merge against truth"}
 
@@ -71,14 +71,14 @@ def parse_corners(out: str) -> list[dict]:
     return rows
 
 
-def demo_seeds(seeds: list[int], out: Path, extra: list[str]) -> int:
+def loop_seeds(seeds: list[int], out: Path, extra: list[str]) -> int:
     out.mkdir(parents=True, exist_ok=True)
     results = []
     t0 = time.monotonic()
     for i, seed in enumerate(seeds):
         run_dir = out / f"seed{seed}"
         t = time.monotonic()
-        proc = subprocess.run([sys.executable, "-m", "mobi_launch.cli", "demo", "--seed", str(seed),
+        proc = subprocess.run([sys.executable, "-m", "mobi_launch.cli", "loop", "--seed", str(seed),
                                "--run-dir", str(run_dir), *extra], capture_output=True, text=True)
         (out / f"seed{seed}.log").write_text(proc.stdout + proc.stderr)
         corners = parse_corners(proc.stdout)
@@ -92,12 +92,12 @@ def demo_seeds(seeds: list[int], out: Path, extra: list[str]) -> int:
               + (f" ({why.strip()})" if why else "") + f" [{time.monotonic() - t:.0f} s]", flush=True)
     passed = sum(r["exit"] == 0 for r in results)
     all_nees = [c["nees"] for r in results for c in r["corners"]]
-    summary = {"experiment": "demo_seeds", "seeds": seeds, "passed": passed, "failed": len(seeds) - passed,
+    summary = {"experiment": "loop_seeds", "seeds": seeds, "passed": passed, "failed": len(seeds) - passed,
                "mean_nees": (sum(all_nees) / len(all_nees)) if all_nees else None,
                "wall_s": round(time.monotonic() - t0, 1), "runs": results}
     (out / "metrics.json").write_text(json.dumps(summary, indent=2))
-    figure = _figure(results, out / "demo_seeds.png")
-    print(f"[experiment] demo_seeds: {passed}/{len(seeds)} exited 0; mean NEES over "
+    figure = _figure(results, out / "loop_seeds.png")
+    print(f"[experiment] loop_seeds: {passed}/{len(seeds)} exited 0; mean NEES over "
           f"{len(all_nees)} corners {summary['mean_nees'] if all_nees else float('nan'):.2f} (3 dof: about 3)")
     print(f"[experiment] metrics {out / 'metrics.json'}; figure {figure}")
     return 0 if passed == len(seeds) else 1
@@ -199,7 +199,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.name == "fig11":
         from mobi_worldmodel.fig11 import run as fig11_run
         return fig11_run(seeds, out, args.world)
-    return demo_seeds(seeds, out, ["--no-record"] if args.no_record else [])
+    return loop_seeds(seeds, out, ["--no-record"] if args.no_record else [])
 
 
 if __name__ == "__main__":

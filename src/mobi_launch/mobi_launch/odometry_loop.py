@@ -1,4 +1,4 @@
-"""`mobi demo`: the main job.
+"""`mobi loop`: a rectangular loop on odometry alone, in lockstep (the main job before the planner).
 
 Start the `robot` profile (sim + base, separate processes over DDS) through the real launcher, in
 lockstep at rate 0 with this program as one more lockstep participant ("demo"), drive a
@@ -66,7 +66,7 @@ def _cov3(odom_msg) -> np.ndarray:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="mobi demo", description=DEMO_DOC,
+    ap = argparse.ArgumentParser(prog="mobi loop", description=DEMO_DOC,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--world", help="world file (default: the shipped hallway)")
     ap.add_argument("--rate", type=float, default=0.0,
@@ -87,7 +87,7 @@ def main(argv: list[str] | None = None) -> int:
     from mobi_common.testing import Probe, isolated_ros_env, pick_domain_id
 
     domain = args.domain if args.domain is not None else pick_domain_id()
-    run_dir = Path(args.run_dir or Path("runs") / time.strftime("demo-%Y%m%d-%H%M%S")).resolve()
+    run_dir = Path(args.run_dir or Path("runs") / time.strftime("loop-%Y%m%d-%H%M%S")).resolve()
     run_dir.mkdir(parents=True, exist_ok=True)
     env = isolated_ros_env(domain)
     os.environ.update(env)
@@ -100,7 +100,7 @@ def main(argv: list[str] | None = None) -> int:
     record = not args.no_record and _have_recorder()
     if record:
         cmd.append("--record")
-    print(f"[demo] run dir {run_dir} (ROS_DOMAIN_ID={domain}); starting: robot profile{' + recorder' if record else ''}")
+    print(f"[loop] run dir {run_dir} (ROS_DOMAIN_ID={domain}); starting: robot profile{' + recorder' if record else ''}")
     launcher = subprocess.Popen(cmd, env=env, start_new_session=True)
     s = LoopSettings(width=args.width, length=args.length, speed=args.speed)
     code = 1
@@ -110,7 +110,7 @@ def main(argv: list[str] | None = None) -> int:
         try:
             code = _drive(probe, s, args.timeout, launcher, lockstep, record)
         except TimeoutError as e:
-            print(f"[demo] gave up: {e}")
+            print(f"[loop] gave up: {e}")
             code = 1
     finally:
         if probe is not None:
@@ -124,8 +124,8 @@ def main(argv: list[str] | None = None) -> int:
                 launcher.wait()
     bag = run_dir / "bag"
     if record and bag.exists():
-        print(f"[demo] bag: {bag}  (inspect with: scripts/mobi bag info {bag})")
-    print(f"[demo] logs: {run_dir}")
+        print(f"[loop] bag: {bag}  (inspect with: scripts/mobi bag info {bag})")
+    print(f"[loop] logs: {run_dir}")
     return code
 
 
@@ -189,11 +189,11 @@ def _drive(probe, s: LoopSettings, timeout: float, launcher, lockstep: bool = Tr
         node.create_timer(s.heartbeat_period, lambda: beat(node.get_clock().now().to_msg()))
     client = ActionClient(node, FollowPath, "base/follow_path")
     t_end = time.monotonic() + timeout
-    print("[demo] waiting for the base's follow_path server ...")
+    print("[loop] waiting for the base's follow_path server ...")
     probe.wait_for(lambda: client.server_is_ready() or launcher.poll() is not None,
                    60.0, "base/follow_path")
     if launcher.poll() is not None:
-        print(f"[demo] launcher exited early with code {launcher.returncode}")
+        print(f"[loop] launcher exited early with code {launcher.returncode}")
         return 1
     if record and lockstep:                        # the bag holds the run from t = 0: wait for the recorder
         from mobi_launch.cli import RECORDER_NODE
@@ -204,7 +204,7 @@ def _drive(probe, s: LoopSettings, timeout: float, launcher, lockstep: bool = Tr
         try:
             probe.wait_for(lambda: recording() or launcher.poll() is not None, 60.0, "the recorder")
         except TimeoutError:
-            print("[demo] the recorder has not subscribed yet: the bag may miss the start of the run")
+            print("[loop] the recorder has not subscribed yet: the bag may miss the start of the run")
 
     def at(topic: str, t_ns: int, what: str):
         """The message of ``topic`` stamped ``t_ns`` (the newest at or before it when free running)."""
@@ -236,7 +236,7 @@ def _drive(probe, s: LoopSettings, timeout: float, launcher, lockstep: bool = Tr
                 probe.wait_for(lambda: any(f.done() for f in sent), GOAL_RETRY_S, f"leg {i + 1} accepted")
                 break
             except TimeoutError:
-                print(f"[demo] no answer to leg {i + 1} within {GOAL_RETRY_S:g} s: sending it again")
+                print(f"[loop] no answer to leg {i + 1} within {GOAL_RETRY_S:g} s: sending it again")
         else:
             raise TimeoutError(f"leg {i + 1} was never answered by the base")
         handle = [f for f in sent if f.done()][-1].result()
@@ -249,13 +249,13 @@ def _drive(probe, s: LoopSettings, timeout: float, launcher, lockstep: bool = Tr
     here = np.zeros(3)                             # the base's odometry starts at the origin of odom
     corners = waypoints(s, here)
     rows = []
-    print(f"[demo] driving a {s.length:.1f} m x {s.width:.1f} m loop at {s.speed:.2f} m/s "
+    print(f"[loop] driving a {s.length:.1f} m x {s.width:.1f} m loop at {s.speed:.2f} m/s "
           f"(Smooth Driver legs followed onboard{', lockstep' if lockstep else ''})")
     start = truth0 = None
     for i, goal_pose in enumerate(corners):
         done = send(i, here, goal_pose, start_ns)
         if done is None:
-            print(f"[demo] leg {i + 1} rejected by the base")
+            print(f"[loop] leg {i + 1} rejected by the base")
             return 1
         if participant is not None:                # sent and accepted: the sim may go on
             participant.release() if i == 0 else participant.poke()
@@ -263,26 +263,26 @@ def _drive(probe, s: LoopSettings, timeout: float, launcher, lockstep: bool = Tr
             od0 = at("odom", start_ns, "odom at the first leg's start")
             gt0 = at("sim/ground_truth", start_ns, "ground truth at the first leg's start")
             if launcher.poll() is not None:
-                print(f"[demo] launcher exited early with code {launcher.returncode}")
+                print(f"[loop] launcher exited early with code {launcher.returncode}")
                 return 1
             start, truth0 = _pose_of(od0), _pose_of(gt0)
         remaining = max(1.0, t_end - time.monotonic())
         probe.wait_for(lambda: done.done() or launcher.poll() is not None, remaining, f"leg {i + 1}")
         if not done.done():
-            print("[demo] the launcher stopped during the run")
+            print("[loop] the launcher stopped during the run")
             return 1
         result = done.result().result
         if result.outcome != FollowPath.Result.OUTCOME_SUCCEEDED:
             estop = probe.last("base/estop")
             why = estop.reason_text if estop is not None and estop.active else result.message
-            print(f"[demo] leg {i + 1} ended with outcome {result.outcome}: {why}"
+            print(f"[loop] leg {i + 1} ended with outcome {result.outcome}: {why}"
                   + (" - Mobi crashed in this run" if result.outcome == FollowPath.Result.OUTCOME_ESTOPPED else ""))
             return 1
         end_ns = _stamp_ns(result.end_time) if lockstep else _stamp_ns(node.get_clock().now().to_msg())
         od = at("odom", end_ns, f"odom at the end of leg {i + 1}")
         gt = at("sim/ground_truth", end_ns, f"ground truth at the end of leg {i + 1}")
         if launcher.poll() is not None:
-            print("[demo] the launcher stopped during the run")
+            print("[loop] the launcher stopped during the run")
             return 1
         rows.append(_row(i, od, gt, start, truth0))
         print(rows[-1][0] + f"  tracking RMS {result.rms_tracking_error * 100:.1f} cm")
@@ -292,7 +292,7 @@ def _drive(probe, s: LoopSettings, timeout: float, launcher, lockstep: bool = Tr
     if participant is not None:
         participant.poke()
     nees = [r[1] for r in rows]
-    print(f"[demo] mean NEES over the corners {np.mean(nees):.2f} (3 dof: expect about 3 over many runs)")
+    print(f"[loop] mean NEES over the corners {np.mean(nees):.2f} (3 dof: expect about 3 over many runs)")
     return 0
 
 

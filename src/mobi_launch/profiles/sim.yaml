@@ -5,9 +5,9 @@ format: mobi_profile/1
 description: the whole stack on one host - sim, base and every offboard node that exists
 sim_node: sim
 stop: {sigint_timeout: 5.0, sigterm_timeout: 3.0, sigkill_timeout: 2.0}
-# The sim advances a control period only when the base has answered the last one (docs/lockstep.md);
+# The sim advances a control period only when the base and the planner have answered the last one (docs/lockstep.md);
 # --no-lockstep runs it free, for wall-clock measurements.
-lockstep: {participants: [base], timeout: 2.0, on_timeout: continue}
+lockstep: {participants: [base, planner], timeout: 2.0, on_timeout: continue}
 nodes:
   - name: sim
     module: mobi_sim.sim_node
@@ -48,6 +48,13 @@ nodes:
     module: mobi_worldmodel.worldmodel_node
     host: offboard               # the Lisp machine's world model
     params: [pkg://mobi_worldmodel/config/worldmodel.yaml]
+    restart: on-failure
+    max_restarts: 3
+    restart_delay: 0.5
+  - name: planner
+    module: mobi_planner.planner_node
+    host: offboard               # the Lisp machine's planner
+    params: [pkg://mobi_planner/config/planner.yaml]
     restart: on-failure
     max_restarts: 3
     restart_delay: 0.5

@@ -22,6 +22,8 @@ worldmodel:
     planar_variance: 1.0e-06      # variance of z, roll, pitch in the 6x6 pose covariance
     coarse_gate_scale: 9.0        # correspondence pass 1: motion covariance inflation (<= 1: one pass)
     robot_description: ""         # robot.yaml path ('' = the shipped one)
+    scan_steps: 6                 # steps of the sense's sonar scan (6 x 5 deg: every bearing; the sensors are 30 deg apart)
+    plan: ""                      # a-priori plan (mobi_plan/1) naming the halls and doors found ('' = unnamed)
     merge:
       iterations: 10              # IEKF iterations at most (1 = plain EKF)
       tol: 1.0e-10                # IEKF convergence: step norm [m, rad]
@@ -30,3 +32,27 @@ worldmodel:
       gate: 5.991464547107979     # Mahalanobis gate on d^2 (chi2_2 95 %)
       grey_tol: 18.0              # largest grey-level difference either side [0..255]
       contrast_tol: 18.0          # largest contrast difference [grey levels]
+    hierarchy:                    # walls, halls and doors from the stops' sonar and the map's points (hierarchy.py)
+      line_sigma_rho: 0.01        # per-scan model error added to each sonar line's rho [m] ...
+      line_sigma_alpha: 0.008726646259971648  # ... and alpha [rad] (0.5 deg) before gating and fusing
+      gate: 9.2103                # Mahalanobis gate (chi2_2 99 %) of two lines being one wall
+      max_line_range: 3.5         # lines farther from the robot that saw them are not used [m]
+      max_gap: 4.5                # along the line between two pieces of one wall [m]
+      min_wall_length: 0.5        # a line of one stop is a wall only when this long and not possibly a corner [m]
+      min_width: 1.0              # hall width range [m]
+      max_width: 4.5
+      parallel_tol: 0.06981317007977318   # the two walls of a hall: opposite normals within this [rad] (4 deg)
+      min_overlap: 1.0            # the two walls of a hall overlap along at least this [m]
+      front: 0.06                 # door edges from this in front of the wall face ... [m]
+      behind: 0.3                 # ... to this behind it (the recess) [m]
+      jamb_merge: 0.08            # edges this close along the wall are one jamb [m]
+      door_width: [0.6, 1.3]      # jamb separation of a door [m] ...
+      door_nominal: 0.9           # ... the closest to this first [m]
+      door_beyond: 3.0            # doors looked for this far beyond the wall's seen ends [m]
+      state_range: 3.0            # door state: sensors farther than this from the door do not vote [m]
+      state_incidence: 0.20943951023931956  # ... axis within this of the door's normal [rad] (12 deg)
+      state_span: 0.3             # ... axis crosses within this fraction of the width of the centre
+      state_tol: 0.12             # ... echo within this of the door plane: the panel (closed) [m]
+      state_beyond: 0.35          # ... echo this far beyond the door plane: open [m]
+      min_votes: 2                # ... votes needed, with a 2:1 majority
+      recess: 0.07                # nominal door recess: the panel's distance behind the face [m]

@@ -57,6 +57,7 @@ import numpy as np
 from mobi_common import se2
 
 from .correspond import CorrespondSettings
+from . import hierarchy as hier
 from .fig11 import Fig11Settings
 from .merge import MergeSettings
 from .online import WorldModelCore
@@ -146,6 +147,66 @@ def relative_odometry_cov(O_i, C_i, C_now) -> np.ndarray:
     return (v * np.maximum(w, 0.0)) @ v.T
 
 
+def sonar_stop_data(lines, readings, mount_radius: float):
+    """A stop's sonar for the hierarchy: ``lines`` (LineSegment-like: rho, alpha, covariance[4],
+    start, end, may_be_corner) and ``readings`` (SonarReading-like: bearing, range, robot_pose) in
+    the stop's frame -> (list of hierarchy.ScanLine, list of hierarchy.Reading). A sensor sits on
+    the ring ``mount_radius`` out along its axis."""
+    out_l, out_r = [], []
+    for ln in lines:
+        C = np.asarray(ln.covariance, float).reshape(2, 2)
+        if not (math.isfinite(ln.rho) and math.isfinite(ln.alpha) and np.all(np.isfinite(C))):
+            continue
+        out_l.append(hier.ScanLine(float(ln.rho), float(ln.alpha), C, np.array([ln.start.x, ln.start.y]),
+                                   np.array([ln.end.x, ln.end.y]), bool(ln.may_be_corner)))
+    for rd in readings:
+        b, p = float(rd.bearing), rd.robot_pose
+        if not (math.isfinite(b) and math.isfinite(p.x) and math.isfinite(p.y)) or math.isnan(rd.range):
+            continue
+        out_r.append(hier.Reading(np.array([p.x + mount_radius * math.cos(b), p.y + mount_radius * math.sin(b)]),
+                                  b, float(rd.range)))
+    return out_l, out_r
+
+
+def plan_in_map(plan):
+    """The plan's halls and doors carried into map through its start pose (map = where the robot
+    was put down, the first stop): (list of hierarchy.PlanHall, list of hierarchy.PlanDoor)."""
+    T = se2.inverse(np.asarray(plan.start.pose, float))
+    halls = []
+    for h in plan.halls.values():
+        p0, p1 = (se2.compose(T, np.array([q[0], q[1], 0.0]))[:2] for q in h.axis)
+        halls.append(hier.PlanHall(h.id, p0, p1, float(h.width)))
+    doors = [hier.PlanDoor(d.id, d.hall, float(d.at), d.side, float(d.width)) for d in plan.doors.values()]
+    return halls, doors
+
+
+def hierarchy_objects(h: "hier.Hierarchy", frame: str, building: str = "") -> list:
+    """The hierarchy as WorldObject messages (ids: walls, then halls, doors, the building)."""
+    from mobi_interfaces.msg import WorldObject
+    out = []
+    for w in h.walls:
+        a, b = w.ends
+        out.append(WorldObject(id=w.id, kind=WorldObject.KIND_WALL, name=w.name, frame=frame,
+                               geometry=[float(v) for v in (*a, *b)], values=[float(w.rho), float(w.alpha)],
+                               covariance=[float(v) for v in w.cov.reshape(-1)]))
+    for hl in h.halls:
+        a, b = hl.ends
+        out.append(WorldObject(id=hl.id, kind=WorldObject.KIND_HALL, name=hl.name, frame=frame,
+                               geometry=[float(v) for v in (*a, *b)],
+                               values=[float(hl.width), float(hl.direction), float(hl.offset)],
+                               covariance=[float(v) for v in hl.cov.reshape(-1)], parts=[int(i) for i in hl.parts]))
+    for d in h.doors:
+        out.append(WorldObject(id=d.id, kind=WorldObject.KIND_DOOR, name=d.name, frame=frame,
+                               geometry=[float(v) for v in (*d.centre, *d.jambs[0], *d.jambs[1])],
+                               values=[float(v) for v in d.values],
+                               covariance=[float(v) for v in d.values_cov.reshape(-1)],
+                               state=int(d.state), parts=[int(i) for i in d.points], parent=int(d.hall)))
+    top = max([o.id for o in out], default=0) + 1
+    out.append(WorldObject(id=top, kind=WorldObject.KIND_BUILDING, name=building, frame=frame,
+                           parts=[int(hl.id) for hl in h.halls]))
+    return out
+
+
 # ---------------------------------------------------------------------------------------------
 # the node
 
@@ -196,6 +257,10 @@ class WorldModelNodeSettings:
     planar_variance: float = field(default=1e-6, metadata={"description": "variance of z, roll, pitch in the 6x6 pose covariance"})
     coarse_gate_scale: float = field(default=9.0, metadata={"description": "correspondence pass 1: motion covariance inflation (<= 1: one pass)"})
     robot_description: str = field(default="", metadata={"description": "robot.yaml path ('' = the shipped one)"})
+    scan_steps: int = field(default=6, metadata={
+        "description": "steps of the sense's sonar rotational scan (6 x 5 deg: every bearing, the 12 sensors being 30 deg apart)"})
+    plan: str = field(default="", metadata={
+        "description": "a-priori plan file (mobi_plan/1) naming the halls and doors found ('' = unnamed)"})
 
     def __post_init__(self):
         for n in ("map_frame", "odom_frame", "base_frame", "map_dir"):
@@ -207,6 +272,8 @@ class WorldModelNodeSettings:
                   "service_timeout", "scan_timeout"):
             if not getattr(self, n) > 0:
                 raise ValueError(f"{n} must be > 0")
+        if self.scan_steps < 1:
+            raise ValueError("scan_steps must be >= 1")
         if self.settle_count < 1 or self.capture_attempts < 1 or self.pose_rate < 0 or self.planar_variance < 0:
             raise ValueError("settle_count, capture_attempts >= 1; pose_rate, planar_variance >= 0")
 
@@ -257,7 +324,17 @@ class WorldModelNode(Node):
         self.core = WorldModelCore(self.core_settings)
         self.names: List[str] = []
         self.odom_at: List[Optional[list]] = []   # odometry pose (3,) and cov at each stop (or None)
-        self.sonar: Dict[str, object] = {}    # frame name -> SonarFeatures of its scan (attached, not merged)
+        self.sonar: Dict[str, object] = {}    # frame name -> SonarFeatures of its scan
+        self.sonar_data: Dict[str, tuple] = {}  # frame name -> (ScanLines, Readings) for the hierarchy
+        self.mount_radius = float(robot["sonar"]["mount_radius"])
+        self.hier_settings = declare_settings(self, hier.HierarchySettings, prefix="hierarchy.")
+        self.hierarchy = hier.Hierarchy([], [], [])
+        self.plan_halls, self.plan_doors, self.building = [], [], ""
+        if self.s.plan:
+            from mobi_planner.plan import load_plan      # the a-priori plan: names only, never geometry to trust
+            plan = load_plan(self.s.plan)            # an unreadable plan stops the node, naming the file and key
+            self.plan_halls, self.plan_doors = plan_in_map(plan)
+            self.building = plan.building.id
         self.T_map_odom = None
         self._stop_pose = None
         g_in = MutuallyExclusiveCallbackGroup()
@@ -474,10 +551,11 @@ class WorldModelNode(Node):
                             return result
                         fb(f"view {k + 1}/{len(pans)} at pan {pan:.3f}")
                         views.append(self._view(float(pan)))
-                feats = None
+                feats = scan = None
                 if g.use_sonar:
                     fb("sonar scan")
-                    feats = self._sonar_scan(name)
+                    scan = self._sonar_scan(name)
+                    feats = scan.features
                 fb("merge")
                 info = self.core.add_stop(None if i == 0 else T, None if i == 0 else C, views)
             except SenseFailed as e:
@@ -489,6 +567,7 @@ class WorldModelNode(Node):
             self.odom_at.append(None if odo is None else [odo[0].tolist(), odo[1].tolist()])
             if feats is not None:
                 self.sonar[name] = feats
+                self.sonar_data[name] = sonar_stop_data(feats.lines, scan.scan.readings, self.mount_radius)
             self._publish_all()
         parent = self.names[-2] if i > 0 else self.s.map_frame
         result.success = True
@@ -499,7 +578,9 @@ class WorldModelNode(Node):
         c = info["counts"]
         result.message = (f"{name}: {c['views']} views, {c['edges']} edges: {c['matched']} matched, {c['new']} new, "
                           f"{c['rejected']} rejected; {info['points_merged']} points merged, {info['points_new']} new"
-                          + (f"; sonar: {len(feats.lines)} lines, {len(feats.corners)} corners (attached)" if feats else ""))
+                          + (f"; sonar: {len(feats.lines)} lines, {len(feats.corners)} corners" if feats else "")
+                          + f"; map: {len(self.hierarchy.walls)} walls, {len(self.hierarchy.halls)} halls, "
+                            f"{len(self.hierarchy.doors)} doors")
         self.get_logger().info(f"sense {result.message}")
         handle.succeed()
         return result
@@ -508,14 +589,14 @@ class WorldModelNode(Node):
         if not self.scan.wait_for_server(timeout_sec=self.s.service_timeout):
             raise SenseFailed("sonar/rotational_scan is not available")
         try:
-            res = run_action(self.scan, RotationalScan.Goal(frame_id=name), self.s.scan_timeout)
+            res = run_action(self.scan, RotationalScan.Goal(frame_id=name, steps=self.s.scan_steps), self.s.scan_timeout)
         except TimeoutError:
             raise SenseFailed(f"sonar/rotational_scan: no result within {self.s.scan_timeout:g} s") from None
         except GoalRejected:
             raise SenseFailed("sonar/rotational_scan rejected the goal") from None
         if not res.success:
             raise SenseFailed(f"sonar/rotational_scan: {res.message}")
-        return res.features
+        return res
 
     # ------------------------------------------------------------------ outputs
     def _publish_all(self) -> None:
@@ -552,6 +633,8 @@ class WorldModelNode(Node):
                                         position=Gaussian2(x=float(p[0]), y=float(p[1]),
                                                            covariance=[float(v) for v in np.asarray(Cp).reshape(-1)]),
                                         observations=int(nobs), contrast=float(last.contrast), polarity=int(last.polarity)))
+        self.hierarchy = self._build_hierarchy(est)
+        wm.objects = hierarchy_objects(self.hierarchy, self.s.map_frame, self.building)
         self.map_pub.publish(wm)
         if self.marker_pub is not None:
             self.marker_pub.publish(self._markers(est, stats, now))
@@ -559,6 +642,19 @@ class WorldModelNode(Node):
         self.diag.set_value("frames", n)
         self.diag.set_value("points", len(est.points))
         self.diag.set_value("points_merged", merged)
+        self.diag.set_value("walls", len(self.hierarchy.walls))
+        self.diag.set_value("halls", len(self.hierarchy.halls))
+        self.diag.set_value("doors", len(self.hierarchy.doors))
+
+    def _build_hierarchy(self, est) -> "hier.Hierarchy":
+        """Walls, halls and doors from every stop's sonar at its merged pose and the map's points."""
+        stops = []
+        for k, name in enumerate(self.names):
+            if name in self.sonar_data:
+                lines, readings = self.sonar_data[name]
+                stops.append(hier.Stop(pose=est.poses[k], cov=est.pose_covs[k], lines=lines, readings=readings))
+        points = {int(t): (np.asarray(p), np.asarray(C)) for t, (p, C) in est.points.items()}
+        return hier.build(stops, points, self.hier_settings, self.plan_halls, self.plan_doors, self.building)
 
     def _pose_msg(self, stamp, X, C) -> PoseWithCovarianceStamped:
         m = PoseWithCovarianceStamped()
@@ -617,6 +713,45 @@ class WorldModelNode(Node):
             mk.scale.x, mk.scale.y, mk.scale.z = 0.3, 0.03, 0.03
             mk.color.r, mk.color.g, mk.color.b, mk.color.a = 0.2, 0.3, 0.9, 1.0
             arr.markers.append(mk)
+        from geometry_msgs.msg import Point
+
+        def strip(ns, pts, rgba, width):
+            nonlocal mid
+            mk = Marker(ns=ns, id=mid, type=Marker.LINE_STRIP, action=Marker.ADD)
+            mid += 1
+            mk.header.frame_id, mk.header.stamp = self.s.map_frame, stamp
+            mk.pose.orientation.w = 1.0
+            mk.points = [Point(x=float(p[0]), y=float(p[1]), z=0.02) for p in pts]
+            mk.scale.x = width
+            mk.color.r, mk.color.g, mk.color.b, mk.color.a = rgba
+            arr.markers.append(mk)
+
+        def label(ns, xy, text):
+            nonlocal mid
+            mk = Marker(ns=ns, id=mid, type=Marker.TEXT_VIEW_FACING, action=Marker.ADD, text=text)
+            mid += 1
+            mk.header.frame_id, mk.header.stamp = self.s.map_frame, stamp
+            mk.pose.position.x, mk.pose.position.y, mk.pose.position.z = float(xy[0]), float(xy[1]), 0.5
+            mk.pose.orientation.w = 1.0
+            mk.scale.z = 0.2
+            mk.color.r = mk.color.g = mk.color.b = mk.color.a = 1.0
+            arr.markers.append(mk)
+        h = self.hierarchy
+        for w in h.walls:
+            strip("walls", w.ends, (0.8, 0.8, 0.8, 1.0), 0.04)
+        for hl in h.halls:                         # the centreline and the two edges of the free space
+            ax = hl.axis
+            nrm = np.array([-ax[1], ax[0]]) * 0.5 * hl.width
+            a, b = hl.ends
+            strip("halls", [a, b], (0.3, 0.6, 1.0, 0.6), 0.02)
+            strip("halls", [a + nrm, b + nrm, b - nrm, a - nrm, a + nrm], (0.3, 0.6, 1.0, 0.3), 0.01)
+            if hl.name:
+                label("hall_names", 0.5 * (a + b), hl.name)
+        colours = {hier.OPEN: (0.1, 0.9, 0.1, 0.9), hier.CLOSED: (0.9, 0.1, 0.1, 0.9), hier.UNKNOWN: (0.9, 0.9, 0.1, 0.9)}
+        for d in h.doors:
+            strip("doors", d.jambs, colours[d.state], 0.06)
+            ell("door_centres", d.centre, d.cov, colours[d.state], z=0.03)
+            label("door_names", d.centre, f"{d.name or 'door'} ({hier.STATE_NAMES[d.state]})")
         return arr
 
     # ------------------------------------------------------------------ files
@@ -661,7 +796,7 @@ class WorldModelNode(Node):
             return response
         try:
             self.core, self.names, self.odom_at = core, names, odo
-            self.sonar = {}
+            self.sonar, self.sonar_data = {}, {}
             if core.n_frames:
                 self._publish_all()
         finally:

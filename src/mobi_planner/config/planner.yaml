@@ -1,0 +1,28 @@
+# Parameters of the `planner` node (mobi_planner.planner_node; docs/planner.md). The same values are
+# the dataclass defaults (PlannerSettings).
+planner:
+  ros__parameters:
+    plan: ""                          # a-priori plan file (mobi_plan/1); '' = the shipped default hallway's
+    map_frame: map                    # frame id of the map
+    odom_frame: odom                  # frame id of odometry
+    use_worldmodel: true              # stop and sense, follow the world model's map (false: odometry and the sketch alone)
+    speed: 0.4                        # cruise speed along halls [m/s]
+    accel: 0.4                        # tangential and lateral acceleration limit [m/s^2]
+    yaw_rate: 0.5                     # yaw rate limit [rad/s]
+    creep_speed: 0.15                 # doorway passage speed (guarded creep) [m/s]
+    margin: 0.12                      # kept beyond the robot's radius from walls and points found [m]
+    sense_sigma: 0.03                 # sense where the predicted position 1-sigma (odometry model) would pass this [m]
+    min_spacing: 0.8                  # legs between stops at least [m]
+    max_spacing: 2.5                  # legs between stops at most [m]
+    approach: 0.45                    # point in front of a doorway on its axis [m]
+    door_realign: 0.08                # move in front of the found door and sense again when the stop is off by more [m]
+    pan_angles: [0.0, 0.75, -0.75, 1.5, -1.5, 2.3, -2.3]  # head pans of each sense [rad]
+    door_pans: [-0.5, 0.0, 0.5]       # extra pans about the door's bearing at a door stop [rad]
+    use_sonar: true                   # a sonar scan at every stop
+    max_replans: 3                    # replans after obstructions before giving up
+    heartbeat_period: 0.1             # base/heartbeat every this much sim time [s]
+    lockstep: false                   # answer the sim's ticks as lockstep participant 'planner' (set by the launcher from the profile)
+    leg_timeout: 300.0                # wait for a leg's result [s, wall]
+    sense_timeout: 300.0              # wait for a sense's result [s, wall]
+    accept_timeout: 5.0               # a goal not answered within this is sent again [s, wall]
+    robot_description: ""             # robot.yaml path ('' = the shipped one)

@@ -1,0 +1,629 @@
+"""The ``planner`` node: missions by name over the a-priori plan (paper §1, §3, Fig 3; docs/planner.md).
+
+Serves ``planner/go_to`` (mobi_interfaces/action/GoTo): a place of the plan (a room, a door, a
+hall, a junction) or a pose in ``map``. The mission:
+
+1. If the world model has no frame yet, stop-and-sense here: this stop is F_0 = ``map``, where
+   the robot was put down (the plan's start pose).
+2. Route search, level by level (:mod:`mobi_planner.route`): the building level (halls via
+   junctions), the hall level (the stations along each: junctions, the goal's door). Feedback
+   gives the route at each level, then the current leg.
+3. Path level (:mod:`mobi_planner.mission`): legs along the hall's centreline (re-aligned on the
+   hall the world model found and named), each as long as the odometry's predicted uncertainty
+   allows (``sense_sigma``), keeping the radius plus a margin from the walls and points found;
+   legs are planned in ``map`` and sent to the base in ``odom`` through the world model's
+   map -> odom correction. After every leg, at junctions and at the goal's door: stop and sense
+   (``worldmodel/sense``: stereo views, a sonar scan, merge).
+4. At the door: the door found by sensing (its jambs) replaces the sketch's; the robot moves in
+   front of its centre if the sketch was off, and senses again. A door sensed closed (sonar
+   echoes from its panel) is a closed door: replan without it (another door of the room, or fail
+   with the reason). An open (or unsensed) door is passed by guarded creep (``allow_contact``)
+   to the room's goal pose, ``goal_depth`` in through the door on its axis.
+5. An obstruction or an e-stop on a leg: reset the e-stop, sense, and replan from where the robot
+   is, at most ``max_replans`` times.
+
+With ``use_worldmodel: false`` the planner drives on odometry and the sketch alone (no sensing,
+map = odom): the comparison the experiments make.
+
+The node is a lockstep participant (``lockstep``, set when the sim's profile names it): it answers
+every tick at once, except while it decides (from a leg's end until the base accepted the next
+one), so what it sends starts at the same sim time however loaded the machine is. It publishes the
+link heartbeat (``base/heartbeat``) stamped with the tick, every ``heartbeat_period`` of sim time.
+
+Publishes ``planner/route`` (nav_msgs/Path in map, latched: the stations of the route) and
+``/diagnostics`` (missions, replans; rejected goals: ``unknown_place``, ``bad_pose``, ``busy``).
+Subscribes ``odom``, ``worldmodel/map``, ``worldmodel/pose``, ``worldmodel/map_to_odom``,
+``base/estop``. No subscription to ``sim/*``.
+"""
+from __future__ import annotations
+
+if __name__ == "__main__":
+    from mobi_common.signals import note_sigint
+    note_sigint()
+
+import math
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import List, Optional
+
+import numpy as np
+from geometry_msgs.msg import Pose2D, PoseStamped, PoseWithCovarianceStamped, TransformStamped
+from nav_msgs.msg import Odometry, Path
+from rclpy.action import ActionClient, ActionServer, CancelResponse, GoalResponse
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.node import Node
+from std_msgs.msg import Header
+from std_srvs.srv import Trigger
+
+from mobi_common import se2
+from mobi_common.description import load_robot
+from mobi_common.node_util import LATCHED_QOS, RELIABLE_QOS, SENSOR_QOS, Diagnostics, declare_settings, run_node
+from mobi_interfaces.action import FollowPath, GoTo, Sense
+from mobi_interfaces.msg import EStop, WorldModel
+
+from . import mission as M
+from .plan import PlanError, load_plan
+from .route import NoRoute, plan_route
+
+
+@dataclass(frozen=True)
+class PlannerSettings:
+    plan: str = field(default="", metadata={"description": "a-priori plan file (mobi_plan/1); '' = the shipped default hallway's"})
+    map_frame: str = field(default="map", metadata={"description": "frame id of the map"})
+    odom_frame: str = field(default="odom", metadata={"description": "frame id of odometry"})
+    use_worldmodel: bool = field(default=True, metadata={
+        "description": "stop and sense, follow the world model's map (false: odometry and the sketch alone)"})
+    speed: float = field(default=0.4, metadata={"description": "cruise speed along halls [m/s]"})
+    accel: float = field(default=0.4, metadata={"description": "tangential and lateral acceleration limit [m/s^2]"})
+    yaw_rate: float = field(default=0.5, metadata={"description": "yaw rate limit [rad/s]"})
+    creep_speed: float = field(default=0.15, metadata={"description": "doorway passage speed (guarded creep) [m/s]"})
+    margin: float = field(default=0.12, metadata={"description": "kept beyond the robot's radius from walls and points found [m]"})
+    sense_sigma: float = field(default=0.03, metadata={
+        "description": "sense where the predicted position 1-sigma (odometry model) would pass this [m]"})
+    min_spacing: float = field(default=0.8, metadata={"description": "legs between stops at least [m]"})
+    max_spacing: float = field(default=2.5, metadata={"description": "legs between stops at most [m]"})
+    approach: float = field(default=0.45, metadata={"description": "point in front of a doorway on its axis [m]"})
+    door_realign: float = field(default=0.08, metadata={
+        "description": "move in front of the found door and sense again when the stop is off by more [m]"})
+    pan_angles: tuple = field(default=(0.0, 0.75, -0.75, 1.5, -1.5, 2.3, -2.3), metadata={
+        "description": "head pans of each sense [rad]"})
+    door_pans: tuple = field(default=(-0.5, 0.0, 0.5), metadata={
+        "description": "extra pans about the door's bearing at a door stop [rad]"})
+    use_sonar: bool = field(default=True, metadata={"description": "a sonar scan at every stop"})
+    max_replans: int = field(default=3, metadata={"description": "replans after obstructions before giving up"})
+    heartbeat_period: float = field(default=0.1, metadata={"description": "base/heartbeat every this much sim time [s]"})
+    lockstep: bool = field(default=False, metadata={
+        "description": "answer the sim's ticks as lockstep participant 'planner' (set by the launcher from the profile)"})
+    leg_timeout: float = field(default=300.0, metadata={"description": "wait for a leg's result [s, wall]"})
+    sense_timeout: float = field(default=300.0, metadata={"description": "wait for a sense's result [s, wall]"})
+    accept_timeout: float = field(default=5.0, metadata={"description": "a goal not answered within this is sent again [s, wall]"})
+    robot_description: str = field(default="", metadata={"description": "robot.yaml path ('' = the shipped one)"})
+
+    def __post_init__(self):
+        for n in ("speed", "accel", "yaw_rate", "creep_speed", "sense_sigma", "min_spacing", "max_spacing",
+                  "heartbeat_period", "leg_timeout", "sense_timeout", "accept_timeout"):
+            if not (getattr(self, n) > 0 and math.isfinite(getattr(self, n))):
+                raise ValueError(f"{n} must be a finite number > 0")
+        if self.min_spacing > self.max_spacing:
+            raise ValueError("min_spacing must be <= max_spacing")
+        if self.margin < 0 or self.approach < 0 or self.max_replans < 0:
+            raise ValueError("margin, approach, max_replans must be >= 0")
+
+
+class MissionFailed(RuntimeError):
+    pass
+
+
+class Replan(Exception):
+    def __init__(self, why: str, closed_door: Optional[str] = None):
+        super().__init__(why)
+        self.why, self.closed_door = why, closed_door
+
+
+def _ns(stamp) -> int:
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def _yaw(q) -> float:
+    return 2.0 * math.atan2(q.z, q.w)
+
+
+class PlannerNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("planner", **kwargs)
+        self.s = declare_settings(self, PlannerSettings)
+        try:
+            self.plan = load_plan(self.s.plan or None)
+        except PlanError as e:
+            raise ValueError(f"node planner: bad parameters: {e}") from None
+        robot = load_robot(self.s.robot_description or None)
+        self.path_s = M.PathSettings(radius=float(robot["body"]["radius"]), margin=self.s.margin,
+                                     sense_sigma=self.s.sense_sigma, min_spacing=self.s.min_spacing,
+                                     max_spacing=self.s.max_spacing, approach=self.s.approach)
+        from mobi_base.odometry import OdometrySettings
+        self.odo_settings = OdometrySettings()
+        self.pan_limits = tuple(float(v) for v in robot["pan_tilt"]["pan_limits"])
+        self.diag = Diagnostics(self, title="planner")
+        self._cond = threading.Condition()
+        self._odom = None                 # (stamp ns, pose (3,), cov (3, 3))
+        self._map: Optional[WorldModel] = None
+        self._T_mo = np.zeros(3)
+        self._pose_cov = np.diag([1e-6, 1e-6, 1e-8])
+        self._estop: Optional[EStop] = None
+        self._busy = threading.Lock()
+        self.closed_doors: set = set()
+        self.missions = self.replans = 0
+        g_in = MutuallyExclusiveCallbackGroup()
+        g = ReentrantCallbackGroup()
+        self.create_subscription(Odometry, "odom", self._on_odom, SENSOR_QOS, callback_group=g_in)
+        self.create_subscription(WorldModel, "worldmodel/map", self._on_map, LATCHED_QOS, callback_group=g_in)
+        self.create_subscription(PoseWithCovarianceStamped, "worldmodel/pose", self._on_pose, RELIABLE_QOS,
+                                 callback_group=g_in)
+        self.create_subscription(TransformStamped, "worldmodel/map_to_odom", self._on_m2o, LATCHED_QOS, callback_group=g_in)
+        self.create_subscription(EStop, "base/estop", self._on_estop, LATCHED_QOS, callback_group=g_in)
+        self.heartbeat = self.create_publisher(Header, "base/heartbeat", RELIABLE_QOS)
+        self.route_pub = self.create_publisher(Path, "planner/route", LATCHED_QOS)
+        self.follow = ActionClient(self, FollowPath, "base/follow_path", callback_group=g)
+        self.sense = ActionClient(self, Sense, "worldmodel/sense", callback_group=g)
+        self.reset_estop = self.create_client(Trigger, "base/reset_estop", callback_group=g)
+        self._server = ActionServer(self, GoTo, "planner/go_to", self._execute, goal_callback=self._on_goal,
+                                    cancel_callback=lambda _: CancelResponse.ACCEPT, callback_group=g)
+        self.participant = None
+        if self.s.lockstep:
+            from mobi_common.participant import LockstepParticipant
+            self._beat_ns = int(round(self.s.heartbeat_period * 1e9))
+            self.participant = LockstepParticipant(self, self.get_name(), on_tick=self._on_tick)
+        else:
+            self.create_timer(self.s.heartbeat_period, lambda: self.heartbeat.publish(
+                Header(stamp=self.get_clock().now().to_msg())))
+        self.diag.set_value("missions", 0)
+        self.get_logger().info(f"plan {self.plan.source or self.plan.name}: {len(self.plan.halls)} halls, "
+                               f"{len(self.plan.doors)} doors, {len(self.plan.rooms)} rooms")
+
+    # ------------------------------------------------------------------ inputs
+    def _on_tick(self, stamp) -> None:
+        if _ns(stamp) % self._beat_ns == 0:
+            self.heartbeat.publish(Header(stamp=stamp))
+
+    def _on_odom(self, msg: Odometry) -> None:
+        p = msg.pose.pose
+        pose = np.array([p.position.x, p.position.y, se2.wrap(_yaw(p.orientation))])
+        c = np.array(msg.pose.covariance).reshape(6, 6)[np.ix_([0, 1, 5], [0, 1, 5])]
+        if not (np.all(np.isfinite(pose)) and np.all(np.isfinite(c))):
+            self.diag.reject("bad_odom", "non-finite pose or covariance")
+            return
+        with self._cond:
+            self._odom = (_ns(msg.header.stamp), pose, c)
+            self._cond.notify_all()
+
+    def _on_map(self, msg: WorldModel) -> None:
+        with self._cond:
+            self._map = msg
+            self._cond.notify_all()
+
+    def _on_pose(self, msg: PoseWithCovarianceStamped) -> None:
+        c = np.array(msg.pose.covariance).reshape(6, 6)[np.ix_([0, 1, 5], [0, 1, 5])]
+        if np.all(np.isfinite(c)):
+            with self._cond:
+                self._pose_cov = c
+
+    def _on_m2o(self, msg: TransformStamped) -> None:
+        t = msg.transform
+        T = np.array([t.translation.x, t.translation.y, se2.wrap(_yaw(t.rotation))])
+        if np.all(np.isfinite(T)):
+            with self._cond:
+                self._T_mo = T
+                self._cond.notify_all()
+
+    def _on_estop(self, msg: EStop) -> None:
+        with self._cond:
+            self._estop = msg
+
+    # ------------------------------------------------------------------ helpers
+    def _wait(self, pred, timeout: float, what: str):
+        from mobi_common.node_util import wait_until
+        return wait_until(self._cond, pred, timeout, what, error=MissionFailed)
+
+    def pose_map(self) -> np.ndarray:
+        """The robot in map: the world model's correction compounded with the latest odometry."""
+        with self._cond:
+            o = self._odom
+            T = self._T_mo.copy()
+        if o is None:
+            raise MissionFailed("no odometry")
+        return se2.compose(T, o[1])
+
+    def _objects(self) -> list:
+        with self._cond:
+            return list(self._map.objects) if self._map is not None else []
+
+    def _points(self) -> list:
+        with self._cond:
+            return list(self._map.points) if self._map is not None else []
+
+    def _frames(self) -> dict:
+        return M.halls_from_objects(self.plan, self._objects())
+
+    def _send(self, client, goal, what: str):
+        """Send a goal, again when unanswered within accept_timeout; returns the accepted handle."""
+        sent: List = []
+        ev = threading.Event()
+        for _ in range(6):
+            f = client.send_goal_async(goal)
+            f.add_done_callback(lambda _f: ev.set())
+            sent.append(f)
+            if ev.wait(self.s.accept_timeout):
+                break
+            self.get_logger().warning(f"{what}: no answer within {self.s.accept_timeout:g} s, sending it again")
+        else:
+            raise MissionFailed(f"{what}: never answered")
+        h = [f for f in sent if f.done()][-1].result()
+        if not h.accepted:
+            raise MissionFailed(f"{what}: rejected")
+        return h
+
+    def _result(self, handle, timeout: float, what: str, gh=None):
+        ev = threading.Event()
+        fut = handle.get_result_async()
+        fut.add_done_callback(lambda _f: ev.set())
+        deadline = time.monotonic() + timeout
+        while not ev.wait(0.2):
+            if gh is not None and gh.is_cancel_requested:
+                handle.cancel_goal_async()
+            if time.monotonic() > deadline:
+                raise MissionFailed(f"{what}: no result within {timeout:g} s")
+        return fut.result().result
+
+    # ------------------------------------------------------------------ actions of a mission
+    def do_sense(self, gh, pans=None, what: str = "stop") -> Sense.Result:
+        if not self.s.use_worldmodel:
+            return None
+        if not self.sense.wait_for_server(timeout_sec=30.0):
+            raise MissionFailed("worldmodel/sense is not available")
+        pan = list(self.s.pan_angles) if pans is None else list(pans)
+        goal = Sense.Goal(use_stereo=True, use_sonar=self.s.use_sonar, pan_angles=pan)
+        with self._cond:
+            n_before = len(self._map.frames) if self._map is not None else 0
+        h = self._send(self.sense, goal, f"sense ({what})")
+        r = self._result(h, self.s.sense_timeout, f"sense ({what})", gh)
+        if not r.success:
+            raise MissionFailed(f"sense ({what}): {r.message}")
+        # the latched map and correction of this stop, before planning from it
+        self._wait(lambda: self._map is not None and len(self._map.frames) > n_before, 30.0, "the map of the stop")
+        self.get_logger().info(f"sensed ({what}): {r.message}")
+        return r
+
+    def do_leg(self, gh, points_map: List[np.ndarray], heading: Optional[float], what: str,
+               creep: bool = False) -> FollowPath.Result:
+        """Drive through ``points_map`` (map, from where the robot is) in odom; the sim held from
+        planning until the base accepted the goal."""
+        if not self.follow.wait_for_server(timeout_sec=30.0):
+            raise MissionFailed("base/follow_path is not available")
+        if self.participant is not None:
+            self.participant.hold()
+        try:
+            with self._cond:
+                o = self._odom
+                T_om = se2.inverse(self._T_mo)
+            if o is None:
+                raise MissionFailed("no odometry")
+            here = o[1]
+            g = FollowPath.Goal(frame_id=self.s.odom_frame, mode=FollowPath.Goal.MODE_SMOOTH_DRIVER,
+                                max_speed=self.s.creep_speed if creep else self.s.speed, max_accel=self.s.accel,
+                                max_lat_accel=self.s.accel, max_lat_jerk=1.0, max_yaw_rate=self.s.yaw_rate,
+                                allow_contact=creep)
+            pts = [Pose2D(x=float(here[0]), y=float(here[1]), theta=float(here[2]))]
+            th_end = here[2] if heading is None else se2.wrap(heading - self._T_mo[2])
+            for k, p in enumerate(points_map):
+                q = se2.compose(T_om, np.array([p[0], p[1], 0.0]))
+                if float(np.hypot(q[0] - pts[-1].x, q[1] - pts[-1].y)) < 0.02:
+                    continue
+                th = here[2] + (th_end - here[2]) * (k + 1) / len(points_map) if heading is not None else here[2]
+                pts.append(Pose2D(x=float(q[0]), y=float(q[1]), theta=float(se2.wrap(th))))
+            if len(pts) < 2:
+                return None
+            g.points = pts
+            g.heading_mode = FollowPath.Goal.HEADING_INTERPOLATE if heading is not None else FollowPath.Goal.HEADING_FIXED
+            h = self._send(self.follow, g, f"leg {what}")
+        finally:
+            if self.participant is not None:
+                self.participant.release()
+        return self._result(h, self.s.leg_timeout, f"leg {what}", gh)
+
+    def _feedback(self, gh, level: str, route: List[str], leg: int, name: str) -> None:
+        gh.publish_feedback(GoTo.Feedback(level=level, route=list(route), current_leg=int(leg), current_leg_name=name))
+
+    def _publish_route(self, frames, route) -> None:
+        msg = Path()
+        msg.header.frame_id = self.s.map_frame
+        msg.header.stamp = self.get_clock().now().to_msg()
+        X = self.pose_map()
+        pts = [X[:2]]
+        for st in route.stations[1:]:
+            f = frames.get(st.hall)
+            if f is not None:
+                pts.append(f.point(st.at))
+        if route.goal_door and route.goal_room:
+            door = self._door(frames, route.goal_door)
+            pts.append(M.goal_pose(door, self.plan.rooms[route.goal_room].goal_depth)[:2])
+        for p in pts:
+            ps = PoseStamped()
+            ps.header = msg.header
+            ps.pose.position.x, ps.pose.position.y = float(p[0]), float(p[1])
+            ps.pose.orientation.w = 1.0
+            msg.poses.append(ps)
+        self.route_pub.publish(msg)
+
+    def _door(self, frames, door_id: str) -> M.DoorGoal:
+        found = M.doors_from_objects(self._objects())
+        if door_id in found:
+            return found[door_id]
+        return M.predicted_door(self.plan, frames, door_id)
+
+    # ------------------------------------------------------------------ the mission
+    def _on_goal(self, goal) -> GoalResponse:
+        if goal.use_pose:
+            p = goal.pose
+            if not all(math.isfinite(v) for v in (p.x, p.y, p.theta)):
+                self.diag.reject("bad_pose", f"({p.x}, {p.y}, {p.theta})")
+                return GoalResponse.REJECT
+        elif goal.place not in self.plan.places():
+            # accepted, so the result can say why and suggest names (counted here)
+            self.diag.reject("unknown_place", goal.place[:80])
+        if self._busy.locked():
+            self.diag.reject("busy", "a mission is running")
+            return GoalResponse.REJECT
+        return GoalResponse.ACCEPT
+
+    def _execute(self, gh):
+        res = GoTo.Result()
+        if not self._busy.acquire(blocking=False):
+            gh.abort()
+            res.message = "a mission is running"
+            return res
+        try:
+            self.missions += 1
+            self.diag.set_value("missions", self.missions)
+            ok, msg, route = self._mission(gh)
+        except MissionFailed as e:
+            ok, msg, route = False, str(e), []
+        except Exception as e:              # a bug must not take the node down mid-mission
+            self.get_logger().error(f"mission failed: {type(e).__name__}: {e}")
+            ok, msg, route = False, f"internal error: {type(e).__name__}: {e}", []
+        finally:
+            self._busy.release()
+        res.success, res.message, res.route = ok, msg, list(route)
+        try:
+            X = self.pose_map()
+            res.final_pose = Pose2D(x=float(X[0]), y=float(X[1]), theta=float(X[2]))
+        except MissionFailed:
+            pass
+        self.get_logger().info(f"go_to {'succeeded' if ok else 'failed'}: {msg}")
+        if ok:
+            gh.succeed()
+        elif gh.is_cancel_requested:
+            gh.canceled()
+        else:
+            gh.abort()
+        return res
+
+    def _mission(self, gh):
+        g = gh.request
+        self._wait(lambda: self._odom is not None, 60.0, "odometry")
+        if g.use_pose:
+            goal = None                     # resolved per replan: the pose's station in the plan
+        else:
+            goal = g.place
+        with self._cond:
+            no_frame = self._map is None or not self._map.frames
+        if self.s.use_worldmodel and no_frame:
+            self._feedback(gh, "path", [], 0, "sense at the start (F_0 = map)")
+            self.do_sense(gh, what="start")
+        hall = self.plan.start.hall
+        taken: List[str] = []
+        for attempt in range(self.s.max_replans + 1 + len(self.plan.doors)):
+            if gh.is_cancel_requested:
+                return False, "canceled", taken
+            frames = self._frames()
+            X = self.pose_map()
+            at, _ = frames[hall].locate(X)
+            at = min(max(at, 0.0), frames[hall].length)
+            if g.use_pose:
+                goal = self._pose_station(frames, np.array([g.pose.x, g.pose.y]))
+            try:
+                route = plan_route(self.plan, (hall, at), goal, frozenset(self.closed_doors))
+            except NoRoute as e:
+                return False, f"no route: {e.reason}", taken
+            taken = list(route.halls)
+            self.get_logger().info(f"route: {route.describe()}")
+            self._feedback(gh, "building", route.halls, 0, " -> ".join(route.halls))
+            self._feedback(gh, "hall", [f"{st.kind}:{st.id}@{st.hall}:{st.at:.2f}" for st in route.stations], 0, "")
+            self._publish_route(frames, route)
+            try:
+                hall = self._follow_route(gh, route, g, hall)
+                return True, self._arrival_text(route, g), taken
+            except Replan as r:
+                if r.closed_door:
+                    self.closed_doors.add(r.closed_door)
+                    self.get_logger().warning(f"replan: {r.why}")
+                else:
+                    self.replans += 1
+                    self.diag.set_value("replans", self.replans)
+                    self.get_logger().warning(f"replan {self.replans}: {r.why}")
+                    if self.replans > self.s.max_replans:
+                        return False, f"gave up after {self.s.max_replans} replans: {r.why}", taken
+                hall = getattr(r, "hall", hall)
+        return False, "gave up: too many replans", taken
+
+    def _pose_station(self, frames, xy):
+        """A pose goal as (hall, at): the nearest hall axis in map."""
+        best = None
+        for f in frames.values():
+            at, lat = f.locate(xy)
+            a = min(max(at, 0.0), f.length)
+            d = math.hypot(at - a, lat)
+            if best is None or d < best[0]:
+                best = (d, f.id, a)
+        return (best[1], best[2])
+
+    def _arrival_text(self, route, g) -> str:
+        X = self.pose_map()
+        where = route.goal_room or route.goal_door or (g.place if not g.use_pose else "the pose")
+        return (f"arrived at {where} via {' -> '.join(route.halls)}"
+                + (f" through {route.goal_door}" if route.goal_door else "")
+                + f"; pose in map ({X[0]:.3f}, {X[1]:.3f}, {math.degrees(X[2]):.1f} deg)")
+
+    def _check_leg(self, r, what: str, hall: str) -> None:
+        if r is None:
+            return
+        if r.outcome == FollowPath.Result.OUTCOME_SUCCEEDED:
+            return
+        if r.outcome == FollowPath.Result.OUTCOME_CANCELED:
+            raise MissionFailed("canceled")
+        why = r.message
+        with self._cond:
+            es = self._estop
+        if es is not None and es.active:
+            why = f"e-stop: {es.reason_text}"
+            if self.reset_estop.wait_for_service(timeout_sec=10.0):
+                fut = self.reset_estop.call_async(Trigger.Request())
+                ev = threading.Event()
+                fut.add_done_callback(lambda _f: ev.set())
+                ev.wait(10.0)
+        e = Replan(f"{what}: {why}")
+        e.hall = hall
+        raise e
+
+    def _follow_route(self, gh, route, g, hall: str) -> str:
+        stations = route.stations
+        leg = 0
+        for k, st in enumerate(stations[1:], start=1):
+            if st.hall != hall:             # the other end of a junction: cross to the next hall
+                frames = self._frames()
+                p = frames[st.hall].point(st.at)
+                leg += 1
+                self._feedback(gh, "path", route.halls, leg, f"junction {st.id}: into {st.hall}")
+                r = self.do_leg(gh, [p], frames[st.hall].heading if self._ahead(stations, k) >= 0
+                                else frames[st.hall].heading + math.pi, f"{leg} (into {st.hall})")
+                self._check_leg(r, f"junction {st.id}", hall)
+                hall = st.hall
+                self.do_sense(gh, what=f"junction {st.id}")
+                continue
+            target = st.at
+            door = None
+            if st.kind == "door":
+                door = self._door(self._frames(), st.id)
+                target = self._frames()[hall].locate(door.centre)[0]
+            leg = self._drive_along(gh, route, hall, target, leg, st)
+            if st.kind == "door":
+                self._pass_door(gh, route, hall, st.id, leg)
+                return hall
+            if st.kind == "pose" and g.use_pose:
+                leg += 1
+                self._feedback(gh, "path", route.halls, leg, "to the pose")
+                p = np.array([g.pose.x, g.pose.y])
+                r = self.do_leg(gh, [p], float(g.pose.theta), f"{leg} (the pose)")
+                self._check_leg(r, "the pose", hall)
+                return hall
+        return hall
+
+    def _ahead(self, stations, k) -> float:
+        """Direction of travel along station k's hall: +1 toward larger at, -1 smaller."""
+        for st in stations[k + 1:]:
+            if st.hall == stations[k].hall:
+                return 1.0 if st.at >= stations[k].at else -1.0
+        return 1.0
+
+    def _drive_along(self, gh, route, hall: str, target: float, leg: int, st) -> int:
+        """Legs along ``hall``'s centreline to ``target``, sensing after each."""
+        for _ in range(200):
+            frames = self._frames()
+            f = frames[hall]
+            X = self.pose_map()
+            at, lat = f.locate(X)
+            if abs(target - at) < 0.05 and abs(lat) < 0.1:
+                return leg
+            sgn = 1.0 if target >= at else -1.0
+            heading = f.heading if sgn > 0 else se2.wrap(f.heading + math.pi)
+            with self._cond:
+                cov = self._pose_cov.copy()
+            spacing = M.sense_spacing(cov, heading, self.odo_settings, self.path_s)
+            nxt = M.next_stop(at, target, spacing, self.path_s)
+            walls, pts = M.walls_and_points(self._objects(), self._points())
+            lateral, clr = M.clear_lateral(f, X, nxt, walls, pts, self.path_s)
+            leg += 1
+            name = f"{hall} at {nxt:.2f} m" + (f" ({st.kind} {st.id})" if nxt == target else "")
+            self._feedback(gh, "path", route.halls, leg, name)
+            r = self.do_leg(gh, [f.point(nxt, lateral)], heading, f"{leg} ({name})")
+            self._check_leg(r, f"leg to {name}", hall)
+            self.do_sense(gh, what=name)
+            if nxt == target:
+                return leg
+        raise MissionFailed(f"did not reach {target:.2f} m along {hall}")
+
+    def _pass_door(self, gh, route, hall: str, door_id: str, leg: int) -> None:
+        frames = self._frames()
+        door = self._door(frames, door_id)
+        f = frames[hall]
+        if self.s.use_worldmodel:
+            if not door.found:              # look at where the sketch says it is
+                self.do_sense(gh, pans=self._door_pans(door), what=f"looking for {door_id}")
+                door = self._door(self._frames(), door_id)
+            if door.found:
+                X = self.pose_map()
+                at_d = f.locate(door.centre)[0]
+                at, lat = f.locate(X)
+                if abs(at - at_d) > self.s.door_realign or abs(lat) > 0.1:
+                    leg += 1
+                    self._feedback(gh, "path", route.halls, leg, f"in front of {door_id}")
+                    r = self.do_leg(gh, [f.point(at_d)], None, f"{leg} (in front of {door_id})")
+                    self._check_leg(r, f"in front of {door_id}", hall)
+                    self.do_sense(gh, pans=self._door_pans(door), what=f"in front of {door_id}")
+                    door = self._door(self._frames(), door_id)
+                elif door.state == M.STATE_UNKNOWN:
+                    self.do_sense(gh, pans=self._door_pans(door), what=f"{door_id} state")
+                    door = self._door(self._frames(), door_id)
+        if door.state == M.STATE_CLOSED:
+            e = Replan(f"{door_id} is closed (sensed: sonar echoes from its panel)", closed_door=door_id)
+            e.hall = hall
+            raise e
+        room = self.plan.doors[door_id].leads_to
+        depth = self.plan.rooms[room].goal_depth if room in self.plan.rooms else 1.0
+        leg += 1
+        self._feedback(gh, "path", route.halls, leg, f"through {door_id} ({M.STATE_NAMES[door.state]}) into {room}")
+        pts = M.door_path(door, depth, self.path_s)
+        r = self.do_leg(gh, pts, None, f"{leg} (through {door_id})", creep=True)
+        if r is not None and r.outcome != FollowPath.Result.OUTCOME_SUCCEEDED:
+            # blocked in the doorway: treat the door as closed for this mission, back out, replan
+            self._check_leg_quiet()
+            self.do_leg(gh, [f.point(f.locate(door.centre)[0])], None, f"{leg} (back out of {door_id})")
+            e = Replan(f"{door_id}: could not pass ({r.message})", closed_door=door_id)
+            e.hall = hall
+            raise e
+
+    def _check_leg_quiet(self) -> None:
+        with self._cond:
+            es = self._estop
+        if es is not None and es.active and self.reset_estop.wait_for_service(timeout_sec=10.0):
+            fut = self.reset_estop.call_async(Trigger.Request())
+            ev = threading.Event()
+            fut.add_done_callback(lambda _f: ev.set())
+            ev.wait(10.0)
+
+    def _door_pans(self, door: M.DoorGoal) -> List[float]:
+        X = self.pose_map()
+        b = se2.wrap(math.atan2(door.centre[1] - X[1], door.centre[0] - X[0]) - X[2])
+        lo, hi = self.pan_limits
+        base = list(self.s.pan_angles)
+        extra = [min(max(b + d, lo), hi) for d in self.s.door_pans]
+        return base + [p for p in extra if all(abs(p - q) > 0.2 for q in base)]
+
+
+def main(args=None) -> None:
+    sys.exit(run_node(PlannerNode, args=args, multithreaded=True))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,577 @@
+"""The hierarchical map (paper §3, Fig 3): sonar lines -> walls -> halls, stereo edges -> doors,
+and the building that holds them. Pure numpy; no rclpy, no world file.
+
+Everything is in ``map`` (F_0). Inputs are what the robot sensed:
+
+* the sonar lines of each stop's rotational scan, in that stop's frame, with their (rho, alpha)
+  covariance (``ScanLine``), and the stop's merged pose in map with its covariance;
+* the scan's readings (sensor position and axis in the stop frame, range), for door state;
+* the world model's points (stereo vertical edges) in map with their 2x2 covariance.
+
+Walls: every scan line is carried into map (its covariance propagated from its own and the pose's,
+``line_to_map``), oriented so that its normal points away from the robot that saw it, then lines of
+different stops that agree (Mahalanobis gate on (rho, alpha) with a small per-scan model error, and
+overlapping or with a gap of at most ``max_gap`` along the line) are fused in information form. The
+poses of the stops are correlated through the merged chain; the fusion treats the lines as
+independent (a stated approximation: over a few stops the wall's covariance is somewhat optimistic).
+
+Halls: two walls with opposite normals (the robot between them), ``min_width``..``max_width`` apart
+and overlapping along at least ``min_overlap``: the width, direction and centreline offset of the
+free space between them, with the 3x3 covariance by first order from the two walls'.
+
+Doors: on a wall, the stereo points from ``front`` in front of its face to ``behind`` behind it
+(the recess) are grouped along the wall into jambs (points within ``jamb_merge``); two neighbouring
+jambs ``door_width`` apart make a door. Its centre is on the wall face, midway between the jambs,
+with the covariance of the jambs along the wall and of the wall's offset across it.
+
+Door state, by sonar: a reading whose sensor axis crosses the central part of the door span at
+near-normal incidence votes *closed* when its echo comes from the door plane (the panel, ``recess``
+behind the face, within ``state_tol``), *open* when it comes from well beyond it. A door is open or
+closed on ``min_votes`` votes and a 2:1 majority; else unknown.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
+
+UNKNOWN, OPEN, CLOSED = 0, 1, 2
+STATE_NAMES = {UNKNOWN: "unknown", OPEN: "open", CLOSED: "closed"}
+CHI2_2_99 = 9.2103
+
+
+def wrap(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@dataclass(frozen=True)
+class HierarchySettings:
+    line_sigma_rho: float = 0.01        # [m] per-scan model error added to each line's rho ...
+    line_sigma_alpha: float = math.radians(0.5)  # [rad] ... and alpha before gating and fusing
+    gate: float = CHI2_2_99             # Mahalanobis gate of two lines being one wall
+    max_line_range: float = 3.5         # [m] lines farther from the robot that saw them are not used
+    max_gap: float = 4.5                # [m] along the line between two pieces of one wall (a specular
+    #                                     wall echoes only near the foot of the normal: each stop sees
+    #                                     a few cm of it, so the pieces are the stops' spacing apart)
+    min_wall_length: float = 0.5        # [m] a line of one stop is a wall only when this long and not
+    #                                     possibly a corner; lines of two or more stops always are
+    min_width: float = 1.0              # [m] hall width range
+    max_width: float = 4.5
+    parallel_tol: float = math.radians(4.0)  # opposite normals within this
+    min_overlap: float = 1.0            # [m] the two walls of a hall overlap along at least this
+    front: float = 0.06                 # [m] door edges from this in front of the wall face ...
+    behind: float = 0.30                # ... to this behind it (the recess)
+    jamb_merge: float = 0.08            # [m] edges this close along the wall are one jamb
+    door_width: Tuple[float, float] = (0.6, 1.3)  # [m] jamb separation of a door ...
+    door_nominal: float = 0.9           # ... the closest to this first
+    door_beyond: float = 3.0            # [m] doors looked for this far beyond the wall's seen ends
+    #                                     (an open door at the end of what the sonar saw of a wall)
+    state_range: float = 3.0            # [m] sensors farther than this from the door do not vote
+    state_incidence: float = math.radians(12.0)  # axis within this of the door's normal
+    state_span: float = 0.3             # axis crosses within this fraction of the width of the centre
+    state_tol: float = 0.12             # [m] echo within this of the door plane: the panel
+    state_beyond: float = 0.35          # [m] echo this far beyond the door plane: open
+    min_votes: int = 2
+    recess: float = 0.07                # [m] nominal door recess (the panel's distance behind the face)
+
+
+@dataclass
+class ScanLine:
+    """A sonar line of one stop: x cos(alpha) + y sin(alpha) = rho in the stop's frame."""
+    rho: float
+    alpha: float
+    cov: np.ndarray                     # (2, 2)
+    p0: np.ndarray                      # (2,) end points in the stop's frame
+    p1: np.ndarray
+    may_be_corner: bool = False
+
+
+@dataclass
+class Reading:
+    """One sonar firing: sensor position and axis direction in the stop's frame, and its range."""
+    origin: np.ndarray                  # (2,)
+    bearing: float                      # [rad] axis direction
+    range: float                        # [m] (+inf: no echo)
+
+
+@dataclass
+class Stop:
+    pose: np.ndarray                    # (3,) merged pose of the stop in map
+    cov: np.ndarray                     # (3, 3)
+    lines: List[ScanLine] = field(default_factory=list)
+    readings: List[Reading] = field(default_factory=list)
+
+
+@dataclass
+class Wall:
+    id: int
+    rho: float
+    alpha: float                        # normal direction, away from the robots that saw it
+    cov: np.ndarray                     # (2, 2) of (rho, alpha)
+    u: Tuple[float, float]              # extent along the tangent (-sin a, cos a) from the foot point
+    stops: set
+    lines: int = 1
+    name: str = ""
+
+    @property
+    def normal(self) -> np.ndarray:
+        return np.array([math.cos(self.alpha), math.sin(self.alpha)])
+
+    @property
+    def tangent(self) -> np.ndarray:
+        return np.array([-math.sin(self.alpha), math.cos(self.alpha)])
+
+    def point(self, u: float) -> np.ndarray:
+        return self.rho * self.normal + u * self.tangent
+
+    @property
+    def ends(self) -> Tuple[np.ndarray, np.ndarray]:
+        return self.point(self.u[0]), self.point(self.u[1])
+
+    @property
+    def length(self) -> float:
+        return self.u[1] - self.u[0]
+
+    def along(self, p) -> float:
+        return float(np.dot(p, self.tangent))
+
+    def signed(self, p) -> float:
+        """Distance of ``p`` behind the face (positive away from the robots that saw it)."""
+        return float(np.dot(p, self.normal) - self.rho)
+
+    def offset_var(self, u: float) -> float:
+        """Variance of the wall's position across itself at along-coordinate ``u``."""
+        j = np.array([1.0, -u])
+        return float(j @ self.cov @ j)
+
+
+@dataclass
+class Hall:
+    id: int
+    walls: Tuple[int, int]
+    width: float
+    direction: float                    # [rad] in (-pi/2, pi/2]
+    offset: float                       # centreline: x cos(d + pi/2) + y sin(d + pi/2) = offset
+    cov: np.ndarray                     # (3, 3) of (width, direction, offset)
+    ends: Tuple[np.ndarray, np.ndarray]  # centreline over the walls' overlap
+    parts: List[int] = field(default_factory=list)
+    name: str = ""
+
+    @property
+    def axis(self) -> np.ndarray:
+        return np.array([math.cos(self.direction), math.sin(self.direction)])
+
+
+@dataclass
+class Door:
+    id: int
+    wall: int
+    centre: np.ndarray                  # (2,) on the wall face
+    cov: np.ndarray                     # (2, 2)
+    width: float
+    jambs: Tuple[np.ndarray, np.ndarray]
+    points: List[int]
+    width_var: float = 0.0
+    along_width_cov: float = 0.0        # covariance of the centre along the wall with the width
+    tangent: np.ndarray = field(default_factory=lambda: np.array([1.0, 0.0]))
+    state: int = UNKNOWN
+    votes: Tuple[int, int] = (0, 0)     # (open, closed)
+    hall: int = 0
+    name: str = ""
+
+    @property
+    def values(self) -> np.ndarray:
+        return np.array([self.centre[0], self.centre[1], self.width])
+
+    @property
+    def values_cov(self) -> np.ndarray:
+        """3x3 covariance of (centre x, centre y, width)."""
+        C = np.zeros((3, 3))
+        C[:2, :2] = self.cov
+        C[:2, 2] = C[2, :2] = self.along_width_cov * self.tangent
+        C[2, 2] = self.width_var
+        return C
+
+
+@dataclass
+class Hierarchy:
+    walls: List[Wall]
+    halls: List[Hall]
+    doors: List[Door]
+    building: str = ""
+
+
+# --------------------------------------------------------------------------- walls
+def line_to_map(rho: float, alpha: float, C: np.ndarray, X: np.ndarray, CX: np.ndarray
+                ) -> Tuple[float, float, np.ndarray]:
+    """(rho, alpha) of a line in a frame at pose X = (tx, ty, phi) of map, into map, with the
+    covariance from the line's and the pose's (independent): a' = a + phi,
+    rho' = rho + tx cos a' + ty sin a'."""
+    tx, ty, phi = (float(v) for v in X)
+    a = alpha + phi
+    r = rho + tx * math.cos(a) + ty * math.sin(a)
+    d = -tx * math.sin(a) + ty * math.cos(a)
+    J_l = np.array([[1.0, d], [0.0, 1.0]])
+    J_x = np.array([[math.cos(a), math.sin(a), d], [0.0, 0.0, 1.0]])
+    Cm = J_l @ np.asarray(C, float) @ J_l.T + J_x @ np.asarray(CX, float) @ J_x.T
+    return r, wrap(a), 0.5 * (Cm + Cm.T)
+
+
+def _orient(rho: float, alpha: float, viewer: np.ndarray) -> Tuple[float, float]:
+    """The same line with its normal pointing away from ``viewer``."""
+    n = np.array([math.cos(alpha), math.sin(alpha)])
+    if float(n @ viewer) > rho:
+        return -rho, wrap(alpha + math.pi)
+    return rho, alpha
+
+
+def _se2_apply(X, p) -> np.ndarray:
+    c, s = math.cos(X[2]), math.sin(X[2])
+    return np.array([X[0] + c * p[0] - s * p[1], X[1] + s * p[0] + c * p[1]])
+
+
+def fuse_walls(stops: Sequence[Stop], s: HierarchySettings = HierarchySettings()) -> List[Wall]:
+    """Carry every scan line into map and fuse those of one wall (module docstring).
+
+    Agglomerative, so the result does not depend on the order of the stops: the pair of pieces
+    with the smallest Mahalanobis distance that passes the gate and the gap test is fused, until
+    no pair does."""
+    Q = np.diag([s.line_sigma_rho ** 2, s.line_sigma_alpha ** 2])
+    pieces: List[dict] = []
+    for k, st in enumerate(stops):
+        viewer = np.asarray(st.pose[:2], float)
+        for ln in st.lines:
+            r, a, C = line_to_map(ln.rho, ln.alpha, ln.cov, st.pose, st.cov)
+            r, a = _orient(r, a, viewer)   # flipping to (-rho, alpha + pi) keeps the covariance
+            n = np.array([math.cos(a), math.sin(a)])
+            if r - float(n @ viewer) > s.max_line_range:
+                continue
+            t = np.array([-n[1], n[0]])
+            u = sorted((float(_se2_apply(st.pose, ln.p0) @ t), float(_se2_apply(st.pose, ln.p1) @ t)))
+            Cq = C + Q
+            pieces.append({"rho": r, "alpha": a, "cov": Cq, "info": np.linalg.inv(Cq), "u": u, "stops": {k}, "n": 1,
+                           "corner": ln.may_be_corner})
+
+    def distance(p, q) -> float:
+        da = wrap(p["alpha"] - q["alpha"])
+        if abs(da) > math.radians(20):
+            return float("inf")
+        gap = max(p["u"][0] - q["u"][1], q["u"][0] - p["u"][1])
+        if gap > s.max_gap:
+            return float("inf")
+        dz = np.array([p["rho"] - q["rho"], da])
+        d2 = float(dz @ np.linalg.solve(p["cov"] + q["cov"], dz))
+        return d2 if d2 <= s.gate else float("inf")
+
+    def fuse(p, q) -> dict:
+        a_u = p["alpha"] + wrap(q["alpha"] - p["alpha"])
+        I = p["info"] + q["info"]
+        x = np.linalg.solve(I, p["info"] @ np.array([p["rho"], p["alpha"]]) + q["info"] @ np.array([q["rho"], a_u]))
+        return {"rho": float(x[0]), "alpha": wrap(float(x[1])), "info": I, "cov": np.linalg.inv(I),
+                "u": [min(p["u"][0], q["u"][0]), max(p["u"][1], q["u"][1])], "stops": p["stops"] | q["stops"],
+                "n": p["n"] + q["n"], "corner": p["corner"] and q["corner"]}
+
+    n = len(pieces)
+    D = np.full((n, n), np.inf)
+    for i in range(n):
+        for j in range(i + 1, n):
+            D[i, j] = distance(pieces[i], pieces[j])
+    alive = [True] * n
+    while n > 1:
+        i, j = np.unravel_index(int(np.argmin(D)), D.shape)
+        if not np.isfinite(D[i, j]):
+            break
+        pieces[i] = fuse(pieces[i], pieces[j])
+        alive[j] = False
+        D[j, :] = D[:, j] = np.inf
+        for k in range(len(pieces)):
+            if k != i and alive[k]:
+                d = distance(pieces[i], pieces[k])
+                D[min(i, k), max(i, k)] = d
+    out = []
+    for w, ok in zip(pieces, alive):
+        if not ok:
+            continue
+        if len(w["stops"]) < 2 and (w["u"][1] - w["u"][0] < s.min_wall_length or w["corner"]):
+            continue
+        out.append(Wall(id=len(out) + 1, rho=w["rho"], alpha=w["alpha"], cov=0.5 * (w["cov"] + w["cov"].T),
+                        u=(w["u"][0], w["u"][1]), stops=w["stops"], lines=w["n"]))
+    return out
+
+
+# --------------------------------------------------------------------------- halls
+def _hall_params(wi: Wall, wj: Wall, x0: np.ndarray) -> np.ndarray:
+    """(width at x0, direction mod pi, centreline offset) of the space between two walls."""
+    ni, nj = wi.normal, wj.normal
+    m = ni - nj
+    mn = float(np.linalg.norm(m))
+    m = m / mn
+    c = (wi.rho - wj.rho) / mn
+    width = -((ni @ x0 - wi.rho) + (nj @ x0 - wj.rho))
+    d = math.atan2(m[1], m[0]) - math.pi / 2
+    d = (d + math.pi / 2) % math.pi - math.pi / 2    # (-pi/2, pi/2]
+    # offset of the centreline in the normal form of direction d: n_d = (cos(d + pi/2), sin(d + pi/2))
+    nd = np.array([math.cos(d + math.pi / 2), math.sin(d + math.pi / 2)])
+    off = c * float(nd @ m)
+    return np.array([width, d, off])
+
+
+def find_halls(walls: Sequence[Wall], viewers: Sequence[np.ndarray],
+               s: HierarchySettings = HierarchySettings()) -> List[Hall]:
+    """Pairs of opposite walls with the robot between them (module docstring)."""
+    pairs = []
+    for a in range(len(walls)):
+        for b in range(a + 1, len(walls)):
+            wi, wj = walls[a], walls[b]
+            if abs(wrap(wi.alpha - wj.alpha - math.pi)) > s.parallel_tol:
+                continue
+            t = wi.tangent
+            uj = sorted(float(p @ t) for p in wj.ends)
+            lo, hi = max(wi.u[0], uj[0]), min(wi.u[1], uj[1])
+            if hi - lo < s.min_overlap:
+                continue
+            between = [v for v in viewers if wi.signed(v) < 0 and wj.signed(v) < 0
+                       and lo - 0.5 <= float(v @ t) <= hi + 0.5]
+            if not between:
+                continue
+            mid = 0.5 * (lo + hi)
+            pm = wi.point(mid)
+            x0 = pm - 0.5 * wi.normal * max(0.0, -wj.signed(pm))
+            p = _hall_params(wi, wj, x0)
+            if not (s.min_width <= p[0] <= s.max_width):
+                continue
+            pairs.append((hi - lo, a, b, lo, hi, x0, p))
+    pairs.sort(key=lambda q: -q[0])
+    halls: List[Hall] = []
+    used = set()
+    for ov, a, b, lo, hi, x0, p in pairs:
+        if a in used or b in used:
+            # a wall already in a hall: the other wall is a part of the same hall when it agrees
+            for h in halls:
+                if (a in used and walls[a].id in h.parts) or (b in used and walls[b].id in h.parts):
+                    if abs(wrap(2 * (p[1] - h.direction))) < 2 * s.parallel_tol and abs(p[2] - h.offset) < 0.15:
+                        for w in (walls[a], walls[b]):
+                            if w.id not in h.parts:
+                                h.parts.append(w.id)
+                        used.update((a, b))
+            continue
+        wi, wj = walls[a], walls[b]
+        # first-order covariance of (width, direction, offset) from the two walls' (rho, alpha)
+        Cw = np.zeros((4, 4))
+        Cw[:2, :2], Cw[2:, 2:] = wi.cov, wj.cov
+        J = np.zeros((3, 4))
+        base = np.array([wi.rho, wi.alpha, wj.rho, wj.alpha])
+        for k in range(4):
+            h = 1e-6
+            q = base.copy()
+            q[k] += h
+            wi2 = Wall(0, q[0], q[1], wi.cov, wi.u, set())
+            wj2 = Wall(0, q[2], q[3], wj.cov, wj.u, set())
+            d = _hall_params(wi2, wj2, x0) - p
+            d[1] = wrap(2 * d[1]) / 2
+            J[:, k] = d / h
+        C = J @ Cw @ J.T
+        ax = np.array([math.cos(p[1]), math.sin(p[1])])
+        nd = np.array([-ax[1], ax[0]])
+        foot = p[2] * nd
+        us = sorted(float(e @ ax) for w in (wi, wj) for e in w.ends)
+        lo_c, hi_c = sorted((float(wi.point(lo) @ ax), float(wi.point(hi) @ ax)))
+        halls.append(Hall(id=0, walls=(wi.id, wj.id), width=float(p[0]), direction=float(p[1]), offset=float(p[2]),
+                          cov=0.5 * (C + C.T), ends=(foot + min(lo_c, us[0]) * ax, foot + max(hi_c, us[-1]) * ax),
+                          parts=[wi.id, wj.id]))
+        used.update((a, b))
+    return halls
+
+
+# --------------------------------------------------------------------------- doors
+def find_doors(walls: Sequence[Wall], points: Dict[int, Tuple[np.ndarray, np.ndarray]],
+               s: HierarchySettings = HierarchySettings()) -> List[Door]:
+    """Pairs of jambs (stereo edges at a wall, in front of it to its recess) a door width apart."""
+    doors: List[Door] = []
+    claimed = set()
+    for w in sorted(walls, key=lambda w: -w.length):
+        near = []
+        for pid, (p, C) in points.items():
+            if pid in claimed:
+                continue
+            d = w.signed(p)
+            u = w.along(p)
+            if -s.front <= d <= s.behind and w.u[0] - s.door_beyond <= u <= w.u[1] + s.door_beyond:
+                var_u = float(w.tangent @ C @ w.tangent)
+                near.append((u, max(var_u, 1e-8), pid, d))
+        near.sort()
+        jambs = []
+        for u, var, pid, d in near:
+            if jambs and u - jambs[-1]["u_max"] <= s.jamb_merge:
+                j = jambs[-1]
+            else:
+                j = {"items": [], "u_max": u}
+                jambs.append(j)
+            j["items"].append((u, var, pid, d))
+            j["u_max"] = u
+        for j in jambs:
+            # the jamb's position along the wall: information-weighted over its edges
+            wts = np.array([1.0 / it[1] for it in j["items"]])
+            us = np.array([it[0] for it in j["items"]])
+            j["u"] = float(wts @ us / wts.sum())
+            j["var"] = float(1.0 / wts.sum())
+            j["pids"] = [it[2] for it in j["items"]]
+        # pairs of neighbouring jambs a door width apart, the closest to the nominal width first
+        pairs = sorted(((abs(jambs[k + 1]["u"] - jambs[k]["u"] - s.door_nominal), k) for k in range(len(jambs) - 1)
+                        if s.door_width[0] <= jambs[k + 1]["u"] - jambs[k]["u"] <= s.door_width[1]))
+        taken = set()
+        for _, k in pairs:
+            if k in taken or k + 1 in taken:
+                continue
+            a, b = jambs[k], jambs[k + 1]
+            taken.update((k, k + 1))
+            uc = 0.5 * (a["u"] + b["u"])
+            c = w.point(uc)
+            var_u = 0.25 * (a["var"] + b["var"])
+            C = var_u * np.outer(w.tangent, w.tangent) + w.offset_var(uc) * np.outer(w.normal, w.normal)
+            doors.append(Door(id=0, wall=w.id, centre=c, cov=C, width=float(b["u"] - a["u"]),
+                              jambs=(w.point(a["u"]), w.point(b["u"])), points=a["pids"] + b["pids"],
+                              width_var=a["var"] + b["var"], along_width_cov=0.5 * (b["var"] - a["var"]),
+                              tangent=w.tangent))
+            claimed.update(a["pids"] + b["pids"])
+    return doors
+
+
+def door_state(door: Door, wall: Wall, stops: Sequence[Stop], s: HierarchySettings = HierarchySettings()
+               ) -> Tuple[int, int, int]:
+    """(state, open votes, closed votes) from the sonar readings of every stop (module docstring)."""
+    n = wall.normal
+    t = wall.tangent
+    uc = float(door.centre @ t)
+    n_open = n_closed = 0
+    for st in stops:
+        for rd in st.readings:
+            o = _se2_apply(st.pose, rd.origin)
+            if np.linalg.norm(o - door.centre) > s.state_range:
+                continue
+            b = st.pose[2] + rd.bearing
+            ax = np.array([math.cos(b), math.sin(b)])
+            cos_i = float(ax @ n)
+            if cos_i < math.cos(s.state_incidence):
+                continue
+            lam = (wall.rho - float(o @ n)) / cos_i          # along the axis to the wall face
+            if lam <= 0:
+                continue
+            hit = o + lam * ax
+            if abs(float(hit @ t) - uc) > s.state_span * door.width:
+                continue
+            r = rd.range
+            if not math.isfinite(r):
+                continue
+            panel = lam + s.recess / cos_i
+            if abs(r - panel) <= s.state_tol:
+                n_closed += 1
+            elif r >= panel + s.state_beyond:
+                n_open += 1
+    state = UNKNOWN
+    if n_open >= s.min_votes and n_open >= 2 * n_closed:
+        state = OPEN
+    elif n_closed >= s.min_votes and n_closed >= 2 * n_open:
+        state = CLOSED
+    return state, n_open, n_closed
+
+
+# --------------------------------------------------------------------------- naming
+@dataclass(frozen=True)
+class PlanHall:
+    """A hall of the a-priori plan, carried into map through the plan's start pose."""
+    id: str
+    p0: np.ndarray
+    p1: np.ndarray
+    width: float
+
+
+@dataclass(frozen=True)
+class PlanDoor:
+    id: str
+    hall: str
+    at: float                            # along the plan hall's axis from p0 [m]
+    side: str                            # left | right of the axis
+    width: float
+
+
+def name_objects(h: Hierarchy, plan_halls: Sequence[PlanHall], plan_doors: Sequence[PlanDoor],
+                 angle_tol: float = math.radians(10.0), offset_tol: float = 0.6, along_tol: float = 0.6,
+                 width_tol: float = 0.3) -> None:
+    """Join found halls and doors to the plan's names where the geometry agrees (in place).
+
+    A hall takes the name of the plan hall whose axis has its direction (mod pi) within
+    ``angle_tol``, whose axis passes within ``offset_tol`` of the found centreline, and whose width
+    is within ``width_tol`` (relative). The plan hall is then re-aligned on the found one (its
+    direction and lateral position replaced; the along-hall position kept), and a found door on one
+    of the hall's walls takes the name of the plan door on that side whose position along the
+    re-aligned axis is within ``along_tol``."""
+    for hall in h.halls:
+        best, best_cost = None, float("inf")
+        for ph in plan_halls:
+            d = ph.p1 - ph.p0
+            L = float(np.linalg.norm(d))
+            if L < 1e-9:
+                continue
+            ang = math.atan2(d[1], d[0])
+            da = abs(wrap(2 * (ang - hall.direction))) / 2
+            nd = np.array([-math.sin(hall.direction), math.cos(hall.direction)])
+            mid = 0.5 * (ph.p0 + ph.p1)
+            off = abs(float(mid @ nd) - hall.offset)
+            if da > angle_tol or off > offset_tol or abs(ph.width - hall.width) > width_tol * ph.width:
+                continue
+            cost = da / angle_tol + off / offset_tol
+            if cost < best_cost:
+                best, best_cost = ph, cost
+        if best is None or any(o.name == best.id for o in h.halls):
+            continue
+        hall.name = best.id
+        d = best.p1 - best.p0
+        ax = np.array([math.cos(hall.direction), math.sin(hall.direction)])
+        if float(ax @ d) < 0:
+            ax = -ax
+        nd = np.array([-math.sin(hall.direction), math.cos(hall.direction)])
+        # the plan's axis start, moved onto the found centreline
+        p0 = best.p0 + (hall.offset - float(best.p0 @ nd)) * nd
+        left_n = np.array([-ax[1], ax[0]])
+        for door in h.doors:
+            if door.wall not in hall.parts or door.name:
+                continue
+            side = "left" if float((door.centre - p0) @ left_n) > 0 else "right"
+            at = float((door.centre - p0) @ ax)
+            cands = [pd for pd in plan_doors if pd.hall == best.id and pd.side == side
+                     and abs(pd.at - at) <= along_tol and not any(o.name == pd.id for o in h.doors)]
+            if cands:
+                pd = min(cands, key=lambda pd: abs(pd.at - at))
+                door.name = pd.id
+                door.hall = hall.id
+
+
+def build(stops: Sequence[Stop], points: Dict[int, Tuple[np.ndarray, np.ndarray]],
+          s: HierarchySettings = HierarchySettings(), plan_halls: Sequence[PlanHall] = (),
+          plan_doors: Sequence[PlanDoor] = (), building: str = "") -> Hierarchy:
+    """The whole hierarchy from the stops' sonar and the map's points, named from the plan."""
+    walls = fuse_walls(stops, s)
+    halls = find_halls(walls, [np.asarray(st.pose[:2], float) for st in stops], s)
+    doors = find_doors(walls, points, s)
+    wall_by_id = {w.id: w for w in walls}
+    for d in doors:
+        d.state, o, c = door_state(d, wall_by_id[d.wall], stops, s)
+        d.votes = (o, c)
+    # ids: walls 1..W, halls and doors after them (unique within one hierarchy)
+    nid = len(walls)
+    for hll in halls:
+        nid += 1
+        hll.id = nid
+    for d in doors:
+        nid += 1
+        d.id = nid
+        for hll in halls:
+            if d.wall in hll.parts:
+                d.hall = hll.id
+    h = Hierarchy(walls=walls, halls=halls, doors=doors, building=building)
+    if plan_halls:
+        name_objects(h, plan_halls, plan_doors)
+    return h
