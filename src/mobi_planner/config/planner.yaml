@@ -11,12 +11,12 @@ planner:
     yaw_rate: 0.5                     # yaw rate limit [rad/s]
     creep_speed: 0.15                 # doorway passage speed (guarded creep) [m/s]
     margin: 0.12                      # kept beyond the robot's radius from walls and points found [m]
-    sense_sigma: 0.03                 # sense where the predicted position 1-sigma (odometry model) would pass this [m]
+    sense_sigma: 0.05                 # sense where the predicted position 1-sigma (odometry model) would pass this [m]
     min_spacing: 0.8                  # legs between stops at least [m]
     max_spacing: 2.5                  # legs between stops at most [m]
     approach: 0.45                    # point in front of a doorway on its axis [m]
     door_realign: 0.08                # move in front of the found door and sense again when the stop is off by more [m]
-    pan_angles: [0.0, 0.75, -0.75, 1.5, -1.5, 2.3, -2.3]  # head pans of each sense [rad]
+    pan_angles: [2.3, 1.5, 0.75, -0.75, -1.5, -2.3]  # head pans of each sense [rad]; swept in order, the other way at the next stop
     door_pans: [-0.5, 0.0, 0.5]       # extra pans about the door's bearing at a door stop [rad]
     use_sonar: true                   # a sonar scan at every stop
     max_replans: 3                    # replans after obstructions before giving up

@@ -80,15 +80,15 @@ class PlannerSettings:
     yaw_rate: float = field(default=0.5, metadata={"description": "yaw rate limit [rad/s]"})
     creep_speed: float = field(default=0.15, metadata={"description": "doorway passage speed (guarded creep) [m/s]"})
     margin: float = field(default=0.12, metadata={"description": "kept beyond the robot's radius from walls and points found [m]"})
-    sense_sigma: float = field(default=0.03, metadata={
+    sense_sigma: float = field(default=0.05, metadata={
         "description": "sense where the predicted position 1-sigma (odometry model) would pass this [m]"})
     min_spacing: float = field(default=0.8, metadata={"description": "legs between stops at least [m]"})
     max_spacing: float = field(default=2.5, metadata={"description": "legs between stops at most [m]"})
     approach: float = field(default=0.45, metadata={"description": "point in front of a doorway on its axis [m]"})
     door_realign: float = field(default=0.08, metadata={
         "description": "move in front of the found door and sense again when the stop is off by more [m]"})
-    pan_angles: tuple = field(default=(0.0, 0.75, -0.75, 1.5, -1.5, 2.3, -2.3), metadata={
-        "description": "head pans of each sense [rad]"})
+    pan_angles: tuple = field(default=(2.3, 1.5, 0.75, -0.75, -1.5, -2.3), metadata={
+        "description": "head pans of each sense [rad]; swept in order, the other way at the next stop"})
     door_pans: tuple = field(default=(-0.5, 0.0, 0.5), metadata={
         "description": "extra pans about the door's bearing at a door stop [rad]"})
     use_sonar: bool = field(default=True, metadata={"description": "a sonar scan at every stop"})
@@ -155,6 +155,7 @@ class PlannerNode(Node):
         self._busy = threading.Lock()
         self.closed_doors: set = set()
         self.missions = self.replans = 0
+        self._sweeps = 0
         g_in = MutuallyExclusiveCallbackGroup()
         g = ReentrantCallbackGroup()
         self.create_subscription(Odometry, "odom", self._on_odom, SENSOR_QOS, callback_group=g_in)
@@ -170,6 +171,7 @@ class PlannerNode(Node):
         self.reset_estop = self.create_client(Trigger, "base/reset_estop", callback_group=g)
         self._server = ActionServer(self, GoTo, "planner/go_to", self._execute, goal_callback=self._on_goal,
                                     cancel_callback=lambda _: CancelResponse.ACCEPT, callback_group=g)
+        self._wake = self.create_guard_condition(lambda: None)
         self.participant = None
         if self.s.lockstep:
             from mobi_common.participant import LockstepParticipant
@@ -282,7 +284,10 @@ class PlannerNode(Node):
             return None
         if not self.sense.wait_for_server(timeout_sec=30.0):
             raise MissionFailed("worldmodel/sense is not available")
-        pan = list(self.s.pan_angles) if pans is None else list(pans)
+        pan = sorted(self.s.pan_angles if pans is None else pans, reverse=True)
+        self._sweeps += 1
+        if self._sweeps % 2 == 0:          # sweep back: the head travels once across per stop
+            pan = pan[::-1]
         goal = Sense.Goal(use_stereo=True, use_sonar=self.s.use_sonar, pan_angles=pan)
         with self._cond:
             n_before = len(self._map.frames) if self._map is not None else 0
@@ -377,12 +382,38 @@ class PlannerNode(Node):
             return GoalResponse.REJECT
         return GoalResponse.ACCEPT
 
-    def _execute(self, gh):
+    async def _execute(self, gh):
+        """The mission runs in a worker thread (its waits block); the node itself spins in one
+        thread (rclpy's multi-threaded executor cost 40 % more CPU per tick here)."""
+        from rclpy.task import Future
+
+        fut = Future()
+
+        def work():
+            try:
+                out = self._run_mission(gh)
+            except BaseException as e:     # noqa: BLE001 - handed to the executor's side
+                out = e
+            fut.set_result(out)
+            self._wake.trigger()
+        threading.Thread(target=work, name="mission", daemon=True).start()
+        out = await fut
+        if isinstance(out, BaseException):
+            raise out
+        res, ok = out
+        if ok:
+            gh.succeed()
+        elif gh.is_cancel_requested:
+            gh.canceled()
+        else:
+            gh.abort()
+        return res
+
+    def _run_mission(self, gh):
         res = GoTo.Result()
         if not self._busy.acquire(blocking=False):
-            gh.abort()
             res.message = "a mission is running"
-            return res
+            return res, False
         try:
             self.missions += 1
             self.diag.set_value("missions", self.missions)
@@ -401,13 +432,7 @@ class PlannerNode(Node):
         except MissionFailed:
             pass
         self.get_logger().info(f"go_to {'succeeded' if ok else 'failed'}: {msg}")
-        if ok:
-            gh.succeed()
-        elif gh.is_cancel_requested:
-            gh.canceled()
-        else:
-            gh.abort()
-        return res
+        return res, ok
 
     def _mission(self, gh):
         g = gh.request
@@ -511,11 +536,13 @@ class PlannerNode(Node):
                 hall = st.hall
                 self.do_sense(gh, what=f"junction {st.id}")
                 continue
-            target = st.at
-            door = None
-            if st.kind == "door":
-                door = self._door(self._frames(), st.id)
-                target = self._frames()[hall].locate(door.centre)[0]
+            if st.kind == "door":           # where the door is found (else the sketch's), each leg anew
+                def target(h=hall, d=st.id):
+                    frames = self._frames()
+                    return frames[h].locate(self._door(frames, d).centre)[0]
+            else:
+                def target(a=st.at):
+                    return a
             leg = self._drive_along(gh, route, hall, target, leg, st)
             if st.kind == "door":
                 self._pass_door(gh, route, hall, st.id, leg)
@@ -536,9 +563,11 @@ class PlannerNode(Node):
                 return 1.0 if st.at >= stations[k].at else -1.0
         return 1.0
 
-    def _drive_along(self, gh, route, hall: str, target: float, leg: int, st) -> int:
-        """Legs along ``hall``'s centreline to ``target``, sensing after each."""
+    def _drive_along(self, gh, route, hall: str, target_of, leg: int, st) -> int:
+        """Legs along ``hall``'s centreline to ``target_of()`` (re-evaluated after every stop: a
+        door found on the way moves it), sensing after each."""
         for _ in range(200):
+            target = target_of()
             frames = self._frames()
             f = frames[hall]
             X = self.pose_map()
@@ -556,12 +585,13 @@ class PlannerNode(Node):
             leg += 1
             name = f"{hall} at {nxt:.2f} m" + (f" ({st.kind} {st.id})" if nxt == target else "")
             self._feedback(gh, "path", route.halls, leg, name)
-            r = self.do_leg(gh, [f.point(nxt, lateral)], heading, f"{leg} ({name})")
+            # the heading is kept: the sonar scans swing it +-25 deg and back (scan_alternate)
+            r = self.do_leg(gh, [f.point(nxt, lateral)], None, f"{leg} ({name})")
             self._check_leg(r, f"leg to {name}", hall)
             self.do_sense(gh, what=name)
             if nxt == target:
                 return leg
-        raise MissionFailed(f"did not reach {target:.2f} m along {hall}")
+        raise MissionFailed(f"did not reach {target_of():.2f} m along {hall}")
 
     def _pass_door(self, gh, route, hall: str, door_id: str, leg: int) -> None:
         frames = self._frames()
@@ -594,7 +624,7 @@ class PlannerNode(Node):
         leg += 1
         self._feedback(gh, "path", route.halls, leg, f"through {door_id} ({M.STATE_NAMES[door.state]}) into {room}")
         pts = M.door_path(door, depth, self.path_s)
-        r = self.do_leg(gh, pts, None, f"{leg} (through {door_id})", creep=True)
+        r = self.do_leg(gh, pts, math.atan2(door.normal[1], door.normal[0]), f"{leg} (through {door_id})", creep=True)
         if r is not None and r.outcome != FollowPath.Result.OUTCOME_SUCCEEDED:
             # blocked in the doorway: treat the door as closed for this mission, back out, replan
             self._check_leg_quiet()
@@ -622,7 +652,7 @@ class PlannerNode(Node):
 
 
 def main(args=None) -> None:
-    sys.exit(run_node(PlannerNode, args=args, multithreaded=True))
+    sys.exit(run_node(PlannerNode, args=args, multithreaded=False))
 
 
 if __name__ == "__main__":

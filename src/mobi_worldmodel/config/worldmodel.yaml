@@ -23,6 +23,7 @@ worldmodel:
     coarse_gate_scale: 9.0        # correspondence pass 1: motion covariance inflation (<= 1: one pass)
     robot_description: ""         # robot.yaml path ('' = the shipped one)
     scan_steps: 6                 # steps of the sense's sonar scan (6 x 5 deg: every bearing; the sensors are 30 deg apart)
+    scan_alternate: true          # turn the other way at every other scan (the heading swings back; no leg turns it)
     plan: ""                      # a-priori plan (mobi_plan/1) naming the halls and doors found ('' = unnamed)
     merge:
       iterations: 10              # IEKF iterations at most (1 = plain EKF)
@@ -36,19 +37,22 @@ worldmodel:
       line_sigma_rho: 0.01        # per-scan model error added to each sonar line's rho [m] ...
       line_sigma_alpha: 0.008726646259971648  # ... and alpha [rad] (0.5 deg) before gating and fusing
       gate: 9.2103                # Mahalanobis gate (chi2_2 99 %) of two lines being one wall
+      max_dalpha: 0.13962634015954636  # ... and their normals within this (8 deg), however uncertain [rad]
       max_line_range: 3.5         # lines farther from the robot that saw them are not used [m]
       max_gap: 4.5                # along the line between two pieces of one wall [m]
-      min_wall_length: 0.5        # a line of one stop is a wall only when this long and not possibly a corner [m]
+      min_wall_length: 1.0        # a wall is at least this long; a line of one stop must not be possibly a corner [m]
       min_width: 1.0              # hall width range [m]
       max_width: 4.5
       parallel_tol: 0.06981317007977318   # the two walls of a hall: opposite normals within this [rad] (4 deg)
-      min_overlap: 1.0            # the two walls of a hall overlap along at least this [m]
+      min_overlap: 1.0            # the two walls of a hall overlap along at least this [m] ...
+      extend: 1.5                 # ... each taken to run on this far beyond what was seen of it [m]
       front: 0.06                 # door edges from this in front of the wall face ... [m]
       behind: 0.3                 # ... to this behind it (the recess) [m]
       jamb_merge: 0.08            # edges this close along the wall are one jamb [m]
+      face_tol: 0.03              # jamb edges within this of the front-most are at the wall's face (the door centre's offset) [m]
       door_width: [0.6, 1.3]      # jamb separation of a door [m] ...
       door_nominal: 0.9           # ... the closest to this first [m]
-      door_beyond: 3.0            # doors looked for this far beyond the wall's seen ends [m]
+      door_beyond: 3.0            # doors looked for this far beyond the wall's seen ends and the stops beside it [m]
       state_range: 3.0            # door state: sensors farther than this from the door do not vote [m]
       state_incidence: 0.20943951023931956  # ... axis within this of the door's normal [rad] (12 deg)
       state_span: 0.3             # ... axis crosses within this fraction of the width of the centre

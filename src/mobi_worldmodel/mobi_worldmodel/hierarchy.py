@@ -50,20 +50,24 @@ def wrap(a: float) -> float:
 class HierarchySettings:
     line_sigma_rho: float = 0.01        # [m] per-scan model error added to each line's rho ...
     line_sigma_alpha: float = math.radians(0.5)  # [rad] ... and alpha before gating and fusing
-    gate: float = CHI2_2_99             # Mahalanobis gate of two lines being one wall
+    gate: float = CHI2_2_99             # Mahalanobis gate of two lines being one wall ...
+    max_dalpha: float = math.radians(8.0)  # ... and their normals within this, however uncertain (a
+    #                                     corner fitted as a line from stops 2 m apart differs by tens of degrees)
     max_line_range: float = 3.5         # [m] lines farther from the robot that saw them are not used
     max_gap: float = 4.5                # [m] along the line between two pieces of one wall (a specular
     #                                     wall echoes only near the foot of the normal: each stop sees
     #                                     a few cm of it, so the pieces are the stops' spacing apart)
-    min_wall_length: float = 0.5        # [m] a line of one stop is a wall only when this long and not
-    #                                     possibly a corner; lines of two or more stops always are
+    min_wall_length: float = 1.0        # [m] a wall is at least this long (a post seen from two stops is
+    #                                     not), and a line of one stop must not be possibly a corner
     min_width: float = 1.0              # [m] hall width range
     max_width: float = 4.5
     parallel_tol: float = math.radians(4.0)  # opposite normals within this
-    min_overlap: float = 1.0            # [m] the two walls of a hall overlap along at least this
+    min_overlap: float = 1.0            # [m] the two walls of a hall overlap along at least this ...
+    extend: float = 1.5                 # ... each taken to run on this far beyond what was seen of it
     front: float = 0.06                 # [m] door edges from this in front of the wall face ...
     behind: float = 0.30                # ... to this behind it (the recess)
     jamb_merge: float = 0.08            # [m] edges this close along the wall are one jamb
+    face_tol: float = 0.03              # [m] jamb edges within this of the front-most are at the face
     door_width: Tuple[float, float] = (0.6, 1.3)  # [m] jamb separation of a door ...
     door_nominal: float = 0.9           # ... the closest to this first
     door_beyond: float = 3.0            # [m] doors looked for this far beyond the wall's seen ends
@@ -256,7 +260,7 @@ def fuse_walls(stops: Sequence[Stop], s: HierarchySettings = HierarchySettings()
 
     def distance(p, q) -> float:
         da = wrap(p["alpha"] - q["alpha"])
-        if abs(da) > math.radians(20):
+        if abs(da) > s.max_dalpha:          # a corner fitted as a line from two stops: other normals
             return float("inf")
         gap = max(p["u"][0] - q["u"][1], q["u"][0] - p["u"][1])
         if gap > s.max_gap:
@@ -294,7 +298,7 @@ def fuse_walls(stops: Sequence[Stop], s: HierarchySettings = HierarchySettings()
     for w, ok in zip(pieces, alive):
         if not ok:
             continue
-        if len(w["stops"]) < 2 and (w["u"][1] - w["u"][0] < s.min_wall_length or w["corner"]):
+        if w["u"][1] - w["u"][0] < s.min_wall_length or (len(w["stops"]) < 2 and w["corner"]):
             continue
         out.append(Wall(id=len(out) + 1, rho=w["rho"], alpha=w["alpha"], cov=0.5 * (w["cov"] + w["cov"].T),
                         u=(w["u"][0], w["u"][1]), stops=w["stops"], lines=w["n"]))
@@ -329,7 +333,10 @@ def find_halls(walls: Sequence[Wall], viewers: Sequence[np.ndarray],
                 continue
             t = wi.tangent
             uj = sorted(float(p @ t) for p in wj.ends)
-            lo, hi = max(wi.u[0], uj[0]), min(wi.u[1], uj[1])
+            # a specular wall echoes only near the feet of the normals from the stops: each wall
+            # is taken to run on beyond what was seen of it by `extend`
+            lo = max(wi.u[0], uj[0]) - s.extend
+            hi = min(wi.u[1], uj[1]) + s.extend
             if hi - lo < s.min_overlap:
                 continue
             between = [v for v in viewers if wi.signed(v) < 0 and wj.signed(v) < 0
@@ -387,29 +394,35 @@ def find_halls(walls: Sequence[Wall], viewers: Sequence[np.ndarray],
 
 # --------------------------------------------------------------------------- doors
 def find_doors(walls: Sequence[Wall], points: Dict[int, Tuple[np.ndarray, np.ndarray]],
-               s: HierarchySettings = HierarchySettings()) -> List[Door]:
-    """Pairs of jambs (stereo edges at a wall, in front of it to its recess) a door width apart."""
+               s: HierarchySettings = HierarchySettings(), viewers: Sequence[np.ndarray] = ()) -> List[Door]:
+    """Pairs of jambs (stereo edges at a wall, in front of it to its recess) a door width apart,
+    looked for along the wall over what was seen of it and beside every stop on its side (the
+    robot drove along it), ``door_beyond`` on."""
     doors: List[Door] = []
     claimed = set()
     for w in sorted(walls, key=lambda w: -w.length):
+        beside = [w.along(v) for v in viewers if -s.max_line_range < w.signed(v) < 0]
+        u_lo = min([w.u[0]] + beside) - s.door_beyond
+        u_hi = max([w.u[1]] + beside) + s.door_beyond
         near = []
         for pid, (p, C) in points.items():
             if pid in claimed:
                 continue
             d = w.signed(p)
             u = w.along(p)
-            if -s.front <= d <= s.behind and w.u[0] - s.door_beyond <= u <= w.u[1] + s.door_beyond:
+            if -s.front <= d <= s.behind and u_lo <= u <= u_hi:
                 var_u = float(w.tangent @ C @ w.tangent)
-                near.append((u, max(var_u, 1e-8), pid, d))
+                var_d = float(w.normal @ C @ w.normal)
+                near.append((u, max(var_u, 1e-8), pid, d, max(var_d, 1e-8)))
         near.sort()
         jambs = []
-        for u, var, pid, d in near:
+        for u, var, pid, d, var_d in near:
             if jambs and u - jambs[-1]["u_max"] <= s.jamb_merge:
                 j = jambs[-1]
             else:
                 j = {"items": [], "u_max": u}
                 jambs.append(j)
-            j["items"].append((u, var, pid, d))
+            j["items"].append((u, var, pid, d, var_d))
             j["u_max"] = u
         for j in jambs:
             # the jamb's position along the wall: information-weighted over its edges
@@ -428,9 +441,20 @@ def find_doors(walls: Sequence[Wall], points: Dict[int, Tuple[np.ndarray, np.nda
             a, b = jambs[k], jambs[k + 1]
             taken.update((k, k + 1))
             uc = 0.5 * (a["u"] + b["u"])
-            c = w.point(uc)
+            # across the wall: the jambs' own edges at the face when there are (an extrapolated
+            # wall line tilts by its angle error times the distance), else the wall line
+            items = a["items"] + b["items"]
+            d_min = min(it[3] for it in items)          # the front-most edges: the face, not the recess
+            face = [it for it in items if it[3] < d_min + s.face_tol]
+            if face:
+                wts = np.array([1.0 / it[4] for it in face])
+                d_face = float(wts @ np.array([it[3] for it in face]) / wts.sum())
+                var_n = float(1.0 / wts.sum())
+            else:
+                d_face, var_n = 0.0, w.offset_var(uc)
+            c = w.point(uc) + d_face * w.normal
             var_u = 0.25 * (a["var"] + b["var"])
-            C = var_u * np.outer(w.tangent, w.tangent) + w.offset_var(uc) * np.outer(w.normal, w.normal)
+            C = var_u * np.outer(w.tangent, w.tangent) + var_n * np.outer(w.normal, w.normal)
             doors.append(Door(id=0, wall=w.id, centre=c, cov=C, width=float(b["u"] - a["u"]),
                               jambs=(w.point(a["u"]), w.point(b["u"])), points=a["pids"] + b["pids"],
                               width_var=a["var"] + b["var"], along_width_cov=0.5 * (b["var"] - a["var"]),
@@ -549,13 +573,46 @@ def name_objects(h: Hierarchy, plan_halls: Sequence[PlanHall], plan_doors: Seque
                 door.hall = hall.id
 
 
+def name_doors_by_position(h: Hierarchy, plan_halls: Sequence[PlanHall], plan_doors: Sequence[PlanDoor],
+                           tol: float = 0.7) -> None:
+    """Doors not named through a hall: the nearest plan door (carried into map through the start
+    pose, on its hall's side at half the hall's width) within ``tol``, on the same side of its
+    hall's axis (in place)."""
+    halls = {ph.id: ph for ph in plan_halls}
+    taken = {d.name for d in h.doors if d.name}
+    for door in h.doors:
+        if door.name:
+            continue
+        best, best_d = None, tol
+        for pd in plan_doors:
+            ph = halls.get(pd.hall)
+            if ph is None or pd.id in taken:
+                continue
+            d = ph.p1 - ph.p0
+            L = float(np.linalg.norm(d))
+            if L < 1e-9:
+                continue
+            ax = d / L
+            left = np.array([-ax[1], ax[0]])
+            sgn = 1.0 if pd.side == "left" else -1.0
+            p = ph.p0 + pd.at * ax + sgn * 0.5 * ph.width * left
+            if sgn * float((door.centre - ph.p0) @ left) <= 0:
+                continue
+            dist = float(np.linalg.norm(door.centre - p))
+            if dist < best_d:
+                best, best_d = pd, dist
+        if best is not None:
+            door.name = best.id
+            taken.add(best.id)
+
+
 def build(stops: Sequence[Stop], points: Dict[int, Tuple[np.ndarray, np.ndarray]],
           s: HierarchySettings = HierarchySettings(), plan_halls: Sequence[PlanHall] = (),
           plan_doors: Sequence[PlanDoor] = (), building: str = "") -> Hierarchy:
     """The whole hierarchy from the stops' sonar and the map's points, named from the plan."""
     walls = fuse_walls(stops, s)
     halls = find_halls(walls, [np.asarray(st.pose[:2], float) for st in stops], s)
-    doors = find_doors(walls, points, s)
+    doors = find_doors(walls, points, s, [np.asarray(st.pose[:2], float) for st in stops])
     wall_by_id = {w.id: w for w in walls}
     for d in doors:
         d.state, o, c = door_state(d, wall_by_id[d.wall], stops, s)
@@ -574,4 +631,5 @@ def build(stops: Sequence[Stop], points: Dict[int, Tuple[np.ndarray, np.ndarray]
     h = Hierarchy(walls=walls, halls=halls, doors=doors, building=building)
     if plan_halls:
         name_objects(h, plan_halls, plan_doors)
+        name_doors_by_position(h, plan_halls, plan_doors)
     return h

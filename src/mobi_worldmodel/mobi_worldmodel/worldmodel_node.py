@@ -259,6 +259,8 @@ class WorldModelNodeSettings:
     robot_description: str = field(default="", metadata={"description": "robot.yaml path ('' = the shipped one)"})
     scan_steps: int = field(default=6, metadata={
         "description": "steps of the sense's sonar rotational scan (6 x 5 deg: every bearing, the 12 sensors being 30 deg apart)"})
+    scan_alternate: bool = field(default=True, metadata={
+        "description": "turn the other way at every other scan (the robot's heading swings back, no leg has to turn it)"})
     plan: str = field(default="", metadata={
         "description": "a-priori plan file (mobi_plan/1) naming the halls and doors found ('' = unnamed)"})
 
@@ -589,7 +591,9 @@ class WorldModelNode(Node):
         if not self.scan.wait_for_server(timeout_sec=self.s.service_timeout):
             raise SenseFailed("sonar/rotational_scan is not available")
         try:
-            res = run_action(self.scan, RotationalScan.Goal(frame_id=name, steps=self.s.scan_steps), self.s.scan_timeout)
+            step = math.radians(5.0) * (-1.0 if self.s.scan_alternate and len(self.sonar) % 2 else 1.0)
+            res = run_action(self.scan, RotationalScan.Goal(frame_id=name, steps=self.s.scan_steps, step_angle=step),
+                             self.s.scan_timeout)
         except TimeoutError:
             raise SenseFailed(f"sonar/rotational_scan: no result within {self.s.scan_timeout:g} s") from None
         except GoalRejected:
