@@ -39,7 +39,7 @@ worldmodel:
       gate: 9.2103                # Mahalanobis gate (chi2_2 99 %) of two lines being one wall
       max_dalpha: 0.13962634015954636  # ... and their normals within this (8 deg), however uncertain [rad]
       max_line_range: 3.5         # lines farther from the robot that saw them are not used [m]
-      max_gap: 4.5                # along the line between two pieces of one wall [m]
+      max_gap: 6.0                # along the line between two pieces of one wall [m]
       min_wall_length: 1.0        # a wall is at least this long; a line of one stop must not be possibly a corner [m]
       min_width: 1.0              # hall width range [m]
       max_width: 4.5

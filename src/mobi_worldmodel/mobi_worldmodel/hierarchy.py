@@ -54,7 +54,7 @@ class HierarchySettings:
     max_dalpha: float = math.radians(8.0)  # ... and their normals within this, however uncertain (a
     #                                     corner fitted as a line from stops 2 m apart differs by tens of degrees)
     max_line_range: float = 3.5         # [m] lines farther from the robot that saw them are not used
-    max_gap: float = 4.5                # [m] along the line between two pieces of one wall (a specular
+    max_gap: float = 6.0                # [m] along the line between two pieces of one wall (a specular
     #                                     wall echoes only near the foot of the normal: each stop sees
     #                                     a few cm of it, so the pieces are the stops' spacing apart)
     min_wall_length: float = 1.0        # [m] a wall is at least this long (a post seen from two stops is

@@ -1,0 +1,103 @@
+"""The planner's path level (mobi_planner.mission): the plan carried into map and re-aligned on the
+found hall, doors found replacing the sketch's, where to sense from the predicted uncertainty,
+clearance from what the world model found."""
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace as NS
+
+import numpy as np
+import pytest
+
+from mobi_base.odometry import OdometrySettings
+from mobi_planner import mission as M
+from mobi_planner.plan import load_plan
+
+
+@pytest.fixture(scope="module")
+def plan():
+    return load_plan()
+
+
+def test_plan_halls_in_map_start_at_the_robot(plan):
+    frames = M.halls_in_map(plan)
+    f = frames[plan.start.hall]
+    at, lat = f.locate(np.zeros(2))            # map's origin = where the robot was put down
+    h = plan.halls[plan.start.hall]
+    at_s, lat_s = h.project(plan.start.pose[:2])
+    assert at == pytest.approx(at_s, abs=1e-9) and lat == pytest.approx(lat_s, abs=1e-9)
+    assert f.length == pytest.approx(h.length)
+
+
+def test_realign_keeps_distances_along_and_takes_the_found_line(plan):
+    f = M.halls_in_map(plan)["corridor_1"]
+    g = M.realign(f, direction=0.0, offset=0.05, width=2.0)
+    assert g.found and g.width == 2.0 and g.length == f.length
+    assert g.axis == pytest.approx([1.0, 0.0]) or g.axis == pytest.approx([-1.0, 0.0])
+    # every point of the re-aligned axis is on the found centreline y = 0.05
+    for at in (0.0, 5.0, 20.0):
+        assert g.point(at)[1] == pytest.approx(0.05, abs=1e-12)
+    # the middle stays where the sketch had it along the hall
+    assert g.point(f.length / 2)[0] == pytest.approx(f.point(f.length / 2)[0], abs=1e-9)
+    # a found direction given the other way round (mod pi) keeps the plan's sense
+    h = M.realign(f, direction=math.pi - 1e-3, offset=-0.05, width=2.0)
+    assert float(h.axis @ f.axis) > 0
+
+
+def test_found_doors_replace_the_sketch(plan):
+    frames = M.halls_in_map(plan)
+    pred = M.predicted_door(plan, frames, "door_105")
+    assert not pred.found and pred.state == M.STATE_UNKNOWN
+    assert pred.normal @ frames["corridor_1"].left == pytest.approx(1.0)        # left side: north
+    wall = NS(kind=M.KIND_WALL, id=1, values=[1.0, math.pi / 2], geometry=[0, 1, 20, 1])
+    door = NS(kind=M.KIND_DOOR, id=2, name="door_105", values=[11.0, 1.0, 0.9], state=M.STATE_OPEN, geometry=[])
+    found = M.doors_from_objects([wall, door])
+    d = found["door_105"]
+    assert d.found and d.state == M.STATE_OPEN
+    assert d.centre == pytest.approx([11.0, 1.0]) and d.normal == pytest.approx([0.0, 1.0], abs=1e-12)
+    path = M.door_path(d, 1.2)
+    assert path[0] == pytest.approx([11.0, 1.0 - M.PathSettings().approach])
+    assert M.goal_pose(d, 1.2) == pytest.approx([11.0, 2.2, math.pi / 2])
+
+
+def test_sense_spacing_comes_from_the_predicted_uncertainty():
+    odo = OdometrySettings()
+    s = M.PathSettings(sense_sigma=0.03, min_spacing=0.5, max_spacing=4.0)
+    small = np.diag([1e-6, 1e-6, 1e-8])
+    L = M.sense_spacing(small, 0.0, odo, s)
+    assert s.min_spacing < L < s.max_spacing
+    assert M.predicted_sigma(small, 0.0, L, odo) == pytest.approx(0.03, rel=0.02)
+    # already uncertain: a shorter leg; very uncertain: the shortest
+    mid = np.diag([2e-4, 2e-4, 1e-5])
+    assert M.sense_spacing(mid, 0.0, odo, s) < L
+    assert M.sense_spacing(np.diag([1e-2, 1e-2, 1e-3]), 0.0, odo, s) == s.min_spacing
+    # a looser bound: the longest
+    assert M.sense_spacing(small, 0.0, odo, M.PathSettings(sense_sigma=1.0)) == M.PathSettings().max_spacing
+
+
+def test_next_stop_merges_a_short_tail():
+    s = M.PathSettings(merge_tail=0.6)
+    assert M.next_stop(0.0, 10.0, 2.0, s) == 2.0
+    assert M.next_stop(8.0, 10.0, 2.0, s) == 10.0
+    assert M.next_stop(7.5, 10.0, 2.0, s) == 10.0        # 2.5 <= 2 + 0.6
+    assert M.next_stop(10.0, 3.0, 2.0, s) == 8.0
+
+
+def test_clear_lateral_steps_around_a_post():
+    f = M.HallFrame("h", np.array([0.0, 0.0]), np.array([1.0, 0.0]), 2.0, 20.0)
+    walls = [(np.array([0.0, 1.0]), np.array([20.0, 1.0])), (np.array([0.0, -1.0]), np.array([20.0, -1.0]))]
+    s = M.PathSettings(radius=0.325, margin=0.1)
+    lat, c = M.clear_lateral(f, np.array([0.0, 0.0]), 5.0, walls, [], s)
+    assert lat == 0.0 and c == pytest.approx(1.0)
+    post = [np.array([4.0, -0.15])]
+    lat, c = M.clear_lateral(f, np.array([0.0, 0.0]), 5.0, walls, post, s)
+    assert c >= s.radius + s.margin and lat > 0           # to the side with room
+    assert abs(lat) <= 0.5 * f.width - s.radius - s.margin + 1e-9
+
+
+def test_walls_and_points_keeps_points_off_the_walls():
+    wall = NS(kind=M.KIND_WALL, geometry=[0.0, 1.0, 10.0, 1.0], values=[1.0, math.pi / 2])
+    on = NS(position=NS(x=3.0, y=1.02))
+    off = NS(position=NS(x=3.0, y=0.3))
+    walls, pts = M.walls_and_points([wall], [on, off])
+    assert len(walls) == 1 and len(pts) == 1 and pts[0] == pytest.approx([3.0, 0.3])

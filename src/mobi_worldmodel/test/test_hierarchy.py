@@ -1,0 +1,189 @@
+"""The hierarchical map from sensor features (mobi_worldmodel.hierarchy): walls, halls, doors and
+their state, recognised from seeded sonar scans of the simulator's echo physics and stereo-like
+edge points; the world file is read here only to make the sensor data and to score."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from mobi_common import se2
+from mobi_common.description import load_robot
+from mobi_sim.world import load_world
+from mobi_sonar.evaluation import simulate_scan, world_path
+from mobi_sonar.features import InterpretSettings, Ring, interpret
+from mobi_worldmodel import hierarchy as H
+
+ROBOT = load_robot()
+RING = Ring.from_robot(ROBOT)
+WORLD = load_world(world_path("default_hallway"))
+START = np.array([1.0, 0.0, 0.0])          # map = the robot's start pose in the world
+
+
+def stops_along(xs, seed: int, pose_sigma=(0.005, 0.005, math.radians(0.1)), steps: int = 6,
+                world=WORLD, y: float = 0.0):
+    """Scans at true poses (x, y, 0) of the world; each stop's pose in map is the truth plus a
+    draw from its stated covariance (as the merged poses are)."""
+    rng = np.random.default_rng(seed)
+    C = np.diag(np.square(pose_sigma))
+    out = []
+    for k, x in enumerate(xs):
+        true_w = np.array([x, y, 0.0])
+        sim = simulate_scan(world, true_w, ROBOT, seed=1000 * seed + k, steps=steps)
+        f = interpret(sim.data, RING, InterpretSettings())
+        lines = [H.ScanLine(ln.rho, ln.alpha, ln.cov, ln.start, ln.end, ln.may_be_corner) for ln in f.lines]
+        d = sim.data
+        readings = [H.Reading(d.origin[i], float(d.bearing[i]), float(d.range[i])) for i in range(len(d.range))]
+        true_m = se2.compose(se2.inverse(START), true_w)
+        est = true_m + rng.multivariate_normal(np.zeros(3), C)
+        # the scan was taken in the frame of the estimated pose: its lines are where the robot
+        # thinks they are, so carry them with the error the estimate has
+        out.append((H.Stop(pose=est, cov=C, lines=lines, readings=readings), true_m))
+    return out
+
+
+def test_line_to_map_matches_a_numeric_jacobian():
+    rho, alpha = 1.3, 0.4
+    C = np.array([[1e-4, 2e-5], [2e-5, 4e-4]])
+    X = np.array([2.0, -1.0, 0.3])
+    CX = np.diag([1e-4, 4e-4, 1e-5])
+    r, a, Cm = H.line_to_map(rho, alpha, C, X, CX)
+    # the line's points map onto the new line
+    n = np.array([math.cos(alpha), math.sin(alpha)])
+    for u in (-1.0, 0.5, 2.0):
+        p = rho * n + u * np.array([-n[1], n[0]])
+        q = se2.compose(X, np.array([p[0], p[1], 0.0]))[:2]
+        assert q @ np.array([math.cos(a), math.sin(a)]) == pytest.approx(r, abs=1e-12)
+    # first-order covariance against finite differences
+    def f(v):
+        rr, aa, _ = H.line_to_map(v[0], v[1], C, v[2:], CX)
+        return np.array([rr, aa])
+    v0 = np.array([rho, alpha, *X])
+    J = np.column_stack([(f(v0 + h) - f(v0 - h)) / 2e-6 for h in np.eye(5) * 1e-6])
+    P = np.zeros((5, 5))
+    P[:2, :2], P[2:, 2:] = C, CX
+    np.testing.assert_allclose(Cm, J @ P @ J.T, rtol=1e-6, atol=1e-12)
+
+
+def test_walls_and_hall_of_the_default_hallway():
+    data = stops_along([1.0, 3.5, 6.0, 8.5], seed=1)
+    stops = [s for s, _ in data]
+    walls = H.fuse_walls(stops)
+    halls = H.find_halls(walls, [s.pose[:2] for s in stops])
+    # the two long walls of corridor_1 (y = +-1 in the world, map = world shifted by the start)
+    def y_at(w, x):                       # the wall's line at map x
+        return (w.rho - x * math.cos(w.alpha)) / math.sin(w.alpha)
+    xs = [s.pose[0] for s in stops]
+    north = [w for w in walls if abs(w.alpha - math.pi / 2) < 0.05 and all(abs(y_at(w, x) - 1.0) < 0.03 for x in xs)]
+    south = [w for w in walls if abs(w.alpha + math.pi / 2) < 0.05 and all(abs(y_at(w, x) + 1.0) < 0.03 for x in xs)]
+    assert north and south, [(w.rho, math.degrees(w.alpha)) for w in walls]
+    assert len(halls) == 1
+    h = halls[0]
+    assert abs(h.width - 2.0) < 0.02
+    assert abs(math.degrees(h.direction)) < 0.5
+    assert abs(h.offset) < 0.02
+    assert np.all(np.linalg.eigvalsh(h.cov) > 0)
+    # no post becomes a wall: pillar_a (world (10, -0.7)) is inside the hall
+    for w in walls:
+        a, b = w.ends
+        assert not (min(abs(a[1]), abs(b[1])) < 0.85 and w.length < 1.0)
+
+
+def test_fusion_does_not_depend_on_the_order_of_the_stops():
+    stops = [s for s, _ in stops_along([1.0, 3.5, 6.0, 8.5], seed=2)]
+    a = H.fuse_walls(stops)
+    b = H.fuse_walls(stops[::-1])
+    key = lambda ws: sorted((round(w.rho, 6), round(w.alpha, 6)) for w in ws)  # noqa: E731
+    assert key(a) == key(b)
+
+
+@pytest.mark.parametrize("seed", [3, 4])
+def test_hall_estimate_is_consistent_over_seeds(seed):
+    """NEES of (width, direction, offset) against the truth, over seeded runs of two stops each
+    (the stated covariance includes a per-scan model error, so it may be conservative; it must
+    not be overconfident)."""
+    nees = []
+    for s in range(seed * 10, seed * 10 + 8):
+        stops = [st for st, _ in stops_along([2.0, 4.5], seed=s)]
+        walls = H.fuse_walls(stops)
+        halls = H.find_halls(walls, [st.pose[:2] for st in stops])
+        if not halls:
+            continue
+        h = halls[0]
+        e = np.array([h.width - 2.0, H.wrap(2 * h.direction) / 2, h.offset - 0.0])
+        nees.append(float(e @ np.linalg.solve(h.cov, e)))
+    assert len(nees) >= 6
+    print(f"hall NEES over {len(nees)} runs: mean {np.mean(nees):.2f} (3 dof)")
+    assert np.mean(nees) < 7.8          # chi2_3 95 % of a single draw: never overconfident on average
+
+
+def _door_points(world, ids, rng, sigma=0.008):
+    """Map points of the doors' vertical edges (jamb corners) as stereo would give them."""
+    pts = {}
+    k = 0
+    for v, owner in zip(world.verticals, world.vertical_owner):
+        if any(owner.startswith(i + ".") or f"+{i}." in owner or owner.endswith(i) for i in ids) or \
+                any(i in owner for i in ids):
+            p = se2.compose(se2.inverse(START), np.array([v[0], v[1], 0.0]))[:2]
+            pts[k] = (p + rng.normal(0.0, sigma, 2), np.eye(2) * sigma ** 2)
+            k += 1
+    return pts
+
+
+def test_doors_found_centred_and_their_state_sensed():
+    rng = np.random.default_rng(5)
+    data = stops_along([1.0, 3.5, 6.0, 8.5, 11.0, 12.0], seed=5)
+    stops = [s for s, _ in data]
+    # the open door_105 (12, 1) has only its gap's ends as edges; the closed door_106 (12.5, -1)
+    # also its recess corners
+    pts = _door_points(WORLD, ["door_105", "door_106"], rng)
+    gap105 = next(d for d in WORLD.doors if d["id"] == "door_105")["gap"]
+    for p in gap105:                      # the open gap's ends (wall corners, owned by the wall)
+        q = se2.compose(se2.inverse(START), np.array([p[0], p[1], 0.0]))[:2]
+        pts[len(pts)] = (q + rng.normal(0.0, 0.008, 2), np.eye(2) * 0.008 ** 2)
+    h = H.build(stops, pts)
+    found = {}
+    for d in h.doors:
+        world_c = se2.compose(START, np.array([*d.centre, 0.0]))[:2]
+        found[tuple(np.round(world_c, 1))] = d
+    d105 = min(h.doors, key=lambda d: np.linalg.norm(se2.compose(START, np.array([*d.centre, 0.0]))[:2] - [12.0, 1.0]))
+    d106 = min(h.doors, key=lambda d: np.linalg.norm(se2.compose(START, np.array([*d.centre, 0.0]))[:2] - [12.5, -1.0]))
+    c105 = se2.compose(START, np.array([*d105.centre, 0.0]))[:2]
+    c106 = se2.compose(START, np.array([*d106.centre, 0.0]))[:2]
+    assert np.linalg.norm(c105 - [12.0, 1.0]) < 0.05, c105
+    assert np.linalg.norm(c106 - [12.5, -1.0]) < 0.05, c106
+    assert abs(d105.width - 0.9) < 0.05 and abs(d106.width - 0.9) < 0.05
+    # the stop at x = 12 is in front of door_105; door_106's centre is 0.5 m off its axis there
+    assert d105.state == H.OPEN, d105.votes
+    assert d106.state in (H.CLOSED, H.UNKNOWN), d106.votes
+    assert np.all(np.linalg.eigvalsh(d105.values_cov) > 0)
+
+
+def test_a_closed_door_in_front_of_the_robot_is_sensed_closed():
+    rng = np.random.default_rng(6)
+    stops = [s for s, _ in stops_along([11.0, 12.5, 14.0], seed=6)]
+    pts = _door_points(WORLD, ["door_106"], rng)
+    h = H.build(stops, pts)
+    d = min(h.doors, key=lambda d: np.linalg.norm(se2.compose(START, np.array([*d.centre, 0.0]))[:2] - [12.5, -1.0]))
+    assert d.state == H.CLOSED, d.votes
+    assert d.votes[1] >= 2 and d.votes[0] == 0
+
+
+def test_names_come_from_the_plan_where_the_geometry_agrees():
+    stops = [s for s, _ in stops_along([1.0, 3.5, 6.0], seed=7)]
+    rng = np.random.default_rng(7)
+    pts = _door_points(WORLD, ["door_101", "door_102"], rng)
+    # the plan's hall is off by 15 cm and 1.5 deg, its doors 20 cm along: still joined
+    ph = [H.PlanHall("corridor_1", np.array([-1.0, 0.15]), np.array([19.0, 0.15 + 20 * math.tan(math.radians(1.5))]), 2.0),
+          H.PlanHall("corridor_2", np.array([20.0, -1.0]), np.array([20.0, 12.0]), 2.0)]
+    pd = [H.PlanDoor("door_101", "corridor_1", 4.2, "left", 0.9), H.PlanDoor("door_102", "corridor_1", 3.3, "right", 0.9),
+          H.PlanDoor("door_103", "corridor_1", 8.0, "left", 0.9)]
+    h = H.build(stops, pts, plan_halls=ph, plan_doors=pd, building="stanford_building")
+    assert [x.name for x in h.halls] == ["corridor_1"]
+    names = sorted(d.name for d in h.doors)
+    assert names == ["door_101", "door_102"], names
+    # a plan whose hall runs across the found one joins nothing
+    h2 = H.build(stops, pts, plan_halls=[H.PlanHall("corridor_9", np.array([5.0, -5.0]), np.array([5.0, 5.0]), 2.0)],
+                 plan_doors=[])
+    assert all(not x.name for x in h2.halls)
