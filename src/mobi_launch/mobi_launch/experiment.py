@@ -40,7 +40,9 @@ from pathlib import Path
 
 EXPERIMENTS = {"loop_seeds": "the odometry loop for each seed: exit codes, corner errors, NEES (metrics + figure)",
                "sonar_features": "sonar interpretation on seeded scans of three worlds against truth (metrics + figures)",
-               "fig11": "the world model's Fig 11: 8 stops, stereo, correspondence, pairwise / full / batch merge against truth"}
+               "fig11": "the world model's Fig 11: 8 stops, stereo, correspondence, pairwise / full / batch merge against truth",
+               "missions": "the mission (mobi demo) over worlds, goals, seeds, merge / odometry; hierarchy against truth "
+                           "(missions --help, docs/missions.md)"}
 
 _CORNER = re.compile(r"corner (\d): odom \(\s*([-\d.]+),\s*([-\d.]+),\s*([-\d.]+) deg\)\s+truth \(\s*([-\d.]+),"
                      r"\s*([-\d.]+),\s*([-\d.]+) deg\)\s+error \(\s*([-\d.]+) cm,\s*([-\d.]+) cm,\s*([-\d.]+) deg\)"
@@ -180,6 +182,10 @@ def _figure(results: list[dict], path: Path) -> Path:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["missions"]:                 # its own options (--worlds, --goals, --modes)
+        from mobi_launch.missions import main as missions_main
+        return missions_main(argv[1:])
     ap = argparse.ArgumentParser(prog="mobi experiment", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("name", choices=sorted(EXPERIMENTS), help="the experiment")
