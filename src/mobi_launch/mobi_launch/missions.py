@@ -381,7 +381,9 @@ def figures(runs: List[dict], summary: dict, out: Path) -> List[Path]:
     bx.axhline(WITHIN_CM, color="0.5", ls="--", label=f"{WITHIN_CM:g} cm")
     bx.set_ylabel("final pose to the goal pose [cm] (truth)")
     bx.set_title("final goal error (arrived runs; bar: mean)")
-    bx.set_yscale("symlog", linthresh=10.0)
+    bx.set_yscale("symlog", linthresh=10.0)    # linear to 10 cm, logarithmic beyond (missed goals)
+    bx.set_ylim(bottom=0, top=max([12.0] + [1.2 * r["goal_err_cm"] for r in runs if r["success"]
+                                              and r["goal_err_cm"] is not None]))
     if bx.get_legend_handles_labels()[0]:
         bx.legend()
     fig.tight_layout()
@@ -414,9 +416,9 @@ def figures(runs: List[dict], summary: dict, out: Path) -> List[Path]:
                     rc = [r["hierarchy"]["summary"]["door_recall"] for r in rs]
                     pr = [v for v in pr if v is not None]
                     rc = [v for v in rc if v is not None]
-                    a.plot(np.full(len(pr), off - wdt / 6), pr, "^", color=colours.get(m), alpha=0.6,
+                    a.plot(np.full(len(pr), off - 0.06), pr, "^", color=colours.get(m), alpha=0.6,
                            label=f"precision ({m})" if i == 0 else None)
-                    a.plot(np.full(len(rc), off + wdt / 6), rc, "v", color=colours.get(m), alpha=0.6, mfc="none",
+                    a.plot(np.full(len(rc), off + 0.06), rc, "v", color=colours.get(m), alpha=0.6, mfc="none",
                            label=f"recall ({m})" if i == 0 else None)
         a.axhline(bound, color="r", ls="--", label=f"bound {rel} {bound:g}")
         a.set_xticks(np.arange(len(worlds)))
