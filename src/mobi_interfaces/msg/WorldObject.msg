@@ -18,7 +18,8 @@ uint8 kind
 string name
 string frame               # frame the geometry is expressed in
 float64[] geometry         # flattened x0, y0, x1, y1, ... [m] (segment end points or polygon)
-                           #   wall: its end points; door: centre, jamb 0, jamb 1;
+                           #   wall: its end points; door: centre, jamb 0, jamb 1, and the
+                           #   point 1 m in through it (its normal, into the room);
                            #   hall: its centreline's end points
 float64[] values           # kind-specific parameters (their covariance is `covariance`):
                            #   wall: [rho, alpha] of x cos(alpha) + y sin(alpha) = rho [m, rad]

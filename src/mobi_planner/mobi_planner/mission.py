@@ -121,23 +121,18 @@ def halls_from_objects(plan, objects: Iterable) -> Dict[str, HallFrame]:
 
 
 def doors_from_objects(objects: Sequence) -> Dict[str, DoorGoal]:
-    """Named doors the world model found: centre, normal into the room (its wall's normal points
-    away from the robots that saw it), width, state."""
-    walls = {o.id: o for o in objects if o.kind == KIND_WALL}
+    """Named doors the world model found: centre, normal into the room (the door's geometry ends
+    with the point 1 m in through it), width, state."""
     out = {}
     for o in objects:
-        if o.kind != KIND_DOOR or not o.name or len(o.values) < 3:
+        if o.kind != KIND_DOOR or not o.name or len(o.values) < 3 or len(o.geometry) < 8:
             continue
         c = np.array([float(o.values[0]), float(o.values[1])])
-        wall = None
-        for w in walls.values():
-            if len(w.values) >= 2 and abs(float(np.array([math.cos(w.values[1]), math.sin(w.values[1])]) @ c) - w.values[0]) < 0.02:
-                wall = w
-                break
-        if wall is None:
+        n = np.array([float(o.geometry[6]), float(o.geometry[7])]) - np.array([float(o.geometry[0]), float(o.geometry[1])])
+        L = float(np.linalg.norm(n))
+        if not (np.all(np.isfinite(c)) and math.isfinite(L) and L > 1e-6):
             continue
-        n = np.array([math.cos(wall.values[1]), math.sin(wall.values[1])])
-        out[o.name] = DoorGoal(o.name, c, n, float(o.values[2]), int(o.state), True)
+        out[o.name] = DoorGoal(o.name, c, n / L, float(o.values[2]), int(o.state), True)
     return out
 
 

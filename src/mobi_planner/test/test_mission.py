@@ -50,7 +50,8 @@ def test_found_doors_replace_the_sketch(plan):
     assert not pred.found and pred.state == M.STATE_UNKNOWN
     assert pred.normal @ frames["corridor_1"].left == pytest.approx(1.0)        # left side: north
     wall = NS(kind=M.KIND_WALL, id=1, values=[1.0, math.pi / 2], geometry=[0, 1, 20, 1])
-    door = NS(kind=M.KIND_DOOR, id=2, name="door_105", values=[11.0, 1.0, 0.9], state=M.STATE_OPEN, geometry=[])
+    door = NS(kind=M.KIND_DOOR, id=2, name="door_105", values=[11.0, 1.0, 0.9], state=M.STATE_OPEN,
+              geometry=[11.0, 1.0, 10.55, 1.0, 11.45, 1.0, 11.0, 2.0])
     found = M.doors_from_objects([wall, door])
     d = found["door_105"]
     assert d.found and d.state == M.STATE_OPEN

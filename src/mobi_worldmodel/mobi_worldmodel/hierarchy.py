@@ -68,6 +68,7 @@ class HierarchySettings:
     behind: float = 0.30                # ... to this behind it (the recess)
     jamb_merge: float = 0.08            # [m] edges this close along the wall are one jamb
     face_tol: float = 0.03              # [m] jamb edges within this of the front-most are at the face
+    sketch_sigma: float = 0.15          # [m] the plan's sketch: a hall side 2.5 sigma either way of it
     door_width: Tuple[float, float] = (0.6, 1.3)  # [m] jamb separation of a door ...
     door_nominal: float = 0.9           # ... the closest to this first
     door_beyond: float = 3.0            # [m] doors looked for this far beyond the wall's seen ends
@@ -177,6 +178,7 @@ class Door:
     width: float
     jambs: Tuple[np.ndarray, np.ndarray]
     points: List[int]
+    normal: np.ndarray = field(default_factory=lambda: np.array([0.0, 1.0]))  # into the room
     width_var: float = 0.0
     along_width_cov: float = 0.0        # covariance of the centre along the wall with the width
     tangent: np.ndarray = field(default_factory=lambda: np.array([1.0, 0.0]))
@@ -393,24 +395,47 @@ def find_halls(walls: Sequence[Wall], viewers: Sequence[np.ndarray],
 
 
 # --------------------------------------------------------------------------- doors
+def sketch_support(ph: "PlanHall", side: float, s: HierarchySettings) -> Wall:
+    """One side of a plan hall (``side`` +1 left, -1 right of its axis) as a line to look for
+    doors along where no wall was found; its normal points out of the hall."""
+    d = ph.p1 - ph.p0
+    L = float(np.linalg.norm(d))
+    ax = d / L
+    left = np.array([-ax[1], ax[0]])
+    n = side * left
+    a = math.atan2(n[1], n[0])
+    q0 = ph.p0 + side * 0.5 * ph.width * left
+    rho = float(n @ q0)
+    t = np.array([-math.sin(a), math.cos(a)])
+    u = sorted((float(q0 @ t), float((q0 + d) @ t)))
+    return Wall(id=0, rho=rho, alpha=a, cov=np.diag([s.sketch_sigma ** 2, math.radians(2.0) ** 2]),
+                u=(u[0], u[1]), stops=set())
+
+
 def find_doors(walls: Sequence[Wall], points: Dict[int, Tuple[np.ndarray, np.ndarray]],
-               s: HierarchySettings = HierarchySettings(), viewers: Sequence[np.ndarray] = ()) -> List[Door]:
+               s: HierarchySettings = HierarchySettings(), viewers: Sequence[np.ndarray] = (),
+               sketch: Sequence[Wall] = ()) -> List[Door]:
     """Pairs of jambs (stereo edges at a wall, in front of it to its recess) a door width apart,
-    looked for along the wall over what was seen of it and beside every stop on its side (the
-    robot drove along it), ``door_beyond`` on."""
+    looked for along every found wall over what was seen of it and beside every stop on its side
+    (the robot drove along it), ``door_beyond`` on; then along the sides of the plan's halls
+    (``sketch``, re-aligned on the found halls where they are) with the sketch's tolerance, for
+    walls the sonar has not found yet. A door's centre is on the face its jambs' front edges
+    give, its normal points away from the robot."""
     doors: List[Door] = []
     claimed = set()
-    for w in sorted(walls, key=lambda w: -w.length):
-        beside = [w.along(v) for v in viewers if -s.max_line_range < w.signed(v) < 0]
-        u_lo = min([w.u[0]] + beside) - s.door_beyond
-        u_hi = max([w.u[1]] + beside) + s.door_beyond
+    supports = [(w, s.front, s.behind, True) for w in sorted(walls, key=lambda w: -w.length)]
+    supports += [(w, s.sketch_sigma * 2.5, s.sketch_sigma * 2.5 + s.behind, False) for w in sketch]
+    for w, front, behind, extend in supports:
+        beside = [w.along(v) for v in viewers if -s.max_line_range < w.signed(v) < 0] if extend else []
+        u_lo = min([w.u[0]] + beside) - (s.door_beyond if extend else 0.0)
+        u_hi = max([w.u[1]] + beside) + (s.door_beyond if extend else 0.0)
         near = []
         for pid, (p, C) in points.items():
             if pid in claimed:
                 continue
             d = w.signed(p)
             u = w.along(p)
-            if -s.front <= d <= s.behind and u_lo <= u <= u_hi:
+            if -front <= d <= behind and u_lo <= u <= u_hi:
                 var_u = float(w.tangent @ C @ w.tangent)
                 var_d = float(w.normal @ C @ w.normal)
                 near.append((u, max(var_u, 1e-8), pid, d, max(var_d, 1e-8)))
@@ -441,26 +466,31 @@ def find_doors(walls: Sequence[Wall], points: Dict[int, Tuple[np.ndarray, np.nda
             a, b = jambs[k], jambs[k + 1]
             taken.update((k, k + 1))
             uc = 0.5 * (a["u"] + b["u"])
-            # across the wall: the jambs' own edges at the face when there are (an extrapolated
-            # wall line tilts by its angle error times the distance), else the wall line
+            # across the wall: the jambs' front-most edges (the face, not the recess; an
+            # extrapolated wall line tilts by its angle error times the distance)
             items = a["items"] + b["items"]
-            d_min = min(it[3] for it in items)          # the front-most edges: the face, not the recess
+            d_min = min(it[3] for it in items)
             face = [it for it in items if it[3] < d_min + s.face_tol]
-            if face:
-                wts = np.array([1.0 / it[4] for it in face])
-                d_face = float(wts @ np.array([it[3] for it in face]) / wts.sum())
-                var_n = float(1.0 / wts.sum())
-            else:
-                d_face, var_n = 0.0, w.offset_var(uc)
+            wts = np.array([1.0 / it[4] for it in face])
+            d_face = float(wts @ np.array([it[3] for it in face]) / wts.sum())
+            var_n = float(1.0 / wts.sum())
             c = w.point(uc) + d_face * w.normal
             var_u = 0.25 * (a["var"] + b["var"])
             C = var_u * np.outer(w.tangent, w.tangent) + var_n * np.outer(w.normal, w.normal)
             doors.append(Door(id=0, wall=w.id, centre=c, cov=C, width=float(b["u"] - a["u"]),
-                              jambs=(w.point(a["u"]), w.point(b["u"])), points=a["pids"] + b["pids"],
+                              jambs=(w.point(a["u"]) + d_face * w.normal, w.point(b["u"]) + d_face * w.normal),
+                              points=a["pids"] + b["pids"], normal=w.normal.copy(),
                               width_var=a["var"] + b["var"], along_width_cov=0.5 * (b["var"] - a["var"]),
                               tangent=w.tangent))
             claimed.update(a["pids"] + b["pids"])
     return doors
+
+
+def door_line(door: Door) -> Wall:
+    """The door's own line (through its centre, normal into the room), for its state."""
+    a = math.atan2(door.normal[1], door.normal[0])
+    return Wall(id=door.wall, rho=float(door.normal @ door.centre), alpha=a, cov=np.eye(2) * 1e-4,
+                u=(0.0, 0.0), stops=set())
 
 
 def door_state(door: Door, wall: Wall, stops: Sequence[Stop], s: HierarchySettings = HierarchySettings()
@@ -521,29 +551,26 @@ class PlanDoor:
     width: float
 
 
-def name_objects(h: Hierarchy, plan_halls: Sequence[PlanHall], plan_doors: Sequence[PlanDoor],
-                 angle_tol: float = math.radians(10.0), offset_tol: float = 0.6, along_tol: float = 0.6,
-                 width_tol: float = 0.3) -> None:
-    """Join found halls and doors to the plan's names where the geometry agrees (in place).
+def name_halls(h: Hierarchy, plan_halls: Sequence[PlanHall], angle_tol: float = math.radians(10.0),
+               offset_tol: float = 0.6, width_tol: float = 0.3) -> List[PlanHall]:
+    """Join found halls to the plan's where the geometry agrees (in place), and return the plan's
+    halls with every joined one re-aligned on the found one (its direction, centreline and width
+    replaced; the distances along it kept).
 
     A hall takes the name of the plan hall whose axis has its direction (mod pi) within
-    ``angle_tol``, whose axis passes within ``offset_tol`` of the found centreline, and whose width
-    is within ``width_tol`` (relative). The plan hall is then re-aligned on the found one (its
-    direction and lateral position replaced; the along-hall position kept), and a found door on one
-    of the hall's walls takes the name of the plan door on that side whose position along the
-    re-aligned axis is within ``along_tol``."""
+    ``angle_tol``, whose middle is within ``offset_tol`` of the found centreline, and whose width
+    is within ``width_tol`` (relative)."""
+    aligned = {ph.id: ph for ph in plan_halls}
     for hall in h.halls:
         best, best_cost = None, float("inf")
+        nd = np.array([-math.sin(hall.direction), math.cos(hall.direction)])
         for ph in plan_halls:
             d = ph.p1 - ph.p0
             L = float(np.linalg.norm(d))
             if L < 1e-9:
                 continue
-            ang = math.atan2(d[1], d[0])
-            da = abs(wrap(2 * (ang - hall.direction))) / 2
-            nd = np.array([-math.sin(hall.direction), math.cos(hall.direction)])
-            mid = 0.5 * (ph.p0 + ph.p1)
-            off = abs(float(mid @ nd) - hall.offset)
+            da = abs(wrap(2 * (math.atan2(d[1], d[0]) - hall.direction))) / 2
+            off = abs(float(0.5 * (ph.p0 + ph.p1) @ nd) - hall.offset)
             if da > angle_tol or off > offset_tol or abs(ph.width - hall.width) > width_tol * ph.width:
                 continue
             cost = da / angle_tol + off / offset_tol
@@ -553,40 +580,27 @@ def name_objects(h: Hierarchy, plan_halls: Sequence[PlanHall], plan_doors: Seque
             continue
         hall.name = best.id
         d = best.p1 - best.p0
+        L = float(np.linalg.norm(d))
         ax = np.array([math.cos(hall.direction), math.sin(hall.direction)])
         if float(ax @ d) < 0:
             ax = -ax
-        nd = np.array([-math.sin(hall.direction), math.cos(hall.direction)])
-        # the plan's axis start, moved onto the found centreline
-        p0 = best.p0 + (hall.offset - float(best.p0 @ nd)) * nd
-        left_n = np.array([-ax[1], ax[0]])
-        for door in h.doors:
-            if door.wall not in hall.parts or door.name:
-                continue
-            side = "left" if float((door.centre - p0) @ left_n) > 0 else "right"
-            at = float((door.centre - p0) @ ax)
-            cands = [pd for pd in plan_doors if pd.hall == best.id and pd.side == side
-                     and abs(pd.at - at) <= along_tol and not any(o.name == pd.id for o in h.doors)]
-            if cands:
-                pd = min(cands, key=lambda pd: abs(pd.at - at))
-                door.name = pd.id
-                door.hall = hall.id
+        mid = 0.5 * (best.p0 + best.p1)
+        mid = mid + (hall.offset - float(mid @ nd)) * nd
+        aligned[best.id] = PlanHall(best.id, mid - 0.5 * L * ax, mid + 0.5 * L * ax, float(hall.width))
+    return [aligned[ph.id] for ph in plan_halls]
 
 
-def name_doors_by_position(h: Hierarchy, plan_halls: Sequence[PlanHall], plan_doors: Sequence[PlanDoor],
-                           tol: float = 0.7) -> None:
-    """Doors not named through a hall: the nearest plan door (carried into map through the start
-    pose, on its hall's side at half the hall's width) within ``tol``, on the same side of its
-    hall's axis (in place)."""
+def name_doors(h: Hierarchy, plan_halls: Sequence[PlanHall], plan_doors: Sequence[PlanDoor],
+               along_tol: float = 0.6, across_tol: float = 0.4) -> None:
+    """Found doors take the name of the plan door (on its hall, re-aligned where found, at its
+    side, half the hall's width out) nearest along its hall within ``along_tol`` and across within
+    ``across_tol``, one to one (in place)."""
     halls = {ph.id: ph for ph in plan_halls}
-    taken = {d.name for d in h.doors if d.name}
+    cands = []
     for door in h.doors:
-        if door.name:
-            continue
-        best, best_d = None, tol
         for pd in plan_doors:
             ph = halls.get(pd.hall)
-            if ph is None or pd.id in taken:
+            if ph is None:
                 continue
             d = ph.p1 - ph.p0
             L = float(np.linalg.norm(d))
@@ -595,41 +609,45 @@ def name_doors_by_position(h: Hierarchy, plan_halls: Sequence[PlanHall], plan_do
             ax = d / L
             left = np.array([-ax[1], ax[0]])
             sgn = 1.0 if pd.side == "left" else -1.0
-            p = ph.p0 + pd.at * ax + sgn * 0.5 * ph.width * left
-            if sgn * float((door.centre - ph.p0) @ left) <= 0:
-                continue
-            dist = float(np.linalg.norm(door.centre - p))
-            if dist < best_d:
-                best, best_d = pd, dist
-        if best is not None:
-            door.name = best.id
-            taken.add(best.id)
+            rel = door.centre - ph.p0
+            along = abs(float(rel @ ax) - pd.at)
+            across = abs(sgn * float(rel @ left) - 0.5 * ph.width)
+            if along <= along_tol and across <= across_tol:
+                cands.append((along + across, door.id, pd.id, door))
+    used_d, used_p = set(), set()
+    for _, did, pid, door in sorted(cands, key=lambda c: c[0]):
+        if did in used_d or pid in used_p:
+            continue
+        door.name = pid
+        used_d.add(did)
+        used_p.add(pid)
 
 
 def build(stops: Sequence[Stop], points: Dict[int, Tuple[np.ndarray, np.ndarray]],
           s: HierarchySettings = HierarchySettings(), plan_halls: Sequence[PlanHall] = (),
           plan_doors: Sequence[PlanDoor] = (), building: str = "") -> Hierarchy:
     """The whole hierarchy from the stops' sonar and the map's points, named from the plan."""
+    viewers = [np.asarray(st.pose[:2], float) for st in stops]
     walls = fuse_walls(stops, s)
-    halls = find_halls(walls, [np.asarray(st.pose[:2], float) for st in stops], s)
-    doors = find_doors(walls, points, s, [np.asarray(st.pose[:2], float) for st in stops])
-    wall_by_id = {w.id: w for w in walls}
-    for d in doors:
-        d.state, o, c = door_state(d, wall_by_id[d.wall], stops, s)
+    halls = find_halls(walls, viewers, s)
+    h = Hierarchy(walls=walls, halls=halls, doors=[], building=building)
+    aligned = name_halls(h, plan_halls) if plan_halls else []
+    sketch = [sketch_support(ph, side, s) for ph in aligned for side in (1.0, -1.0)]
+    h.doors = find_doors(walls, points, s, viewers, sketch)
+    for d in h.doors:
+        d.state, o, c = door_state(d, door_line(d), stops, s)
         d.votes = (o, c)
     # ids: walls 1..W, halls and doors after them (unique within one hierarchy)
     nid = len(walls)
     for hll in halls:
         nid += 1
         hll.id = nid
-    for d in doors:
+    for d in h.doors:
         nid += 1
         d.id = nid
         for hll in halls:
             if d.wall in hll.parts:
                 d.hall = hll.id
-    h = Hierarchy(walls=walls, halls=halls, doors=doors, building=building)
     if plan_halls:
-        name_objects(h, plan_halls, plan_doors)
-        name_doors_by_position(h, plan_halls, plan_doors)
+        name_doors(h, aligned, plan_doors)
     return h

@@ -197,7 +197,7 @@ def hierarchy_objects(h: "hier.Hierarchy", frame: str, building: str = "") -> li
                                covariance=[float(v) for v in hl.cov.reshape(-1)], parts=[int(i) for i in hl.parts]))
     for d in h.doors:
         out.append(WorldObject(id=d.id, kind=WorldObject.KIND_DOOR, name=d.name, frame=frame,
-                               geometry=[float(v) for v in (*d.centre, *d.jambs[0], *d.jambs[1])],
+                               geometry=[float(v) for v in (*d.centre, *d.jambs[0], *d.jambs[1], *(d.centre + d.normal))],
                                values=[float(v) for v in d.values],
                                covariance=[float(v) for v in d.values_cov.reshape(-1)],
                                state=int(d.state), parts=[int(i) for i in d.points], parent=int(d.hall)))
