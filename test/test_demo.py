@@ -1,7 +1,8 @@
 """The main job end to end, exactly as the README gives it: ``scripts/mobi demo``, defaults and
-all (lockstep at rate 0, seed 1, the default loop, a bag recorded under ./runs/). It starts the
-robot profile through the launcher, drives the loop on odometry and reports odometry against
-ground truth with its uncertainty; and ``mobi experiment demo_seeds`` on a small subset of seeds."""
+all (the whole sim profile at rate 0 in lockstep, seed 1, the default building, go_to office_105,
+a bag recorded under ./runs/). The planner carries the mission through the real stack; the report
+compares odometry alone and the filtered pose with the truth; ``mobi loop`` (the odometry loop of
+before) and ``mobi experiment loop_seeds`` keep working."""
 import json
 import re
 import subprocess
@@ -16,28 +17,36 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def test_demo_as_the_readme_gives_it(tmp_path):
     proc = subprocess.run([str(ROOT / "scripts" / "mobi"), "demo"], cwd=tmp_path,
-                          capture_output=True, text=True, timeout=600)
+                          capture_output=True, text=True, timeout=900)
     out = proc.stdout + proc.stderr
-    assert proc.returncode == 0, out[-4000:]
-    corners = re.findall(r"corner (\d): odom \(\s*([-\d.]+),\s*([-\d.]+).*?truth \(\s*([-\d.]+),\s*([-\d.]+)"
-                         r".*?1-sigma \(\s*([\d.]+) cm,\s*([\d.]+) cm.*?NEES\s+([\d.]+)", out)
-    assert [c[0] for c in corners] == ["1", "2", "3", "4"], out[-4000:]
-    # odometry reached each corner of the commanded loop (3 m x 0.3 m; 2 cm), truth is near it
-    expected = [(3.0, 0.0), (3.0, 0.3), (0.0, 0.3), (0.0, 0.0)]
-    for (_, ox, oy, tx, ty, sx, sy, nees), (ex, ey) in zip(corners, expected):
-        assert abs(float(ox) - ex) < 0.02 and abs(float(oy) - ey) < 0.02
-        assert abs(float(tx) - ex) < 0.3 and abs(float(ty) - ey) < 0.3
-        assert 0.0 < float(sx) < 10.0 and 0.0 < float(sy) < 15.0   # reported 1-sigma [cm]
-        assert float(nees) < 30.0                                   # not absurdly inconsistent
-    assert "stopped; exit code 0" in out
-    assert "sim: lockstep:" in out and "waited on base" in out    # the launcher's summary
+    print("\n".join(ln for ln in proc.stdout.splitlines() if ln.startswith("[demo]")))
+    assert proc.returncode == 0, out[-5000:]
+    assert "[demo] ARRIVED: arrived at office_105 via corridor_1 through door_105" in out, out[-5000:]
+    # progress as it goes: the route by level, then the legs
+    assert "[demo] route (building level): corridor_1" in out
+    assert re.search(r"\[demo\] route \(hall level\): start:start@corridor_1:[\d.]+ -> door:door_105@corridor_1", out)
+    legs = re.findall(r"\[demo\] \[\s*\d+ s\] leg (\d+): ", out)
+    assert len(legs) >= 4, out[-4000:]
+    assert "through door_105 (open) into office_105" in out       # the door was sensed open
+    # the report: the goal pose against the truth (the issue's bound: 10 cm), the filtered pose
+    # better than odometry alone, stops merged
+    goal = re.search(r"final pose to office_105's goal pose \(1\.2 m in through door_105\): ([\d.]+) cm", out)
+    assert goal and float(goal.group(1)) <= 10.0, out[-3000:]
+    filt = re.search(r"filtered .*error to truth\s+([\d.]+) cm", out)
+    odo = re.search(r"odometry alone .*error to truth\s+([\d.]+) cm", out)
+    assert filt and odo and float(filt.group(1)) < 10.0
+    merges = re.search(r"stops sensed and merged: (\d+) frames \((\d+) merges\)", out)
+    assert merges and int(merges.group(2)) >= 3
+    assert re.search(r"\d+ walls, [1-9]\d* halls, [1-9]\d* doors found", out)
+    assert "sim: lockstep:" in out and "waited on base" in out and "planner" in out
     runs = list((tmp_path / "runs").glob("demo-*"))
     assert len(runs) == 1 and (runs[0] / "bag" / "metadata.yaml").is_file()
-    assert (runs[0] / "sim.log").is_file() and (runs[0] / "base.log").is_file()
+    for name in ("sim", "base", "stereo", "sonar", "worldmodel", "planner"):
+        assert (runs[0] / f"{name}.log").is_file(), name
 
 
-def test_experiment_demo_seeds_writes_metrics_and_figure(tmp_path):
-    proc = subprocess.run([str(ROOT / "scripts" / "mobi"), "experiment", "demo_seeds", "--seeds", "3",
+def test_experiment_loop_seeds_writes_metrics_and_figure(tmp_path):
+    proc = subprocess.run([str(ROOT / "scripts" / "mobi"), "experiment", "loop_seeds", "--seeds", "3",
                            "--no-record", "--out", str(tmp_path / "exp")],
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, (proc.stdout + proc.stderr)[-4000:]
@@ -45,5 +54,5 @@ def test_experiment_demo_seeds_writes_metrics_and_figure(tmp_path):
     m = json.loads((tmp_path / "exp" / "metrics.json").read_text())
     assert m["passed"] == 1 and m["failed"] == 0 and len(m["runs"][0]["corners"]) == 4
     assert 0.0 < m["mean_nees"] < 30.0
-    png = (tmp_path / "exp" / "demo_seeds.png").read_bytes()
+    png = (tmp_path / "exp" / "loop_seeds.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
