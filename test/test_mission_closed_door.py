@@ -28,7 +28,7 @@ def test_closed_door_sensed_replanned_and_arrived(tmp_path):
     text = log.read_text() if log.exists() else ""
     assert r["success"], (r["message"], text[-4000:])
     assert r["closed_doors_sensed"] == ["door_lab_hall"], (r, text[-4000:])
-    assert r["route"] == ["main_hall", "branch"] or r["route"] == "main_hall -> branch", r["route"]
+    assert r["route"] == ["main_hall", "branch"], r["route"]
     assert "door_lab_branch" in r["message"]
     assert r["goal_err_cm"] is not None and r["goal_err_cm"] <= 10.0, r
     assert not r["estop"], r["estop_reason"]

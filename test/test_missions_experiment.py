@@ -18,7 +18,7 @@ ARRIVED = """\
 [demo] route (building level): corridor_1
 [demo] [   40 s] leg 1: corridor_1 at 3.26 m
 [demo] ARRIVED: arrived at office_105 via corridor_1 through door_105; pose in map (10.981, 2.239, 90.3 deg)
-[demo] route (building level): corridor_1
+[demo] route taken (building level): corridor_1
 [demo] truth          ( 10.982,   2.199,   90.7 deg) in map
 [demo] odometry alone ( 10.565,   3.459,   98.3 deg)  error to truth 132.7 cm,  7.60 deg
 [demo] filtered       ( 10.981,   2.239,   90.3 deg)  error to truth   3.9 cm, -0.35 deg
@@ -32,7 +32,7 @@ FAILED = """\
 [demo] go_to lab
 [demo] route (building level): main_hall -> branch
 [demo] FAILED: no route: every door of lab is closed: door_lab_hall (sensed closed)
-[demo] route (building level): -
+[demo] route taken (building level): -
 [demo] truth          (  3.000,   0.100,  -2.0 deg) in map
 [demo] odometry alone (  3.100,   0.200,  -1.0 deg)  error to truth  14.1 cm,  1.00 deg
 [demo] e-stop active at the end: bumper front

@@ -196,7 +196,7 @@ def _mission(probe, args, launcher, record: bool, t0: float) -> int:
     od, gt = probe.last("odom"), probe.last("sim/ground_truth")
     wm = probe.last("worldmodel/map")
     print(f"[demo] {'ARRIVED' if res.success else 'FAILED'}: {res.message}")
-    print(f"[demo] route (building level): {' -> '.join(res.route) or '-'}")
+    print(f"[demo] route taken (building level): {' -> '.join(res.route) or '-'}")
     true_now = in_start_frame(truth0, _pose_of(gt))
     odo = _pose_of(od)                         # odom starts where map does (the robot's start)
     est = np.array([res.final_pose.x, res.final_pose.y, res.final_pose.theta])

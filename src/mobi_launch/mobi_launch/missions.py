@@ -49,7 +49,7 @@ _NUM = r"[-+]?\d+(?:\.\d+)?"
 _POSE = rf"\(\s*({_NUM}),\s*({_NUM}),\s*({_NUM}) deg\)"
 _RE = {
     "outcome": re.compile(r"^\[demo\] (ARRIVED|FAILED): (.*)$", re.M),
-    "route": re.compile(r"^\[demo\] route \(building level\): (.*)$", re.M),
+    "route": re.compile(r"^\[demo\] route taken \(building level\): (.*)$", re.M),
     "truth": re.compile(rf"^\[demo\] truth\s+{_POSE} in map", re.M),
     "odometry": re.compile(rf"^\[demo\] odometry alone\s+{_POSE}\s+error to truth\s+({_NUM}) cm,\s*({_NUM}) deg", re.M),
     "filtered": re.compile(rf"^\[demo\] filtered\s+{_POSE}\s+error to truth\s+({_NUM}) cm,\s*({_NUM}) deg", re.M),

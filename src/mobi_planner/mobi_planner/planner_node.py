@@ -249,9 +249,14 @@ class PlannerNode(Node):
         return M.halls_from_objects(self.plan, self._objects())
 
     def _send(self, client, goal, what: str):
-        """Send a goal, again when unanswered within accept_timeout; returns the accepted handle."""
+        """Send a goal, again when unanswered within accept_timeout (a request sent before the
+        server's reader matched is lost); returns the accepted handle. A copy refused because an
+        earlier copy is running does not count: the accepted one is used."""
         sent: List = []
         ev = threading.Event()
+
+        def accepted():
+            return [f.result() for f in sent if f.done() and f.result().accepted]
         for _ in range(6):
             f = client.send_goal_async(goal)
             f.add_done_callback(lambda _f: ev.set())
@@ -261,10 +266,15 @@ class PlannerNode(Node):
             self.get_logger().warning(f"{what}: no answer within {self.s.accept_timeout:g} s, sending it again")
         else:
             raise MissionFailed(f"{what}: never answered")
-        h = [f for f in sent if f.done()][-1].result()
-        if not h.accepted:
+        deadline = time.monotonic() + self.s.accept_timeout
+        while not accepted() and not all(f.done() for f in sent) and time.monotonic() < deadline:
+            time.sleep(0.05)                # an earlier copy may still be answered
+        ok = accepted()
+        if not ok:
             raise MissionFailed(f"{what}: rejected")
-        return h
+        for h in ok[1:]:                    # more than one copy accepted: keep the first
+            h.cancel_goal_async()
+        return ok[0]
 
     def _result(self, handle, timeout: float, what: str, gh=None):
         ev = threading.Event()
