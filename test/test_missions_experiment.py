@@ -64,7 +64,7 @@ def test_parse_arrived():
 def test_parse_failed_and_empty():
     r = missions.parse_demo(FAILED)
     assert r["outcome"] == "FAILED" and "every door of lab is closed" in r["message"]
-    assert r["route"] == ["main_hall", "branch"]         # the first route line: the planner's feedback
+    assert r["route"] == []                              # the route taken: none (the feedback line is not it)
     assert r["filtered_err_cm"] is None and r["goal_err_cm"] is None and r["stops"] is None
     assert r["odometry_err_cm"] == 14.1
     assert r["estop"] == "bumper front"
