@@ -218,3 +218,50 @@ def test_wrapper_script_runs_the_cli():
                          text=True, timeout=60, env=env, cwd=top)
     assert out.returncode == 0 and "launch" in out.stdout
     assert "mobi_launch.cli" in (top / "scripts" / "mobi").read_text()
+
+
+PLAN_PROFILE = """\
+format: mobi_profile/1
+sim_node: sim
+nodes:
+  - {name: sim, module: json.tool, use_sim_time: false}
+  - {name: worldmodel, module: mobi_worldmodel.worldmodel_node}
+  - {name: planner, module: mobi_planner.planner_node}
+"""
+
+
+def test_any_world_gets_a_plan_drafted_into_the_run_dir(tmp_path):
+    """`launch sim --world FILE` without --plan: a blurred, seeded plan of that world in the run
+    directory, given to both readers; --plan gives a file; neither: the shipped default plan."""
+    from mobi_planner.plan import default_plan_path, load_plan
+    from mobi_sim.world import default_world_path
+
+    prof = tmp_path / "p.yaml"
+    prof.write_text(PLAN_PROFILE)
+    world = default_world_path().parent / "two_doors.yaml"
+    p = plan(str(prof), "--world", str(world), "--run-dir", str(tmp_path / "r"))
+    by = {rn.spec.name: rn for rn in p.nodes}
+    drafted = tmp_path / "r" / "plan.yaml"
+    assert params_of(by["planner"])["plan"] == str(drafted) == params_of(by["worldmodel"])["plan"]
+    pl = load_plan(drafted)
+    assert set(pl.rooms) == {"lab", "office_s"} and len(pl.rooms["lab"].doors) == 2
+    assert "drafted by 'mobi launch'" in drafted.read_text().splitlines()[0]
+    # another seed blurs differently; the same seed the same
+    p2 = plan(str(prof), "--world", str(world), "--run-dir", str(tmp_path / "r2"), "--plan-seed", "2")
+    assert (tmp_path / "r2" / "plan.yaml").read_text() != drafted.read_text()
+    plan(str(prof), "--world", str(world), "--run-dir", str(tmp_path / "r3"))
+    assert (tmp_path / "r3" / "plan.yaml").read_text() == drafted.read_text()
+    del p2
+    # --plan: that file (and it must exist)
+    p = plan(str(prof), "--plan", str(drafted), "--run-dir", str(tmp_path / "r4"))
+    assert params_of({rn.spec.name: rn for rn in p.nodes}["planner"])["plan"] == str(drafted.resolve())
+    with pytest.raises(cli.UsageError, match="--plan .*no such file"):
+        plan(str(prof), "--plan", str(tmp_path / "nope.yaml"), "--run-dir", str(tmp_path / "r5"))
+    # neither: the shipped plan of the default building
+    p = plan(str(prof), "--run-dir", str(tmp_path / "r6"))
+    assert params_of({rn.spec.name: rn for rn in p.nodes}["worldmodel"])["plan"] == str(default_plan_path())
+    # a world that cannot be drafted: the error names it
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("format: mobi_world/1\nwalls: 3\n")
+    with pytest.raises(cli.UsageError, match="cannot draft a plan"):
+        plan(str(prof), "--world", str(bad), "--run-dir", str(tmp_path / "r7"))
