@@ -49,9 +49,9 @@ class Stack:
         self.run, self.probe, self.domain = run, probe, domain
 
 
-def _start(profile: str, rate: float, run_dir: Path, domain: int) -> Stack:
+def _start(profile: str, rate: float, run_dir: Path, domain: int, extra=()) -> Stack:
     from mobi_common.testing import Probe
-    run = LaunchedRun(profile, run_dir, ["--domain", str(domain), "--rate", repr(rate)]).start()
+    run = LaunchedRun(profile, run_dir, ["--domain", str(domain), "--rate", repr(rate), *extra]).start()
     try:
         summary = run.wait_started(START_TIMEOUT)
         names = [n for n, rec in summary["nodes"].items() if "--ros-args" in rec["command"]]
@@ -96,7 +96,9 @@ def _node_logs_on_failure(request):
 
 @pytest.fixture(scope="class")
 def sim0(tmp_path_factory, ros_domain_id):
-    stack = _start("sim", 0.0, tmp_path_factory.mktemp("cli") / "sim_rate0", ros_domain_id)
+    # the stereo node streams verticals of every pair here (the profile has it answer captures only)
+    stack = _start("sim", 0.0, tmp_path_factory.mktemp("cli") / "sim_rate0", ros_domain_id,
+                   ["--set", "stereo.continuous=true"])
     yield stack
     _stop(stack)
 

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(900)]   # a whole mission: 2-4 min, more under load
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -27,6 +27,7 @@ nodes:
     module: mobi_stereo.stereo_node
     host: offboard               # the VAX of 1987
     params: [pkg://mobi_stereo/config/stereo.yaml]
+    parameters: {continuous: false}   # only the pairs the world model captures (saves a core's fifth)
     restart: on-failure
     max_restarts: 3
     restart_delay: 0.5

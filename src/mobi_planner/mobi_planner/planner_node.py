@@ -92,6 +92,8 @@ class PlannerSettings:
     door_pans: tuple = field(default=(-0.5, 0.0, 0.5), metadata={
         "description": "extra pans about the door's bearing at a door stop [rad]"})
     use_sonar: bool = field(default=True, metadata={"description": "a sonar scan at every stop"})
+    resense_before_door: bool = field(default=True, metadata={
+        "description": "views again (no scan) before passing a door when the last stop's scan turned the base"})
     max_replans: int = field(default=3, metadata={"description": "replans after obstructions before giving up"})
     heartbeat_period: float = field(default=0.1, metadata={"description": "base/heartbeat every this much sim time [s]"})
     lockstep: bool = field(default=False, metadata={
@@ -156,6 +158,7 @@ class PlannerNode(Node):
         self.closed_doors: set = set()
         self.missions = self.replans = 0
         self._sweeps = 0
+        self._last_sense_turned = False
         g_in = MutuallyExclusiveCallbackGroup()
         g = ReentrantCallbackGroup()
         self.create_subscription(Odometry, "odom", self._on_odom, SENSOR_QOS, callback_group=g_in)
@@ -289,16 +292,18 @@ class PlannerNode(Node):
         return fut.result().result
 
     # ------------------------------------------------------------------ actions of a mission
-    def do_sense(self, gh, pans=None, what: str = "stop") -> Sense.Result:
+    def do_sense(self, gh, pans=None, what: str = "stop", sonar: Optional[bool] = None) -> Sense.Result:
         if not self.s.use_worldmodel:
             return None
+        use_sonar = self.s.use_sonar if sonar is None else sonar
         if not self.sense.wait_for_server(timeout_sec=30.0):
             raise MissionFailed("worldmodel/sense is not available")
         pan = sorted(self.s.pan_angles if pans is None else pans, reverse=True)
         self._sweeps += 1
         if self._sweeps % 2 == 0:          # sweep back: the head travels once across per stop
             pan = pan[::-1]
-        goal = Sense.Goal(use_stereo=True, use_sonar=self.s.use_sonar, pan_angles=pan)
+        goal = Sense.Goal(use_stereo=True, use_sonar=use_sonar, pan_angles=pan)
+        self._last_sense_turned = use_sonar       # the scan turns the base after the frame's views
         with self._cond:
             n_before = len(self._map.frames) if self._map is not None else 0
         h = self._send(self.sense, goal, f"sense ({what})")
@@ -346,6 +351,20 @@ class PlannerNode(Node):
             if self.participant is not None:
                 self.participant.release()
         return self._result(h, self.s.leg_timeout, f"leg {what}", gh)
+
+    def do_rotate(self, gh, angle: float, what: str) -> FollowPath.Result:
+        """Turn in place by ``angle`` (the sim held until the base accepted it)."""
+        if self.participant is not None:
+            self.participant.hold()
+        try:
+            g = FollowPath.Goal(frame_id=self.s.odom_frame, mode=FollowPath.Goal.MODE_ROTATE, rotate_angle=float(angle),
+                                max_speed=self.s.speed, max_accel=self.s.accel, max_lat_accel=self.s.accel,
+                                max_lat_jerk=1.0, max_yaw_rate=self.s.yaw_rate)
+            h = self._send(self.follow, g, f"turn {what}")
+        finally:
+            if self.participant is not None:
+                self.participant.release()
+        return self._result(h, self.s.leg_timeout, f"turn {what}", gh)
 
     def _feedback(self, gh, level: str, route: List[str], leg: int, name: str) -> None:
         gh.publish_feedback(GoTo.Feedback(level=level, route=list(route), current_leg=int(leg), current_leg_name=name))
@@ -631,10 +650,16 @@ class PlannerNode(Node):
             raise e
         room = self.plan.doors[door_id].leads_to
         depth = self.plan.rooms[room].goal_depth if room in self.plan.rooms else 1.0
+        if self.s.use_worldmodel and self._last_sense_turned and self.s.resense_before_door:
+            # the door stop's sonar scan turned the base after its views: that turn's slip is in
+            # odometry only; views again (no scan) tie the pose to the door's edges before passing
+            self.do_sense(gh, pans=self._door_pans(door), what=f"before {door_id}", sonar=False)
+            door = self._door(self._frames(), door_id)
         leg += 1
         self._feedback(gh, "path", route.halls, leg, f"through {door_id} ({M.STATE_NAMES[door.state]}) into {room}")
         pts = M.door_path(door, depth, self.path_s)
-        r = self.do_leg(gh, pts, math.atan2(door.normal[1], door.normal[0]), f"{leg} (through {door_id})", creep=True)
+        # the heading is kept through the doorway (a turn in place slips; the base is omnidirectional)
+        r = self.do_leg(gh, pts, None, f"{leg} (through {door_id})", creep=True)
         if r is not None and r.outcome != FollowPath.Result.OUTCOME_SUCCEEDED:
             # blocked in the doorway: treat the door as closed for this mission, back out, replan
             self._check_leg_quiet()
@@ -642,6 +667,11 @@ class PlannerNode(Node):
             e = Replan(f"{door_id}: could not pass ({r.message})", closed_door=door_id)
             e.hall = hall
             raise e
+        # in the room: turn in place to face in (the goal pose's heading)
+        turn = se2.wrap(math.atan2(door.normal[1], door.normal[0]) - self.pose_map()[2])
+        if abs(turn) > math.radians(2.0):
+            self._feedback(gh, "path", route.halls, leg + 1, f"face into {room}")
+            self._check_leg(self.do_rotate(gh, turn, f"{leg + 1} (face into {room})"), f"turn in {room}", hall)
 
     def _check_leg_quiet(self) -> None:
         with self._cond:

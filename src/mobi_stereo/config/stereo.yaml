@@ -3,6 +3,7 @@
 stereo:
   ros__parameters:
     rate: 2.0                             # most pairs processed per second [Hz] (0: every pair)
+    continuous: true                      # process pairs as they come (at most rate Hz); false: only those stereo/capture asks for
     stamp_tolerance: 0.000001             # left/right stamps within this are one pair [s]
     head_state_tolerance: 0.2             # largest gap between the pair's stamp and a pan_tilt/state [s]
     capture_timeout: 5.0                  # how long stereo/capture waits for the next pair [s, wall]

@@ -45,6 +45,8 @@ from .pipeline import CameraModel, StereoSettings, process_pair
 @dataclass(frozen=True)
 class StereoNodeSettings:
     rate: float = field(default=2.0, metadata={"description": "most pairs processed per second [Hz] (0: every pair)"})
+    continuous: bool = field(default=True, metadata={
+        "description": "process pairs as they come (at most rate Hz); false: only the pairs stereo/capture asks for"})
     stamp_tolerance: float = field(default=1e-6, metadata={"description": "left/right stamps within this are one pair [s]"})
     head_state_tolerance: float = field(default=0.2, metadata={"description": "largest gap between the pair's stamp and a pan_tilt/state [s]"})
     capture_timeout: float = field(default=5.0, metadata={"description": "how long stereo/capture waits for the next pair [s, wall]"})
@@ -92,7 +94,7 @@ class StereoNode(Node):
         self.create_subscription(CameraInfo, topics.RIGHT_INFO, lambda m: self._on_info("right", m), topics.INFO_QOS, callback_group=g_in)
         self.create_subscription(JointState, topics.PAN_TILT_STATE, self._on_state, topics.STATE_QOS, callback_group=g_in)
         self.create_service(Trigger, topics.CAPTURE, self._on_capture, callback_group=g_srv)
-        if self.s.rate > 0:
+        if self.s.rate > 0 and self.s.continuous:
             self.create_timer(1.0 / self.s.rate, self._on_timer, callback_group=g_in)
 
     # ------------------------------------------------------------------ inputs
@@ -164,7 +166,7 @@ class StereoNode(Node):
                 self._pair = (left[0], left[2], left[1], right[1])
                 self._pairs_completed += 1
                 self._cond.notify_all()
-                process_now = self.s.rate == 0
+                process_now = self.s.rate == 0 and self.s.continuous
             elif o[0] < t - tol:       # the other side's image is older and will never be paired
                 self.diag.reject("stamp_mismatch", f"{other} image at {o[0]} ns, {side} at {t} ns")
                 del self._latest[other]

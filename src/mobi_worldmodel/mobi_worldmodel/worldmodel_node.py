@@ -359,6 +359,7 @@ class WorldModelNode(Node):
         self.create_service(SaveMap, topics.SAVE, self._on_save, callback_group=g)
         self.create_service(LoadMap, topics.LOAD, self._on_load, callback_group=g)
         self.diag.set_value("frames", 0)
+        self._wake = self.create_guard_condition(lambda: None)
 
     # ------------------------------------------------------------------ inputs
     def _on_state(self, msg: JointState) -> None:
@@ -520,7 +521,27 @@ class WorldModelNode(Node):
                                       f"from before the head settled ({t_settled}); again")
         raise SenseFailed(f"no pair at pan {pan:.3f} after the head settled in {self.s.capture_attempts} captures")
 
-    def _execute(self, handle):
+    async def _execute(self, handle):
+        """A sense runs in a worker thread (its waits block); the node spins in one thread
+        (rclpy's multi-threaded executor costs about 40 % more CPU per callback here)."""
+        from rclpy.task import Future
+
+        fut = Future()
+
+        def work():
+            try:
+                out = self._execute_blocking(handle)
+            except BaseException as e:     # noqa: BLE001 - re-raised on the executor's side
+                out = e
+            fut.set_result(out)
+            self._wake.trigger()
+        threading.Thread(target=work, name="sense", daemon=True).start()
+        out = await fut
+        if isinstance(out, BaseException):
+            raise out
+        return out
+
+    def _execute_blocking(self, handle):
         g = handle.request
         result = Sense.Result()
         with self._busy:
@@ -812,7 +833,7 @@ class WorldModelNode(Node):
 
 
 def main(args=None) -> None:
-    sys.exit(run_node(WorldModelNode, args=args, multithreaded=True))
+    sys.exit(run_node(WorldModelNode, args=args, multithreaded=False))
 
 
 if __name__ == "__main__":
