@@ -25,6 +25,8 @@ from typing import Any
 import numpy as np
 import yaml
 
+from mobi_common.filecheck import KeyChecker, read_yaml
+
 __all__ = ["FORMAT", "PlanError", "Hall", "JunctionEnd", "Junction", "Door", "Room", "Start",
            "Building", "Plan", "load_plan", "parse_plan", "plan_to_dict", "save_plan",
            "dump_plan", "default_plan_path", "plans_dir", "AT_TOL", "SIDES", "STATES"]
@@ -246,62 +248,12 @@ class Plan:
 # ----------------------------------------------------------------------------------------------
 # loading and validation
 
-class _Checker:
+class _Checker(KeyChecker):
+    error = PlanError
+
     def __init__(self, source: str):
+        super().__init__(source)
         self.source = source
-
-    def fail(self, key: str, reason: str):
-        raise PlanError(f"{self.source}: {key}: {reason}")
-
-    def mapping(self, v, key) -> dict:
-        if not isinstance(v, dict):
-            self.fail(key, f"must be a mapping, got {type(v).__name__}")
-        return v
-
-    def seq(self, v, key) -> list:
-        if not isinstance(v, list):
-            self.fail(key, f"must be a list, got {type(v).__name__}")
-        return v
-
-    def number(self, v, key, positive=False, nonneg=False) -> float:
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            self.fail(key, f"must be a finite number, got {v!r}")
-        if positive and not v > 0:
-            self.fail(key, f"must be positive, got {v!r}")
-        if nonneg and v < 0:
-            self.fail(key, f"must not be negative, got {v!r}")
-        return float(v)
-
-    def integer(self, v, key, minimum=None) -> int:
-        if isinstance(v, bool) or not isinstance(v, int):
-            self.fail(key, f"must be an integer, got {v!r}")
-        if minimum is not None and v < minimum:
-            self.fail(key, f"must be at least {minimum}, got {v!r}")
-        return int(v)
-
-    def string(self, v, key) -> str:
-        if not isinstance(v, str) or not v.strip():
-            self.fail(key, f"must be a non-empty string, got {v!r}")
-        return v
-
-    def vector(self, v, key, n) -> tuple:
-        if not isinstance(v, (list, tuple)) or len(v) != n:
-            self.fail(key, f"must be a list of {n} numbers, got {v!r}")
-        return tuple(self.number(x, f"{key}[{k}]") for k, x in enumerate(v))
-
-    def choice(self, v, key, options) -> str:
-        if v not in options:
-            self.fail(key, f"must be one of {', '.join(options)}, got {v!r}")
-        return v
-
-    def keys(self, d: dict, key: str, required: set, optional: set):
-        for k in sorted(required):
-            if k not in d:
-                self.fail(f"{key}.{k}" if key else k, "missing")
-        for k in d:
-            if k not in required and k not in optional:
-                allowed = ", ".join(sorted(required | optional))
-                self.fail(f"{key}.{k}" if key else str(k), f"unknown key (allowed: {allowed})")
 
 
 _TOP_REQUIRED = {"format", "start", "halls"}
@@ -332,14 +284,7 @@ def load_plan(path: str | os.PathLike | None = None) -> Plan:
     Raises PlanError naming the file, the key path and the reason.
     """
     p = Path(path) if path else default_plan_path()
-    try:
-        text = p.read_text()
-    except OSError as e:
-        raise PlanError(f"{p}: cannot read: {e.strerror or e}") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as e:
-        raise PlanError(f"{p}: not valid YAML: {e}") from None
+    data = read_yaml(p, PlanError)
     return parse_plan(data, str(p))
 
 

@@ -37,7 +37,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
+
+from mobi_common.filecheck import KeyChecker, read_yaml
 
 __all__ = ["World", "Material", "WorldError", "load_world", "parse_world", "default_world_path",
            "FORMAT"]
@@ -183,50 +184,12 @@ def _polygon_simple_problem(poly: np.ndarray) -> str | None:
 # ----------------------------------------------------------------------------------------------
 # validation
 
-class _Checker:
-    def __init__(self, path: str):
-        self.path = path
+class _Checker(KeyChecker):
+    error = WorldError
 
-    def fail(self, key: str, reason: str):
-        raise WorldError(f"{self.path}: {key}: {reason}")
-
-    def mapping(self, v, key) -> dict:
-        if not isinstance(v, dict):
-            self.fail(key, f"must be a mapping, got {type(v).__name__}")
-        return v
-
-    def seq(self, v, key) -> list:
-        if not isinstance(v, list):
-            self.fail(key, f"must be a list, got {type(v).__name__}")
-        return v
-
-    def number(self, v, key, positive=False, nonneg=False) -> float:
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            self.fail(key, f"must be a finite number, got {v!r}")
-        if positive and not v > 0:
-            self.fail(key, f"must be positive, got {v!r}")
-        if nonneg and v < 0:
-            self.fail(key, f"must not be negative, got {v!r}")
-        return float(v)
-
-    def string(self, v, key) -> str:
-        if not isinstance(v, str) or not v.strip():
-            self.fail(key, f"must be a non-empty string, got {v!r}")
-        return v
-
-    def point(self, v, key) -> np.ndarray:
-        if not isinstance(v, (list, tuple)) or len(v) != 2:
-            self.fail(key, f"must be a point [x, y], got {v!r}")
-        return np.array([self.number(v[0], key + "[0]"), self.number(v[1], key + "[1]")])
-
-    def keys(self, d: dict, key: str, required: set, optional: set):
-        for k in required:
-            if k not in d:
-                self.fail(f"{key}.{k}" if key else k, "missing")
-        for k in d:
-            if k not in required and k not in optional:
-                allowed = ", ".join(sorted(required | optional))
-                self.fail(f"{key}.{k}" if key else str(k), f"unknown key (allowed: {allowed})")
+    def __init__(self, source: str):
+        super().__init__(source)
+        self.path = source
 
 
 _TOP_REQUIRED = {"format", "walls", "materials"}
@@ -253,14 +216,7 @@ def load_world(path: str | os.PathLike | None = None) -> World:
     Raises WorldError naming the file, the key path and the reason.
     """
     p = Path(path) if path else default_world_path()
-    try:
-        text = p.read_text()
-    except OSError as e:
-        raise WorldError(f"{p}: cannot read: {e.strerror or e}") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as e:
-        raise WorldError(f"{p}: not valid YAML: {e}") from None
+    data = read_yaml(p, WorldError)
     return parse_world(data, str(p))
 
 
