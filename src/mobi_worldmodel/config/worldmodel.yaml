@@ -20,7 +20,7 @@ worldmodel:
     scan_timeout: 600.0           # wait for a sonar rotational scan [s, wall]
     pose_rate: 10.0               # worldmodel/pose between stops, at most [Hz, odom stamps] (0: at stops only)
     planar_variance: 1.0e-06      # variance of z, roll, pitch in the 6x6 pose covariance
-    coarse_gate_scale: 9.0        # correspondence pass 1: motion covariance inflation (<= 1: one pass)
+    coarse_gate_scale: 25.0       # correspondence pass 1: motion covariance inflation (<= 1: one pass); 5 sigma: scan turns slip more than modelled
     robot_description: ""         # robot.yaml path ('' = the shipped one)
     scan_steps: 6                 # steps of the sense's sonar scan (6 x 5 deg: every bearing; the sensors are 30 deg apart)
     scan_alternate: true          # turn the other way at every other scan (the heading swings back; no leg turns it)

@@ -255,7 +255,8 @@ class WorldModelNodeSettings:
     scan_timeout: float = field(default=600.0, metadata={"description": "wait for a sonar rotational scan [s, wall]"})
     pose_rate: float = field(default=10.0, metadata={"description": "worldmodel/pose between stops, at most [Hz, odom stamps] (0: at stops only)"})
     planar_variance: float = field(default=1e-6, metadata={"description": "variance of z, roll, pitch in the 6x6 pose covariance"})
-    coarse_gate_scale: float = field(default=9.0, metadata={"description": "correspondence pass 1: motion covariance inflation (<= 1: one pass)"})
+    coarse_gate_scale: float = field(default=25.0, metadata={
+        "description": "correspondence pass 1: motion covariance inflation (<= 1: one pass); 25 = 5 sigma: a scan's turn in place slips more than the odometry model says"})
     robot_description: str = field(default="", metadata={"description": "robot.yaml path ('' = the shipped one)"})
     scan_steps: int = field(default=6, metadata={
         "description": "steps of the sense's sonar rotational scan (6 x 5 deg: every bearing, the 12 sensors being 30 deg apart)"})
