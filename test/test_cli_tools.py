@@ -215,7 +215,7 @@ class TestSimAtRate0:
         def graph():
             return {t: tuple(ts) for t, ts in probe.node.get_topic_names_and_types()
                     if not any(p.startswith("_") for p in t.split("/") if p)}
-        for attempt in range(3):
+        for attempt in range(6):
             before = graph()
             res = mobi(sim0.domain, "topic", "list", "-t")
             after = graph()
@@ -227,7 +227,8 @@ class TestSimAtRate0:
             if before == after and listed == before:
                 break
             # the graph changed while the tool looked, or the tool missed a participant that
-            # answered discovery late (a loaded machine): look again, at most three times
+            # answered discovery late (a loaded machine: seen three times in a row beside two busy
+            # loops, the planner's and world model's later endpoints): look again, at most six times
             print(f"topic list attempt {attempt + 1}: graph still {before == after}, "
                   f"missing {sorted(set(before) - set(listed))}, extra {sorted(set(listed) - set(before))}")
         assert before == after, "the graph kept changing"
