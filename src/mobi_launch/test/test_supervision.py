@@ -225,7 +225,9 @@ def test_escalation_sigint_sigterm_sigkill_with_bounded_waits(tmp_path, env, run
     t = {(n, w): s for n, w, s in ev}
     slack = 1.5   # scheduling delay on a loaded machine
     assert t_int * 0.95 <= t[("deaf", "SIGTERM")] - t[("deaf", "SIGINT")] <= t_int + slack
-    assert t_term * 0.95 <= t_dead - t[("deaf", "SIGTERM")] <= t_term + slack
+    # the child notes SIGTERM when it gets to run, which on a loaded machine is a while after the
+    # launcher sent it (seen: 0.19 s), so the SIGTERM -> SIGKILL wait looks that much shorter
+    assert t_term - 0.5 <= t_dead - t[("deaf", "SIGTERM")] <= t_term + slack
     assert t_int * 0.95 <= t[("termable", "SIGTERM")] - t[("termable", "SIGINT")] <= t_int + slack
     assert t_end - t0 <= 2 * t_int + t_term + 4 * slack
     final = run.run_yaml()
