@@ -258,6 +258,34 @@ class GoalRejected(RuntimeError):
     """The action server refused the goal."""
 
 
+def call_in_executor(node, fn, timeout: float = 30.0):
+    """Run ``fn()`` on the thread that spins ``node`` and return its value; call it from a worker
+    thread only. rclpy's ActionClient sends a goal (or result) request and only then registers its
+    sequence number, without a lock: a response taken by the executor in between is dropped
+    ("Ignoring unexpected goal response") and the goal's future never completes (seen: a sense
+    waiting 300 s on its sonar scan). Sending from the executor's own thread closes that gap."""
+    import threading
+
+    ex = node.executor
+    if ex is None:
+        return fn()
+    done = threading.Event()
+    box: dict = {}
+
+    def run():
+        try:
+            box["value"] = fn()
+        except BaseException as e:  # noqa: BLE001 - handed back to the caller
+            box["error"] = e
+        done.set()
+    ex.create_task(run)
+    if not done.wait(timeout):
+        raise TimeoutError(f"the executor did not run the call within {timeout:g} s")
+    if "error" in box:
+        raise box["error"]
+    return box["value"]
+
+
 def run_action(client, goal, timeout: float, attempts: int = 1):
     """Send ``goal`` on action ``client`` from a worker thread (the node spins in an executor
     elsewhere) and block until its result, at most ``timeout`` wall seconds per attempt. A goal
@@ -282,7 +310,7 @@ def run_action(client, goal, timeout: float, attempts: int = 1):
         h.get_result_async().add_done_callback(on_result)
 
     for _ in range(max(1, int(attempts))):
-        client.send_goal_async(goal).add_done_callback(on_goal)
+        call_in_executor(client._node, lambda: client.send_goal_async(goal)).add_done_callback(on_goal)
         if done.wait(timeout):
             break
     else:

@@ -59,7 +59,8 @@ from std_srvs.srv import Trigger
 
 from mobi_common import se2
 from mobi_common.description import load_robot
-from mobi_common.node_util import LATCHED_QOS, RELIABLE_QOS, SENSOR_QOS, Diagnostics, declare_settings, run_node
+from mobi_common.node_util import (LATCHED_QOS, RELIABLE_QOS, SENSOR_QOS, Diagnostics, call_in_executor,
+                                   declare_settings, run_node)
 from mobi_interfaces.action import FollowPath, GoTo, Sense
 from mobi_interfaces.msg import EStop, WorldModel
 
@@ -261,7 +262,7 @@ class PlannerNode(Node):
         def accepted():
             return [f.result() for f in sent if f.done() and f.result().accepted]
         for _ in range(6):
-            f = client.send_goal_async(goal)
+            f = call_in_executor(self, lambda: client.send_goal_async(goal))
             f.add_done_callback(lambda _f: ev.set())
             sent.append(f)
             if ev.wait(self.s.accept_timeout):
@@ -276,17 +277,17 @@ class PlannerNode(Node):
         if not ok:
             raise MissionFailed(f"{what}: rejected")
         for h in ok[1:]:                    # more than one copy accepted: keep the first
-            h.cancel_goal_async()
+            call_in_executor(self, h.cancel_goal_async)
         return ok[0]
 
     def _result(self, handle, timeout: float, what: str, gh=None):
         ev = threading.Event()
-        fut = handle.get_result_async()
+        fut = call_in_executor(self, handle.get_result_async)
         fut.add_done_callback(lambda _f: ev.set())
         deadline = time.monotonic() + timeout
         while not ev.wait(0.2):
             if gh is not None and gh.is_cancel_requested:
-                handle.cancel_goal_async()
+                call_in_executor(self, handle.cancel_goal_async)
             if time.monotonic() > deadline:
                 raise MissionFailed(f"{what}: no result within {timeout:g} s")
         return fut.result().result
