@@ -59,3 +59,10 @@ nodes:
     restart: on-failure
     max_restarts: 3
     restart_delay: 0.5
+  - name: viewer
+    module: mobi_viewer.viewer_node
+    host: offboard               # the Lisp machine's graphical status display (docs/viewer.md)
+    params: [pkg://mobi_viewer/config/viewer.yaml]
+    restart: on-failure
+    max_restarts: 3
+    restart_delay: 0.5
