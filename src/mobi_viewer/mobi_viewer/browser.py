@@ -90,12 +90,8 @@ class Page:
     exceptions are collected in ``errors`` by a reader thread."""
 
     def __init__(self, ws_url: str, timeout: float):
-        import warnings
-
         from websockets.sync.client import connect
-        with warnings.catch_warnings():        # used without `with`: closed by close()
-            warnings.simplefilter("ignore", DeprecationWarning)
-            self.ws = connect(ws_url, max_size=None, open_timeout=timeout)
+        self.ws = connect(ws_url, legacy=True, max_size=None, open_timeout=timeout)
         self.timeout = timeout
         self._id = 0
         self._lock = threading.Lock()

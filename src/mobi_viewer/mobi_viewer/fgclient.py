@@ -1,7 +1,8 @@
 """A small Foxglove WebSocket client (subprotocol ``foxglove.sdk.v1``), as Foxglove itself talks
 to the viewer: read ``serverInfo`` and ``advertise``, ``subscribe`` to channels by topic, and
 decode the binary ``messageData`` frames: JSON channels with ``json``, protobuf channels with the
-FileDescriptorSet the server advertised (the ``protobuf`` package's descriptor pool). For tests,
+FileDescriptorSet the server advertised (the ``protobuf`` package's descriptor pool: decoded
+protobuf messages are message objects, JSON ones dicts). For tests,
 benchmarks and a look from the command line:
 
     python -m mobi_viewer.fgclient ws://127.0.0.1:8765 [--seconds 5]
@@ -22,12 +23,8 @@ OP_TIME = 0x02
 
 class FoxgloveClient:
     def __init__(self, url: str, timeout: float = 10.0):
-        import warnings
-
         from websockets.sync.client import connect
-        with warnings.catch_warnings():        # used without `with`: closed by close()
-            warnings.simplefilter("ignore", DeprecationWarning)
-            self.ws = connect(url, subprotocols=[SUBPROTOCOL], open_timeout=timeout, max_size=None)
+        self.ws = connect(url, legacy=True, subprotocols=[SUBPROTOCOL], open_timeout=timeout, max_size=None)
         self.server_info: dict = {}
         self.channels: dict[int, dict] = {}          # id -> advertised channel
         self.by_topic: dict[str, dict] = {}
@@ -131,17 +128,12 @@ def _decoder(ch: dict) -> Callable[[bytes], Any]:
     if enc == "json":
         return lambda b: json.loads(b.decode("utf-8"))
     if enc == "protobuf":
-        from google.protobuf import descriptor_pb2, descriptor_pool, json_format, message_factory
+        from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
         fds = descriptor_pb2.FileDescriptorSet.FromString(base64.b64decode(ch["schema"]))
         pool = descriptor_pool.DescriptorPool()
         for f in fds.file:
             pool.Add(f)
-        cls = message_factory.GetMessageClass(pool.FindMessageTypeByName(ch["schemaName"]))
-
-        def dec(b: bytes):
-            m = cls.FromString(b)
-            return json_format.MessageToDict(m, preserving_proto_field_name=True)
-        return dec
+        return message_factory.GetMessageClass(pool.FindMessageTypeByName(ch["schemaName"])).FromString
     raise ValueError(f"channel {ch['topic']}: encoding {enc!r} is not decoded here")
 
 
