@@ -43,6 +43,52 @@ def test_demo_as_the_readme_gives_it(tmp_path):
     assert len(runs) == 1 and (runs[0] / "bag" / "metadata.yaml").is_file()
     for name in ("sim", "base", "stereo", "sonar", "worldmodel", "planner"):
         assert (runs[0] / f"{name}.log").is_file(), name
+    _check_report(runs[0], out)
+
+
+#: the figures `mobi report` writes for a bag of the whole mission (docs/report.md)
+REPORT_FIGURES = ("route", "fig7_sonar", "fig9_stereo", "fig10_uncertainty", "fig11_map", "events", "rates")
+
+
+def _check_report(run: Path, out: str) -> None:
+    """The demo ended by writing `mobi report` of its own bag: every figure, and metrics.json's
+    numbers equal to what the demo printed (at the printed precision)."""
+    rep = run / "report"
+    assert f"[demo] report: {rep / 'report.md'}" in out, out[-3000:]
+    m = json.loads((rep / "metrics.json").read_text())
+    md = (rep / "report.md").read_text()
+    assert not m["bag"]["damaged"], m["bag"]["problems"]
+    assert list(m["figures"])[:len(REPORT_FIGURES)] == list(REPORT_FIGURES), (m["figures"], m["figures_not_drawn"])
+    for name in REPORT_FIGURES:
+        png = (rep / f"{name}.png").read_bytes()
+        assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 20_000, name
+        assert f"![{name}]({name}.png)" in md, name
+
+    def close(value, printed: str):       # equal at the printed precision (half a unit of its last digit)
+        unit = 10.0 ** -len(printed.split(".")[1]) if "." in printed else 1.0
+        return abs(value - float(printed)) <= 0.6 * unit
+    num = r"\s*(-?[\d.]+)"
+    pose = rf"\({num},{num},{num} deg\)"
+    tr = re.search(rf"\[demo\] truth\s+{pose} in map", out)
+    f = m["final"]
+    assert tr and all(close(f["truth"][k], v) for k, v in zip(("x", "y", "theta_deg"), tr.groups())), (tr, f["truth"])
+    for key, label in (("odometry", "odometry alone"), ("filtered", "filtered")):
+        g = re.search(rf"\[demo\] {label}\s+{pose}\s+error to truth{num} cm,{num} deg", out)
+        e = f[key]
+        assert g and all(close(v, p) for v, p in zip((e["x"], e["y"], e["theta_deg"], e["error"]["pos_cm"],
+                                                          e["error"]["heading_deg"]), g.groups())), (label, g, e)
+    s = re.search(r"stops sensed and merged: (\d+) frames \((\d+) merges\), (\d+) points, (\d+) seen from more "
+                  r"than one stop; (\d+) walls, (\d+) halls, (\d+) doors found", out)
+    c = m["map"]
+    assert s and [int(v) for v in s.groups()] == [c[k] for k in ("frames", "merges", "points", "merged_points",
+                                                                  "walls", "halls", "doors")], (s, c)
+    goal = re.search(rf"final pose to office_105's goal pose \(1\.2 m in through door_105\):{num} cm,{num} deg", out)
+    assert goal and m["goal"]["door"] == "door_105"
+    assert close(m["goal"]["pos_cm"], goal.group(1)) and close(m["goal"]["heading_deg"], goal.group(2)), (goal, m["goal"])
+    assert m["mission"]["success"] is True and m["mission"]["place"] == "office_105"
+    assert len(m["stops"]) == c["frames"]
+    # the pose before each merge is found on worldmodel/pose (one may be missed if the node was busy)
+    assert sum(1 for s in m["stops"][1:] if s["before"]) >= c["frames"] - 2, m["stops"]
 
 
 def test_experiment_loop_seeds_writes_metrics_and_figure(tmp_path):

@@ -25,6 +25,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("mobi_launch.demo", "run the main job: the paper's mission to a named office (demo --help)"),
     "loop": ("mobi_launch.odometry_loop", "drive a rectangular loop on odometry alone, in lockstep (loop --help)"),
     "bag": ("mobi_bag.cli", "record, play and inspect MCAP bags (bag record|play|info --help)"),
+    "report": ("mobi_bag.report", "a recorded run's report: figures, metrics and rates from its bag (report --help)"),
     "experiment": ("mobi_launch.experiment", "many-seed measurements writing metrics and figures (experiment --help)"),
     "topic": ("mobi_cli.topic", "topics: list|info|type|find|echo|hz|bw|pub, as ros2 topic (topic --help)"),
     "node": ("mobi_cli.node", "nodes: list|info, as ros2 node"),

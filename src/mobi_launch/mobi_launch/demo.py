@@ -11,7 +11,8 @@ it by guarded creep to the room's goal pose.
 Progress is printed as it goes (the planner's feedback). At the end it reports: odometry alone
 against the filtered pose at the goal, each against the simulator's truth; the error of the final
 pose to the room's goal pose (from the world file's door: the truth, read here only to report);
-the route taken; the number of stops merged; and where the bag and the logs are. The simulator's
+the route taken; the number of stops merged; and where the bag and the logs are; then it writes
+`mobi report` of the bag into <run-dir>/report (docs/report.md). The simulator's
 truth (`sim/ground_truth`, the world file) is read by the demo only to report, never by a robot
 node.
 """
@@ -28,34 +29,11 @@ from pathlib import Path
 
 import numpy as np
 
+from mobi_bag.report_metrics import in_start_frame, true_goal_pose  # noqa: F401 (shared with mobi report)
+from mobi_bag.report_metrics import pose_of as _pose_of
+
 DEMO_DOC = __doc__
 DEFAULT_GOAL = "office_105"
-
-
-def _pose_of(odom_msg) -> np.ndarray:
-    p = odom_msg.pose.pose
-    yaw = 2.0 * math.atan2(p.orientation.z, p.orientation.w)
-    return np.array([p.position.x, p.position.y, math.atan2(math.sin(yaw), math.cos(yaw))])
-
-
-def true_goal_pose(world, door_id: str, depth: float) -> np.ndarray:
-    """The room's goal pose in the world's frame: ``depth`` in through the door's centre on its
-    axis, facing in (the side of the door that is inside its room)."""
-    from mobi_sim.world import point_in_polygon
-
-    d = next(d for d in world.doors if d["id"] == door_id)
-    c = np.asarray(d["center"], float)
-    n = np.asarray(d["normal"], float)
-    room = world.rooms.get(d["leads_to"])
-    if room is not None and not point_in_polygon(c + 0.5 * n, np.asarray(room)):
-        n = -n
-    p = c + depth * n
-    return np.array([p[0], p[1], math.atan2(n[1], n[0])])
-
-
-def in_start_frame(start_world: np.ndarray, pose_world: np.ndarray) -> np.ndarray:
-    from mobi_common import se2
-    return se2.compose(se2.inverse(start_world), pose_world)
 
 
 def parser() -> argparse.ArgumentParser:
@@ -74,6 +52,8 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--run-dir", default=None, help="run directory (default runs/demo-<time>)")
     ap.add_argument("--timeout", type=float, default=900.0, help="wall-clock limit [s]")
     ap.add_argument("--no-record", action="store_true", help="do not record the run as an MCAP bag")
+    ap.add_argument("--no-report", action="store_true",
+                    help="do not write the report of the bag (report.md, metrics.json, figures) into <run-dir>/report")
     ap.add_argument("--set", action="append", default=[], dest="sets", metavar="NODE.PARAM=VALUE",
                     help="passed to the launcher (repeatable)")
     return ap
@@ -129,11 +109,27 @@ def main(argv: list[str] | None = None) -> int:
     bag = run_dir / "bag"
     if record and bag.exists():
         print(f"[demo] bag: {bag}  (inspect with: scripts/mobi bag info {bag})")
+        if not args.no_report:
+            _report(bag, run_dir / "report", args)
     print(f"[demo] logs: {run_dir}  (wall {time.monotonic() - t0:.0f} s)")
     return code
 
 
+def _report(bag: Path, out: Path, args) -> None:
+    """`mobi report` of the run's own bag into the run directory (docs/report.md)."""
+    from mobi_bag.report import make_report, summary_line
+
+    print(f"[demo] writing the report of the bag (scripts/mobi report {bag} --out {out}) ...", flush=True)
+    try:
+        m = make_report(bag, out, goal=args.goal, world=args.world, plan=_plan_path(args))
+    except Exception as e:                     # the report must not hide the mission's outcome
+        print(f"[demo] (no report: {type(e).__name__}: {e})")
+        return
+    print(f"[demo] report: {out / 'report.md'} ({summary_line(m, out).split(': ', 1)[1]})", flush=True)
+
+
 def _mission(probe, args, launcher, record: bool, t0: float) -> int:
+    from geometry_msgs.msg import TransformStamped
     from nav_msgs.msg import Odometry
     from rclpy.action import ActionClient
     from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -148,6 +144,7 @@ def _mission(probe, args, launcher, record: bool, t0: float) -> int:
     probe.subscribe("sim/ground_truth", Odometry, qos=deep, keep=50)
     probe.subscribe("worldmodel/map", WorldModel, qos=LATCHED_QOS)
     probe.subscribe("base/estop", EStop, qos=LATCHED_QOS, keep=10)
+    probe.subscribe("worldmodel/map_to_odom", TransformStamped, qos=LATCHED_QOS, keep=10)
     client = probe.in_spin(lambda: ActionClient(probe.node, GoTo, "planner/go_to"))
     print("[demo] waiting for the planner ...", flush=True)
     probe.wait_for(lambda: (client.server_is_ready() and probe.last("sim/ground_truth") is not None
@@ -192,42 +189,47 @@ def _mission(probe, args, launcher, record: bool, t0: float) -> int:
         print(f"[demo] the launcher stopped during the mission (code {launcher.returncode})")
         return 1
     res = fut.result().result
-    # the robot at rest after the mission: the latest odometry and truth
+    # the robot at rest after the mission (it may still settle from its last turn): the latest
+    # odometry and truth, and the filtered pose map->odom + odometry, as `mobi report` takes them
+    # from the bag's last messages
+    from mobi_bag.report_metrics import at_rest
+
+    def settled():
+        return all(at_rest([_pose_of(m) for m in probe.messages[t][-50:]]) for t in ("odom", "sim/ground_truth"))
+    try:
+        probe.wait_for(settled, 30.0, "the robot at rest")
+    except TimeoutError:
+        print("[demo] (the robot has not come to rest within 30 s: the final numbers are taken now)")
     od, gt = probe.last("odom"), probe.last("sim/ground_truth")
-    wm = probe.last("worldmodel/map")
+    wm, m2o = probe.last("worldmodel/map"), probe.last("worldmodel/map_to_odom")
     print(f"[demo] {'ARRIVED' if res.success else 'FAILED'}: {res.message}")
     print(f"[demo] route taken (building level): {' -> '.join(res.route) or '-'}")
-    true_now = in_start_frame(truth0, _pose_of(gt))
-    odo = _pose_of(od)                         # odom starts where map does (the robot's start)
+    from mobi_bag.report_metrics import format_error, goal_pose_error, map_counts
+    from mobi_bag.report_metrics import final_errors as _final
     est = np.array([res.final_pose.x, res.final_pose.y, res.final_pose.theta])
+    if m2o is not None:                        # the planner's pose_map(), with the odometry at rest
+        tr = m2o.transform
+        est = se2.compose([tr.translation.x, tr.translation.y, 2.0 * math.atan2(tr.rotation.z, tr.rotation.w)],
+                          _pose_of(od))
+    fin = _final(truth0, _pose_of(gt), _pose_of(od), est if (wm is not None and wm.frames) else None)
+    true_now = in_start_frame(truth0, _pose_of(gt))
 
-    def err(a, b):
-        d = se2.difference(a, b)
-        return f"{100 * math.hypot(d[0], d[1]):5.1f} cm, {math.degrees(d[2]):5.2f} deg"
-    print(f"[demo] truth          ({true_now[0]:7.3f}, {true_now[1]:7.3f}, {math.degrees(true_now[2]):6.1f} deg) in map")
-    print(f"[demo] odometry alone ({odo[0]:7.3f}, {odo[1]:7.3f}, {math.degrees(odo[2]):6.1f} deg)  error to truth {err(odo, true_now)}")
-    if wm is not None and wm.frames:
-        print(f"[demo] filtered       ({est[0]:7.3f}, {est[1]:7.3f}, {math.degrees(est[2]):6.1f} deg)  error to truth {err(est, true_now)}")
-        merged = sum(p.observations > 1 for p in wm.points)
-        print(f"[demo] stops sensed and merged: {len(wm.frames)} frames ({max(0, len(wm.frames) - 1)} merges), "
-              f"{len(wm.points)} points, {merged} seen from more than one stop; "
-              f"{sum(o.kind == o.KIND_WALL for o in wm.objects)} walls, {sum(o.kind == o.KIND_HALL for o in wm.objects)} halls, "
-              f"{sum(o.kind == o.KIND_DOOR for o in wm.objects)} doors found")
+    def line(p):
+        return f"({p['x']:7.3f}, {p['y']:7.3f}, {p['theta_deg']:6.1f} deg)"
+    print(f"[demo] truth          {line(fin['truth'])} in map")
+    print(f"[demo] odometry alone {line(fin['odometry'])}  error to truth {format_error(fin['odometry']['error'])}")
+    if fin["filtered"] is not None:
+        print(f"[demo] filtered       {line(fin['filtered'])}  error to truth {format_error(fin['filtered']['error'])}")
+        c = map_counts(wm)
+        print(f"[demo] stops sensed and merged: {c['frames']} frames ({c['merges']} merges), "
+              f"{c['points']} points, {c['merged_points']} seen from more than one stop; "
+              f"{c['walls']} walls, {c['halls']} halls, {c['doors']} doors found")
     if res.success:
         try:
-            from mobi_planner.plan import load_plan
-            from mobi_sim.world import load_world
-            world = load_world(args.world)
-            plan = load_plan(_plan_path(args))
-            room = plan.rooms.get(args.goal)
-            door = room.doors[0] if room is not None else None
-            door = next((d for d in (room.doors if room else ()) if d in res.message), door)
-            if door is not None:
-                g_world = true_goal_pose(world, door, room.goal_depth)
-                g_map = in_start_frame(truth0, g_world)
-                d = se2.difference(true_now, g_map)
-                print(f"[demo] final pose to {args.goal}'s goal pose ({room.goal_depth:g} m in through {door}): "
-                      f"{100 * math.hypot(d[0], d[1]):.1f} cm, {math.degrees(d[2]):.1f} deg (truth)")
+            g = goal_pose_error(args.world, _plan_path(args), args.goal, truth0, true_now, hint=res.message)
+            if g is not None:
+                print(f"[demo] final pose to {args.goal}'s goal pose ({g['depth']:g} m in through {g['door']}): "
+                      f"{g['pos_cm']:.1f} cm, {g['heading_deg']:.1f} deg (truth)")
         except Exception as e:                 # the report must not hide the mission's outcome
             print(f"[demo] (no goal-pose error: {type(e).__name__}: {e})")
     es = probe.last("base/estop")
