@@ -19,6 +19,12 @@ pytestmark = [
     pytest.mark.skipif(not module_exists("mobi_worldmodel.worldmodel_node"), reason="needs mobi_worldmodel.worldmodel_node"),
 ]
 
+#: tf2_msgs/msg/TFMessage's type hash in ROS 2 Jazzy, as upstream generates it: the RIHS01 hash of
+#: geometry2's tf2_msgs (branch jazzy, 0.36.x), which a Jazzy package's generated
+#: rosidl_generator_c description (``tf2_msgs__msg__TFMessage__EXPECTED_HASH``) carries as bytes
+#: e3 69 d0 f0 ..., and which rosbags' ROS2_JAZZY type store (Typestore.hash_rihs01) computes alike.
+UPSTREAM_TFMESSAGE_HASH = "RIHS01_e369d0f05a23ae52508854b66f6aa0437f3449d652e8cbf22d5abe85d020f087"
+
 WAIT = 120.0          # [s] wall, per step, on a loaded 2-core machine
 STOPS = 5             # stops 1.2 m apart along corridor_1 (4 legs)
 SPACING = 1.2         # [m]
@@ -53,6 +59,10 @@ def test_stop_and_sense_along_the_hallway_beats_odometry(launched):
     probe.subscribe("worldmodel/map", WorldModel, LATCHED_QOS)
     probe.subscribe("worldmodel/pose", PoseWithCovarianceStamped, RELIABLE_QOS, keep=5000)
     probe.subscribe("worldmodel/map_to_odom", TransformStamped, LATCHED_QOS)
+    from mobi_common.tf_pub import TF_QOS, TF_STATIC_QOS
+    from tf2_msgs.msg import TFMessage   # the upstream type, as any tf2 user subscribes
+    probe.subscribe("/tf", TFMessage, QoSProfile(depth=20000, reliability=ReliabilityPolicy.RELIABLE), keep=100000)
+    probe.subscribe("/tf_static", TFMessage, TF_STATIC_QOS)
     follow = probe.in_spin(lambda: ActionClient(probe.node, FollowPath, "base/follow_path"))
     sense = probe.in_spin(lambda: ActionClient(probe.node, Sense, "worldmodel/sense"))
     probe.wait_for(lambda: follow.server_is_ready() and sense.server_is_ready() and probe.last("odom")
@@ -135,5 +145,52 @@ def test_stop_and_sense_along_the_hallway_beats_odometry(launched):
     T_mo = np.array([tf.transform.translation.x, tf.transform.translation.y,
                      2 * math.atan2(tf.transform.rotation.z, tf.transform.rotation.w)])
     np.testing.assert_allclose(se2.compose(T_mo, _pose(probe.last("odom")))[:2], est[:2], atol=2e-3)
+    _check_tf(probe)
     print(f"wall time {time.monotonic() - t0:.1f} s")
     assert stack.stop() == 0
+
+
+def _yaw(q) -> float:
+    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+
+
+def _check_tf(probe) -> None:
+    """/tf and /tf_static: the upstream type hash on the wire, the static sensor frames, and
+    map->odom->base_link composed at each worldmodel/pose's stamp equal to that pose (1e-9)."""
+    from mobi_common import se2
+    for topic in ("/tf", "/tf_static"):
+        infos = probe.node.get_publishers_info_by_topic(topic)
+        assert infos, f"no publisher of {topic}"
+        for info in infos:
+            assert info.topic_type == "tf2_msgs/msg/TFMessage"
+            h = info.topic_type_hash
+            assert f"RIHS0{h.version}_{h.value.hex()}" == UPSTREAM_TFMESSAGE_HASH, (topic, info.node_name)
+    static = probe.wait_for(lambda: probe.last("/tf_static"), WAIT, "/tf_static")
+    kids = {t.child_frame_id: t for t in static.transforms}
+    assert {f"sonar_{k}" for k in range(12)} | {f"bumper_{k}" for k in range(12)} | {"camera_left", "camera_right", "head_base"} <= set(kids)
+    assert kids["sonar_3"].transform.translation.y == pytest.approx(0.325) and kids["camera_left"].header.frame_id == "pan_tilt"
+    # map->odom comes with each worldmodel/pose at its stamp; a stop republishes a stamp's pose (and
+    # map->odom) with the merge's correction, so pair the k-th of each stamp with the k-th
+    m2o, o2b, heads = {}, {}, 0
+    for msg in probe.messages["/tf"]:
+        for t in msg.transforms:
+            key = (t.header.stamp.sec, t.header.stamp.nanosec)
+            v = np.array([t.transform.translation.x, t.transform.translation.y, _yaw(t.transform.rotation)])
+            if (t.header.frame_id, t.child_frame_id) == ("map", "odom"):
+                m2o.setdefault(key, []).append(v)
+            elif (t.header.frame_id, t.child_frame_id) == ("odom", "base_link"):
+                o2b[key] = v
+            elif t.child_frame_id == "pan_tilt":
+                heads += 1
+    assert heads > 0 and len(o2b) > 100 and len(m2o) > 10, (heads, len(o2b), len(m2o))
+    checked, worst, seen = 0, 0.0, {}
+    for p in probe.messages["worldmodel/pose"]:
+        key = (p.header.stamp.sec, p.header.stamp.nanosec)
+        k = seen[key] = seen.get(key, -1) + 1
+        if key in o2b and k < len(m2o.get(key, [])):
+            chain = se2.compose(m2o[key][k], o2b[key])
+            d = se2.difference(chain, _pose(p))
+            worst = max(worst, float(np.max(np.abs(d))))
+            checked += 1
+    print(f"/tf: map->odom->base_link against worldmodel/pose at {checked} stamps: worst {worst:.2e}")
+    assert checked >= 10 and worst < 1e-9, (checked, worst)

@@ -62,7 +62,9 @@ from rclpy.qos import QoSProfile
 from rclpy.time import Time
 from sensor_msgs.msg import JointState
 
+from mobi_common import tf_frames
 from mobi_common.description import DescriptionError, RobotGeometry, load_robot
+from mobi_common.tf_pub import TFPublisher, transform_msg
 from mobi_common.node_util import (Diagnostics, SubscriptionWaiter, create_draining_subscription,
                                    declare_settings, run_node, take_queued)
 from mobi_interfaces.msg import FrameTransform
@@ -90,6 +92,9 @@ class BaseSettings:
         "description": "name of the frame the first base/new_frame call is relative to"})
     planar_variance: float = field(default=1e-6, metadata={
         "description": "variance given to z, roll, pitch in the 6x6 covariances (flat floor) [m^2, rad^2]"})
+    publish_tf: bool = field(default=True, metadata={
+        "description": "publish odom->base_link and the head's pan/tilt on /tf with every odom, and the sensor "
+                       "frames of the robot description on /tf_static (docs/tf.md)"})
     lockstep: bool = field(default=False, metadata={
         "description": "lockstep participant: answer every wheels/state tick with the wheel command for the "
                        "next period, stamped with the tick (control runs on ticks, not on a timer)"})
@@ -210,6 +215,11 @@ class BaseNode(Node):
         self._odom_msg.header.frame_id = self.settings.odom_frame
         self._odom_msg.child_frame_id = self.settings.base_frame
         self._cmd_msg = JointState(name=list(self.wheel_names))
+        self._robot = robot
+        self.tf = None
+        if self.settings.publish_tf:
+            self.tf = TFPublisher(self, static=tf_frames.static_frames(robot, self.settings.base_frame))
+            self.create_subscription(JointState, topics.PAN_TILT_STATE, self._on_pan_tilt, topics.PAN_TILT_STATE_QOS)
         self.tick_inputs = TickInputs()
         self._odom_later = False
         self._odom_pending = None
@@ -423,6 +433,21 @@ class BaseNode(Node):
         m.twist.twist.angular.z = float(twist[2])
         m.twist.covariance = pose_cov_6x6(twist_cov, s.planar_variance)
         self.odom_pub.publish(m)
+        if self.tf is not None:     # the same pose and stamp as the odom message, bit for bit
+            t = transform_msg(stamp, tf_frames.Frame(s.odom_frame, s.base_frame, (float(p[0]), float(p[1]), 0.0), q))
+            self.tf.send([t])
+
+    def _on_pan_tilt(self, msg: JointState) -> None:
+        """The head's joints on /tf (head_base -> pan_tilt); a malformed state is counted and dropped."""
+        try:
+            pan, tilt = (float(msg.position[list(msg.name).index(j)]) for j in ("pan", "tilt"))
+        except (ValueError, IndexError):
+            self.diag.reject("bad_pan_tilt", "pan_tilt/state without pan and tilt positions")
+            return
+        if not (math.isfinite(pan) and math.isfinite(tilt)):
+            self.diag.reject("bad_pan_tilt", "pan_tilt/state with a non-finite angle")
+            return
+        self.tf.send([transform_msg(msg.header.stamp, tf_frames.head_frame(self._robot, pan, tilt))])
 
     # ---- control loop ------------------------------------------------------------------------
     def _control(self, tick=None) -> None:

@@ -28,12 +28,15 @@ ESTOP = "base/estop"
 RESET_ESTOP = "base/reset_estop"
 #: action mobi_interfaces/FollowPath
 FOLLOW_PATH = "base/follow_path"
+#: sensor_msgs/JointState pan, tilt [rad] of the head (for its frame on /tf)
+PAN_TILT_STATE = "pan_tilt/state"
 
 #: inputs: best effort so that a reliable or a best-effort publisher both match
 #: reliable: in lockstep every wheels/state is a tick the base must answer (a lost one stalls the run)
 WHEELS_STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50,
                               reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 CMD_VEL_QOS = SENSOR_QOS
+PAN_TILT_STATE_QOS = SENSOR_QOS
 #: outputs
 #: published like a sensor stream (reliable, deep history): a recorder that falls behind at rate 0
 #: still gets every command (a keep-last 10 writer overwrote samples a slow reader had not acked)

@@ -220,6 +220,8 @@ from sensor_msgs.msg import JointState  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
 from mobi_common.description import load_robot  # noqa: E402
+from mobi_common.tf_frames import Frame  # noqa: E402
+from mobi_common.tf_pub import TFPublisher, transform_msg  # noqa: E402
 from mobi_common.node_util import Diagnostics, GoalRejected, declare_settings, run_action, run_node, wait_until  # noqa: E402
 from mobi_interfaces.action import RotationalScan, Sense  # noqa: E402
 from mobi_interfaces.msg import FrameTransform, Gaussian2, VerticalEdgeArray, WorldModel, WorldPoint  # noqa: E402
@@ -253,6 +255,7 @@ class WorldModelNodeSettings:
     capture_attempts: int = field(default=3, metadata={"description": "captures tried per view (a pair from before the head settled is retaken)"})
     service_timeout: float = field(default=15.0, metadata={"description": "wait for base/new_frame [s, wall]"})
     scan_timeout: float = field(default=600.0, metadata={"description": "wait for a sonar rotational scan [s, wall]"})
+    publish_tf: bool = field(default=True, metadata={"description": "publish map->odom on /tf with every worldmodel/pose (same stamp; docs/tf.md)"})
     pose_rate: float = field(default=10.0, metadata={"description": "worldmodel/pose between stops, at most [Hz, odom stamps] (0: at stops only)"})
     planar_variance: float = field(default=1e-6, metadata={"description": "variance of z, roll, pitch in the 6x6 pose covariance"})
     coarse_gate_scale: float = field(default=25.0, metadata={
@@ -345,6 +348,7 @@ class WorldModelNode(Node):
         self.pose_pub = self.create_publisher(PoseWithCovarianceStamped, topics.POSE, topics.POSE_QOS)
         self.map_pub = self.create_publisher(WorldModel, topics.MAP, topics.MAP_QOS)
         self.m2o_pub = self.create_publisher(TransformStamped, topics.MAP_TO_ODOM, topics.MAP_TO_ODOM_QOS)
+        self.tf = TFPublisher(self) if self.s.publish_tf else None
         self.marker_pub = (self.create_publisher(MarkerArray, topics.MARKERS, topics.MARKERS_QOS)
                            if MarkerArray is not None else None)
         self.cmd_pub = self.create_publisher(JointState, topics.PAN_TILT_COMMAND, topics.COMMAND_QOS)
@@ -642,6 +646,8 @@ class WorldModelNode(Node):
             q = _yaw_quat(float(self.T_map_odom[2]))
             tf.transform.rotation.x, tf.transform.rotation.y, tf.transform.rotation.z, tf.transform.rotation.w = q
             self.m2o_pub.publish(tf)
+            if self.tf is not None:
+                self.tf.send([tf])
         else:
             self.T_map_odom = None
         self.pose_pub.publish(self._pose_msg(stamp, X, CX))
@@ -702,11 +708,15 @@ class WorldModelNode(Node):
             if self.T_map_odom is None or self._stop_pose is None or not self.odom_at or self.odom_at[-1] is None:
                 return
             est_pose, est_cov = self._stop_pose
+            T = None if self.T_map_odom is None else np.array(self.T_map_odom)
             O_i, C_i = np.asarray(self.odom_at[-1][0]), np.asarray(self.odom_at[-1][1])
         rel = se2.compose(se2.inverse(O_i), pose)
         Crel = relative_odometry_cov(O_i, C_i, cov)
         X, C = se2.compose_cov(est_pose, est_cov, rel, Crel)
         self.pose_pub.publish(self._pose_msg(_time(t), X, C))
+        if self.tf is not None and T is not None:   # map->odom again at this stamp: tf2 lookups at t find it
+            self.tf.send([transform_msg(_time(t), Frame(self.s.map_frame, self.s.odom_frame,
+                                                        (float(T[0]), float(T[1]), 0.0), _yaw_quat(float(T[2]))))])
 
     def _markers(self, est, stats, stamp):
         arr = MarkerArray()
