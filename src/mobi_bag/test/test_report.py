@@ -315,3 +315,21 @@ def test_cdr_fast_paths_equal_rclpy_deserialisation():
         b = BumperState(pressed=[bool(v) for v in rng.integers(0, 2, 12)])
         b.header.frame_id = "x" * n
         assert list(report.cdr_bumpers(serialize_message(b))) == list(b.pressed)
+
+
+def test_progress_bar_on_long_bags_only():
+    import io
+
+    s = io.StringIO()
+    p = report.Progress(5000, "reading b", stream=s, every=0.0)
+    for _ in range(5000):
+        p.step()
+    p.close()
+    out = s.getvalue()
+    assert "[report] reading b [" in out and " 50% 2,500/5,000 messages" in out
+    assert out.endswith("[" + "#" * 30 + "] 100% 5,000/5,000 messages\n")
+    s = io.StringIO()
+    q = report.Progress(100, "reading b", stream=s, every=0.0)
+    q.step(100)
+    q.close()
+    assert s.getvalue() == ""                       # a short bag: no bar
