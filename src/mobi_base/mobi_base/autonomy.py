@@ -158,9 +158,10 @@ class BaseAutonomy:
     def on_sonar(self, msg: Range) -> None:
         fid = msg.header.frame_id
         try:
-            if not fid.startswith(self.sonar_prefix):
-                raise ValueError(f"frame_id '{fid}' does not start with '{self.sonar_prefix}'")
-            k = int(fid[len(self.sonar_prefix):])
+            index = fid[len(self.sonar_prefix):]
+            if not fid.startswith(self.sonar_prefix) or not (index.isascii() and index.isdigit()):
+                raise ValueError(f"frame_id '{fid[:80]}' is not '{self.sonar_prefix}<index>'")
+            k = int(index)
             st = msg.header.stamp
             self.guard.update(k, float(msg.range), st.sec + 1e-9 * st.nanosec)
         except ValueError as e:
