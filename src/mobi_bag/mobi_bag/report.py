@@ -721,7 +721,8 @@ def parser() -> argparse.ArgumentParser:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("bag", help="a bag directory (rosbag2 MCAP) or one .mcap file")
     p.add_argument("--out", metavar="DIR", help="where to write report.md, metrics.json and the PNGs "
-                                                "(default: <bag>_report beside the bag)")
+                                                "(default: RUN/report for a bag RUN/bag, as the demo's; "
+                                                "else <bag>_report beside the bag)")
     p.add_argument("--goal", help="the mission's goal room, for the goal-pose error (default: the one the "
                                   "planner's go_to outcome in /rosout names)")
     p.add_argument("--world", help="world file for the goal-pose error (default: the run.yaml beside the "
