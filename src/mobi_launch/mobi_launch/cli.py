@@ -36,6 +36,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "teleop": ("mobi_cli.teleop", "drive the omni base from the keyboard (teleop --help)"),
     "sonar": ("mobi_sonar.cli", "rotational scans and their Fig 7 figure, from a bag or live (sonar --help)"),
     "plan": ("mobi_planner.cli", "a-priori plans: draft from a world file, check, show routes (plan --help)"),
+    "netns": ("mobi_launch.netns", "two hosts on one machine: network namespaces and a veth radio link, "
+                                   "its faults (netns up|down|loss|cut|restore|run --help)"),
 }
 
 
@@ -98,6 +100,9 @@ def launch_parser(prog: str = "mobi launch") -> argparse.ArgumentParser:
     p.add_argument("--run-dir", metavar="DIR", help="run directory (default runs/<UTC timestamp>/)")
     p.add_argument("--record", action="store_true",
                    help="record every topic into <run-dir>/bag with mobi_bag's recorder")
+    p.add_argument("--record-exclude", metavar="REGEX", default="",
+                   help="with --record: do not record the topics matching REGEX (e.g. the images an offboard "
+                        "host would otherwise pull across the link twice)")
     p.add_argument("--duration", metavar="S", type=_pos_float,
                    help="stop everything after S wall-clock seconds")
     p.add_argument("--host", choices=("robot", "offboard"),
@@ -180,7 +185,8 @@ def plan_launch(args: argparse.Namespace, environ: dict[str, str] | None = None)
         if not module_exists(RECORDER_MODULE):
             raise UsageError(f"--record: the bag recorder ({RECORDER_MODULE}) is not installed yet; "
                              f"launch without --record")
-        specs.insert(0, recorder_spec(run_dir / "bag", sim_time=profile.sim_node is not None))
+        specs.insert(0, recorder_spec(run_dir / "bag", sim_time=profile.sim_node is not None,
+                                      exclude=getattr(args, "record_exclude", "")))
     profile = dataclasses.replace(profile, nodes=tuple(specs))
     nodes = resolve_profile(profile, check_modules=not args.dry_run)
     if args.domain is not None:
@@ -232,7 +238,7 @@ def _plan_overrides(args, profile: Profile, overrides: dict, run_dir: Path) -> N
 RECORDER_NODE = "bag_recorder"
 
 
-def recorder_spec(bag_dir: Path, sim_time: bool) -> NodeSpec:
+def recorder_spec(bag_dir: Path, sim_time: bool, exclude: str = "") -> NodeSpec:
     """The recorder (``python -m mobi_bag.record -o BAG_DIR``, all topics) as one more supervised
     process: started first and so stopped last, stamping with /clock when a simulator runs."""
     args = ["-o", str(bag_dir), "--node-name", RECORDER_NODE]
@@ -273,6 +279,8 @@ def dispatch(command: str, argv: list[str],
     module = importer(module_name)
     main = getattr(module, "main", None)
     if not callable(main):
+    if exclude:
+        args += ["--exclude", exclude]
         print(f"mobi {command}: {module_name} has no main(argv)", file=sys.stderr)
         return EXIT_USAGE
     code = main(argv)

@@ -56,11 +56,17 @@ def parser() -> argparse.ArgumentParser:
                     help="do not write the report of the bag (report.md, metrics.json, figures) into <run-dir>/report")
     ap.add_argument("--set", action="append", default=[], dest="sets", metavar="NODE.PARAM=VALUE",
                     help="passed to the launcher (repeatable)")
+    ap.add_argument("--attach", action="store_true",
+                    help="start no launcher: run the mission against a stack already running on this "
+                         "ROS environment (its domain and DDS profile kept as they are), e.g. the onboard "
+                         "and offboard launchers of a two-host run (mobi_launch.two_hosts, docs/two_hosts.md)")
     return ap
 
 
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
+    if args.attach:
+        return _attached(args)
     from mobi_common.testing import Probe, isolated_ros_env, pick_domain_id
 
     domain = args.domain if args.domain is not None else pick_domain_id()
@@ -113,6 +119,33 @@ def main(argv: list[str] | None = None) -> int:
             _report(bag, run_dir / "report", args)
     print(f"[demo] logs: {run_dir}  (wall {time.monotonic() - t0:.0f} s)")
     return code
+
+
+class _NoLauncher:
+    """Stands for the launcher when the demo attaches to a running stack (it never exits)."""
+    returncode = None
+
+    def poll(self):
+        return None
+
+
+def _attached(args) -> int:
+    """The mission alone, against the launchers someone else started (``--attach``)."""
+    from mobi_common.testing import Probe
+
+    if args.run_dir:
+        Path(args.run_dir).mkdir(parents=True, exist_ok=True)
+    print(f"[demo] attached to the running stack (ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')})", flush=True)
+    t0 = time.monotonic()
+    probe = Probe("demo", use_sim_time=True)
+    try:
+        return _mission(probe, args, _NoLauncher(), not args.no_record, t0)
+    except TimeoutError as e:
+        print(f"[demo] gave up: {e}")
+        return 1
+    finally:
+        probe.close()
+        print(f"[demo] wall {time.monotonic() - t0:.0f} s", flush=True)
 
 
 def _report(bag: Path, out: Path, args) -> None:

@@ -27,6 +27,14 @@ Experiments:
                 Writes per-seed JSON, ``metrics.json``, Fig 11, Fig 10 and Fig 4 (docs/worldmodel.md).
 
     mobi experiment fig11 [--seeds 1-50] [--out DIR] [--world FILE]
+
+``two_hosts``   the mission (planner/go_to office_105, the demo's mission code) across two network
+                namespaces joined by a veth radio link with random packet loss (mobi_launch.two_hosts):
+                per seed and loss level, arrived, goal-pose error, mission sim and wall time, every
+                reliable topic's delivery on both sides. Writes ``metrics.json`` and ``two_hosts.png``
+                (docs/two_hosts.md). Needs root.
+
+    mobi experiment two_hosts [--seeds 1-5] [--loss 30] [--out DIR]
 """
 from __future__ import annotations
 
@@ -42,7 +50,9 @@ EXPERIMENTS = {"loop_seeds": "the odometry loop for each seed: exit codes, corne
                "sonar_features": "sonar interpretation on seeded scans of three worlds against truth (metrics + figures)",
                "fig11": "the world model's Fig 11: 8 stops, stereo, correspondence, pairwise / full / batch merge against truth",
                "missions": "the mission (mobi demo) over worlds, goals, seeds, merge / odometry; hierarchy against truth "
-                           "(missions --help, docs/missions.md)"}
+                           "(missions --help, docs/missions.md)",
+               "two_hosts": "the mission across two network namespaces over a lossy veth link, per seed and loss "
+                            "(two_hosts --help, docs/two_hosts.md)"}
 
 _CORNER = re.compile(r"corner (\d): odom \(\s*([-\d.]+),\s*([-\d.]+),\s*([-\d.]+) deg\)\s+truth \(\s*([-\d.]+),"
                      r"\s*([-\d.]+),\s*([-\d.]+) deg\)\s+error \(\s*([-\d.]+) cm,\s*([-\d.]+) cm,\s*([-\d.]+) deg\)"
@@ -186,6 +196,9 @@ def main(argv: list[str] | None = None) -> int:
     if argv[:1] == ["missions"]:                 # its own options (--worlds, --goals, --modes)
         from mobi_launch.missions import main as missions_main
         return missions_main(argv[1:])
+    if argv[:1] == ["two_hosts"]:                # its own options (--seeds, --loss, --goal)
+        from mobi_launch.two_hosts import experiment_main
+        return experiment_main(argv[1:])
     ap = argparse.ArgumentParser(prog="mobi experiment", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("name", choices=sorted(EXPERIMENTS), help="the experiment")

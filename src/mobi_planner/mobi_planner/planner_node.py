@@ -99,6 +99,9 @@ class PlannerSettings:
     heartbeat_period: float = field(default=0.1, metadata={"description": "base/heartbeat every this much sim time [s]"})
     lockstep: bool = field(default=False, metadata={
         "description": "answer the sim's ticks as lockstep participant 'planner' (set by the launcher from the profile)"})
+    lockstep_lookahead: float = field(default=0.0, metadata={
+        "description": "let the sim run this much sim time past each tick answered [s] (0 = none; the two-host "
+                       "profile's lossy link: docs/two_hosts.md)"})
     leg_timeout: float = field(default=300.0, metadata={"description": "wait for a leg's result [s, wall]"})
     sense_timeout: float = field(default=300.0, metadata={"description": "wait for a sense's result [s, wall]"})
     accept_timeout: float = field(default=5.0, metadata={"description": "a goal not answered within this is sent again [s, wall]"})
@@ -109,6 +112,8 @@ class PlannerSettings:
                   "heartbeat_period", "leg_timeout", "sense_timeout", "accept_timeout"):
             if not (getattr(self, n) > 0 and math.isfinite(getattr(self, n))):
                 raise ValueError(f"{n} must be a finite number > 0")
+        if not (self.lockstep_lookahead >= 0 and math.isfinite(self.lockstep_lookahead)):
+            raise ValueError("lockstep_lookahead must be a finite number >= 0")
         if self.min_spacing > self.max_spacing:
             raise ValueError("min_spacing must be <= max_spacing")
         if self.margin < 0 or self.approach < 0 or self.max_replans < 0:
@@ -180,7 +185,8 @@ class PlannerNode(Node):
         if self.s.lockstep:
             from mobi_common.participant import LockstepParticipant
             self._beat_ns = int(round(self.s.heartbeat_period * 1e9))
-            self.participant = LockstepParticipant(self, self.get_name(), on_tick=self._on_tick)
+            self.participant = LockstepParticipant(self, self.get_name(), on_tick=self._on_tick,
+                                                   lookahead=self.s.lockstep_lookahead)
         else:
             self.create_timer(self.s.heartbeat_period, lambda: self.heartbeat.publish(
                 Header(stamp=self.get_clock().now().to_msg())))

@@ -51,6 +51,9 @@ class StereoNodeSettings:
     head_state_tolerance: float = field(default=0.2, metadata={"description": "largest gap between the pair's stamp and a pan_tilt/state [s]"})
     capture_timeout: float = field(default=5.0, metadata={"description": "how long stereo/capture waits for the next pair [s, wall]"})
     base_frame: str = field(default="base_link", metadata={"description": "frame of the published verticals"})
+    reliable_images: bool = field(default=False, metadata={
+        "description": "subscribe to the images reliably: across a lossy link a best-effort image (hundreds of "
+                       "fragments) never arrives whole (the offboard profile; docs/two_hosts.md)"})
     robot_description: str = field(default="", metadata={"description": "robot.yaml path ('' = the shipped one)"})
 
     def __post_init__(self):
@@ -88,8 +91,9 @@ class StereoNode(Node):
         g_in = MutuallyExclusiveCallbackGroup()
         g_srv = ReentrantCallbackGroup()
         self.pub = self.create_publisher(VerticalEdgeArray, topics.VERTICALS, topics.VERTICALS_QOS)
-        self.create_subscription(Image, topics.LEFT_IMAGE, lambda m: self._on_image("left", m), topics.IMAGE_QOS, callback_group=g_in)
-        self.create_subscription(Image, topics.RIGHT_IMAGE, lambda m: self._on_image("right", m), topics.IMAGE_QOS, callback_group=g_in)
+        img_qos = topics.RELIABLE_IMAGE_QOS if self.s.reliable_images else topics.IMAGE_QOS
+        self.create_subscription(Image, topics.LEFT_IMAGE, lambda m: self._on_image("left", m), img_qos, callback_group=g_in)
+        self.create_subscription(Image, topics.RIGHT_IMAGE, lambda m: self._on_image("right", m), img_qos, callback_group=g_in)
         self.create_subscription(CameraInfo, topics.LEFT_INFO, lambda m: self._on_info("left", m), topics.INFO_QOS, callback_group=g_in)
         self.create_subscription(CameraInfo, topics.RIGHT_INFO, lambda m: self._on_info("right", m), topics.INFO_QOS, callback_group=g_in)
         self.create_subscription(JointState, topics.PAN_TILT_STATE, self._on_state, topics.STATE_QOS, callback_group=g_in)
