@@ -22,6 +22,7 @@ import re
 import struct
 import sys
 import time
+from array import array
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -87,17 +88,26 @@ class Progress:
 
 @dataclass
 class Series:
-    """A time series of poses: log times [ns], (N, 3) poses, (N, 3, 3) covariances (or None)."""
+    """A time series of poses: log times [ns], (N, 3) poses, (N, 3, 3) covariances, kept in flat
+    typed arrays (8 bytes a number: an hour at 50 Hz is a few MB)."""
 
-    t: list = field(default_factory=list)
-    pose: list = field(default_factory=list)
-    cov: list = field(default_factory=list)
+    t: array = field(default_factory=lambda: array("q"))
+    pose: array = field(default_factory=lambda: array("d"))
+    cov: array = field(default_factory=lambda: array("d"))
+
+    def add(self, t: int, p, c) -> None:
+        self.t.append(t)
+        self.pose.extend(p)
+        self.cov.extend(np.asarray(c, float).reshape(-1))
 
     def arrays(self):
-        t = np.asarray(self.t, dtype=np.int64)
-        p = np.asarray(self.pose, float).reshape(-1, 3)
-        c = np.asarray(self.cov, float).reshape(-1, 3, 3) if self.cov else None
-        return t, p, c
+        return (np.asarray(self.t, dtype=np.int64), np.asarray(self.pose, float).reshape(-1, 3),
+                np.asarray(self.cov, float).reshape(-1, 3, 3))
+
+    def at(self, i: int) -> np.ndarray:
+        """The i-th pose (negative: from the end)."""
+        i = i % len(self.t)
+        return np.asarray(self.pose[3 * i:3 * i + 3], float)
 
     def __len__(self) -> int:
         return len(self.t)
@@ -107,8 +117,8 @@ class Series:
 class TopicTimes:
     name: str
     type: str
-    log: list = field(default_factory=list)         # log times [ns]
-    stamp: list = field(default_factory=list)       # header stamps [ns] (when the type has one)
+    log: array = field(default_factory=lambda: array("q"))     # log times [ns]
+    stamp: array = field(default_factory=lambda: array("q"))   # header stamps [ns] (when the type has one)
 
 
 @dataclass
@@ -269,9 +279,7 @@ def _keep_fast(run: RunData, short: str, t: int, v) -> None:
     p, c = v
     if np.all(np.isfinite(p)):
         s = {"odom": run.odom, "sim/ground_truth": run.truth, "worldmodel/pose": run.filtered}[short]
-        s.t.append(t)
-        s.pose.append(p)
-        s.cov.append(c)
+        s.add(t, p, c)
 
 
 def _keep(run: RunData, short: str, t: int, m) -> None:
@@ -280,9 +288,7 @@ def _keep(run: RunData, short: str, t: int, m) -> None:
         p = RM.pose_of(m)
         c = _cov3(m.pose.covariance)
         if np.all(np.isfinite(p)):
-            s.t.append(t)
-            s.pose.append(p)
-            s.cov.append(c)
+            s.add(t, p, c)
     elif short == "worldmodel/map":
         run.maps.append((t, m))
     elif short == "worldmodel/map_to_odom":
@@ -429,13 +435,19 @@ def _sig(C) -> dict:
 def final_numbers(run: RunData) -> dict | None:
     """The demo's end-of-run numbers from the bag: truth at the start and the end, the last odometry,
     the filtered pose = the last map -> odom composed with the last odometry (what the planner
-    reports as its final pose)."""
-    if not len(run.odom) or not len(run.truth):
+    reports as its final pose). Without truth (a real robot's bag): the poses, no errors."""
+    if not len(run.odom):
         return None
     filt = None
     if run.maps and run.maps[-1][1].frames and run.m2o:
-        filt = se2.compose(run.m2o[-1][1], run.odom.pose[-1])
-    out = RM.final_errors(run.truth.pose[0], run.truth.pose[-1], run.odom.pose[-1], filt)
+        filt = se2.compose(run.m2o[-1][1], run.odom.at(-1))
+    if len(run.truth):
+        out = RM.final_errors(run.truth.at(0), run.truth.at(-1), run.odom.at(-1), filt)
+    else:
+        def pose(p):
+            return None if p is None else {"x": float(p[0]), "y": float(p[1]), "theta_deg": math.degrees(p[2]),
+                                           "error": None}
+        out = {"truth": None, "odometry": pose(run.odom.at(-1)), "filtered": pose(filt)}
     out["t_s"] = run.odom.t[-1] / NS
     return out
 
@@ -493,12 +505,12 @@ def compute_metrics(run: RunData, goal: str | None = None, world: str | None = N
     m["goal"] = None
     outcome = m["mission"]
     goal = goal or (outcome or {}).get("place")
-    if goal and m["final"] is not None:
+    if goal and m["final"] is not None and m["final"]["truth"] is not None:
         world = world or _run_yaml_param(bag.path, "sim", "world")
         plan = plan or _run_yaml_param(bag.path, "planner", "plan")
-        true_now = RM.in_start_frame(run.truth.pose[0], run.truth.pose[-1])
+        true_now = RM.in_start_frame(run.truth.at(0), run.truth.at(-1))
         try:
-            g = RM.goal_pose_error(world, plan, goal, run.truth.pose[0], true_now,
+            g = RM.goal_pose_error(world, plan, goal, run.truth.at(0), true_now,
                                    hint=(outcome or {}).get("text") or "")
             if g is not None:
                 g.update(world=world or "(the default building)", plan=plan or "(the shipped plan)")
@@ -639,16 +651,17 @@ def markdown(m: dict) -> str:
     if fin:
         L += ["| | x [m] | y [m] | heading [deg] | error to truth |", "|---|---:|---:|---:|---|"]
         tr = fin["truth"]
-        L.append(f"| truth (sim/ground_truth, in map) | {tr['x']:.3f} | {tr['y']:.3f} | {tr['theta_deg']:.1f} | |")
+        if tr is not None:
+            L.append(f"| truth (sim/ground_truth, in map) | {tr['x']:.3f} | {tr['y']:.3f} | {tr['theta_deg']:.1f} | |")
         for key, label in (("odometry", "odometry alone (odom)"), ("filtered", "filtered (map->odom + odom)")):
             p = fin.get(key)
             if p:
                 e = p["error"]
-                L.append(f"| {label} | {p['x']:.3f} | {p['y']:.3f} | {p['theta_deg']:.1f} | "
-                         f"{e['pos_cm']:.1f} cm, {e['heading_deg']:.2f} deg |")
+                err = "no truth in the bag" if e is None else f"{e['pos_cm']:.1f} cm, {e['heading_deg']:.2f} deg"
+                L.append(f"| {label} | {p['x']:.3f} | {p['y']:.3f} | {p['theta_deg']:.1f} | {err} |")
         L.append("")
     else:
-        L += ["No final poses: the bag has no odom or no sim/ground_truth.", ""]
+        L += ["No final poses: the bag has no odom.", ""]
     g = m.get("goal")
     if g and "error" in g:
         L += [f"Goal-pose error to {g['goal']}: not computed ({g['error']}).", ""]

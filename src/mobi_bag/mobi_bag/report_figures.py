@@ -88,7 +88,7 @@ def fig_route(run, m, path):
         ax.plot(X[0], X[1], "^", color="tab:green", ms=7)
         ax.annotate(s["frame"], X[:2], xytext=(3, 6), textcoords="offset points", fontsize=7)
     fin = m.get("final")
-    if fin:
+    if fin and fin["truth"]:
         tr = fin["truth"]
         ax.plot(tr["x"], tr["y"], "k*", ms=11, label="final truth")
     ev_t = [t for t, e in run.estops if e.active] + [t for t, c in run.contacts if c.contacts]
@@ -101,7 +101,7 @@ def fig_route(run, m, path):
     ax.set_xlabel("x in map [m] (map = odom = the start frame)")
     ax.set_ylabel("y in map [m]")
     title = "Route and poses"
-    if fin and fin.get("filtered"):
+    if fin and fin.get("filtered") and fin["filtered"]["error"]:
         title += (f": final error to truth, odometry {fin['odometry']['error']['pos_cm']:.1f} cm, "
                   f"filtered {fin['filtered']['error']['pos_cm']:.1f} cm")
     ax.set_title(title)

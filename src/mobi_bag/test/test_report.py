@@ -183,9 +183,14 @@ def write(path: Path, msgs, chunk_size=30_000) -> Path:
 
 
 @pytest.fixture(scope="module")
-def scripted(tmp_path_factory):
+def messages():
+    return scripted_messages()
+
+
+@pytest.fixture(scope="module")
+def scripted(tmp_path_factory, messages):
     d = tmp_path_factory.mktemp("report")
-    bag = write(d / "bag", scripted_messages())
+    bag = write(d / "bag", messages)
     assert report.main([str(bag), "--out", str(d / "out")]) == 0
     return bag, d / "out", json.loads((d / "out" / "metrics.json").read_text())
 
@@ -333,3 +338,16 @@ def test_progress_bar_on_long_bags_only():
     q.step(100)
     q.close()
     assert s.getvalue() == ""                       # a short bag: no bar
+
+
+def test_a_bag_without_truth_reports_the_poses_without_errors(messages, tmp_path):
+    keep = {"/odom", "/worldmodel/map", "/worldmodel/map_to_odom", "/worldmodel/pose", "/rosout"}
+    bag = write(tmp_path / "bag", [r for r in messages if r[0] in keep])
+    assert report.main([str(bag), "--out", str(tmp_path / "out"), "--quiet"]) == 0
+    m = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    f = m["final"]
+    assert f["truth"] is None and f["odometry"]["error"] is None
+    assert f["odometry"]["x"] == pytest.approx(1.05) and f["filtered"]["x"] == pytest.approx(1.06)
+    assert m["goal"] is None and m["map"]["frames"] == 3
+    assert set(m["figures_not_drawn"]) == {"fig7_sonar", "fig9_stereo"}
+    assert "no truth in the bag" in (tmp_path / "out" / "report.md").read_text()
