@@ -8,6 +8,10 @@ stop: {sigint_timeout: 5.0, sigterm_timeout: 3.0, sigkill_timeout: 2.0}
 # The sim advances a control period only when the base and the planner have answered the last one (docs/lockstep.md);
 # --no-lockstep runs it free, for wall-clock measurements.
 lockstep: {participants: [base, planner], timeout: 2.0, on_timeout: continue}
+# Command authority (docs/authority.md): the base moves only on commands signed with the run's key,
+# which the launcher writes to <run-dir>/command.key and hands to the commanders below (the planner's
+# legs, the sonar node's rotations); `mobi teleop --key-file` signs too. --no-authority turns it off.
+authority: {base: base, commanders: [planner, sonar]}
 nodes:
   - name: sim
     module: mobi_sim.sim_node
@@ -63,6 +67,7 @@ nodes:
     module: mobi_viewer.viewer_node
     host: offboard               # the Lisp machine's graphical status display (docs/viewer.md)
     params: [pkg://mobi_viewer/config/viewer.yaml]
+    use_sim_time: false          # wall-clock timers; the run's clock is sampled from /clock (no callback per tick)
     restart: on-failure
     max_restarts: 3
     restart_delay: 0.5

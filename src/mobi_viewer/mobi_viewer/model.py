@@ -80,6 +80,7 @@ class ViewModel:
         self.bumpers = [False] * len(shape.bumper_vertices)
         self.contacts: list = []                          # [(kind, x, y, cov2, normal, bumpers)] base_link
         self.verticals: list = []                         # [(x, y, cov2)] base_link
+        self.verticals_pose = None                        # robot in map when they came
         self.map = MapData()
         self.route: list = []                             # [(x, y, theta)] in route_frame
         self.route_frame = "map"
@@ -132,8 +133,11 @@ class ViewModel:
             self._bump("bumpers/contacts")
 
     def set_verticals(self, verticals) -> None:
+        """Edges in base_link at the pair's capture: drawn at the robot's pose when they came."""
         with self.lock:
             self.verticals = list(verticals)
+            pose, _ = self.robot_in_map()
+            self.verticals_pose = None if pose is None else pose.xyt()
             self._bump("stereo/verticals")
 
     def set_map(self, m: MapData) -> None:
@@ -216,10 +220,11 @@ class ViewModel:
                 q = transform_points(X, [[cx, cy]])[0]
                 st["contacts"].append({"kind": int(kind), "x": _r(q[0]), "y": _r(q[1]),
                                        "normal": _r(wrap(normal + X[2])), "bumpers": list(bumpers)})
+            V = self.verticals_pose if self.verticals_pose is not None else X
             for vx, vy, cov2 in self.verticals:
-                q = transform_points(X, [[vx, vy]])[0]
+                q = transform_points(V, [[vx, vy]])[0]
                 c2 = np.asarray(cov2, float).reshape(2, 2)
-                c, s = math.cos(X[2]), math.sin(X[2])
+                c, s = math.cos(V[2]), math.sin(V[2])
                 R = np.array([[c, -s], [s, c]])
                 ea, eb, eang = ellipse(R @ c2 @ R.T)
                 st["verticals"].append({"x": _r(q[0]), "y": _r(q[1]), "a": _r(ea, 5), "b": _r(eb, 5), "angle": _r(eang, 5)})

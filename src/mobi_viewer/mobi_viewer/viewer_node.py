@@ -16,7 +16,9 @@ Cost: the high-rate streams (odom, worldmodel/pose, sonar/range, bumpers, /tf, /
 handed to callbacks one by one: a second, unspun node keeps a short keep-last queue of each, and
 a wall-clock timer takes what is queued ``rate`` times a second (default 10 Hz). The rare,
 latched inputs (map, markers, e-stop, route, contacts, scans, verticals, the mission's feedback)
-have ordinary callbacks. Foxglove messages are built only for channels a client subscribes to.
+have ordinary callbacks. Foxglove messages are built only for channels a client subscribes to,
+and while nobody looks (no page open, no Foxglove subscription) the timer takes nothing: the
+queues hold the latest of each stream for the first look.
 
 Inputs are never trusted: a message with non-finite numbers, an unknown sonar frame or a wrong
 array size is rejected, counted on /diagnostics (``viewer: inputs``) and logged (throttled).
@@ -106,6 +108,7 @@ class ViewerNode(Node):
         self._sonar_re = re.compile(r"^sonar_(\d+)$")
         self._resend: set = set()           # channel topics a client just subscribed to (latched content)
         self._last_sent: dict = {}
+        self._last_bumpers: list = []
         self._tf_pubs = self._tf_static_pubs = 0
         self._ticks = 0
         self._start_foxglove()
@@ -402,8 +405,18 @@ class ViewerNode(Node):
             self.diag.reject("take_unavailable", str(e))
             return []
 
+    def _watched(self) -> bool:
+        """Somebody looks: a status page is open or a Foxglove client subscribed to a channel."""
+        return self.page.watched() or any(ch.has_sinks() for ch in self.ch.values())
+
     def _tick(self) -> None:
         self._ticks += 1
+        if self._ticks % max(1, int(self.s.rate)) == 1 or self._ticks == 1:
+            self._tf_pubs = self.count_publishers(self.resolve_topic_name("/tf"))
+            self._tf_static_pubs = self.count_publishers(self.resolve_topic_name("/tf_static"))
+            self.diag.set_value("page_clients", self.page.clients)
+        if not self._watched():
+            return              # nobody looks: the queues keep the latest of each stream for the first look
         m = self.model
         clk = self._take("/clock", 1)
         if clk:
@@ -443,10 +456,6 @@ class ViewerNode(Node):
             if ok:                          # a press within the tick shows, even when released since
                 m.set_bumpers([any(b.pressed[k] for b in ok) for k in range(n)])
         tf = self._take("/tf", SAMPLED["/tf"]) if "/tf" in self._sampled else []
-        if self._ticks % max(1, int(self.s.rate)) == 1 or self._ticks == 1:
-            self._tf_pubs = self.count_publishers(self.resolve_topic_name("/tf"))
-            self._tf_static_pubs = self.count_publishers(self.resolve_topic_name("/tf_static"))
-            self.diag.set_value("page_clients", self.page.clients)
         self._forward(tf)
 
     # ------------------------------------------------------------------ Foxglove
@@ -487,9 +496,10 @@ class ViewerNode(Node):
             self.ch["/sonar/range"].log({"frame": self.s.base_frame, "ranges": {
                 f"sonar_{k}": (v[0] if math.isfinite(v[0]) else str(v[0])) for k, v in sorted(sonar.items())},
                 "stamps_ns": {f"sonar_{k}": v[1] for k, v in sorted(sonar.items())}})
-        if self._want("/bumpers"):
+        if self._want("/bumpers") and (bumpers != self._last_bumpers or "/bumpers" in resend or self._stale("/bumpers")):
+            self._last_bumpers = bumpers
             self.ch["/bumpers"].log({"pressed": bumpers, "pressed_indices": [k for k, b in enumerate(bumpers) if b]})
-        if self._want("/base/estop"):
+        if self._want("/base/estop") and ("/base/estop" in resend or self._stale("/base/estop", 1.0)):
             self.ch["/base/estop"].log({**estop, "reason_name": _reason(estop["reason"])})
         if self._want("/planner/progress") and ("/planner/progress" in resend or self._stale("/planner/progress")):
             self.ch["/planner/progress"].log(progress)

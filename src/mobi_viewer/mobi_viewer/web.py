@@ -2,7 +2,8 @@
 
 Routes:
   ``/``            the page (static/status.html: HTML, JS and a canvas, no external asset)
-  ``/state.json``  the live state (ViewModel.page_state) once
+  ``/state.json``  the live state (ViewModel.page_state) once (the first request after 3 s
+                   without a look waits for the node's next sample, at most 3 periods)
   ``/map.json``    the map (ViewModel.page_map) once
   ``/events``      Server-Sent Events: ``state`` at most ``rate`` times a second while something
                    changed (a comment line every second otherwise), ``map`` whenever a new map came
@@ -53,6 +54,7 @@ class StatusServer:
         self.period = 1.0 / max(0.5, float(rate))
         self.stop_event = threading.Event()
         self.clients = 0
+        self.last_request = -1e9        # time.monotonic() of the last request (a look at the page)
         page = PAGE.read_text(encoding="utf-8").replace("{{TITLE}}", title)
         outer = self
 
@@ -72,6 +74,11 @@ class StatusServer:
 
             def do_GET(self):  # noqa: N802 - the standard library's name
                 path = self.path.split("?", 1)[0]
+                fresh = not outer.watched()      # the first look after a while: let the node sample once
+                outer.last_request = time.monotonic()
+                if fresh and path == "/state.json":
+                    with outer.model.changed:
+                        outer.model.changed.wait(3 * outer.period)
                 if path in ("/", "/index.html"):
                     self._send(200, page.encode("utf-8"), "text/html; charset=utf-8")
                 elif path == "/state.json":
@@ -91,6 +98,10 @@ class StatusServer:
         self.host = host
         self.thread = threading.Thread(target=self.httpd.serve_forever, kwargs={"poll_interval": 0.25},
                                        name="status-page", daemon=True)
+
+    def watched(self, within: float = 3.0) -> bool:
+        """An event stream is open, or a request came in the last ``within`` seconds."""
+        return self.clients > 0 or time.monotonic() - self.last_request < within
 
     @property
     def url(self) -> str:
