@@ -74,12 +74,22 @@ class FollowPathSettings:
     pose_extrapolation: float = field(default=0.05, metadata={
         "description": "longest extrapolation of the odometry pose to the control time [s]"})
     plan_dt: float = field(default=0.01, metadata={"description": "sample step of planned trajectories [s]"})
+    max_points: int = field(default=100, metadata={
+        "description": "most points a goal may have (planning runs in the control loop and grows with them)"})
+    max_length: float = field(default=50.0, metadata={
+        "description": "longest path a goal may give, through its points from the robot [m] (planning grows with it)"})
+    max_duration: float = field(default=600.0, metadata={
+        "description": "longest a goal may last at its limits (path or turn over max speed / yaw rate and "
+                       "acceleration) [s]; planning samples every plan_dt of it"})
 
     def __post_init__(self):
         for name in ("feedback_rate", "join_tolerance", "rotate_first", "plan_dt"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"follow_path.{name} must be a finite number > 0, got {v!r}")
+        if int(self.max_points) < 2 or not all(math.isfinite(v) and v > 0 for v in (self.max_length, self.max_duration)):
+            raise ValueError("follow_path.max_points must be >= 2, follow_path.max_length and max_duration finite "
+                             "numbers > 0")
         if not (isinstance(self.pose_extrapolation, (int, float)) and 0 <= self.pose_extrapolation < 1):
             raise ValueError(f"follow_path.pose_extrapolation must be in [0, 1), got {self.pose_extrapolation!r}")
 
@@ -238,17 +248,27 @@ class FollowPathServer:
         if g.mode == tj.MODE_ROTATE:
             if not math.isfinite(g.rotate_angle):
                 raise GoalRejected(f"rotate_angle must be finite, got {g.rotate_angle!r}")
+            self._check_duration(abs(g.rotate_angle), vals["max_yaw_rate"], lim.max_yaw_accel, "rad")
             try:
                 return [tj.plan(tj.MODE_ROTATE, [pose], limits, rotate_angle=g.rotate_angle, dt=dt,
                                 start_pose=pose)], creep, "; ".join(notes)
             except ValueError as e:
                 raise GoalRejected(str(e)) from None
+        if len(g.points) > self.settings.max_points:
+            raise GoalRejected(f"points: {len(g.points)} points, at most follow_path.max_points = "
+                               f"{self.settings.max_points}")
         pts = np.array([[p.x, p.y, p.theta] for p in g.points], dtype=float).reshape(-1, 3)
         if len(pts) < 2:
             raise GoalRejected(f"points: fewer than 2 points (got {len(pts)})")
         bad = np.flatnonzero(~np.isfinite(pts).all(axis=1))
         if bad.size:
             raise GoalRejected(f"points: point {bad[0]} has a NaN or infinite coordinate: {pts[bad[0]].tolist()}")
+        with np.errstate(over="ignore", invalid="ignore"):
+            length = float(np.sum(np.hypot(*np.diff(np.vstack([pose[:2], pts[:, :2]]), axis=0).T)))
+        if not length <= self.settings.max_length:
+            raise GoalRejected(f"points: a path of {length:.4g} m, at most follow_path.max_length = "
+                               f"{self.settings.max_length:g} m")
+        self._check_duration(length, vals["max_speed"], vals["max_accel"], "m")
         if math.hypot(*(pts[0, :2] - pose[:2])) <= self.settings.join_tolerance:
             pts[0] = pose
         else:
@@ -264,6 +284,15 @@ class FollowPathServer:
                 trajs.insert(0, tj.rotate_in_place(pose, off, limits, dt))
                 notes.append(f"turns {math.degrees(off):.0f} deg in place first")
         return trajs, creep, "; ".join(notes)
+
+    def _check_duration(self, extent: float, rate: float, accel: float, unit: str) -> None:
+        """Reject a goal that would last longer than max_duration: ``extent`` (path [m] or turn
+        [rad]) at most ``rate`` with acceleration ``accel`` takes at least this long."""
+        with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
+            t = max(extent / rate, 2.0 * math.sqrt(extent / accel)) if extent > 0 else 0.0
+        if not t <= self.settings.max_duration:
+            raise GoalRejected(f"{extent:.4g} {unit} at {rate:.3g}/s and {accel:.3g}/s^2 lasts at least {t:.4g} s, "
+                               f"at most follow_path.max_duration = {self.settings.max_duration:g} s")
 
     # ---- control loop --------------------------------------------------------------------
     def poll(self, now: float) -> None:

@@ -81,6 +81,9 @@ class BumpersNode(Node):
         if msg.header.frame_id != self.s.base_frame:
             self.diag.reject("wrong_frame", f"frame_id {msg.header.frame_id!r}, expected {self.s.base_frame!r}")
             return False
+        if len(msg.pressed) != self.geom.count:    # bool[12] on the wire; a Python caller can hand any list
+            self.diag.reject("wrong_count", f"{len(msg.pressed)} bumpers, the ring has {self.geom.count}")
+            return False
         t = _ns(msg.header.stamp)
         if t == 0:
             self.diag.reject("zero_stamp", "BumperState with a zero stamp")

@@ -91,6 +91,10 @@ def _time(ns: int) -> Time:
     return Time(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))
 
 
+#: a rotational scan goal beyond these would hold the node (and turn the robot) for hours
+MAX_STEPS, MAX_READINGS_PER_STEP = 720, 100
+
+
 class ScanAborted(RuntimeError):
     pass
 
@@ -152,6 +156,9 @@ class SonarNode(Node):
             self._cond.notify_all()
 
     def _on_odom(self, msg: Odometry) -> None:
+        if msg.header.frame_id not in ("", self.s.odom_frame):
+            self.diag.reject("wrong_frame", f"odom in {msg.header.frame_id[:80]!r}, not {self.s.odom_frame!r}")
+            return
         t, pose, cov = odom_pose(msg)
         if not (np.all(np.isfinite(pose)) and np.all(np.isfinite(cov))):
             self.diag.reject("bad_odom", "odom with a non-finite pose or covariance")
@@ -196,6 +203,10 @@ class SonarNode(Node):
             return GoalResponse.REJECT
         if not (math.isfinite(goal.step_angle) and abs(goal.step_angle) <= math.pi / 2):
             self.diag.reject("bad_goal", f"rotational scan step_angle {goal.step_angle!r} not finite or beyond 90 deg")
+            return GoalResponse.REJECT
+        if goal.steps > MAX_STEPS or goal.readings_per_step > MAX_READINGS_PER_STEP:
+            self.diag.reject("bad_goal", f"rotational scan of {goal.steps} steps x {goal.readings_per_step} readings: "
+                                         f"at most {MAX_STEPS} x {MAX_READINGS_PER_STEP}")
             return GoalResponse.REJECT
         return GoalResponse.ACCEPT
 

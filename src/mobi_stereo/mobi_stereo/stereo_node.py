@@ -23,6 +23,7 @@ if __name__ == "__main__":               # started as a node process: a SIGINT w
     from mobi_common.signals import note_sigint
     note_sigint()
 
+import math
 import sys
 import threading
 from dataclasses import dataclass, field
@@ -104,10 +105,11 @@ class StereoNode(Node):
     # ------------------------------------------------------------------ inputs
     def _on_info(self, side: str, msg: CameraInfo) -> None:
         k, p = list(msg.k), list(msg.p)
-        if len(k) != 9 or len(p) != 12 or not k[0] > 0 or not k[4] > 0 or msg.width == 0 or msg.height == 0:
+        if (len(k) != 9 or len(p) != 12 or not all(math.isfinite(v) for v in (k[0], k[2], k[4], k[5], p[0], p[3]))
+                or not k[0] > 0 or not k[4] > 0 or msg.width == 0 or msg.height == 0):
             self.diag.reject("bad_camera_info", f"{side}: K={k} size {msg.width}x{msg.height}")
             return
-        if side == "right" and not -p[3] / p[0] > 0:
+        if side == "right" and not (p[0] > 0 and 0 < -p[3] / p[0] < math.inf):
             self.diag.reject("bad_camera_info", f"right P[0,3]={p[3]}: no positive baseline")
             return
         self.info[side] = msg
