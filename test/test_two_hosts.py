@@ -221,3 +221,31 @@ def test_mission_across_the_link_under_30_percent_loss(tmp_path):
         assert dl["sides"][side]["/wheels/state"]["messages"] > 1000
     assert "timeouts" in (r["lockstep"] or ""), r["lockstep"]
     assert not netns.link(r["link"]).exists()
+
+
+def test_experiment_command_and_its_summary(tmp_path):
+    """`mobi experiment two_hosts` is registered; its summary and figure from run records (the runs
+    themselves go through run_mission, as the mission test above)."""
+    from mobi_launch.two_hosts import _figure, summarize
+    p = subprocess.run([sys.executable, "-m", "mobi_launch.cli", "experiment", "two_hosts", "--help"],
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0 and "--loss" in p.stdout and "--seeds" in p.stdout, p.stderr
+    dl_ok = {"sides": {"robot": {"/wheels/state": {"messages": 5, "lost": 0, "sequence_gaps": 0}}},
+             "undelivered": [], "undelivered_every_sample": [], "reliable_topics": 1}
+    dl_bad = {"sides": {"robot": {"/odom": {"messages": 5, "lost": 2, "sequence_gaps": 2}}},
+              "undelivered": ["robot: /odom: lost 2, sequence gaps 2"],
+              "undelivered_every_sample": ["robot: /odom: lost 2, sequence gaps 2"], "reliable_topics": 1}
+    runs = [{"loss_pct": 30.0, "seed": 1, "success": True, "mission_sim_s": 220.0, "mission_wall_s": 300.0,
+             "goal_err_cm": 2.0, "delivery": dl_ok, "counters": {"loss_out": 9, "loss_in": 3}},
+            {"loss_pct": 30.0, "seed": 2, "success": True, "mission_sim_s": 240.0, "mission_wall_s": 280.0,
+             "goal_err_cm": 4.0, "delivery": dl_bad, "counters": {}},
+            {"loss_pct": 30.0, "seed": 3, "success": False, "message": "sense failed", "mission_sim_s": None,
+             "mission_wall_s": None, "goal_err_cm": None, "delivery": None, "problems": []}]
+    s = summarize(runs)["30"]
+    assert (s["runs"], s["arrived"], s["every_sample_streams_delivered"]) == (3, 2, 1)
+    assert s["mission_sim_s"] == {"min": 220.0, "max": 240.0, "mean": 230.0}
+    assert s["goal_err_cm"]["max"] == 4.0
+    assert "ARRIVED" in summary_line(runs[0]) and "dropped 12 packets" in summary_line(runs[0])
+    assert "NOT delivered: robot: /odom" in summary_line(runs[1])
+    assert "FAILED (sense failed)" in summary_line(runs[2])
+    assert _figure(runs, tmp_path / "f.png").stat().st_size > 1000
