@@ -133,10 +133,20 @@ class WorldModelCore:
             raise ValueError(f"not a {MAP_FORMAT} file")
         core = cls(settings)
         names, odo = [], []
+        def finite(where: str, a):
+            if not np.all(np.isfinite(a)):
+                raise ValueError(f"{where}: a value is NaN or infinite")
+            return a
         try:
-            for st in d["stops"]:
+            for k, st in enumerate(d["stops"]):
                 views = []
-                for v in st["views"]:
+                name = st["name"]
+                if not isinstance(name, str) or not name or name in names:
+                    raise ValueError(f"stops[{k}].name: {name!r} is not a new frame name")
+                for j, v in enumerate(st["views"]):
+                    for key in ("pan", "tilt", "xy", "cov", "R", "grey_left", "grey_right", "contrast"):
+                        if key in v:
+                            finite(f"stops[{k}].views[{j}].{key}", np.asarray(v[key], float))
                     m = len(v["xy"])
                     views.append(dict(pan=float(v["pan"]), tilt=float(v.get("tilt", 0.0)),
                                       xy=np.asarray(v["xy"], float).reshape(m, 2),
@@ -147,7 +157,8 @@ class WorldModelCore:
                                       grey_right=np.asarray(v["grey_right"], float).reshape(m),
                                       contrast=np.asarray(v["contrast"], float).reshape(m), truth=[None] * m))
                 od = st["odometry"]
-                T, C = (None, None) if od is None else (np.asarray(od["mean"], float), np.asarray(od["cov"], float))
+                T, C = (None, None) if od is None else (finite(f"stops[{k}].odometry.mean", np.asarray(od["mean"], float)),
+                                                        finite(f"stops[{k}].odometry.cov", np.asarray(od["cov"], float)))
                 if (T is None) != (core.n_frames == 0):
                     raise ValueError("only the first stop has no odometry")
                 core.add_stop(T, C, views)
@@ -155,4 +166,11 @@ class WorldModelCore:
                 odo.append(st.get("odom_pose"))
         except (KeyError, TypeError, IndexError) as e:
             raise ValueError(f"malformed map file: {type(e).__name__}: {e}") from None
+        except ValueError as e:
+            text = str(e)
+            raise ValueError(text if text.startswith("stops[") else f"stops[{len(names)}]: {text}") from None
+        est = core.estimate() if core.n_frames else None
+        if est is not None and not (all(np.all(np.isfinite(p)) for p in est.poses)
+                                    and all(np.all(np.isfinite(p)) and np.all(np.isfinite(C)) for p, C in est.points.values())):
+            raise ValueError("the replayed map is not finite (a covariance that is not positive definite?)")
         return core, names, odo

@@ -305,6 +305,10 @@ def _frame_transform(parent: str, child: str, T, C) -> FrameTransform:
                           covariance=[float(v) for v in np.asarray(C, float).reshape(-1)])
 
 
+#: a sense goal with more pans would hold the world model (each view settles the head and captures a pair)
+MAX_SENSE_PANS = 64
+
+
 class WorldModelNode(Node):
     def __init__(self, **kwargs):
         super().__init__("worldmodel", **kwargs)
@@ -418,6 +422,9 @@ class WorldModelNode(Node):
             self._cond.notify_all()
 
     def _on_odom(self, msg: Odometry) -> None:
+        if msg.header.frame_id not in ("", self.s.odom_frame):
+            self.diag.reject("wrong_frame", f"odom in {msg.header.frame_id[:80]!r}, not {self.s.odom_frame!r}")
+            return
         p = msg.pose.pose
         yaw = 2.0 * math.atan2(p.orientation.z, p.orientation.w)
         pose = np.array([p.position.x, p.position.y, se2.wrap(yaw)])
@@ -461,7 +468,15 @@ class WorldModelNode(Node):
         lo, hi = self.pan_limits
         bad = [p for p in goal.pan_angles if not (math.isfinite(p) and lo <= p <= hi)]
         if bad:
-            self.diag.reject("bad_goal", f"sense pans {bad} not finite or outside the head's limits [{lo:.3f}, {hi:.3f}]")
+            self.diag.reject("bad_goal", f"sense pans {bad[:8]} not finite or outside the head's limits [{lo:.3f}, {hi:.3f}]")
+            return GoalResponse.REJECT
+        if len(goal.pan_angles) > MAX_SENSE_PANS:
+            self.diag.reject("bad_goal", f"sense with {len(goal.pan_angles)} pans, at most {MAX_SENSE_PANS}")
+            return GoalResponse.REJECT
+        name = goal.frame_name
+        if name and (name in self.names or name == self.s.map_frame or len(name) > 256):
+            self.diag.reject("bad_goal", f"sense frame name {name[:80]!r} is already in the map, the map frame or "
+                                         f"longer than 256 characters")
             return GoalResponse.REJECT
         return GoalResponse.ACCEPT
 
