@@ -200,6 +200,9 @@ class PlannerNode(Node):
             self.heartbeat.publish(Header(stamp=stamp))
 
     def _on_odom(self, msg: Odometry) -> None:
+        if msg.header.frame_id not in ("", "odom"):
+            self.diag.reject("wrong_frame", f"odom in {msg.header.frame_id[:80]!r}, not 'odom'")
+            return
         p = msg.pose.pose
         pose = np.array([p.position.x, p.position.y, se2.wrap(_yaw(p.orientation))])
         c = np.array(msg.pose.covariance).reshape(6, 6)[np.ix_([0, 1, 5], [0, 1, 5])]
@@ -211,6 +214,10 @@ class PlannerNode(Node):
             self._cond.notify_all()
 
     def _on_map(self, msg: WorldModel) -> None:
+        bad = [o.id for o in msg.objects if not all(math.isfinite(v) for v in (*o.geometry, *o.values, *o.covariance))]
+        if bad or msg.header.frame_id not in ("", "map"):
+            self.diag.reject("bad_map", f"worldmodel/map in {msg.header.frame_id[:40]!r} with non-finite objects {bad[:5]}")
+            return
         with self._cond:
             self._map = msg
             self._cond.notify_all()
@@ -220,6 +227,8 @@ class PlannerNode(Node):
         if np.all(np.isfinite(c)):
             with self._cond:
                 self._pose_cov = c
+        else:
+            self.diag.reject("bad_pose", "worldmodel/pose with a non-finite covariance")
 
     def _on_m2o(self, msg: TransformStamped) -> None:
         t = msg.transform
@@ -228,6 +237,8 @@ class PlannerNode(Node):
             with self._cond:
                 self._T_mo = T
                 self._cond.notify_all()
+        else:
+            self.diag.reject("bad_map_to_odom", f"worldmodel/map_to_odom {T.tolist()} not finite")
 
     def _on_estop(self, msg: EStop) -> None:
         with self._cond:
