@@ -17,9 +17,11 @@ def read_yaml(path: str | os.PathLike, error: Type[Exception]) -> Any:
     """The parsed YAML of ``path``; ``error("<path>: cannot read: ...")`` or ``"not valid YAML"``."""
     p = Path(path)
     try:
-        text = p.read_text()
+        text = p.read_text(encoding="utf-8")
     except OSError as e:
         raise error(f"{p}: cannot read: {e.strerror or e}") from None
+    except UnicodeDecodeError as e:
+        raise error(f"{p}: offset {e.start}: not UTF-8 text ({e.reason})") from None
     try:
         return yaml.safe_load(text)
     except yaml.YAMLError as e:
