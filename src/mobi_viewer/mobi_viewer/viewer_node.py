@@ -323,7 +323,6 @@ class ViewerNode(Node):
                         "points": [(q.x, q.y, q.z) for q in mk.points], "text": mk.text})
         self._markers = out
         self._resend.add("/worldmodel/markers")
-        self.model.set_clock(self.model.clock_ns)
 
     def _on_m2o(self, m) -> None:
         t, q = m.transform.translation, m.transform.rotation
