@@ -49,10 +49,13 @@ def test_stop_and_sense_along_the_hallway_beats_odometry(launched):
     from mobi_interfaces.action import FollowPath, Sense
     from mobi_interfaces.msg import WorldModel
 
+    from mobi_common import authority
+
     t0 = time.monotonic()
     # no offboard heartbeat here: the base's link watchdog is off (the legs are goals, the test holds the link)
     stack = launched("sim", rate=0.0, sets=["sim.seed=3", "base.safety.link_timeout=0.0"])
     probe = stack.probe
+    signer = stack.run.signer()            # the profile has command authority: the legs are signed
     deep = QoSProfile(depth=2000, reliability=ReliabilityPolicy.RELIABLE)
     probe.subscribe("sim/ground_truth", Odometry, deep, keep=2000)
     probe.subscribe("odom", Odometry, SENSOR_QOS, keep=50)
@@ -96,7 +99,7 @@ def test_stop_and_sense_along_the_hallway_beats_odometry(launched):
                                 max_lat_accel=0.4, max_lat_jerk=1.0, max_yaw_rate=0.5)
             g.points = [Pose2D(x=float(here[0]), y=float(here[1]), theta=float(here[2])),
                         Pose2D(x=float(target[0]), y=float(target[1]), theta=float(here[2]))]
-            r = goal(follow, g, f"leg {k}")
+            r = goal(follow, authority.sign_goal(signer, g), f"leg {k}")
             assert r.outcome == FollowPath.Result.OUTCOME_SUCCEEDED, r.message
         truth.append(still_truth())
         pans = PANS if k % 2 == 0 else PANS[::-1]

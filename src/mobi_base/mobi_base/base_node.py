@@ -62,12 +62,12 @@ from rclpy.qos import QoSProfile
 from rclpy.time import Time
 from sensor_msgs.msg import JointState
 
-from mobi_common import tf_frames
+from mobi_common import authority, tf_frames
 from mobi_common.description import DescriptionError, RobotGeometry, load_robot
 from mobi_common.tf_pub import TFPublisher, transform_msg
 from mobi_common.node_util import (Diagnostics, SubscriptionWaiter, create_draining_subscription,
                                    declare_settings, run_node, take_queued)
-from mobi_interfaces.msg import FrameTransform
+from mobi_interfaces.msg import AuthorizedTwist, FrameTransform
 from mobi_interfaces.srv import NewFrame
 
 from mobi_base import kinematics, topics
@@ -187,6 +187,13 @@ class BaseNode(Node):
         self.settings = declare_settings(self, BaseSettings)
         self.odom_settings = declare_settings(self, OdometrySettings, prefix="odometry.")
         self.limits = declare_settings(self, VelocityLimits, prefix="limits.")
+        self.authority = declare_settings(self, authority.AuthoritySettings, prefix="authority.")
+        self.verifier = None
+        if self.authority.enabled:
+            try:
+                self.verifier = authority.Verifier(authority.load_key(self.authority.key_file))
+            except authority.CommandKeyError as e:
+                raise ValueError(f"authority.key_file: {e}") from None
         try:
             robot = load_robot(self.settings.robot_description or None)
         except DescriptionError as e:
@@ -241,6 +248,10 @@ class BaseNode(Node):
                                          topics.WHEELS_STATE_QOS)
         self._cmd_vel_listeners: List[Callable[[TwistStamped], None]] = []
         self.create_input_subscription(TwistStamped, topics.CMD_VEL, self._on_cmd_vel, topics.CMD_VEL_QOS)
+        if self.verifier is not None:
+            self.create_input_subscription(AuthorizedTwist, topics.CMD_VEL_AUTHORIZED, self._on_authorized_twist,
+                                           topics.CMD_VEL_QOS)
+        self.diag.set_value("command_authority", "on" if self.verifier is not None else "off")
         self.create_service(NewFrame, topics.NEW_FRAME, self._on_new_frame)
         if not self.settings.lockstep:
             self.create_timer(1.0 / self.settings.control_rate, self._control)
@@ -331,6 +342,30 @@ class BaseNode(Node):
         return self.get_clock().now().nanoseconds * 1e-9
 
     def _on_cmd_vel(self, msg: TwistStamped) -> None:
+        if self.verifier is not None:      # not even link activity: a stranger must not keep the link alive
+            self.diag.reject("cmd_vel_unauthorized", "plain cmd_vel refused: command authority is on "
+                             f"(send signed {topics.CMD_VEL_AUTHORIZED}; docs/authority.md)")
+            return
+        self._accept_cmd_vel(msg)
+
+    def _on_authorized_twist(self, msg) -> None:
+        reason = authority.check_twist(self.verifier, msg)
+        if reason:
+            self.diag.reject("cmd_vel_unauthorized", f"{topics.CMD_VEL_AUTHORIZED}: {reason}")
+            return
+        self._accept_cmd_vel(msg.twist)
+
+    def authorize_goal(self, goal) -> bool:
+        """A follow_path goal may run: authority off, or signed with the run's key (else counted)."""
+        if self.verifier is None:
+            return True
+        reason = authority.check_goal(self.verifier, goal)
+        if reason:
+            self.diag.reject("goal_unauthorized", f"follow_path goal refused: {reason}")
+            return False
+        return True
+
+    def _accept_cmd_vel(self, msg: TwistStamped) -> None:
         for fn in self._cmd_vel_listeners:
             fn(msg)
         t = msg.twist

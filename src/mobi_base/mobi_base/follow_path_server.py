@@ -167,6 +167,9 @@ class FollowPathServer:
         return self.node.get_clock().now().nanoseconds * 1e-9
 
     def _on_goal(self, request) -> GoalResponse:
+        authorize = getattr(self.node, "authorize_goal", None)
+        if authorize is not None and not authorize(request):
+            return GoalResponse.REJECT          # counted on /diagnostics by the node; not link activity
         self.safety.goal_activity(self._now())
         return GoalResponse.ACCEPT              # validated in the control loop: rejections carry a reason
 

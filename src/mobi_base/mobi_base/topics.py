@@ -12,6 +12,8 @@ WHEELS_STATE = "wheels/state"
 WHEELS_COMMAND = "wheels/command"
 #: geometry_msgs/TwistStamped body velocity command in base_link
 CMD_VEL = "cmd_vel"
+#: mobi_interfaces/AuthorizedTwist: cmd_vel signed with the run's key (command authority)
+CMD_VEL_AUTHORIZED = "cmd_vel/authorized"
 #: nav_msgs/Odometry, odom -> base_link, pose and twist with covariance
 ODOM = "odom"
 #: mobi_interfaces/srv/NewFrame: motion since the previous frame with its covariance

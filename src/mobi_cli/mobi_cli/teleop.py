@@ -33,6 +33,10 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=PROG, description="Drive the omni base from the keyboard.",
                                 epilog=HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--topic", default="cmd_vel", help="command topic (geometry_msgs/TwistStamped; default cmd_vel)")
+    p.add_argument("--key-file", default=os.environ.get("MOBI_COMMAND_KEY_FILE", ""), metavar="FILE",
+                   help="the run's command key (<run-dir>/command.key; default $MOBI_COMMAND_KEY_FILE): sign "
+                        "the commands and send them on <topic>/authorized, as a base with command authority "
+                        "requires (docs/authority.md)")
     p.add_argument("--frame-id", default="base_link", help="frame of the commands (default base_link)")
     p.add_argument("--rate", type=ros.positive_float, default=20.0, metavar="HZ",
                    help="command rate in ROS time (default 20; the base's cmd_timeout is 0.1 s)")
@@ -129,7 +133,18 @@ def _drive(cli: ros.Cli, args, settings: TeleopSettings, tty: bool) -> int:
             out.write(text + "\n")
         out.flush()
 
-    pub = node.create_publisher(TwistStamped, ros.fq(args.topic), RELIABLE_QOS)
+    signer = None
+    if args.key_file:
+        from mobi_common import authority
+        from mobi_interfaces.msg import AuthorizedTwist
+        try:
+            signer = authority.Signer(authority.load_key(args.key_file), "teleop")
+        except authority.CommandKeyError as e:
+            sys.stderr.write(f"mobi teleop: --key-file: {e}\n")
+            return 2
+        pub = node.create_publisher(AuthorizedTwist, ros.fq(args.topic) + "/authorized", RELIABLE_QOS)
+    else:
+        pub = node.create_publisher(TwistStamped, ros.fq(args.topic), RELIABLE_QOS)
     reset = node.create_client(Trigger, ros.fq(args.reset_service))
 
     def on_estop(msg: EStop) -> None:
@@ -145,7 +160,7 @@ def _drive(cli: ros.Cli, args, settings: TeleopSettings, tty: bool) -> int:
         m.header.stamp = node.get_clock().now().to_msg()
         m.header.frame_id = args.frame_id
         m.twist.linear.x, m.twist.linear.y, m.twist.angular.z = cmd
-        pub.publish(m)
+        pub.publish(m if signer is None else authority.authorized_twist(signer, m))
 
     def tick() -> None:
         cmd = logic.command(wall())

@@ -182,6 +182,8 @@ class Diagnostics:
     def reject(self, reason: str, detail: str = "", count: int = 1) -> None:
         """Count ``count`` rejected inputs under ``reason`` and log it (throttled)."""
         self.counts[reason] = self.counts.get(reason, 0) + int(count)
+        if detail:      # the latest reason in full on /diagnostics (the log is throttled)
+            self.values[f"last_rejected.{reason}"] = detail[:300]
         self._node.get_logger().warning(
             f"rejected input ({reason}): {detail} [count {self.counts[reason]}]",
             throttle_duration_sec=1.0)

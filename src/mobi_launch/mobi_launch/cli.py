@@ -113,6 +113,12 @@ def launch_parser(prog: str = "mobi launch") -> argparse.ArgumentParser:
     p.add_argument("--lockstep-with", metavar="NAME", action="append", default=[],
                    help="one more lockstep participant outside the profile (a program answering on "
                         "lockstep/ack, e.g. the demo); repeatable")
+    p.add_argument("--no-authority", action="store_true",
+                   help="turn command authority off: the base takes plain cmd_vel and unsigned follow_path "
+                        "goals from anyone on the domain (standard teleop tools; docs/authority.md)")
+    p.add_argument("--authority-key", metavar="FILE",
+                   help="the run's command key (hex) instead of a fresh one in <run-dir>/command.key: give "
+                        "the same file to the launchers of both hosts")
     p.add_argument("--dry-run", action="store_true",
                    help="print each node's command line and exit without starting anything")
     return p
@@ -171,6 +177,7 @@ def plan_launch(args: argparse.Namespace, environ: dict[str, str] | None = None)
     run_dir = Path(args.run_dir).expanduser() if args.run_dir else default_run_dir()
     run_dir = run_dir.resolve()
     _plan_overrides(args, profile, overrides, run_dir)
+    _authority_overrides(args, profile, overrides, run_dir)
     for expr in args.sets:
         node, param, value = parse_set(expr, profile)
         overrides.setdefault(node, {})[param] = value
@@ -195,6 +202,34 @@ def plan_launch(args: argparse.Namespace, environ: dict[str, str] | None = None)
     else:
         env = environ
     return LaunchPlan(profile=profile, nodes=nodes, env=env, run_dir=run_dir, duration=args.duration)
+
+
+def _authority_overrides(args, profile: Profile, overrides: dict, run_dir: Path) -> None:
+    """Command authority on (the profile's ``authority``): the base checks, the commanders sign, all
+    with one key file: --authority-key, else a fresh one written to <run-dir>/command.key (0600)."""
+    spec = profile.authority
+    if spec is None or getattr(args, "no_authority", False):
+        if getattr(args, "authority_key", None) and spec is None:
+            raise UsageError(f"--authority-key: profile {profile.path} has no command authority")
+        return
+    names = set(profile.names())
+    for n in (spec.base, *spec.commanders):
+        if n not in names:
+            raise UsageError(f"profile {profile.path}: authority names node '{n}', which the profile lacks")
+    from mobi_common import authority
+    if getattr(args, "authority_key", None):
+        key = Path(args.authority_key).expanduser().resolve()
+        try:
+            authority.load_key(key)
+        except authority.CommandKeyError as e:
+            raise UsageError(f"--authority-key: {e}") from None
+    else:
+        key = run_dir / "command.key"
+        if not args.dry_run:
+            authority.write_key(key)
+    overrides.setdefault(spec.base, {}).update({"authority.enabled": True, "authority.key_file": str(key)})
+    for c in spec.commanders:
+        overrides.setdefault(c, {})["authority.key_file"] = str(key)
 
 
 #: nodes that read the a-priori plan (parameter ``plan``)
@@ -244,6 +279,8 @@ def recorder_spec(bag_dir: Path, sim_time: bool, exclude: str = "") -> NodeSpec:
     args = ["-o", str(bag_dir), "--node-name", RECORDER_NODE]
     if sim_time:
         args.append("--use-sim-time")
+    if exclude:
+        args += ["--exclude", exclude]
     return NodeSpec(name="recorder", module=RECORDER_MODULE, host="robot", use_sim_time=sim_time,
                     args=tuple(args), ros_args=False, restart="never")
 
@@ -279,8 +316,6 @@ def dispatch(command: str, argv: list[str],
     module = importer(module_name)
     main = getattr(module, "main", None)
     if not callable(main):
-    if exclude:
-        args += ["--exclude", exclude]
         print(f"mobi {command}: {module_name} has no main(argv)", file=sys.stderr)
         return EXIT_USAGE
     code = main(argv)

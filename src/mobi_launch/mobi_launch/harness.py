@@ -188,6 +188,12 @@ class LaunchedRun:
             raise KeyError(f"node {name} has no pid in {self.run_dir / 'run.yaml'}")
         return int(pid)
 
+    def signer(self, commander: str = "test"):
+        """A command signer with the run's key (<run-dir>/command.key), for a test that commands the
+        base of a profile with command authority (docs/authority.md)."""
+        from mobi_common import authority
+        return authority.Signer(authority.load_key(self.run_dir / "command.key"), commander)
+
     def kill_node(self, name: str, sig: int = signal.SIGKILL) -> int:
         pid = self.node_pid(name)
         os.kill(pid, sig)

@@ -106,6 +106,14 @@ class LockstepSpec:
 
 
 @dataclasses.dataclass(frozen=True)
+class AuthoritySpec:
+    """Command authority (docs/authority.md): the node that checks (the base) and the commanders
+    that sign with the run's key."""
+    base: str
+    commanders: tuple[str, ...]
+
+
+@dataclasses.dataclass(frozen=True)
 class Profile:
     name: str
     path: Path
@@ -114,6 +122,7 @@ class Profile:
     sim_node: str | None
     stop: StopSettings
     lockstep: LockstepSpec | None = None
+    authority: AuthoritySpec | None = None
 
     def node(self, name: str) -> NodeSpec:
         for n in self.nodes:
@@ -127,7 +136,7 @@ class Profile:
 
 _NODE_KEYS = {"name", "module", "host", "params", "remap", "parameters", "use_sim_time",
               "restart", "max_restarts", "restart_delay", "required", "args", "ros_args"}
-_TOP_KEYS = {"format", "description", "nodes", "sim_node", "stop", "lockstep"}
+_TOP_KEYS = {"format", "description", "nodes", "sim_node", "stop", "lockstep", "authority"}
 
 
 def _err(path: Path, key: str, problem: str) -> ProfileError:
@@ -243,8 +252,26 @@ def parse_profile(data: Any, path: Path) -> Profile:
     except ValueError as e:
         raise _err(path, "stop." + str(e).split(":")[0], str(e).split(": ", 1)[1]) from None
     lockstep = _parse_lockstep(path, data.get("lockstep"), sim_node)
+    auth = _parse_authority(path, data.get("authority"))
     return Profile(name=path.stem, path=path, description=description, nodes=nodes,
-                   sim_node=sim_node, stop=stop, lockstep=lockstep)
+                   sim_node=sim_node, stop=stop, lockstep=lockstep, authority=auth)
+
+
+def _parse_authority(path: Path, raw: Any) -> AuthoritySpec | None:
+    if raw is None:
+        return None
+    if not isinstance(raw, dict):
+        raise _err(path, "authority", "must be a mapping with base and commanders")
+    unknown = sorted(set(map(str, raw)) - {"base", "commanders"})
+    if unknown:
+        raise _err(path, f"authority.{unknown[0]}", "unknown key (allowed: base, commanders)")
+    base = raw.get("base", "base")
+    if not isinstance(base, str) or not _NAME_RE.match(base):
+        raise _err(path, "authority.base", f"must be a node name, got {base!r}")
+    cmd = raw.get("commanders", [])
+    if not isinstance(cmd, list) or not all(isinstance(c, str) and _NAME_RE.match(c) for c in cmd):
+        raise _err(path, "authority.commanders", f"must be a list of node names, got {cmd!r}")
+    return AuthoritySpec(base=base, commanders=tuple(cmd))
 
 
 def _parse_lockstep(path: Path, raw: Any, sim_node: str | None) -> LockstepSpec | None:

@@ -265,3 +265,27 @@ def test_any_world_gets_a_plan_drafted_into_the_run_dir(tmp_path):
     bad.write_text("format: mobi_world/1\nwalls: 3\n")
     with pytest.raises(cli.UsageError, match="cannot draft a plan"):
         plan(str(prof), "--world", str(bad), "--run-dir", str(tmp_path / "r7"))
+
+
+def test_sim_profile_hands_one_fresh_key_to_the_base_and_its_commanders(tmp_path):
+    from mobi_common import authority
+    run = tmp_path / "run"
+    by = {rn.spec.name: params_of(rn) for rn in plan("sim", "--run-dir", str(run)).nodes}
+    key = str(run / "command.key")
+    assert by["base"]["authority.enabled"] == "true" and by["base"]["authority.key_file"] == key
+    assert by["planner"]["authority.key_file"] == key and by["sonar"]["authority.key_file"] == key
+    assert "authority.key_file" not in by["worldmodel"] and "authority.key_file" not in by["sim"]
+    assert len(authority.load_key(key)) == 32
+    # off by the switch: nobody gets a key
+    by = {rn.spec.name: params_of(rn) for rn in plan("sim", "--run-dir", str(tmp_path / "r2"), "--no-authority").nodes}
+    assert not any(k.startswith("authority.") for p in by.values() for k in p)
+    # a shared key for two hosts' launchers; a bad one is refused naming the file
+    shared = authority.write_key(tmp_path / "shared.key")
+    by = {rn.spec.name: params_of(rn) for rn in plan("sim", "--run-dir", str(tmp_path / "r3"),
+                                                     "--authority-key", str(shared)).nodes}
+    assert by["base"]["authority.key_file"] == str(shared.resolve())
+    (tmp_path / "bad.key").write_text("zz\n")
+    with pytest.raises(cli.UsageError, match="bad.key: the command key is not hex"):
+        plan("sim", "--run-dir", str(tmp_path / "r4"), "--authority-key", str(tmp_path / "bad.key"))
+    with pytest.raises(cli.UsageError, match="has no command authority"):
+        plan("robot", "--run-dir", str(tmp_path / "r5"), "--authority-key", str(shared))

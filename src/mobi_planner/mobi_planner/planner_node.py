@@ -57,7 +57,7 @@ from rclpy.node import Node
 from std_msgs.msg import Header
 from std_srvs.srv import Trigger
 
-from mobi_common import se2
+from mobi_common import authority, se2
 from mobi_common.description import load_robot
 from mobi_common.node_util import (LATCHED_QOS, RELIABLE_QOS, SENSOR_QOS, Diagnostics, call_in_executor,
                                    declare_settings, run_node)
@@ -142,6 +142,11 @@ class PlannerNode(Node):
     def __init__(self, **kwargs):
         super().__init__("planner", **kwargs)
         self.s = declare_settings(self, PlannerSettings)
+        auth = declare_settings(self, authority.AuthoritySettings, prefix="authority.")
+        try:
+            self.signer = authority.signer_from_file(auth.key_file, self.get_name())
+        except authority.CommandKeyError as e:
+            raise ValueError(f"authority.key_file: {e}") from None
         try:
             self.plan = load_plan(self.s.plan or None)
         except PlanError as e:
@@ -275,6 +280,8 @@ class PlannerNode(Node):
         earlier copy is running does not count: the accepted one is used."""
         sent: List = []
         ev = threading.Event()
+        if self.signer is not None and hasattr(goal, "mac"):     # a base/follow_path goal: sign it once
+            authority.sign_goal(self.signer, goal)
 
         def accepted():
             return [f.result() for f in sent if f.done() and f.result().accepted]

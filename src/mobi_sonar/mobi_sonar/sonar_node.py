@@ -43,7 +43,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import Range
 from std_srvs.srv import Trigger
 
-from mobi_common import se2
+from mobi_common import authority, se2
 from mobi_common.description import load_robot
 from mobi_common.node_util import (LATCHED_QOS, Diagnostics, GoalRejected, declare_settings, run_action, run_node,
                                    wait_until)
@@ -104,6 +104,11 @@ class SonarNode(Node):
         super().__init__("sonar", **kwargs)
         self.s = declare_settings(self, SonarNodeSettings)
         self.core = declare_settings(self, InterpretSettings, prefix="interpret.")
+        auth = declare_settings(self, authority.AuthoritySettings, prefix="authority.")
+        try:
+            self.signer = authority.signer_from_file(auth.key_file, self.get_name())
+        except authority.CommandKeyError as e:
+            raise ValueError(f"authority.key_file: {e}") from None
         self.ring = Ring.from_robot(load_robot(self.s.robot_description or None))
         self.diag = Diagnostics(self, title="sonar inputs")
         self._cond = threading.Condition()
@@ -216,6 +221,8 @@ class SonarNode(Node):
             raise ScanAborted("base/follow_path is not available")
         g = FollowPath.Goal(frame_id=self.s.odom_frame, mode=FollowPath.Goal.MODE_ROTATE, rotate_angle=float(angle),
                             max_yaw_rate=float(self.s.yaw_rate), start_time=_time(start_ns))
+        if self.signer is not None:
+            authority.sign_goal(self.signer, g)
         try:
             res = run_action(self.follow, g, self.s.step_timeout / 3, attempts=3)
         except TimeoutError:
