@@ -15,7 +15,7 @@ worldmodel:
     settle_count: 2               # consecutive settled head states needed
     settle_timeout: 30.0          # give up a view when the head has not settled [s, wall]
     capture_timeout: 30.0         # wait for stereo/capture and its verticals [s, wall]
-    capture_attempts: 3           # captures tried per view (a pair from before the head settled is retaken)
+    capture_attempts: 3           # captures per view off the pan (pairs from before the head settled are retaken freely)
     service_timeout: 15.0         # wait for base/new_frame [s, wall]
     scan_timeout: 600.0           # wait for a sonar rotational scan [s, wall]
     pose_rate: 10.0               # worldmodel/pose between stops, at most [Hz, odom stamps] (0: at stops only)

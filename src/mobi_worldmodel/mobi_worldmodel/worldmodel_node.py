@@ -252,7 +252,7 @@ class WorldModelNodeSettings:
     settle_count: int = field(default=2, metadata={"description": "consecutive settled head states needed"})
     settle_timeout: float = field(default=30.0, metadata={"description": "give up a view when the head has not settled [s, wall]"})
     capture_timeout: float = field(default=30.0, metadata={"description": "wait for stereo/capture and its verticals [s, wall]"})
-    capture_attempts: int = field(default=3, metadata={"description": "captures tried per view (a pair from before the head settled is retaken)"})
+    capture_attempts: int = field(default=3, metadata={"description": "captures tried per view whose pair is off the commanded pan; pairs from before the head settled are retaken without counting, within capture_timeout x capture_attempts [s, wall]"})
     service_timeout: float = field(default=15.0, metadata={"description": "wait for base/new_frame [s, wall]"})
     scan_timeout: float = field(default=600.0, metadata={"description": "wait for a sonar rotational scan [s, wall]"})
     publish_tf: bool = field(default=True, metadata={"description": "publish map->odom on /tf with every worldmodel/pose (same stamp; docs/tf.md)"})
@@ -515,12 +515,17 @@ class WorldModelNode(Node):
                     raise SenseFailed(f"timed out after {self.s.settle_timeout:g} s waiting for the head to settle "
                                       f"at pan {pan:.3f}") from None
                 self.cmd_pub.publish(cmd)
-        for attempt in range(self.s.capture_attempts):
+        # a pair from before the head settled (a backlog of queued images on a loaded machine) is
+        # retaken without counting as an attempt, until the attempts' wall-clock budget is spent
+        attempt, stale = 0, 0
+        budget = time.monotonic() + self.s.capture_timeout * self.s.capture_attempts
+        while attempt < self.s.capture_attempts and time.monotonic() < budget:
             with self._cond:
                 seen = self._n_verticals
             resp = self._call(self.capture, Trigger.Request(), self.s.capture_timeout, "stereo/capture")
             if not resp.success:             # e.g. the pair's head state was lost (best effort): take the next
-                self.get_logger().warning(f"capture {attempt + 1} at pan {pan:.3f}: stereo/capture: {resp.message}")
+                attempt += 1
+                self.get_logger().warning(f"capture {attempt} at pan {pan:.3f}: stereo/capture: {resp.message}")
                 continue
             m = re.search(r"stamp (\d+)\.(\d{9})", resp.message)
             want = int(m.group(1)) * 1_000_000_000 + int(m.group(2)) if m else None
@@ -537,9 +542,16 @@ class WorldModelNode(Node):
                                        arr["grey_right"], arr["contrast"], self.f, self.cy, self.baseline,
                                        self.angle_sigma, max_range=self.s.max_range,
                                        correlated=self.s.view_correlation)
-            self.get_logger().warning(f"capture {attempt + 1} at pan {pan:.3f}: pair stamped {t} with pan {p:.3f} "
-                                      f"from before the head settled ({t_settled}); again")
-        raise SenseFailed(f"no pair at pan {pan:.3f} after the head settled in {self.s.capture_attempts} captures")
+            if t < t_settled:
+                stale += 1
+                self.get_logger().warning(f"capture at pan {pan:.3f}: pair stamped {t} from before the head settled "
+                                          f"({t_settled}): a queued one; again")
+            else:
+                attempt += 1
+                self.get_logger().warning(f"capture {attempt} at pan {pan:.3f}: pair stamped {t} with pan {p:.3f} "
+                                          f"off the commanded {pan:.3f}; again")
+        raise SenseFailed(f"no pair at pan {pan:.3f} after the head settled: {attempt} captures off the pan, "
+                          f"{stale} from before it settled, in {self.s.capture_timeout * self.s.capture_attempts:g} s")
 
     async def _execute(self, handle):
         """A sense runs in a worker thread (its waits block); the node spins in one thread
