@@ -89,10 +89,17 @@ def test_foxglove_client_and_status_page_on_the_sim_profile(stack, tmp_path):
     # one stop-and-sense: the world model's first frame, its points, markers and pose
     sense = probe.in_spin(lambda: ActionClient(probe.node, Sense, "worldmodel/sense"))
     probe.wait_for(sense.server_is_ready, WAIT, "worldmodel/sense")
-    h = probe.wait_for_future(probe.in_spin(lambda: sense.send_goal_async(
-        Sense.Goal(use_stereo=True, use_sonar=False, pan_angles=[2.3, 1.5, 0.75, -0.75, -1.5, -2.3]))), WAIT, "sense accepted")
-    assert h.accepted
-    res = probe.wait_for_future(probe.in_spin(h.get_result_async), WAIT, "sense result").result
+    # a sense fails without adding a frame when the best-effort image pair is lost on an overloaded
+    # machine ("no pair at pan ... in 3 captures", seen at a load average of 120): it is sent again
+    for attempt in range(3):
+        h = probe.wait_for_future(probe.in_spin(lambda: sense.send_goal_async(
+            Sense.Goal(use_stereo=True, use_sonar=False, pan_angles=[2.3, 1.5, 0.75, -0.75, -1.5, -2.3]))), WAIT,
+            "sense accepted")
+        assert h.accepted
+        res = probe.wait_for_future(probe.in_spin(h.get_result_async), WAIT, "sense result").result
+        if res.success:
+            break
+        print(f"sense attempt {attempt + 1} failed: {res.message}")
     assert res.success, res.message
     wm = probe.wait_for_messages("worldmodel/map", 1, WAIT)[-1]
     markers = probe.wait_for_messages("worldmodel/markers", 1, WAIT)[-1]
