@@ -112,7 +112,11 @@ class ViewerNode(Node):
         self._tf_pubs = self._tf_static_pubs = 0
         self._ticks = 0
         self._start_foxglove()
-        self._start_page()
+        try:
+            self._start_page()
+        except BaseException:
+            self.ws.stop()                  # no server left behind by a node that did not start
+            raise
         self._subscribe()
         self._sampler = Node("viewer_sampler", context=self.context, namespace=self.get_namespace(),
                              use_global_arguments=False, start_parameter_services=False,
