@@ -66,7 +66,10 @@ def main(argv=None) -> int:
               f"{ratio(r.get('goal_err_cm'), b.get('goal_err_cm'))} "
               f"{(r.get('filtered_err_cm') if r.get('filtered_err_cm') is not None else float('nan')):8.1f} "
               f"{ratio(r.get('filtered_err_cm'), b.get('filtered_err_cm'))}  "
-              + ("all" if dl and not dl.get("undelivered") else f"NOT: {'; '.join((dl or {}).get('undelivered', ['?'])[:3])}"))
+              + (("every-sample streams whole" if not dl.get("undelivered_every_sample")
+                  else f"NOT: {'; '.join(dl['undelivered_every_sample'][:3])}")
+                 + f"; {len(dl.get('undelivered', []))} other topic/side pairs with samples a recorder missed"
+                 if dl else "no bags"))
     print(f"\nresults {out / 'link_loss.json'}")
     return 0
 

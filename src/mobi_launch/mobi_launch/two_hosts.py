@@ -346,8 +346,6 @@ def _figure(runs: List[dict], path: Path) -> Path:
         ax.plot([lv] * len(ok), [r["mission_wall_s"] or float("nan") for r in ok], "s", color="tab:orange", alpha=0.7)
         bx.plot([lv] * len(ok), [r["goal_err_cm"] if r["goal_err_cm"] is not None else float("nan") for r in ok],
                 "o", color="tab:green", alpha=0.7)
-        bx.annotate(f"{len(ok)}/{len(rs)} arrived", (lv, 0), textcoords="offset points", xytext=(0, -14),
-                    ha="center", fontsize=8)
     ax.plot([], [], "o", color="tab:blue", label="sim time")
     ax.plot([], [], "s", color="tab:orange", label="wall time")
     ax.set_xlabel("packet loss on the link, each way [%]")
@@ -357,7 +355,9 @@ def _figure(runs: List[dict], path: Path) -> Path:
     bx.set_xlabel("packet loss on the link, each way [%]")
     bx.set_ylabel("final pose to goal pose [cm] (truth)")
     bx.set_ylim(bottom=0)
-    bx.set_title("two hosts: goal-pose error")
+    bx.set_title("goal-pose error; arrived: " + ", ".join(
+        f"{sum(r['success'] for r in runs if r['loss_pct'] == lv)}/{sum(r['loss_pct'] == lv for r in runs)} at {lv:g} %"
+        for lv in levels))
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
