@@ -158,9 +158,9 @@ def test_link_cut_stops_the_robot_within_the_watchdog_and_only_a_fresh_goal_move
         th.link.restore()
         # heartbeats flow again: the driver sees ticks 2 s of sim time past the rest
         _events(d, "tick", WAIT, "ticks after the restore", lambda e: e["t"] > rest["t"] + 2.0)
-        # the stale goal ended with the watchdog; heartbeats alone do not move the robot
-        _, res = _events(d, "result", WAIT, "the cut goal's result after the restore")
-        assert "link watchdog" in res["message"], res
+        # the cut goal ended with the watchdog (the e-stop's text above; its result crosses late, or
+        # never when the cut outlasted the 10 s DDS lease on a loaded machine); heartbeats alone do
+        # not move the robot
         assert w.wait_for(lambda ln: '"ev": "moving"' in ln and json.loads(ln)["t"] > rest["t"], 0) is None, \
             "the robot moved again without a fresh command"
         n_results = len([1 for _, ln in d.lines if '"ev": "result"' in ln])
@@ -174,24 +174,26 @@ def test_link_cut_stops_the_robot_within_the_watchdog_and_only_a_fresh_goal_move
         assert hit is not None and json.loads(hit[1])["outcome"] == 0, d.text()[-800:]
     # ---- measured from the robot side's bag (the truth and the heartbeats as the base saw them)
     bag = th.run_dir("robot") / "bag"
-    # heartbeats received (the recorder's log time is sim time here) before the robot came to rest:
-    # after the restore the driver answers the ticks it missed, and heartbeats stamped during the
-    # cut arrive late (the base counts them at their stamp: too old to matter)
+    # the heartbeats the base had received (the recorder's log time is sim time here) when its
+    # watchdog tripped (the e-stop's stamp); after the restore the driver answers the ticks it
+    # missed and heartbeats stamped during the cut arrive late (counted at their stamp: too old)
     hbs = [m.stamp.sec + 1e-9 * m.stamp.nanosec
-           for t, m in _bag_series(bag, "/base/heartbeat", Header) if t < rest["t"]]
+           for t, m in _bag_series(bag, "/base/heartbeat", Header) if t <= es["t"]]
     t_last = max(hbs)
-    truth = _bag_series(bag, "/sim/ground_truth", Odometry)
-    ts = [(m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec, math.hypot(m.twist.twist.linear.x, m.twist.twist.linear.y))
-          for _, m in truth]
-    t_rest = next(t for t, v in ts if t > t_last + LINK_TIMEOUT and v < 0.002)
-    v_cut = max(v for t, v in ts if t_last - 0.5 <= t <= t_last)
-    stop_s = t_rest - t_last
+    truth = [(m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec, m) for _, m in _bag_series(bag, "/sim/ground_truth", Odometry)]
+    speed = [(t, math.hypot(m.twist.twist.linear.x, m.twist.twist.linear.y)) for t, m in truth]
+    v_cut = max(v for t, v in speed if t_last - 0.5 <= t <= t_last)
+    stop_s = rest["t"] - t_last                            # rest: still from then on for >= 0.25 s
     bound = LINK_TIMEOUT + 0.1 + v_cut / STOP_DECEL + 0.3    # + heartbeat period, ramp, motor lag
     print(f"link cut: last heartbeat at {t_last:.2f} s sim, at rest {stop_s:.2f} s later (bound {bound:.2f} s, "
-          f"speed {v_cut:.2f} m/s); cut lasted {cut_wall:.1f} s wall; fresh goal moved it at {moved['t']:.2f} s")
+          f"speed {v_cut:.2f} m/s); watchdog at {es['t']:.2f} s; cut lasted {cut_wall:.1f} s wall; "
+          f"fresh goal moved it at {moved['t']:.2f} s")
+    assert LINK_TIMEOUT <= es["t"] - t_last <= LINK_TIMEOUT + 0.15
     assert stop_s <= bound
-    # no motion between the rest and the fresh goal, in the truth
-    assert all(v < 0.002 for t, v in ts if t_rest <= t < moved["t"] - 0.05)
+    # no motion between the rest and the fresh goal, in the truth: the pose stays within 5 mm
+    p0 = next(m.pose.pose.position for t, m in truth if t >= rest["t"])
+    still = [m.pose.pose.position for t, m in truth if rest["t"] <= t < moved["t"] - 0.05]
+    assert still and max(math.hypot(q.x - p0.x, q.y - p0.y) for q in still) < 0.005
     # the base's /diagnostics said it: link tripped, e-stop by the link watchdog
     diags = _bag_series(bag, "/diagnostics", DiagnosticArray)
     said = [{kv.key: kv.value for kv in st.values} for _, m in diags for st in m.status]
