@@ -27,6 +27,7 @@ UPSTREAM_TFMESSAGE_HASH = "RIHS01_e369d0f05a23ae52508854b66f6aa0437f3449d652e8cb
 
 WAIT = 120.0          # [s] wall, per step, on a loaded 2-core machine
 STOPS = 5             # stops 1.2 m apart along corridor_1 (4 legs)
+KILL_AFTER = 2        # kill -9 the world model after this stop (its snapshot restores every frame)
 SPACING = 1.2         # [m]
 #: both walls, ahead and behind; the order alternates between stops so the head sweeps once per stop
 PANS = [2.3, 1.5, 0.75, -0.75, -1.5, -2.3]
@@ -110,6 +111,8 @@ def test_stop_and_sense_along_the_hallway_beats_odometry(launched):
         if k > 0:
             priors.append(np.array([r.prior.x, r.prior.y, r.prior.theta]))
             posts.append(np.array([r.posterior.x, r.posterior.y, r.posterior.theta]))
+        if k == KILL_AFTER:                    # crash recovery: kill -9, the launcher restarts it, the
+            _kill_and_restore(stack, probe, sense, k + 1)   # snapshot gives back every frame
     # truth relative to the first stop (= map)
     X0 = truth[0]
     true_f0 = [se2.compose(se2.inverse(X0), t) for t in truth]
@@ -150,7 +153,28 @@ def test_stop_and_sense_along_the_hallway_beats_odometry(launched):
     np.testing.assert_allclose(se2.compose(T_mo, _pose(probe.last("odom")))[:2], est[:2], atol=2e-3)
     _check_tf(probe)
     print(f"wall time {time.monotonic() - t0:.1f} s")
-    assert stack.stop() == 0
+    # the launcher reports the kill: exit 1 naming the world model, restarted once
+    assert stack.stop() == 1
+    rec = stack.run.node("worldmodel")
+    assert len(rec.get("pids") or []) == 2, rec
+
+
+def _kill_and_restore(stack, probe, sense, frames: int) -> None:
+    """kill -9 the world model; the launcher restarts it (restart: on-failure) and it restores its
+    snapshot: the latched map comes back with all ``frames`` frames and the sense server answers."""
+    from mobi_interfaces.msg import WorldModel
+    old = stack.run.kill_node("worldmodel")
+    t0 = time.monotonic()
+    new = stack.run.wait_for(lambda: (p := stack.run.node("worldmodel").get("pid")) and p != old and p, WAIT,
+                             "the world model restarted")
+    n0 = len(probe.messages["worldmodel/map"])
+    wm = probe.wait_for(lambda: any(isinstance(m, WorldModel) and len(m.frames) == frames
+                                    for m in probe.messages["worldmodel/map"][n0:]) and probe.last("worldmodel/map"),
+                        WAIT, f"the restored map with {frames} frames")
+    probe.wait_for(lambda: sense.server_is_ready(), WAIT, "worldmodel/sense after the restart")
+    assert len(wm.frames) == frames and wm.frames[-1] == f"F_{frames - 1}"
+    print(f"world model kill -9 (pid {old}) -> restarted (pid {new}) with {len(wm.frames)} frames and "
+          f"{len(wm.points)} points in {time.monotonic() - t0:.1f} s wall")
 
 
 def _yaw(q) -> float:

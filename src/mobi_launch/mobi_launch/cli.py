@@ -185,7 +185,11 @@ def plan_launch(args: argparse.Namespace, environ: dict[str, str] | None = None)
     for n in profile.nodes:
         if args.host is not None and n.host != args.host:
             continue
-        specs.append(n.with_parameters(overrides[n.name]) if n.name in overrides else n)
+        n = n.with_parameters(overrides[n.name]) if n.name in overrides else n
+        if any(isinstance(v, str) and "{run_dir}" in v for _, v in n.parameters):   # e.g. a snapshot file
+            n = dataclasses.replace(n, parameters=tuple(
+                (k, v.replace("{run_dir}", str(run_dir)) if isinstance(v, str) else v) for k, v in n.parameters))
+        specs.append(n)
     if not specs:
         raise UsageError(f"--host {args.host}: profile {profile.path} has no node on that side")
     if args.record:

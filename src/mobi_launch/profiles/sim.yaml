@@ -31,7 +31,7 @@ nodes:
     module: mobi_stereo.stereo_node
     host: offboard               # the VAX of 1987
     params: [pkg://mobi_stereo/config/stereo.yaml]
-    parameters: {continuous: false}   # only the pairs the world model captures (saves a core's fifth)
+    parameters: {continuous: false, reliable_images: true}   # only the pairs the world model captures (saves a core's fifth); images reliable: a loaded machine drops best-effort ones (seen: every left image of a run lost at load 30)
     restart: on-failure
     max_restarts: 3
     restart_delay: 0.5
@@ -53,6 +53,7 @@ nodes:
     module: mobi_worldmodel.worldmodel_node
     host: offboard               # the Lisp machine's world model
     params: [pkg://mobi_worldmodel/config/worldmodel.yaml]
+    parameters: {snapshot: "{run_dir}/worldmodel.snapshot.json"}   # kill -9 and restarted: restores every frame
     restart: on-failure
     max_restarts: 3
     restart_delay: 0.5

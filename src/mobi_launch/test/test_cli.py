@@ -289,3 +289,9 @@ def test_sim_profile_hands_one_fresh_key_to_the_base_and_its_commanders(tmp_path
         plan("sim", "--run-dir", str(tmp_path / "r4"), "--authority-key", str(tmp_path / "bad.key"))
     with pytest.raises(cli.UsageError, match="has no command authority"):
         plan("robot", "--run-dir", str(tmp_path / "r5"), "--authority-key", str(shared))
+
+
+def test_run_dir_is_substituted_in_parameters(tmp_path):
+    run = tmp_path / "run"
+    by = {rn.spec.name: params_of(rn) for rn in plan("sim", "--run-dir", str(run)).nodes}
+    assert by["worldmodel"]["snapshot"] == str(run.resolve() / "worldmodel.snapshot.json")

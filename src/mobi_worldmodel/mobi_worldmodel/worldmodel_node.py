@@ -240,6 +240,9 @@ class WorldModelNodeSettings:
     map_frame: str = field(default="map", metadata={"description": "frame id of the map (= F_0, the first stop's base_link)"})
     odom_frame: str = field(default="odom", metadata={"description": "frame id of odometry (child of the map->odom correction)"})
     base_frame: str = field(default="base_link", metadata={"description": "frame the verticals must be in"})
+    snapshot: str = field(default="", metadata={"description": "crash recovery: the map written here after every merge "
+                          "(atomically) and restored from it at start when it exists ('' = off; the launcher's "
+                          "{run_dir} is substituted)"})
     map_dir: str = field(default="~/.mobi/maps", metadata={"description": "directory that save/load are confined to"})
     default_pans: tuple = field(default=(0.0, 0.75, -0.75, 1.5, -1.5, 2.3, -2.3), metadata={
         "description": "head pans of a sense goal that gives none [rad]"})
@@ -369,6 +372,7 @@ class WorldModelNode(Node):
         self.create_service(LoadMap, topics.LOAD, self._on_load, callback_group=g)
         self.diag.set_value("frames", 0)
         self._wake = self.create_guard_condition(lambda: None)
+        self._restore_snapshot()
 
     # ------------------------------------------------------------------ inputs
     def _on_state(self, msg: JointState) -> None:
@@ -593,6 +597,10 @@ class WorldModelNode(Node):
                     raise SenseFailed(f"base/new_frame: {r.message}")
                 T = np.array([r.transform.x, r.transform.y, r.transform.theta])
                 C = np.asarray(r.transform.covariance, float).reshape(3, 3)
+                if i > 0 and r.transform.parent != self.names[-1]:
+                    # the base issued a frame this model never kept (it died mid-sense and was restored
+                    # from its snapshot): the motion since our last frame from the odometry we recorded
+                    T, C = self._motion_since_last_frame(r.transform.parent)
                 if i > 0 and not (np.all(np.isfinite(T)) and np.all(np.isfinite(C)) and np.all(np.linalg.eigvalsh(0.5 * (C + C.T)) > 0)):
                     raise SenseFailed(f"base/new_frame gave a transform {T} with a covariance not positive definite")
                 with self._cond:
@@ -624,6 +632,7 @@ class WorldModelNode(Node):
                 self.sonar[name] = feats
                 self.sonar_data[name] = sonar_stop_data(feats.lines, scan.scan.readings, self.mount_radius)
             self._publish_all()
+            self._write_snapshot()
         parent = self.names[-2] if i > 0 else self.s.map_frame
         result.success = True
         result.frame = name
@@ -816,6 +825,74 @@ class WorldModelNode(Node):
             ell("door_centres", d.centre, d.cov, colours[d.state], z=0.03)
             label("door_names", d.centre, f"{d.name or 'door'} ({hier.STATE_NAMES[d.state]})")
         return arr
+
+    # ------------------------------------------------------------------ crash recovery
+    def _snapshot_data(self) -> dict:
+        data = self.core.to_json(self.names, self.odom_at)
+        data["sonar_stops"] = {
+            name: {"lines": [[ln.rho, ln.alpha, np.asarray(ln.cov).tolist(), np.asarray(ln.p0).tolist(),
+                              np.asarray(ln.p1).tolist(), bool(ln.may_be_corner)] for ln in lines],
+                   "readings": [[np.asarray(rd.origin).tolist(), rd.bearing, rd.range] for rd in readings]}
+            for name, (lines, readings) in self.sonar_data.items()}
+        return data
+
+    def _write_snapshot(self) -> None:
+        """The whole map after a merge: written to a temporary file, flushed, then renamed over the
+        snapshot (a kill -9 at any moment leaves the old snapshot or the new one, never half)."""
+        if not self.s.snapshot:
+            return
+        path = Path(self.s.snapshot).expanduser()
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_name(path.name + ".tmp")
+            with open(tmp, "w") as f:
+                json.dump(self._snapshot_data(), f)
+                f.flush()
+                os.fsync(f.fileno())
+            tmp.replace(path)
+            self.diag.set_value("snapshot_frames", len(self.names))
+        except OSError as e:
+            self.get_logger().error(f"snapshot {path}: cannot write: {e.strerror or e}")
+
+    def _restore_snapshot(self) -> None:
+        path = Path(self.s.snapshot).expanduser()
+        if not self.s.snapshot or not path.exists():
+            return
+        try:
+            d = json.loads(path.read_text())
+            core, names, odo = WorldModelCore.from_json(d, self.core_settings)
+            sonar = {}
+            for name, st in (d.get("sonar_stops") or {}).items():
+                lines = [hier.ScanLine(float(r), float(a), np.asarray(c, float), np.asarray(p0, float),
+                                       np.asarray(p1, float), bool(mc)) for r, a, c, p0, p1, mc in st["lines"]]
+                readings = [hier.Reading(np.asarray(o, float), float(b), float(rg)) for o, b, rg in st["readings"]]
+                sonar[name] = (lines, readings)
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            # a snapshot that cannot be used is reported and kept aside, never half-applied
+            self.get_logger().error(f"snapshot {path}: cannot restore ({e}); starting an empty map")
+            self.diag.reject("bad_snapshot", f"{path}: {e}")
+            return
+        self.core, self.names, self.odom_at, self.sonar_data = core, names, odo, sonar
+        self.diag.set_value("restored_frames", len(names))
+        self.get_logger().info(f"restored {len(names)} frames and {len(core.prob.tracks())} points from {path}")
+        if core.n_frames:
+            self._publish_all()
+
+    def _motion_since_last_frame(self, base_parent: str):
+        """T, C from our last frame to now from odometry (our record of the odometry at that frame)."""
+        with self._cond:
+            now = None if self._odom is None else (self._odom[1].copy(), self._odom[2].copy())
+        last = self.odom_at[-1] if self.odom_at else None
+        if now is None or last is None:
+            raise SenseFailed(f"base/new_frame links {base_parent}, not our last frame {self.names[-1]}, and "
+                              f"no odometry to bridge the gap")
+        O_i, C_i = np.asarray(last[0], float), np.asarray(last[1], float)
+        T = se2.compose(se2.inverse(O_i), now[0])
+        C = relative_odometry_cov(O_i, C_i, now[1]) + np.diag([1e-8, 1e-8, 1e-10])
+        self.get_logger().warning(f"base/new_frame links {base_parent}, not our last frame {self.names[-1]} "
+                                  f"(a frame lost in a restart): the motion from odometry instead")
+        self.diag.set_value("frames_bridged_by_odometry", int(self.diag.values.get("frames_bridged_by_odometry", 0)) + 1)
+        return T, C
 
     # ------------------------------------------------------------------ files
     def _on_save(self, request, response):
