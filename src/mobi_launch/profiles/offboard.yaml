@@ -50,3 +50,12 @@ nodes:
     restart: on-failure
     max_restarts: 3
     restart_delay: 0.5
+  - name: viewer
+    module: mobi_viewer.viewer_node
+    host: offboard               # the Lisp machine's graphical status display (docs/viewer.md); its page is
+                                 # served inside the offboard namespace (reach it there, e.g. ip netns exec)
+    params: [pkg://mobi_viewer/config/viewer.yaml]
+    use_sim_time: false          # wall-clock timers; the run's clock is sampled from /clock
+    restart: on-failure
+    max_restarts: 3
+    restart_delay: 0.5
