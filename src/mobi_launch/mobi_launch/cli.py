@@ -205,6 +205,10 @@ def plan_launch(args: argparse.Namespace, environ: dict[str, str] | None = None)
         env = isolated_ros_env(args.domain, base=environ)
     else:
         env = environ
+    # one id per launch, inherited by every node and its restarts: a node's crash-recovery state
+    # (the world model's snapshot) is restored only into the launch that wrote it
+    import uuid
+    env = dict(env, MOBI_RUN_ID=uuid.uuid4().hex)
     return LaunchPlan(profile=profile, nodes=nodes, env=env, run_dir=run_dir, duration=args.duration)
 
 

@@ -96,6 +96,8 @@ def test_domain_gives_an_isolated_environment(profile):
     assert Path(env["FASTRTPS_DEFAULT_PROFILES_FILE"]).is_file()
     assert env["PATH"] == "/bin"
     p = plan(str(profile), environ={"PATH": "/bin", "ROS_DOMAIN_ID": "9"})
+    run_id = p.env.pop("MOBI_RUN_ID")                          # one per launch (crash-recovery state)
+    assert len(run_id) == 32 and run_id != plan(str(profile)).env["MOBI_RUN_ID"]
     assert p.env == {"PATH": "/bin", "ROS_DOMAIN_ID": "9"}    # without --domain: inherited as is
 
 

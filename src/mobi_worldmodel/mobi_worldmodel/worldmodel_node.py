@@ -829,6 +829,7 @@ class WorldModelNode(Node):
     # ------------------------------------------------------------------ crash recovery
     def _snapshot_data(self) -> dict:
         data = self.core.to_json(self.names, self.odom_at)
+        data["run_id"] = os.environ.get("MOBI_RUN_ID", "")
         data["sonar_stops"] = {
             name: {"lines": [[ln.rho, ln.alpha, np.asarray(ln.cov).tolist(), np.asarray(ln.p0).tolist(),
                               np.asarray(ln.p1).tolist(), bool(ln.may_be_corner)] for ln in lines],
@@ -860,6 +861,10 @@ class WorldModelNode(Node):
             return
         try:
             d = json.loads(path.read_text())
+            if d.get("run_id", "") != os.environ.get("MOBI_RUN_ID", ""):
+                self.get_logger().warning(f"snapshot {path} is from another launch (run id {d.get('run_id')!r}): "
+                                          f"not restored; starting an empty map")
+                return
             core, names, odo = WorldModelCore.from_json(d, self.core_settings)
             sonar = {}
             for name, st in (d.get("sonar_stops") or {}).items():
