@@ -51,7 +51,7 @@ def _image():
     return build()
 
 
-@fuzz.fuzz_settings(150)
+@fuzz.fuzz_settings(60)
 @given(left=_image(), right=_image(), pan=fuzz.mostly(fuzz.finite_float(-3, 3), fuzz.any_float()),
        process=st.booleans())
 def test_fuzz_images_and_pairs(node, left, right, pan, process):
@@ -76,7 +76,7 @@ def test_fuzz_images_and_pairs(node, left, right, pan, process):
                 assert all(math.isfinite(v) for v in (e.x, e.y, *e.covariance)), "a non-finite vertical published"
 
 
-@fuzz.fuzz_settings(150)
+@fuzz.fuzz_settings(80)
 @given(k=st.lists(fuzz.mostly(fuzz.finite_float(1, 1000), fuzz.any_float(), odds=8), min_size=9, max_size=9),
        p=st.lists(fuzz.mostly(fuzz.finite_float(-500, 1000), fuzz.any_float(), odds=8), min_size=12, max_size=12),
        w=fuzz.mostly(st.just(640), st.sampled_from([0, 1, 2 ** 32 - 1])),

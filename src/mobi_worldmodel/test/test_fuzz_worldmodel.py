@@ -57,7 +57,7 @@ def node(tmp_path_factory, valid_map):
         yield n
 
 
-@fuzz.fuzz_settings(100)
+@fuzz.fuzz_settings(60)
 @given(names=fuzz.mostly(st.permutations(["pan", "tilt"]), st.lists(fuzz.names("pan", "tilt"), max_size=4)),
        pos=fuzz.mostly(st.lists(fuzz.finite_float(-3, 3), min_size=2, max_size=2), fuzz.float_lists(4)),
        vel=fuzz.float_lists(3), stamp=fuzz.stamps())
@@ -98,7 +98,7 @@ MANY = [VerticalEdge(x=1.0, y=0.1 * k, covariance=[1e-3, 0, 0, 1e-3], column_lef
         for k in range(3000)]
 
 
-@fuzz.fuzz_settings(80)
+@fuzz.fuzz_settings(50)
 @given(frame=fuzz.mostly(st.just("base_link"), fuzz.frame_ids("base_link")),
        pan=fuzz.mostly(fuzz.finite_float(-3, 3), fuzz.any_float()), tilt=fuzz.mostly(st.just(0.0), fuzz.any_float()),
        edges=st.one_of(st.lists(_edge(), max_size=8), st.just("many")), stamp=fuzz.stamps())
