@@ -221,10 +221,11 @@ def _authority_overrides(args, profile: Profile, overrides: dict, run_dir: Path)
             raise UsageError(f"--authority-key: profile {profile.path} has no command authority")
         return
     names = set(profile.names())
-    for n in (spec.base, *spec.commanders):
-        if n not in names:
-            raise UsageError(f"profile {profile.path}: authority names node '{n}', which the profile lacks")
+    split = not all(n in names for n in (spec.base, *spec.commanders))   # the other side runs elsewhere
     from mobi_common import authority
+    if split and not getattr(args, "authority_key", None):
+        raise UsageError(f"profile {profile.path} shares command authority with another host's launcher: give "
+                         f"both the same --authority-key FILE (or --no-authority)")
     if getattr(args, "authority_key", None):
         key = Path(args.authority_key).expanduser().resolve()
         try:
@@ -235,9 +236,11 @@ def _authority_overrides(args, profile: Profile, overrides: dict, run_dir: Path)
         key = run_dir / "command.key"
         if not args.dry_run:
             authority.write_key(key)
-    overrides.setdefault(spec.base, {}).update({"authority.enabled": True, "authority.key_file": str(key)})
+    if spec.base in names:
+        overrides.setdefault(spec.base, {}).update({"authority.enabled": True, "authority.key_file": str(key)})
     for c in spec.commanders:
-        overrides.setdefault(c, {})["authority.key_file"] = str(key)
+        if c in names:
+            overrides.setdefault(c, {})["authority.key_file"] = str(key)
 
 
 #: nodes that read the a-priori plan (parameter ``plan``)

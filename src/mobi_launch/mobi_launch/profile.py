@@ -268,6 +268,7 @@ def _parse_authority(path: Path, raw: Any) -> AuthoritySpec | None:
     base = raw.get("base", "base")
     if not isinstance(base, str) or not _NAME_RE.match(base):
         raise _err(path, "authority.base", f"must be a node name, got {base!r}")
+    # a two-host profile names the nodes of both sides: those it lacks run on the other host
     cmd = raw.get("commanders", [])
     if not isinstance(cmd, list) or not all(isinstance(c, str) and _NAME_RE.match(c) for c in cmd):
         raise _err(path, "authority.commanders", f"must be a list of node names, got {cmd!r}")

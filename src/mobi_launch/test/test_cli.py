@@ -297,3 +297,24 @@ def test_run_dir_is_substituted_in_parameters(tmp_path):
     run = tmp_path / "run"
     by = {rn.spec.name: params_of(rn) for rn in plan("sim", "--run-dir", str(run)).nodes}
     assert by["worldmodel"]["snapshot"] == str(run.resolve() / "worldmodel.snapshot.json")
+
+
+def test_a_two_host_profile_needs_the_shared_key(tmp_path):
+    from mobi_common import authority
+    onboard = tmp_path / "onboard.yaml"
+    onboard.write_text("format: mobi_profile/1\nauthority: {base: base, commanders: [planner]}\nnodes:\n"
+                       "  - {name: base, module: json}\n")
+    offboard = tmp_path / "offboard.yaml"
+    offboard.write_text("format: mobi_profile/1\nauthority: {base: base, commanders: [planner]}\nnodes:\n"
+                        "  - {name: planner, module: json}\n  - {name: stereo, module: json}\n")
+    with pytest.raises(cli.UsageError, match="give both the same --authority-key"):
+        plan(str(onboard), "--run-dir", str(tmp_path / "a"))
+    key = authority.write_key(tmp_path / "link.key")
+    on = {rn.spec.name: params_of(rn) for rn in plan(str(onboard), "--run-dir", str(tmp_path / "a"),
+                                                    "--authority-key", str(key)).nodes}
+    off = {rn.spec.name: params_of(rn) for rn in plan(str(offboard), "--run-dir", str(tmp_path / "b"),
+                                                     "--authority-key", str(key)).nodes}
+    assert on["base"]["authority.enabled"] == "true" and on["base"]["authority.key_file"] == str(key.resolve())
+    assert off["planner"]["authority.key_file"] == str(key.resolve()) and "authority.key_file" not in off["stereo"]
+    assert not any(k.startswith("authority") for k in params_of(plan(str(onboard), "--run-dir", str(tmp_path / "c"),
+                                                                      "--no-authority").nodes[0]))
