@@ -56,8 +56,8 @@ def test_shipped_profiles(name):
     assert prof.names()[:2] == ["sim", "base"]
     assert prof.node("sim").module == "mobi_sim.sim_node"
     assert prof.node("base").module == "mobi_base.base_node"
-    # use_sim_time for every node but the clock source
-    assert [n.use_sim_time for n in prof.nodes] == [n.name != "sim" for n in prof.nodes]
+    # use_sim_time for every node but the clock source and the viewer (it samples on wall time)
+    assert [n.use_sim_time for n in prof.nodes] == [n.name not in ("sim", "viewer") for n in prof.nodes]
     assert prof.node("sim").required and prof.node("sim").restart == "never"
     assert prof.node("base").restart == "on-failure"
     for n in prof.nodes:
