@@ -208,6 +208,10 @@ class PlannerNode(Node):
         if msg.header.frame_id not in ("", "odom"):
             self.diag.reject("wrong_frame", f"odom in {msg.header.frame_id[:80]!r}, not 'odom'")
             return
+        q = msg.pose.pose.orientation
+        if not all(math.isfinite(v) for v in (q.x, q.y, q.z, q.w)):     # an inf in it gives a finite yaw
+            self.diag.reject("bad_odom", "odom with a non-finite orientation")
+            return
         p = msg.pose.pose
         pose = np.array([p.position.x, p.position.y, se2.wrap(_yaw(p.orientation))])
         c = np.array(msg.pose.covariance).reshape(6, 6)[np.ix_([0, 1, 5], [0, 1, 5])]

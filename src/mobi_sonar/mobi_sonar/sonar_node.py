@@ -164,6 +164,10 @@ class SonarNode(Node):
         if msg.header.frame_id not in ("", self.s.odom_frame):
             self.diag.reject("wrong_frame", f"odom in {msg.header.frame_id[:80]!r}, not {self.s.odom_frame!r}")
             return
+        q = msg.pose.pose.orientation
+        if not all(math.isfinite(v) for v in (q.x, q.y, q.z, q.w)):     # an inf in it gives a finite yaw
+            self.diag.reject("bad_odom", "odom with a non-finite orientation")
+            return
         t, pose, cov = odom_pose(msg)
         if not (np.all(np.isfinite(pose)) and np.all(np.isfinite(cov))):
             self.diag.reject("bad_odom", "odom with a non-finite pose or covariance")

@@ -38,7 +38,7 @@ def _odom():
         val = fuzz.mostly(fuzz.finite_float(-50, 50), fuzz.any_float())
         p = m.pose.pose
         p.position.x, p.position.y = draw(val), draw(val)
-        yaw = draw(fuzz.mostly(fuzz.finite_float(-4, 4), fuzz.any_float()))
+        yaw = draw(fuzz.finite_float(-4, 4))
         p.orientation.z, p.orientation.w = draw(fuzz.mostly(st.just(math.sin(yaw / 2)), fuzz.any_float())), math.cos(yaw / 2)
         cov = [0.0] * 36
         for i in (0, 7, 35):

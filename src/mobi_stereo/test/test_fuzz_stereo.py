@@ -32,8 +32,8 @@ def _image():
         w = draw(fuzz.mostly(st.integers(8, 96), st.sampled_from([0, 1, 2 ** 32 - 1, 100000])))
         h = draw(fuzz.mostly(st.integers(8, 64), st.sampled_from([0, 1, 2 ** 32 - 1])))
         ch = CH.get(enc, 1)
-        step = draw(fuzz.mostly(st.just(w * ch), st.sampled_from([0, w * ch - 1, w * ch + 3, 2 ** 32 - 1])))
-        n = step * h if step * h <= 96 * 64 * 3 + 3 * 64 else 1000
+        step = draw(fuzz.mostly(st.just(w * ch), st.sampled_from([0, max(w * ch - 1, 0), w * ch + 3, 2 ** 32 - 1])))
+        n = step * h if 0 <= step * h <= 96 * 64 * 3 + 3 * 64 else 1000
         n = draw(fuzz.mostly(st.just(n), st.sampled_from([0, 1, max(n - 1, 0), n + 1])))
         pattern = draw(st.sampled_from(["noise", "flat", "bars"]))
         rng = np.random.default_rng(draw(st.integers(0, 1000)))

@@ -429,6 +429,10 @@ class WorldModelNode(Node):
         if msg.header.frame_id not in ("", self.s.odom_frame):
             self.diag.reject("wrong_frame", f"odom in {msg.header.frame_id[:80]!r}, not {self.s.odom_frame!r}")
             return
+        q = msg.pose.pose.orientation
+        if not all(math.isfinite(v) for v in (q.x, q.y, q.z, q.w)):     # an inf in it gives a finite yaw
+            self.diag.reject("bad_odom", "odom with a non-finite orientation")
+            return
         p = msg.pose.pose
         yaw = 2.0 * math.atan2(p.orientation.z, p.orientation.w)
         pose = np.array([p.position.x, p.position.y, se2.wrap(yaw)])
