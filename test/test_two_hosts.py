@@ -139,7 +139,7 @@ def test_link_cut_stops_the_robot_within_the_watchdog_and_only_a_fresh_goal_move
     with th:
         py = [sys.executable, "-m", "mobi_launch.two_hosts_drive"]
         watch = th.start("watch", "robot", py + ["watch"], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
-        drive = th.start("drive", "offboard", py + ["drive"], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+        drive = th.start("drive", "offboard", py + ["drive", "--key-file", str(th.key_file)], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                          text=True, bufsize=1)
         w, d = LineReader(watch), LineReader(drive)
         _events(w, "ready", WAIT, "the truth watcher")

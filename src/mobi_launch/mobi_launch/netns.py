@@ -341,7 +341,7 @@ def main(argv: Optional[List[str]] = None) -> int:
             lk.up()
             print(f"[netns] link {lk.name}: {lk.ns('robot')} ({ADDR['robot']}) <-> {lk.ns('offboard')} "
                   f"({ADDR['offboard']}); Fast DDS profiles {lk.profile('robot')}, {lk.profile('offboard')}")
-            print(f"[netns] start a side with: scripts/mobi netns run {lk.name} robot -- scripts/mobi launch onboard")
+            print(f"[netns] start a side with: scripts/mobi netns run {lk.name} robot -- scripts/mobi launch onboard --authority-key KEY")
         elif args.verb == "down":
             lk.down()
             print(f"[netns] link {lk.name}: removed")

@@ -89,19 +89,22 @@ class TwoHosts:
 
     def __enter__(self) -> "TwoHosts":
         self.out.mkdir(parents=True, exist_ok=True)
+        from mobi_common import authority
+        self.key_file = authority.write_key(self.out / "command.key")   # one key for both launchers
+        auth = ["--authority-key", str(self.key_file)]
         self.link.up()
         try:
             self.link.set_loss(self.loss)
             py = [sys.executable, "-m", "mobi_launch.cli", "launch"]
             rec = ["--record"] if self.record else []
             self.start("onboard", "robot", py + ["onboard", "--rate", "0", "--run-dir", str(self.run_dir("robot")),
-                                                 "--set", f"sim.seed={self.seed}", *rec, *self.onboard_args])
+                                                 "--set", f"sim.seed={self.seed}", *rec, *auth, *self.onboard_args])
             if self.with_offboard:
                 # the offboard recorder leaves out the images and the sim's truth streams: they would
                 # cross the link a second time only to be recorded (the robot side records them)
                 rec_off = rec + (["--record-exclude", OFFBOARD_RECORD_EXCLUDE] if rec else [])
                 self.start("offboard", "offboard", py + ["offboard", "--run-dir", str(self.run_dir("offboard")),
-                                                         *rec_off, *self.offboard_args])
+                                                         *rec_off, *auth, *self.offboard_args])
         except BaseException:
             self.close()
             raise

@@ -28,7 +28,7 @@ def _s(stamp) -> float:
     return stamp.sec + 1e-9 * stamp.nanosec
 
 
-def drive() -> int:
+def drive(key_file: str = "") -> int:
     import rclpy
     from geometry_msgs.msg import Pose2D
     from nav_msgs.msg import Odometry
@@ -38,8 +38,10 @@ def drive() -> int:
 
     from mobi_common.node_util import RELIABLE_QOS, SENSOR_QOS
     from mobi_common.participant import LockstepParticipant
+    from mobi_common import authority
     from mobi_interfaces.action import FollowPath
 
+    signer = authority.Signer(authority.load_key(key_file), "cut_driver") if key_file else None
     rclpy.init()
     node = rclpy.create_node("cut_driver", parameter_overrides=[
         rclpy.parameter.Parameter("use_sim_time", rclpy.parameter.Parameter.Type.BOOL, True)])
@@ -116,6 +118,8 @@ def drive() -> int:
                 g.points = [Pose2D(x=x, y=y, theta=th),
                             Pose2D(x=x + dist * math.cos(th), y=y + dist * math.sin(th), theta=th)]
                 state["goal_start"], state["driving"] = (x, y), False
+                if signer is not None:          # the base obeys the run's commanders only
+                    authority.sign_goal(signer, g)
                 client.send_goal_async(g).add_done_callback(on_response)
     return 0
 
@@ -169,10 +173,10 @@ def watch() -> int:
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv[:1] == ["drive"]:
-        return drive()
+        return drive(argv[2] if argv[1:2] == ["--key-file"] and len(argv) > 2 else "")
     if argv[:1] == ["watch"]:
         return watch()
-    print("usage: python -m mobi_launch.two_hosts_drive drive|watch", file=sys.stderr)
+    print("usage: python -m mobi_launch.two_hosts_drive drive [--key-file FILE] | watch", file=sys.stderr)
     return 2
 
 

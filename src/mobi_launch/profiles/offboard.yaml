@@ -6,6 +6,9 @@
 format: mobi_profile/1
 description: offboard host of a two-host run - stereo, sonar, bumpers, worldmodel, planner; sim and base run onboard
 stop: {sigint_timeout: 5.0, sigterm_timeout: 3.0, sigkill_timeout: 2.0}
+# Command authority (docs/authority.md): the base (onboard) moves only on commands signed by the
+# commanders (offboard) with the run's key; both launchers get the same --authority-key FILE.
+authority: {base: base, commanders: [planner, sonar]}
 nodes:
   - name: stereo
     module: mobi_stereo.stereo_node

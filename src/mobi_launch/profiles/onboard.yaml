@@ -12,6 +12,9 @@ stop: {sigint_timeout: 5.0, sigterm_timeout: 3.0, sigkill_timeout: 2.0}
 # and goes on without it (on_timeout: continue), so the base's link watchdog, in sim time, stops
 # the robot. The planner rejoins when its answers arrive again.
 lockstep: {participants: [base, planner], timeout: 2.0, on_timeout: continue}
+# Command authority (docs/authority.md): the base (onboard) moves only on commands signed by the
+# commanders (offboard) with the run's key; both launchers get the same --authority-key FILE.
+authority: {base: base, commanders: [planner, sonar]}
 nodes:
   - name: sim
     module: mobi_sim.sim_node

@@ -26,5 +26,7 @@ planner:
     lockstep_lookahead: 0.0           # let the sim run this much sim time past each tick answered [s] (two hosts: docs/two_hosts.md)
     leg_timeout: 300.0                # wait for a leg's result [s, wall]
     sense_timeout: 300.0              # wait for a sense's result [s, wall]
+    server_lost_after: 5.0            # a sense whose server left the graph this long is lost (its node died) [s, wall]
+    server_restart_timeout: 120.0     # then wait this long for the restarted world model, and sense again [s, wall]
     accept_timeout: 5.0               # a goal not answered within this is sent again [s, wall]
     robot_description: ""             # robot.yaml path ('' = the shipped one)

@@ -104,6 +104,8 @@ class PlannerSettings:
                        "profile's lossy link: docs/two_hosts.md)"})
     leg_timeout: float = field(default=300.0, metadata={"description": "wait for a leg's result [s, wall]"})
     sense_timeout: float = field(default=300.0, metadata={"description": "wait for a sense's result [s, wall]"})
+    server_lost_after: float = field(default=5.0, metadata={"description": "a sense whose server has left the graph this long is lost (its node died) [s, wall]"})
+    server_restart_timeout: float = field(default=120.0, metadata={"description": "wait this long for a lost sense's server to come back (restarted) before the mission fails [s, wall]"})
     accept_timeout: float = field(default=5.0, metadata={"description": "a goal not answered within this is sent again [s, wall]"})
     robot_description: str = field(default="", metadata={"description": "robot.yaml path ('' = the shipped one)"})
 
@@ -118,6 +120,10 @@ class PlannerSettings:
             raise ValueError("min_spacing must be <= max_spacing")
         if self.margin < 0 or self.approach < 0 or self.max_replans < 0:
             raise ValueError("margin, approach, max_replans must be >= 0")
+
+
+class ServerLost(RuntimeError):
+    """The action server of a goal in progress left the graph (its node died)."""
 
 
 class MissionFailed(RuntimeError):
@@ -308,16 +314,35 @@ class PlannerNode(Node):
             call_in_executor(self, h.cancel_goal_async)
         return ok[0]
 
-    def _result(self, handle, timeout: float, what: str, gh=None):
+    def _map_writers(self) -> set:
+        """GIDs of the world model's map publishers: a restarted world model is a new one."""
+        topic = self.resolve_topic_name("worldmodel/map")
+        return {bytes(i.endpoint_gid) for i in self.get_publishers_info_by_topic(topic)}
+
+    def _result(self, handle, timeout: float, what: str, gh=None, client=None, writers=None):
+        """The goal's result; with ``client``, ServerLost when its server has been gone for
+        ``server_lost_after`` s, or (``writers``: the map publishers when the goal was sent) when a
+        new world model appeared (restarted: the dead one's goals never end; a killed node's
+        endpoints can linger in the graph until their lease runs out)."""
         ev = threading.Event()
         fut = call_in_executor(self, handle.get_result_async)
         fut.add_done_callback(lambda _f: ev.set())
         deadline = time.monotonic() + timeout
+        gone_since = None
         while not ev.wait(0.2):
             if gh is not None and gh.is_cancel_requested:
                 call_in_executor(self, handle.cancel_goal_async)
             if time.monotonic() > deadline:
                 raise MissionFailed(f"{what}: no result within {timeout:g} s")
+            if writers is not None and self._map_writers() - writers:
+                raise ServerLost(f"{what}: the world model restarted while the goal ran")
+            if client is not None:
+                if client.server_is_ready():
+                    gone_since = None
+                elif gone_since is None:
+                    gone_since = time.monotonic()
+                elif time.monotonic() - gone_since > self.s.server_lost_after:
+                    raise ServerLost(f"{what}: the server left while the goal ran")
         return fut.result().result
 
     # ------------------------------------------------------------------ actions of a mission
@@ -335,8 +360,19 @@ class PlannerNode(Node):
         self._last_sense_turned = use_sonar       # the scan turns the base after the frame's views
         with self._cond:
             n_before = len(self._map.frames) if self._map is not None else 0
-        h = self._send(self.sense, goal, f"sense ({what})")
-        r = self._result(h, self.s.sense_timeout, f"sense ({what})", gh)
+        for attempt in range(2):
+            writers = self._map_writers()
+            h = self._send(self.sense, goal, f"sense ({what})")
+            try:
+                r = self._result(h, self.s.sense_timeout, f"sense ({what})", gh, client=self.sense, writers=writers)
+                break
+            except ServerLost as e:
+                # the world model died mid-sense: the launcher restarts it from its snapshot; sense again
+                if attempt or not self.sense.wait_for_server(timeout_sec=self.s.server_restart_timeout):
+                    raise MissionFailed(f"{e}; it did not come back") from None
+                self.get_logger().warning(f"{e}: it is back, sensing this stop again")
+                with self._cond:
+                    n_before = len(self._map.frames) if self._map is not None else 0
         if not r.success:
             raise MissionFailed(f"sense ({what}): {r.message}")
         # the latched map and correction of this stop, before planning from it
