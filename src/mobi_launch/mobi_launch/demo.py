@@ -210,14 +210,33 @@ def _mission(probe, args, launcher, record: bool, t0: float) -> int:
             print(line, flush=True)
             last["line"] = line
     goal = GoTo.Goal(place=args.goal)
-    sent = probe.in_spin(lambda: client.send_goal_async(goal, feedback_callback=on_feedback))
-    handle = probe.wait_for_future(sent, 60.0, "go_to accepted")
+
+    def planners() -> set:
+        """GIDs of the planner's route publishers: a restarted planner (kill -9) is a new one."""
+        return {bytes(i.endpoint_gid) for i in probe.node.get_publishers_info_by_topic("/planner/route")}
+
+    def send():
+        known = planners()
+        sent = probe.in_spin(lambda: client.send_goal_async(goal, feedback_callback=on_feedback))
+        h = probe.wait_for_future(sent, 60.0, "go_to accepted")
+        return h, (probe.in_spin(h.get_result_async) if h.accepted else None), known
+    handle, fut, known = send()
     if not handle.accepted:
         print(f"[demo] the planner refused go_to {args.goal!r}")
         return 1
-    fut = probe.in_spin(handle.get_result_async)
-    remaining = max(10.0, args.timeout - (time.monotonic() - t0))
-    probe.wait_for(lambda: fut.done() or launcher.poll() is not None, remaining, f"the mission to {args.goal}")
+    deadline = t0 + args.timeout
+    for resend in range(3):
+        # the mission's result, or a restarted planner (its goal died with it): the task again
+        probe.wait_for(lambda: fut.done() or launcher.poll() is not None or bool(planners() - known),
+                       max(10.0, deadline - time.monotonic()), f"the mission to {args.goal}")
+        if fut.done() or launcher.poll() is not None or resend == 2:
+            break
+        print(f"[demo] the planner restarted during the mission: go_to {args.goal} again", flush=True)
+        probe.wait_for(lambda: client.server_is_ready(), 120.0, "the restarted planner")
+        handle, fut, known = send()
+        if not handle.accepted:
+            print(f"[demo] the restarted planner refused go_to {args.goal!r}")
+            return 1
     if not fut.done():
         print(f"[demo] the launcher stopped during the mission (code {launcher.returncode})")
         return 1

@@ -51,6 +51,8 @@ EXPERIMENTS = {"loop_seeds": "the odometry loop for each seed: exit codes, corne
                "fig11": "the world model's Fig 11: 8 stops, stereo, correspondence, pairwise / full / batch merge against truth",
                "missions": "the mission (mobi demo) over worlds, goals, seeds, merge / odometry; hierarchy against truth "
                            "(missions --help, docs/missions.md)",
+               "crash": "the mission with each offboard node killed (SIGKILL) part-way: restarts, restored "
+                        "snapshot, frames kept (crash --help)",
                "two_hosts": "the mission across two network namespaces over a lossy veth link, per seed and loss "
                             "(two_hosts --help, docs/two_hosts.md)"}
 
@@ -196,6 +198,9 @@ def main(argv: list[str] | None = None) -> int:
     if argv[:1] == ["missions"]:                 # its own options (--worlds, --goals, --modes)
         from mobi_launch.missions import main as missions_main
         return missions_main(argv[1:])
+    if argv[:1] == ["crash"]:                    # its own options (--nodes, --after, --delay)
+        from mobi_launch.crash import main as crash_main
+        return crash_main(argv[1:])
     if argv[:1] == ["two_hosts"]:                # its own options (--seeds, --loss, --goal)
         from mobi_launch.two_hosts import experiment_main
         return experiment_main(argv[1:])

@@ -362,7 +362,22 @@ class PlannerNode(Node):
             n_before = len(self._map.frames) if self._map is not None else 0
         for attempt in range(2):
             writers = self._map_writers()
-            h = self._send(self.sense, goal, f"sense ({what})")
+            try:
+                h = self._send(self.sense, goal, f"sense ({what})")
+            except MissionFailed:
+                # refused: the world model may still run a sense of a planner that died (this one,
+                # restarted): wait for that sense's map, then ask once more
+                self.get_logger().warning(f"sense ({what}) refused: waiting for the world model's running sense")
+                with self._cond:
+                    n_now = len(self._map.frames) if self._map is not None else 0
+                try:
+                    self._wait(lambda: self._map is not None and len(self._map.frames) > n_now,
+                               self.s.sense_timeout, "the running sense's map")
+                except MissionFailed:
+                    pass
+                with self._cond:
+                    n_before = len(self._map.frames) if self._map is not None else 0
+                h = self._send(self.sense, goal, f"sense ({what})")
             try:
                 r = self._result(h, self.s.sense_timeout, f"sense ({what})", gh, client=self.sense, writers=writers)
                 break
