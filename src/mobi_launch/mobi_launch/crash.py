@@ -32,7 +32,7 @@ from .missions import parse_demo
 
 NODES = ["stereo", "sonar", "bumpers", "worldmodel", "planner", "viewer"]
 _SENSED = re.compile(r"\]: sensed \(")
-_MERGED = re.compile(r"\]: sense (F_\d+): ")
+_MERGED = re.compile(r"^\[INFO\] .*\]: sense (F_\d+): \d+ views", re.M)
 _STAMP = re.compile(r"^(\S+) started (\S+) \(pid (\d+)\)", re.M)
 
 

@@ -27,7 +27,7 @@ def test_a_run_record_from_its_logs(tmp_path):
         "2026-12-17T14:51:00.500+00:00 worldmodel (pid 100) FAILED: killed by signal 9 (SIGKILL), exit code -9\n"
         "2026-12-17T14:51:01.250+00:00 started worldmodel (pid 200): python -m mobi_worldmodel.worldmodel_node\n")
     (run / "worldmodel.log").write_text(
-        "[INFO] [1.0] [worldmodel]: sense F_0: 6 views\n[INFO] [2.0] [worldmodel]: sense F_1: 6 views\n"
+        "[INFO] [1.0] [worldmodel]: sense F_0: 6 views\n[INFO] [2.0] [worldmodel]: sense F_1: 6 views\n[ERROR] [2.5] [worldmodel]: sense F_2: stereo/capture: no answer within 30 s\n"
         "--- start 2\n[INFO] [3.0] [worldmodel]: restored 2 frames\n[INFO] [4.0] [worldmodel]: sense F_2: 6 views\n")
     t_kill = datetime(2026, 12, 17, 14, 51, 0, 500000, tzinfo=timezone.utc).timestamp()
     r = crash.analyse("worldmodel", run, DEMO, 100, t_kill)

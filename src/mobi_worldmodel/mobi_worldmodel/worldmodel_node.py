@@ -530,7 +530,12 @@ class WorldModelNode(Node):
         while attempt < self.s.capture_attempts and time.monotonic() < budget:
             with self._cond:
                 seen = self._n_verticals
-            resp = self._call(self.capture, Trigger.Request(), self.s.capture_timeout, "stereo/capture")
+            try:
+                resp = self._call(self.capture, Trigger.Request(), self.s.capture_timeout, "stereo/capture")
+            except SenseFailed as e:         # the stereo node died with the request (restarted: ask it again)
+                attempt += 1
+                self.get_logger().warning(f"capture {attempt} at pan {pan:.3f}: {e}")
+                continue
             if not resp.success:             # e.g. the pair's head state was lost (best effort): take the next
                 attempt += 1
                 self.get_logger().warning(f"capture {attempt} at pan {pan:.3f}: stereo/capture: {resp.message}")
