@@ -346,6 +346,25 @@ class PlannerNode(Node):
         return fut.result().result
 
     # ------------------------------------------------------------------ actions of a mission
+    def _send_sense(self, goal, what: str):
+        """The sense goal, accepted. Refused (the world model may still run a sense sent by a planner
+        that died, or by this one before the world model restarted): asked again whenever the map
+        changes or every few seconds, until ``sense_timeout``."""
+        deadline = time.monotonic() + self.s.sense_timeout
+        while True:
+            try:
+                return self._send(self.sense, goal, f"sense ({what})")
+            except MissionFailed:
+                if time.monotonic() > deadline:
+                    raise
+                self.get_logger().warning(f"sense ({what}) refused: the world model is busy; asking again")
+                with self._cond:
+                    n_now = len(self._map.frames) if self._map is not None else 0
+                try:
+                    self._wait(lambda: self._map is not None and len(self._map.frames) > n_now, 3.0, "")
+                except MissionFailed:
+                    pass
+
     def do_sense(self, gh, pans=None, what: str = "stop", sonar: Optional[bool] = None) -> Sense.Result:
         if not self.s.use_worldmodel:
             return None
@@ -362,22 +381,7 @@ class PlannerNode(Node):
             n_before = len(self._map.frames) if self._map is not None else 0
         for attempt in range(2):
             writers = self._map_writers()
-            try:
-                h = self._send(self.sense, goal, f"sense ({what})")
-            except MissionFailed:
-                # refused: the world model may still run a sense of a planner that died (this one,
-                # restarted): wait for that sense's map, then ask once more
-                self.get_logger().warning(f"sense ({what}) refused: waiting for the world model's running sense")
-                with self._cond:
-                    n_now = len(self._map.frames) if self._map is not None else 0
-                try:
-                    self._wait(lambda: self._map is not None and len(self._map.frames) > n_now,
-                               self.s.sense_timeout, "the running sense's map")
-                except MissionFailed:
-                    pass
-                with self._cond:
-                    n_before = len(self._map.frames) if self._map is not None else 0
-                h = self._send(self.sense, goal, f"sense ({what})")
+            h = self._send_sense(goal, what)
             try:
                 r = self._result(h, self.s.sense_timeout, f"sense ({what})", gh, client=self.sense, writers=writers)
                 break
