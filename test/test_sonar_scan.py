@@ -118,14 +118,18 @@ def test_bumper_contact_on_the_topic_matches_the_truth(launched):
     probe.subscribe("bumpers/contacts", ContactArray, deep)
     probe.subscribe("bumpers", BumperState, deep)
     probe.subscribe("sim/truth/contacts", String, deep)
-    pub = probe.node.create_publisher(TwistStamped, "cmd_vel", RELIABLE_QOS)
+    # the sim profile's base obeys signed commands only (docs/authority.md): sign with the run's key
+    from mobi_common import authority
+    from mobi_interfaces.msg import AuthorizedTwist
+    signer = stack.run.signer()
+    pub = probe.node.create_publisher(AuthorizedTwist, "cmd_vel/authorized", RELIABLE_QOS)
 
     def push():
         m = TwistStamped()
         m.header.stamp = probe.node.get_clock().now().to_msg()
         m.header.frame_id = "base_link"
         m.twist.linear.y = 0.25                   # facing east: +y of base_link is north, at the wall
-        pub.publish(m)
+        pub.publish(authority.authorized_twist(signer, m))
 
     timer = probe.in_spin(lambda: probe.node.create_timer(0.05, push))
     try:
