@@ -10,6 +10,7 @@ model's chain) and pressed bumpers (an e-stop)."""
 from __future__ import annotations
 
 import math
+import time
 
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
@@ -246,8 +247,21 @@ def test_fuzz_the_stack_over_dds(launched, data):
             if lack:
                 missing[node] = lack
         return None if missing else True
+    # best-effort inputs (head states, sonar, images) can be dropped on a loaded machine: the same
+    # garbage again every 5 s until every node has counted it (cases counted once)
+    deadline = time.monotonic() + 60.0
+    while True:
+        try:
+            p.wait_for(counted, min(5.0, max(0.1, deadline - time.monotonic())), "")
+            break
+        except TimeoutError:
+            if time.monotonic() >= deadline:
+                break
+            for topic, pub, msgs, who in pubs:
+                for m in msgs:
+                    pub.publish(m)
     try:
-        p.wait_for(counted, 60.0, "every node's counted rejections on /diagnostics")
+        p.wait_for(counted, 1.0, "every node's counted rejections on /diagnostics")
     except TimeoutError:
         msgs = p.messages.get("/diagnostics", [])
         raise AssertionError({n: fuzz.diag_rejections(msgs, n) for n in EXPECT}) from None

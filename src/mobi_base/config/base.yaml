@@ -5,6 +5,7 @@ base:
     robot_description: ""        # empty: mobi_common/config/robot.yaml
     control_rate: 100.0          # wheels/command [Hz, sim time]
     odom_rate: 50.0              # odom at most [Hz]; 0 = every wheels/state
+    publish_tf: true             # odom->base_link and the head on /tf, sensor frames on /tf_static (docs/tf.md)
     odom_frame: odom
     base_frame: base_link
     first_frame: F_0

@@ -28,6 +28,9 @@ base:
       rotate_first: 0.15         # [rad]
       pose_extrapolation: 0.05   # [s]
       plan_dt: 0.01              # [s]
+      max_points: 100            # a goal with more points is refused (planning would stall the control loop)
+      max_length: 50.0           # [m] a longer path is refused
+      max_duration: 600.0        # [s] a trajectory planned longer than this is refused
     follower:
       k_x: 4.0                   # [1/s]
       k_y: 4.0

@@ -28,10 +28,12 @@ def test_camera_device_publishes_pairs_infos_truth_and_moves_the_head(world):
         for t, typ in [("stereo/left/image_raw", Image), ("stereo/right/image_raw", Image),
                        ("stereo/left/camera_info", CameraInfo), ("stereo/right/camera_info", CameraInfo),
                        ("pan_tilt/state", JointState), ("sim/truth/verticals", VerticalEdgeArray)]:
-            probe.subscribe(t, typ, qos=SENSOR_QOS if typ is not VerticalEdgeArray else 10)
+            # images reliably (the device publishes them reliably): a best-effort 300 kB sample sent
+            # once, just as discovery completes, can be lost on a loaded machine (seen in CI)
+            probe.subscribe(t, typ, qos=(10 if typ in (VerticalEdgeArray, Image) else SENSOR_QOS))
         cmd = probe.node.create_publisher(JointState, "pan_tilt/command", 10)
-        probe.wait_for(lambda: host.node.count_subscribers("stereo/left/image_raw") >= 1
-                       and probe.node.count_subscribers("pan_tilt/command") >= 1, 10.0, "discovery")
+        probe.wait_for(lambda: dev.pub_left.get_subscription_count() >= 1 and dev.pub_right.get_subscription_count() >= 1
+                       and cmd.get_subscription_count() >= 1, 10.0, "discovery (matched)")
         body = SimpleNamespace(pose=np.array(world.robot_start, dtype=float))
         dt = 0.005
         dev.step(0.0, body)
