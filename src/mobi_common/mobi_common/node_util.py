@@ -338,3 +338,17 @@ def wait_until(cond, pred, timeout: float, what: str, error=TimeoutError, poll: 
             if left <= 0:
                 raise error(f"timed out after {timeout:g} s waiting for {what}")
             cond.wait(min(left, poll))
+
+
+def odom_refused(diag: "Diagnostics", msg, odom_frame: str) -> bool:
+    """True (and counted on ``diag``) for a nav_msgs/Odometry not in ``odom_frame`` ('' accepted) or
+    with a non-finite orientation (an inf in the quaternion still gives a finite yaw)."""
+    import math
+    if msg.header.frame_id not in ("", odom_frame):
+        diag.reject("wrong_frame", f"odom in {msg.header.frame_id[:80]!r}, not {odom_frame!r}")
+        return True
+    q = msg.pose.pose.orientation
+    if not all(math.isfinite(v) for v in (q.x, q.y, q.z, q.w)):
+        diag.reject("bad_odom", "odom with a non-finite orientation")
+        return True
+    return False

@@ -59,7 +59,7 @@ from std_srvs.srv import Trigger
 
 from mobi_common import authority, se2
 from mobi_common.description import load_robot
-from mobi_common.node_util import (LATCHED_QOS, RELIABLE_QOS, SENSOR_QOS, Diagnostics, call_in_executor,
+from mobi_common.node_util import (odom_refused, LATCHED_QOS, RELIABLE_QOS, SENSOR_QOS, Diagnostics, call_in_executor,
                                    declare_settings, run_node)
 from mobi_interfaces.action import FollowPath, GoTo, Sense
 from mobi_interfaces.msg import EStop, WorldModel
@@ -211,12 +211,7 @@ class PlannerNode(Node):
             self.heartbeat.publish(Header(stamp=stamp))
 
     def _on_odom(self, msg: Odometry) -> None:
-        if msg.header.frame_id not in ("", "odom"):
-            self.diag.reject("wrong_frame", f"odom in {msg.header.frame_id[:80]!r}, not 'odom'")
-            return
-        q = msg.pose.pose.orientation
-        if not all(math.isfinite(v) for v in (q.x, q.y, q.z, q.w)):     # an inf in it gives a finite yaw
-            self.diag.reject("bad_odom", "odom with a non-finite orientation")
+        if odom_refused(self.diag, msg, "odom"):
             return
         p = msg.pose.pose
         pose = np.array([p.position.x, p.position.y, se2.wrap(_yaw(p.orientation))])

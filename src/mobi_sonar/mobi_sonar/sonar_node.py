@@ -45,7 +45,7 @@ from std_srvs.srv import Trigger
 
 from mobi_common import authority, se2
 from mobi_common.description import load_robot
-from mobi_common.node_util import (LATCHED_QOS, Diagnostics, GoalRejected, declare_settings, run_action, run_node,
+from mobi_common.node_util import (odom_refused, LATCHED_QOS, Diagnostics, GoalRejected, declare_settings, run_action, run_node,
                                    wait_until)
 from mobi_interfaces.action import FollowPath, RotationalScan
 from mobi_interfaces.msg import SonarFeatures, SonarReading, SonarScan
@@ -161,12 +161,7 @@ class SonarNode(Node):
             self._cond.notify_all()
 
     def _on_odom(self, msg: Odometry) -> None:
-        if msg.header.frame_id not in ("", self.s.odom_frame):
-            self.diag.reject("wrong_frame", f"odom in {msg.header.frame_id[:80]!r}, not {self.s.odom_frame!r}")
-            return
-        q = msg.pose.pose.orientation
-        if not all(math.isfinite(v) for v in (q.x, q.y, q.z, q.w)):     # an inf in it gives a finite yaw
-            self.diag.reject("bad_odom", "odom with a non-finite orientation")
+        if odom_refused(self.diag, msg, self.s.odom_frame):
             return
         t, pose, cov = odom_pose(msg)
         if not (np.all(np.isfinite(pose)) and np.all(np.isfinite(cov))):

@@ -222,7 +222,7 @@ from std_srvs.srv import Trigger  # noqa: E402
 from mobi_common.description import load_robot  # noqa: E402
 from mobi_common.tf_frames import Frame  # noqa: E402
 from mobi_common.tf_pub import TFPublisher, transform_msg  # noqa: E402
-from mobi_common.node_util import Diagnostics, GoalRejected, declare_settings, run_action, run_node, wait_until  # noqa: E402
+from mobi_common.node_util import odom_refused, Diagnostics, GoalRejected, declare_settings, run_action, run_node, wait_until  # noqa: E402
 from mobi_interfaces.action import RotationalScan, Sense  # noqa: E402
 from mobi_interfaces.msg import FrameTransform, Gaussian2, VerticalEdgeArray, WorldModel, WorldPoint  # noqa: E402
 from mobi_interfaces.srv import LoadMap, NewFrame, SaveMap  # noqa: E402
@@ -426,12 +426,7 @@ class WorldModelNode(Node):
             self._cond.notify_all()
 
     def _on_odom(self, msg: Odometry) -> None:
-        if msg.header.frame_id not in ("", self.s.odom_frame):
-            self.diag.reject("wrong_frame", f"odom in {msg.header.frame_id[:80]!r}, not {self.s.odom_frame!r}")
-            return
-        q = msg.pose.pose.orientation
-        if not all(math.isfinite(v) for v in (q.x, q.y, q.z, q.w)):     # an inf in it gives a finite yaw
-            self.diag.reject("bad_odom", "odom with a non-finite orientation")
+        if odom_refused(self.diag, msg, self.s.odom_frame):
             return
         p = msg.pose.pose
         yaw = 2.0 * math.atan2(p.orientation.z, p.orientation.w)
