@@ -31,7 +31,8 @@ from scipy.stats import chi2
 
 from mobi_common import se2
 
-from .correspond import CorrespondSettings, Edge, correspond
+from .correspond import CorrespondSettings, Edge, characteristics_agree, correspond, mahalanobis2
+from .frames import observe_point, observe_point_jacobians
 from .merge import Estimate, MergeSettings, PairwiseFilter, batch, full_ekf, odometry_only, pairwise
 from .problem import Problem
 
@@ -168,29 +169,106 @@ def odometry_legs(poses: np.ndarray, seed: int, s: Fig11Settings):
     return np.array(links), np.array(covs)
 
 
-def coarse_motion(filt: PairwiseFilter, pred, last_obs, views, T, C, s: "Fig11Settings"):
-    """Pass 1 of the correspondence: unambiguous matches under the motion covariance inflated by
-    ``coarse_gate_scale``, and a provisional merge of the motion from them alone. The decisions
-    are then taken (pass 2) with the χ²₂ 95 % gate around the prediction through this motion, so
-    that one leg's large odometry error does not leave every re-observation outside the gate."""
-    import copy
-    pred_c = filt.predict(T, np.asarray(C) * s.coarse_gate_scale)
-    tracks, z, blocks = [], [], []
+def _supported(filt: PairwiseFilter, last_obs, views, T, C, s: "Fig11Settings"):
+    """The unambiguous matches of every view (χ²₂ 95 % gate, characteristics) around the prediction
+    through T ± C: (tracks, z list, per-view index lists, Σ d²). A track is counted once."""
+    pred = filt.predict(T, C)
+    cands = [Edge(m, c, last_obs[k].polarity, last_obs[k].grey_left, last_obs[k].grey_right,
+                  last_obs[k].contrast, k) for k, m, c in pred]
+    tracks, z, sels, d2 = [], [], [], 0.0
     for vw in views:
-        cands = [Edge(m, c, last_obs[k].polarity, last_obs[k].grey_left, last_obs[k].grey_right,
-                      last_obs[k].contrast, k) for k, m, c in pred_c]
-        obs_e = [Edge(vw["xy"][a], vw["cov"][a], int(vw["polarity"][a]), float(vw["grey_left"][a]),
-                      float(vw["grey_right"][a]), float(vw["contrast"][a])) for a in range(len(vw["xy"]))]
+        obs_e = _view_edges(vw)
         cr = correspond(cands, obs_e, s.correspond)
         sel = [a for a in range(len(obs_e)) if cr.assign[a] is not None and cr.assign[a] not in tracks]
         for a in sel:
             tracks.append(cr.assign[a])
             z.append(vw["xy"][a])
+            d2 += cr.d2[a]
+        sels.append(sel)
+    return tracks, z, sels, d2
+
+
+def _view_edges(vw) -> List[Edge]:
+    return [Edge(vw["xy"][a], vw["cov"][a], int(vw["polarity"][a]), float(vw["grey_left"][a]),
+                 float(vw["grey_right"][a]), float(vw["contrast"][a])) for a in range(len(vw["xy"]))]
+
+
+def one_point_motion(T, C, p, Pp, z, R, iterations: int = 5):
+    """The motion T ± C updated by one correspondence alone: point p ± Pp of the earlier frame seen
+    at z ± R from the new one (an iterated EKF on the 3 motion states; the point's uncertainty goes
+    into the measurement noise). Returns (T', C')."""
+    T0 = np.asarray(T, float)
+    C0 = np.asarray(C, float)
+    x = T0.copy()
+    for _ in range(iterations):
+        HX, Hp = observe_point_jacobians(x, p)
+        S = HX @ C0 @ HX.T + Hp @ Pp @ Hp.T + R
+        K = C0 @ HX.T @ np.linalg.inv(S)
+        dx = x - T0
+        dx[2] = se2.wrap(dx[2])
+        nxt = T0 + K @ (np.asarray(z, float) - observe_point(x, p) + HX @ dx)
+        nxt[2] = se2.wrap(nxt[2])
+        step = nxt - x
+        step[2] = se2.wrap(step[2])
+        x = nxt
+        if float(np.linalg.norm(step)) < 1e-9:
+            break
+    HX, Hp = observe_point_jacobians(x, p)
+    S = HX @ C0 @ HX.T + Hp @ Pp @ Hp.T + R
+    K = C0 @ HX.T @ np.linalg.inv(S)
+    I_KH = np.eye(3) - K @ HX
+    C1 = I_KH @ C0 @ I_KH.T + K @ (Hp @ Pp @ Hp.T + R) @ K.T
+    return x, 0.5 * (C1 + C1.T)
+
+
+def coarse_motion(filt: PairwiseFilter, pred, last_obs, views, T, C, s: "Fig11Settings"):
+    """Pass 1 of the correspondence: a hypothesis search over the motion (one-point RANSAC, as in
+    EKF SLAM: Civera et al. 2010), so that one leg's large odometry error does not leave every
+    re-observation outside the gate -- and so that widening the gate does not turn every
+    re-observation ambiguous instead.
+
+    Candidates: every (observed edge, predicted point) pair whose characteristics agree and whose d²
+    is inside the gate under the motion covariance inflated by ``coarse_gate_scale`` (ambiguous pairs
+    included). Each candidate alone updates the motion (:func:`one_point_motion`); its support is the
+    set of unambiguous matches (χ²₂ 95 % gate) around the prediction through that motion. The best
+    hypothesis (most support, then least Σ d²) with at least two matches merges the motion
+    provisionally from its support alone; pass 2 then decides every match around the prediction
+    through that motion. No hypothesis with two matches: the odometry (T, C) is returned."""
+    import copy
+    from scipy.linalg import block_diag
+    T = np.asarray(T, float)
+    C = np.asarray(C, float)
+    wide = filt.predict(T, C * s.coarse_gate_scale)
+    keys = {k: a for a, k in enumerate(filt.keys)}
+    best = None
+    tried = set()
+    for vw in views:
+        obs_e = _view_edges(vw)
+        for a, o in enumerate(obs_e):
+            for k, m, c in wide:
+                lo = last_obs[k]
+                p_e = Edge(m, c, lo.polarity, lo.grey_left, lo.grey_right, lo.contrast, k)
+                if not characteristics_agree(o, p_e, s.correspond) or mahalanobis2(o, p_e) > s.correspond.gate:
+                    continue
+                j = keys[k]
+                p = filt.y[2 * j:2 * j + 2]
+                Pp = filt.Py[2 * j:2 * j + 2, 2 * j:2 * j + 2]
+                T_h, C_h = one_point_motion(T, C, p, Pp, o.mean, o.cov)
+                sig = tuple(np.round(T_h / np.array([1e-3, 1e-3, 1e-4])).astype(int))
+                if sig in tried:
+                    continue
+                tried.add(sig)
+                tracks, z, sels, d2 = _supported(filt, last_obs, views, T_h, C_h, s)
+                score = (len(tracks), -d2)
+                if best is None or score > best[0]:
+                    best = (score, tracks, z, sels)
+    if best is None or len(best[1]) < 2:
+        return T, C
+    _, tracks, z, sels = best
+    blocks = []
+    for vw, sel in zip(views, sels):
         idx = np.concatenate([[2 * a, 2 * a + 1] for a in sel]).astype(int) if sel else np.zeros(0, int)
         blocks.append(vw["R"][np.ix_(idx, idx)])
-    if len(tracks) < 2:
-        return T, C
-    from scipy.linalg import block_diag
     f = copy.deepcopy(filt)
     info = f.step(T, C, tracks, np.concatenate(z), block_diag(*blocks))
     return info["posterior"]

@@ -70,3 +70,48 @@ def test_experiment_command_writes_metrics_and_figures(tmp_path, capsys):
     for f in ("seed4.json", "fig11.png", "fig10.png", "fig4.png"):
         assert (tmp_path / f).stat().st_size > 5000
     assert "[fig11] 1/1 seed 4" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("scale", [9.0, 25.0, 49.0])
+def test_a_leg_far_off_in_heading_still_links_its_stops(runs, scale):
+    """One leg 4 sigma off in heading and another 3.5 sigma the other way (the demo's failure: a 5.7 deg
+    leg merged nothing with the 5-sigma gate, every re-observation ambiguous): the hypothesis search
+    links every stop, whatever the pass-1 inflation, and keeps the matches true."""
+    from mobi_common import se2
+    r = runs[0]
+    rd = r["run"]
+    s = fig11.Fig11Settings(coarse_gate_scale=scale)
+    true = [se2.compose(se2.inverse(rd["poses"][i - 1]), rd["poses"][i]) for i in range(1, len(rd["poses"]))]
+    _, covs = fig11.odometry_legs(rd["poses"], 1, s)
+    links = np.array(true, float)
+    links[2, 2] += 4.0 * np.sqrt(covs[2][2, 2])
+    links[5, 2] -= 3.5 * np.sqrt(covs[5][2, 2])
+    prob, filt, counts = fig11.build_problem(rd, links, covs, s)
+    linked = [c["matched"] for c in counts[1:]]
+    print(f"scale {scale}: matched per stop {linked}")
+    assert min(linked) >= 2
+    for i in (2, 5):
+        err = se2.wrap(filt.links[i][2] - true[i][2])
+        assert abs(err) < 3.0 * np.sqrt(filt.link_covs[i][2, 2]) + 1e-3, (i, np.degrees(err))
+    cs = fig11.correspondence_score(prob)
+    assert cs["precision"] >= 0.95, cs
+
+
+@pytest.mark.parametrize("scale", [9.0, 25.0])
+def test_the_demo_stop_that_merged_nothing_links(scale):
+    """The world model's own snapshot of a demo run beside a loaded machine (test/data): leg F_3->F_4
+    came out ~5.7 deg (3.4 sigma) off in heading, and with the 5-sigma pass-1 gate every
+    re-observation at F_4 was ambiguous, so F_4 merged nothing, the map beyond it was 28 cm off and the
+    mission failed at the door. Replayed, F_4 merges, and its heading moves by that much."""
+    import math
+    from pathlib import Path
+    from mobi_worldmodel.online import WorldModelCore
+    d = json.loads((Path(__file__).parent / "data" / "demo_loaded_stops.json").read_text())
+    core, names, _ = WorldModelCore.from_json(d, fig11.Fig11Settings(coarse_gate_scale=scale))
+    assert names[-1] == "F_4"
+    merged = [c["matched"] for c in core.counts]
+    print(f"scale {scale}: matched per stop {merged}")
+    assert min(merged[1:]) >= 3
+    odo = d["stops"][4]["odometry"]["mean"][2]
+    moved = math.degrees(core.filt.links[3][2] - odo)
+    assert -7.0 < moved < -4.5, moved
