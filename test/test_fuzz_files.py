@@ -186,9 +186,9 @@ def test_fuzz_files_through_the_cli(tmp_path_factory, world, plan):
 
 def test_fuzz_bag_info_cli(tmp_path, good_bag):
     """mobi bag info on a truncated bag and on garbage: the file and offset named, no traceback
-    (exit 1: a bag problem, as docs/bags.md gives it)."""
+    (docs/bags.md: exit 1 for a damaged bag whose readable part is shown, 2 when nothing is readable)."""
     import shutil
-    for name, cut in (("truncated", 0.6), ("garbage", None)):
+    for name, cut, code in (("truncated", 0.6, 1), ("garbage", None, 2)):
         d = tmp_path / name
         shutil.copytree(good_bag, d)
         f = _bag_file(d)
@@ -196,4 +196,4 @@ def test_fuzz_bag_info_cli(tmp_path, good_bag):
         with fuzz.no_crash("cli:mobi bag info (bag file)"):
             r = _cli(["bag", "info", str(d)], tmp_path)
         assert "Traceback" not in r.stderr + r.stdout, r.stderr
-        assert r.returncode == 1 and f.name in r.stderr + r.stdout and "offset" in r.stderr + r.stdout, (r.returncode, r.stderr)
+        assert r.returncode == code and f.name in r.stderr + r.stdout and "offset" in r.stderr + r.stdout, (r.returncode, r.stderr)

@@ -90,12 +90,16 @@ def main(argv: list[str] | None = None) -> int:
         if args.cmd == "repair":
             return _repair(args)
         return _play(args)
-    except BagError as e:
-        print(f"bag {args.cmd}: error: {e}", file=sys.stderr)
-        return 1
+    except BagError as e:                 # nothing readable: the path and the problem (exit 2, as
+        print(f"bag {args.cmd}: error: {e}", file=sys.stderr)      # the world, plan and report commands)
+        return EXIT_UNREADABLE
     except BrokenPipeError:  # output piped into e.g. head
         sys.stderr.close()
         return 0
+
+
+#: a bag (or path) with nothing readable; a damaged bag whose readable part was shown exits 1
+EXIT_UNREADABLE = 2
 
 
 def _info(args) -> int:

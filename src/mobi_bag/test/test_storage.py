@@ -256,7 +256,7 @@ def test_not_an_mcap_file_is_a_clear_error(tmp_path, msgs, capsys):
     f.write_bytes(b"PK\x03\x04 definitely not mcap" + b"\0" * 100)
     with pytest.raises(BagError, match=r"offset 0: not an MCAP file"):
         open_bag(d)
-    assert cli.main(["info", str(d)]) == 1
+    assert cli.main(["info", str(d)]) == 2
     err = capsys.readouterr().err
     assert str(f) in err and "offset 0" in err and "Traceback" not in err
 
@@ -270,7 +270,7 @@ def test_bad_metadata_yaml_falls_back_to_mcap(tmp_path, msgs):
 
 
 def test_missing_bag_is_a_clear_error(tmp_path, capsys):
-    assert cli.main(["info", str(tmp_path / "nope")]) == 1
+    assert cli.main(["info", str(tmp_path / "nope")]) == 2
     assert "no such bag" in capsys.readouterr().err
 
 
