@@ -154,6 +154,11 @@ def test_link_cut_stops_the_robot_within_the_watchdog_and_only_a_fresh_goal_move
         _, es = _events(w, "estop", WAIT, "the watchdog's e-stop", lambda e: e["active"] and e["watchdog"])
         assert "link watchdog" in es["text"]
         assert d.wait_for(lambda ln: '"ev": "result"' in ln, 0) is None   # the result never crossed
+        # a goal sent while cut (stamped with the offboard clock, frozen at the cut): held by DDS and
+        # delivered after the restore (or lost, when the cut outlasts the lease), never obeyed
+        n_resp = len([1 for _, ln in d.lines if '"ev": "accepted"' in ln or '"ev": "refused"' in ln])
+        drive.stdin.write(f"go 1.0 {SPEED}\n")
+        drive.stdin.flush()
         cut_wall = time.monotonic() - t_cut
         th.link.restore()
         # heartbeats flow again: the driver sees ticks 2 s of sim time past the rest
@@ -172,6 +177,11 @@ def test_link_cut_stops_the_robot_within_the_watchdog_and_only_a_fresh_goal_move
         hit = d.wait_for(lambda ln: '"ev": "result"' in ln and
                          len([1 for _, x in d.lines if '"ev": "result"' in x]) > n_results, WAIT)
         assert hit is not None and json.loads(hit[1])["outcome"] == 0, d.text()[-800:]
+        # the goal sent during the cut: refused when it arrived (or never arrived); only the fresh one
+        # was accepted
+        late = [json.loads(ln)["ev"] for _, ln in d.lines if '"ev": "accepted"' in ln or '"ev": "refused"' in ln][n_resp:]
+        assert late.count("accepted") == 1 and set(late) <= {"accepted", "refused"}, late
+        stale_seen = "refused" in late
     # ---- measured from the robot side's bag (the truth and the heartbeats as the base saw them)
     bag = th.run_dir("robot") / "bag"
     # the heartbeats the base had received (the recorder's log time is sim time here) when its
@@ -187,7 +197,8 @@ def test_link_cut_stops_the_robot_within_the_watchdog_and_only_a_fresh_goal_move
     bound = LINK_TIMEOUT + 0.1 + v_cut / STOP_DECEL + 0.3    # + heartbeat period, ramp, motor lag
     print(f"link cut: last heartbeat at {t_last:.2f} s sim, at rest {stop_s:.2f} s later (bound {bound:.2f} s, "
           f"speed {v_cut:.2f} m/s); watchdog at {es['t']:.2f} s; cut lasted {cut_wall:.1f} s wall; "
-          f"fresh goal moved it at {moved['t']:.2f} s")
+          f"fresh goal moved it at {moved['t']:.2f} s; the goal sent during the cut "
+          f"{'arrived after the restore and was refused' if stale_seen else 'never arrived'}")
     assert LINK_TIMEOUT <= es["t"] - t_last <= LINK_TIMEOUT + 0.15
     assert stop_s <= bound
     # no motion between the rest and the fresh goal, in the truth: the pose stays within 5 mm

@@ -355,17 +355,30 @@ class BaseNode(Node):
             return
         self._accept_cmd_vel(msg.twist)
 
+    def _stale(self, stamp) -> str:
+        """Why a command stamped ``stamp`` is stale after a link loss (safety.LinkWatchdog.stale), or ""."""
+        autonomy = getattr(self, "autonomy", None)
+        return "" if autonomy is None else autonomy.watchdog.stale(_stamp_s(stamp))
+
     def authorize_goal(self, goal) -> bool:
-        """A follow_path goal may run: authority off, or signed with the run's key (else counted)."""
-        if self.verifier is None:
-            return True
-        reason = authority.check_goal(self.verifier, goal)
+        """A follow_path goal may run: authority off, or signed with the run's key, and not sent before
+        the last link loss (else counted)."""
+        if self.verifier is not None:
+            reason = authority.check_goal(self.verifier, goal)
+            if reason:
+                self.diag.reject("goal_unauthorized", f"follow_path goal refused: {reason}")
+                return False
+        reason = self._stale(goal.start_time)
         if reason:
-            self.diag.reject("goal_unauthorized", f"follow_path goal refused: {reason}")
+            self.diag.reject("command_stale", f"follow_path goal refused: {reason}")
             return False
         return True
 
     def _accept_cmd_vel(self, msg: TwistStamped) -> None:
+        reason = self._stale(msg.header.stamp)
+        if reason:
+            self.diag.reject("command_stale", f"cmd_vel refused: {reason}")
+            return
         for fn in self._cmd_vel_listeners:
             fn(msg)
         t = msg.twist

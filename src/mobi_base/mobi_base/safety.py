@@ -412,6 +412,7 @@ class LinkWatchdog:
         self.state = "waiting"
         self.last: Optional[float] = None
         self.tripped_at: Optional[float] = None
+        self.last_trip: Optional[float] = None     # the latest trip's time, kept after it clears
         self.trips = 0
 
     def activity(self, now: float) -> None:
@@ -435,7 +436,7 @@ class LinkWatchdog:
             return False
         if now - self.last > self.timeout:
             self.state = "tripped"
-            self.tripped_at = float(now)
+            self.tripped_at = self.last_trip = float(now)
             self.trips += 1
             return True
         return False
@@ -443,6 +444,23 @@ class LinkWatchdog:
     @property
     def tripped(self) -> bool:
         return self.state == "tripped"
+
+    def stale(self, stamp: float) -> str:
+        """Why a command stamped ``stamp`` [s, the base's clock; 0 = unstamped] is stale, or "".
+
+        A command sent before the link was lost can arrive after it returns (a reliable sample held
+        while the link was down): once the watchdog has tripped, a command stamped before that trip
+        is stale, and while it is tripped an unstamped one cannot be told from a stale one. A fresh
+        command carries a stamp after the trip (FollowPath ``start_time``, the twist's header stamp)."""
+        if self.last_trip is None:
+            return ""
+        if stamp == 0.0:
+            return ("unstamped while the link watchdog is tripped (a fresh command carries its send "
+                    "time: FollowPath start_time, the twist's header stamp)") if self.tripped else ""
+        if stamp < self.last_trip:
+            return (f"stamped {stamp:.3f} s, before the link watchdog tripped at {self.last_trip:.3f} s "
+                    f"(sent before the link was lost)")
+        return ""
 
     def silence(self, now: float) -> float:
         """Seconds since the last activity (inf when nothing heard)."""

@@ -320,12 +320,31 @@ def test_link_watchdog_stops_and_needs_a_fresh_command(setup):
     for _ in range(20):
         assert not any(sim.step().velocity)
     assert sim.estop().active
+    # commands sent before the link was lost, delivered after it returned, are stale: refused and
+    # counted, they neither clear the trip nor move the robot; an unstamped one cannot be told apart
+    trip = base.node.autonomy.watchdog.last_trip
+    assert trip is not None and t_silent * 1e-9 < trip
+    stale0 = base.node.diag.counts.get("command_stale", 0)
+
+    def twist(at_ns):
+        def send():
+            m = TwistStamped()
+            m.header.stamp = stamp(at_ns) if at_ns else stamp(0)
+            m.twist.linear.x = 0.1
+            sim.cmd_pub.publish(m)
+        return send
+    for old_ns in (t_silent, 0):
+        for _ in range(20):
+            assert not any(sim.step(before_clock=twist(old_ns)).velocity)
+        assert sim.estop().active
+    fut_stale = sim.p.in_spin(lambda: sim.client.send_goal_async(
+        goal([p0, p0 + [1.0, 0.0, 0.0]], speed=0.4, start_time=stamp(t_silent))))
+    assert not sim.p.wait_for_future(fut_stale, 5.0, "stale goal response").accepted
+    assert base.node.diag.counts.get("command_stale", 0) >= stale0 + 41
+    assert sim.estop().active and not any(sim.step().velocity)
 
     def cmd():
-        m = TwistStamped()
-        m.header.stamp = stamp(sim.ns)
-        m.twist.linear.x = 0.1
-        sim.cmd_pub.publish(m)
+        twist(sim.ns)()
     for _ in range(40):
         c = sim.step(before_clock=cmd)
     assert any(c.velocity)

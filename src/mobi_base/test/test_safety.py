@@ -195,8 +195,11 @@ def test_link_watchdog_states():
     assert not w.update(12.0)                                           # trips once
     w.activity(12.0)                                                    # a heartbeat: still stopped
     assert w.tripped
+    assert w.stale(0.0).startswith("unstamped") and "before the link watchdog tripped" in w.stale(10.5)
+    assert w.stale(11.5) == ""
     assert w.command(12.5) and w.state == "ok"
     assert not w.command(12.6)
+    assert w.stale(0.0) == "" and w.stale(11.0) != "" and w.stale(12.5) == ""   # after the trip cleared
     assert w.silence(13.0) == pytest.approx(0.4)
     off = sf.LinkWatchdog(0.0)
     off.activity(0.0)

@@ -118,6 +118,7 @@ def drive(key_file: str = "") -> int:
                 g.points = [Pose2D(x=x, y=y, theta=th),
                             Pose2D(x=x + dist * math.cos(th), y=y + dist * math.sin(th), theta=th)]
                 state["goal_start"], state["driving"] = (x, y), False
+                g.start_time = node.get_clock().now().to_msg()     # its send time (fresh after a cut)
                 if signer is not None:          # the base obeys the run's commanders only
                     authority.sign_goal(signer, g)
                 client.send_goal_async(g).add_done_callback(on_response)

@@ -243,7 +243,8 @@ class PlannerNode(Node):
     def _on_m2o(self, msg: TransformStamped) -> None:
         t = msg.transform
         T = np.array([t.translation.x, t.translation.y, se2.wrap(_yaw(t.rotation))])
-        if np.all(np.isfinite(T)):
+        q = t.rotation           # an inf in the quaternion still gives a finite yaw
+        if np.all(np.isfinite(T)) and all(math.isfinite(v) for v in (q.x, q.y, q.z, q.w)):
             with self._cond:
                 self._T_mo = T
                 self._cond.notify_all()
@@ -285,8 +286,13 @@ class PlannerNode(Node):
         earlier copy is running does not count: the accepted one is used."""
         sent: List = []
         ev = threading.Event()
-        if self.signer is not None and hasattr(goal, "mac"):     # a base/follow_path goal: sign it once
-            authority.sign_goal(self.signer, goal)
+        if hasattr(goal, "mac"):                                 # a base/follow_path goal
+            if goal.start_time.sec == 0 and goal.start_time.nanosec == 0:
+                # its send time: "now" to the base, and after a link loss what tells this goal from a
+                # stale one sent before the loss (mobi_base.safety.LinkWatchdog.stale)
+                goal.start_time = self.get_clock().now().to_msg()
+            if self.signer is not None:                          # signed once, start time included
+                authority.sign_goal(self.signer, goal)
 
         def accepted():
             return [f.result() for f in sent if f.done() and f.result().accepted]
