@@ -33,6 +33,13 @@ SENSOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
 SENSOR_PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=200,
                             reliability=ReliabilityPolicy.RELIABLE,
                             durability=DurabilityPolicy.VOLATILE)
+#: Every-sample state streams at the rate of a fast sim (sonar ranges, heartbeats, poses, /tf,
+#: lockstep answers): reliable, and deep enough that a recorder falling a second of wall time behind
+#: on a loaded machine does not lose samples at ~1000 messages/s (measured with depth 10-200: a
+#: two-host run's recorders lost up to 259 sonar ranges, 105 heartbeats, 181 /tf messages).
+STREAM_PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2000,
+                            reliability=ReliabilityPolicy.RELIABLE,
+                            durability=DurabilityPolicy.VOLATILE)
 #: Commands and ordinary state.
 RELIABLE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                           reliability=ReliabilityPolicy.RELIABLE,

@@ -25,7 +25,7 @@ __all__ = ["LockstepParticipant", "TICK_TOPIC", "ACK_TOPIC", "TICK_QOS"]
 
 TICK_TOPIC = "wheels/state"
 ACK_TOPIC = "lockstep/ack"
-TICK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
+TICK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2000, reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
 
 

@@ -59,7 +59,7 @@ from std_srvs.srv import Trigger
 
 from mobi_common import authority, se2
 from mobi_common.description import load_robot
-from mobi_common.node_util import (odom_refused, LATCHED_QOS, RELIABLE_QOS, SENSOR_QOS, Diagnostics, call_in_executor,
+from mobi_common.node_util import (odom_refused, LATCHED_QOS, RELIABLE_QOS, SENSOR_QOS, STREAM_PUB_QOS, Diagnostics, call_in_executor,
                                    declare_settings, run_node)
 from mobi_interfaces.action import FollowPath, GoTo, Sense
 from mobi_interfaces.msg import EStop, WorldModel
@@ -184,7 +184,7 @@ class PlannerNode(Node):
                                  callback_group=g_in)
         self.create_subscription(TransformStamped, "worldmodel/map_to_odom", self._on_m2o, LATCHED_QOS, callback_group=g_in)
         self.create_subscription(EStop, "base/estop", self._on_estop, LATCHED_QOS, callback_group=g_in)
-        self.heartbeat = self.create_publisher(Header, "base/heartbeat", RELIABLE_QOS)
+        self.heartbeat = self.create_publisher(Header, "base/heartbeat", STREAM_PUB_QOS)
         self.route_pub = self.create_publisher(Path, "planner/route", LATCHED_QOS)
         self.follow = ActionClient(self, FollowPath, "base/follow_path", callback_group=g)
         self.sense = ActionClient(self, Sense, "worldmodel/sense", callback_group=g)

@@ -12,7 +12,7 @@ published at the end of the burst (``flush``): one model call over all their sen
 what one slot does.
 
 Publishes, per firing of one sensor:
-* ``sonar/range`` (sensor_msgs/Range, SENSOR_PUB_QOS): ``frame_id`` ``<frame_prefix>k``,
+* ``sonar/range`` (sensor_msgs/Range, STREAM_PUB_QOS): ``frame_id`` ``<frame_prefix>k``,
   ULTRASOUND, field_of_view = robot.yaml ``sonar.field_of_view`` (30 deg), min/max range,
   ``range`` per REP-117 (+inf no echo, -inf closer than the minimum), ``variance`` =
   (noise_rel * range)^2 for a finite reading, 0 otherwise;
@@ -36,7 +36,7 @@ from builtin_interfaces.msg import Time
 from sensor_msgs.msg import Range
 from std_msgs.msg import String
 
-from mobi_common.node_util import RELIABLE_QOS, SENSOR_PUB_QOS, declare_settings
+from mobi_common.node_util import RELIABLE_QOS, STREAM_PUB_QOS, declare_settings
 
 from .clock import stamp
 from .sonar_model import SonarModel, SonarModelSettings, SonarRing, SonarScene
@@ -118,7 +118,7 @@ class SonarDevice:
         self.slot_period = 1.0 / (rate * len(self.slots))
         self.model = SonarModel(SonarScene.from_world(world), self.ring, self.model_settings)
         self.rng = rng
-        self._pub = node.create_publisher(Range, TOPIC_SONAR_RANGE, SENSOR_PUB_QOS)
+        self._pub = node.create_publisher(Range, TOPIC_SONAR_RANGE, STREAM_PUB_QOS)
         self._truth = node.create_publisher(String, TOPIC_TRUTH_SONAR, RELIABLE_QOS) if self.settings.publish_truth else None
         self._next: float | None = None
         self._slot = 0

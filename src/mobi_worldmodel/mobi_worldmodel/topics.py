@@ -1,7 +1,7 @@
 """Topic, service and action names of mobi_worldmodel (relative; remap freely) and their QoS profiles."""
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from mobi_common.node_util import LATCHED_QOS, RELIABLE_QOS, SENSOR_QOS
+from mobi_common.node_util import LATCHED_QOS, RELIABLE_QOS, SENSOR_QOS, STREAM_PUB_QOS
 
 # served
 SENSE = "worldmodel/sense"                 # action mobi_interfaces/Sense
@@ -28,7 +28,7 @@ ODOM_QOS = SENSOR_QOS
 VERTICALS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20,
                            reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 COMMAND_QOS = RELIABLE_QOS
-POSE_QOS = RELIABLE_QOS
+POSE_QOS = STREAM_PUB_QOS
 MAP_QOS = LATCHED_QOS
 MARKERS_QOS = LATCHED_QOS
 MAP_TO_ODOM_QOS = LATCHED_QOS
