@@ -388,6 +388,7 @@ def stops(run: RunData) -> list[dict]:
     out = []
     ft, fp, fc = run.filtered.arrays()
     ot, op, oc = run.odom.arrays()
+    tt, tp, _ = run.truth.arrays()
     prev_T = None
     prev_t = None
     seen: set = set()
@@ -408,6 +409,9 @@ def stops(run: RunData) -> list[dict]:
                     k = int(np.argmin(np.hypot(op[:, 0] - O[0], op[:, 1] - O[1])
                                       + 0.3 * np.abs(se2.wrap(op[:, 2] - O[2]))))
                     rec["odometry"] = _sig(oc[k])
+                    if len(tt):                              # the truth when the frame was made
+                        j = min(int(np.searchsorted(tt, ot[k])), len(tt) - 1)
+                        rec["truth_error"] = RM.frame_error(X, C, RM.in_start_frame(tp[0], tp[j]))
                 if prev_T is not None and len(ft):
                     prior = se2.compose(prev_T, O)
                     m = (ft > prev_t) & (ft <= t)
@@ -682,13 +686,26 @@ def markdown(m: dict) -> str:
     L.append("")
     if m.get("stops"):
         L += ["## Stops: uncertainty before and after the merge (1 sigma)", "",
-              "| frame | t [s] | odometry alone x/y [cm], θ [deg] | before merge | after merge |",
-              "|---|---:|---|---|---|"]
+              "| frame | t [s] | odometry alone x/y [cm], θ [deg] | before merge | after merge | error to truth | NEES (3 dof) |",
+              "|---|---:|---|---|---|---|---:|"]
 
         def s3(s):
             return "-" if not s else f"{s['sigma_x_cm']:.1f} / {s['sigma_y_cm']:.1f}, {s['sigma_theta_deg']:.2f}"
+
+        def te(s):
+            e = s.get("truth_error")
+            if not e:
+                return "-", "-"
+            return (f"{e['position_cm']:.1f} cm, {e['heading_deg']:.2f}°",
+                    "-" if e["nees"] is None else f"{e['nees']:.2f}")
         for s in m["stops"]:
-            L.append(f"| {s['frame']} | {s['t_s']:.1f} | {s3(s['odometry'])} | {s3(s['before'])} | {s3(s['after'])} |")
+            L.append(f"| {s['frame']} | {s['t_s']:.1f} | {s3(s['odometry'])} | {s3(s['before'])} | {s3(s['after'])} | "
+                     + " | ".join(te(s)) + " |")
+        ns = [s["truth_error"]["nees"] for s in m["stops"] if s.get("truth_error") and s["truth_error"]["nees"] is not None]
+        if ns:
+            L += ["", f"Frame pose NEES against the truth (the simulator's, offline): mean {np.mean(ns):.2f} over "
+                      f"{len(ns)} frames (3 dof: 3 when consistent; the 95 % band of a mean of {len(ns)} is "
+                      f"[{RM.nees_band(3, len(ns))[0]:.2f}, {RM.nees_band(3, len(ns))[1]:.2f}])."]
         L.append("")
     sn = m.get("sonar", {})
     if sn.get("per_scan"):

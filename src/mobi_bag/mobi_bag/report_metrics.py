@@ -63,6 +63,25 @@ def pose_error(est: np.ndarray, truth: np.ndarray) -> dict:
     return {"pos_cm": 100.0 * math.hypot(d[0], d[1]), "heading_deg": math.degrees(d[2])}
 
 
+def frame_error(est, cov, truth) -> dict:
+    """A frame's pose ``est`` ± ``cov`` (3, 3) against ``truth`` (both in map): position [cm], heading
+    [deg] and the NEES (est ⊖ truth)ᵀ cov⁻¹ (est ⊖ truth), None when cov is not positive definite (F_0)."""
+    d = se2.difference(np.asarray(est, float), np.asarray(truth, float))
+    C = 0.5 * (np.asarray(cov, float) + np.asarray(cov, float).T)
+    nees = None
+    if np.all(np.isfinite(C)) and np.linalg.eigvalsh(C).min() > 0:
+        nees = float(d @ np.linalg.solve(C, d))
+    return {"position_cm": float(100 * math.hypot(d[0], d[1])), "heading_deg": float(math.degrees(d[2])),
+            "nees": nees}
+
+
+def nees_band(dof: int, n: int, p: float = 0.95):
+    """The two-sided ``p`` band of the mean of ``n`` NEES values of ``dof`` degrees of freedom."""
+    from scipy.stats import chi2
+    a = (1.0 - p) / 2.0
+    return chi2.ppf(a, dof * n) / n, chi2.ppf(1.0 - a, dof * n) / n
+
+
 def format_error(e: dict) -> str:
     """The demo's text of a :func:`pose_error`."""
     return f"{e['pos_cm']:5.1f} cm, {e['heading_deg']:5.2f} deg"

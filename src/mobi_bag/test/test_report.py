@@ -222,6 +222,14 @@ def test_stops_before_and_after_the_merge(scripted):
         assert a["sigma_x_cm"] == pytest.approx(100 * POST_SIG[k][0]) and a["sigma_theta_deg"] == pytest.approx(math.degrees(POST_SIG[k][2]))
         assert st[k]["before_pose"] == pytest.approx(list(se2.compose(M2O[k - 1], odo(STOPS[k]))))
         assert st[k]["odometry"]["sigma_y_cm"] == pytest.approx(2.0 * STOPS[k] / (N - 1), rel=1e-6)
+        # against the truth when the frame was made (offline): the error and its NEES
+        X = se2.compose(M2O[k], odo(STOPS[k]))
+        d = se2.difference(X, np.array([STOPS[k] / (N - 1), 0.0, 0.0]))
+        e = st[k]["truth_error"]
+        assert e["position_cm"] == pytest.approx(100 * math.hypot(d[0], d[1]), abs=1e-6)
+        assert e["heading_deg"] == pytest.approx(math.degrees(d[2]), abs=1e-6)
+        assert e["nees"] == pytest.approx(float(np.sum(d ** 2 / np.square(POST_SIG[k]))), rel=1e-6)
+    assert st[0]["truth_error"]["nees"] is None and st[0]["truth_error"]["position_cm"] == pytest.approx(0.0, abs=1e-9)
 
 
 def test_rates_losses_events_and_figures(scripted):
