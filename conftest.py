@@ -6,7 +6,19 @@ import pytest
 
 from mobi_common.testing import isolated_ros_env, pick_domain_id
 
-_env = isolated_ros_env(pick_domain_id(os.environ.get("PYTEST_XDIST_WORKER", "")))
+
+def _session_domain() -> int:
+    """pick_domain_id spreads sessions by pid; two pytest-xdist workers (each its own pid) could
+    still land on one domain. Workers of one run share the controller's pid (their parent), so
+    spread by that and the worker number: gw0, gw1, ... get distinct domains (13 * k mod 100 != 0
+    for k < 100)."""
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "")
+    if not worker.startswith("gw"):
+        return pick_domain_id(worker)
+    return 1 + (os.getppid() * 7 + (int(worker[2:]) + 1) * 13) % 100
+
+
+_env = isolated_ros_env(_session_domain())
 os.environ.update(_env)
 
 
