@@ -35,13 +35,14 @@ OFFBOARD_RECORD_EXCLUDE = r"^/stereo/(left|right)/image_raw$|^/sim/truth/"
 #: published on the robot side in bursts deeper than their history; its own recorder, with no link
 #: in between, loses some of them too)
 NOT_CHECKED = ("/sim/truth/",)
-#: the reliable streams whose every sample matters, each published with a deep history (100-200):
-#: the lockstep ticks, odometry, bumpers, wheel commands, e-stop, the map, the route, the truth.
-#: The other reliable topics are state kept last-10 by their writers (heartbeat, lockstep answers,
-#: worldmodel/pose, /tf): a newer sample supersedes an older one, and a reader slower than ten
-#: samples (a recorder on a loaded machine, even on its own side of the link) misses some by design
+#: the reliable streams whose every sample matters, each published with a deep history (200-2000):
+#: the lockstep ticks and answers, odometry, bumpers, sonar ranges, wheel commands, heartbeats, the
+#: e-stop, the map, the pose, /tf, the route, the truth. (With depth 10-200 the heartbeat, answers,
+#: pose, /tf and sonar ranges lost samples at a recorder on a loaded machine, even on its own side of
+#: the link; node_util.STREAM_PUB_QOS.)
 EVERY_SAMPLE = ("/wheels/state", "/odom", "/bumpers", "/wheels/command", "/base/estop", "/worldmodel/map",
-                "/planner/route", "/sim/ground_truth", "/clock")
+                "/planner/route", "/sim/ground_truth", "/clock", "/sonar/range", "/base/heartbeat",
+                "/lockstep/ack", "/worldmodel/pose", "/tf")
 _LOCKSTEP_LINE = "lockstep:"
 
 
