@@ -36,10 +36,37 @@ DEMO_DOC = __doc__
 DEFAULT_GOAL = "office_105"
 
 
+def goal_pose(text: str):
+    """``X,Y[,THETA_DEG]`` -> (x, y, theta [rad]) in map; None for a place name."""
+    parts = text.split(",")
+    if len(parts) not in (2, 3):
+        return None
+    try:
+        v = [float(x) for x in parts]
+    except ValueError:
+        return None
+    if not all(math.isfinite(x) for x in v):
+        raise ValueError(f"goal pose {text!r}: not finite")
+    return (v[0], v[1], math.radians(v[2]) if len(v) == 3 else 0.0)
+
+
+def _goal_arg(text: str) -> str:
+    import argparse
+    try:
+        goal_pose(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+    if not text.strip():
+        raise argparse.ArgumentTypeError("an empty goal")
+    return text
+
+
 def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="mobi demo", description=DEMO_DOC,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--goal", default=DEFAULT_GOAL, help=f"place to go to (default {DEFAULT_GOAL})")
+    ap.add_argument("--goal", default=DEFAULT_GOAL, type=_goal_arg,
+                    help=f"place to go to (default {DEFAULT_GOAL}), or a pose in map (the start frame) "
+                         f"as X,Y[,THETA_DEG] [m, deg]")
     ap.add_argument("--world", help="world file (default: the shipped default building)")
     ap.add_argument("--plan", help="a-priori plan (default: the shipped one, or drafted from --world)")
     ap.add_argument("--rate", type=float, default=0.0,
@@ -154,7 +181,8 @@ def _report(bag: Path, out: Path, args) -> None:
 
     print(f"[demo] writing the report of the bag (scripts/mobi report {bag} --out {out}) ...", flush=True)
     try:
-        m = make_report(bag, out, goal=args.goal, world=args.world, plan=_plan_path(args))
+        m = make_report(bag, out, goal=None if goal_pose(args.goal) else args.goal, world=args.world,
+                        plan=_plan_path(args))
     except Exception as e:                     # the report must not hide the mission's outcome
         print(f"[demo] (no report: {type(e).__name__}: {e})")
         return
@@ -169,6 +197,7 @@ def _mission(probe, args, launcher, record: bool, t0: float) -> int:
 
     from mobi_common import se2
     from mobi_common.node_util import LATCHED_QOS
+    from geometry_msgs.msg import Pose2D
     from mobi_interfaces.action import GoTo
     from mobi_interfaces.msg import EStop, WorldModel
 
@@ -209,11 +238,21 @@ def _mission(probe, args, launcher, record: bool, t0: float) -> int:
         if line != last["line"]:
             print(line, flush=True)
             last["line"] = line
-    goal = GoTo.Goal(place=args.goal)
+    pose = goal_pose(args.goal)
+    if pose is None:
+        goal = GoTo.Goal(place=args.goal)
+    else:
+        goal = GoTo.Goal(use_pose=True, pose=Pose2D(x=pose[0], y=pose[1], theta=pose[2]))
+    seen = {"t": -1.0, "gids": set()}
 
     def planners() -> set:
-        """GIDs of the planner's route publishers: a restarted planner (kill -9) is a new one."""
-        return {bytes(i.endpoint_gid) for i in probe.node.get_publishers_info_by_topic("/planner/route")}
+        """GIDs of the planner's route publishers: a restarted planner (kill -9) is a new one. The
+        graph is asked at most every 0.5 s (the wait below evaluates this at every message)."""
+        now = time.monotonic()
+        if now - seen["t"] >= 0.5:
+            seen["t"] = now
+            seen["gids"] = {bytes(i.endpoint_gid) for i in probe.node.get_publishers_info_by_topic("/planner/route")}
+        return seen["gids"]
 
     def send():
         known = planners()
@@ -256,7 +295,7 @@ def _mission(probe, args, launcher, record: bool, t0: float) -> int:
     wm, m2o = probe.last("worldmodel/map"), probe.last("worldmodel/map_to_odom")
     print(f"[demo] {'ARRIVED' if res.success else 'FAILED'}: {res.message}")
     print(f"[demo] route taken (building level): {' -> '.join(res.route) or '-'}")
-    from mobi_bag.report_metrics import format_error, goal_pose_error, map_counts
+    from mobi_bag.report_metrics import format_error, goal_pose_error, map_counts, pose_error
     from mobi_bag.report_metrics import final_errors as _final
     est = np.array([res.final_pose.x, res.final_pose.y, res.final_pose.theta])
     if m2o is not None:                        # the planner's pose_map(), with the odometry at rest
@@ -276,7 +315,11 @@ def _mission(probe, args, launcher, record: bool, t0: float) -> int:
         print(f"[demo] stops sensed and merged: {c['frames']} frames ({c['merges']} merges), "
               f"{c['points']} points, {c['merged_points']} seen from more than one stop; "
               f"{c['walls']} walls, {c['halls']} halls, {c['doors']} doors found")
-    if res.success:
+    if res.success and pose is not None:       # the error of the truth to the goal pose itself
+        e = pose_error(true_now, np.array(pose))
+        print(f"[demo] final pose to the goal pose ({pose[0]:.3f}, {pose[1]:.3f}, {math.degrees(pose[2]):.1f} deg): "
+              f"{e['pos_cm']:.1f} cm, {e['heading_deg']:.1f} deg (truth)")
+    elif res.success:
         try:
             g = goal_pose_error(args.world, _plan_path(args), args.goal, truth0, true_now, hint=res.message)
             if g is not None:

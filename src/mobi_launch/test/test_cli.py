@@ -2,6 +2,7 @@
 errors, and the dispatch of ``demo`` and ``bag`` to their packages."""
 from __future__ import annotations
 
+import math
 import os
 import subprocess
 import sys
@@ -318,3 +319,16 @@ def test_a_two_host_profile_needs_the_shared_key(tmp_path):
     assert off["planner"]["authority.key_file"] == str(key.resolve()) and "authority.key_file" not in off["stereo"]
     assert not any(k.startswith("authority") for k in params_of(plan(str(onboard), "--run-dir", str(tmp_path / "c"),
                                                                       "--no-authority").nodes[0]))
+
+
+def test_demo_goal_is_a_place_or_a_pose(capsys):
+    """`mobi demo --goal`: a place name, or X,Y[,THETA_DEG] in map (planner/go_to use_pose); a pose
+    that is not finite is a usage error (exit 2), not a mission."""
+    from mobi_launch import demo
+    assert demo.goal_pose("office_105") is None and demo.goal_pose("a,b") is None
+    assert demo.goal_pose("6.5,0.1") == (6.5, 0.1, 0.0)
+    x, y, th = demo.goal_pose("6.5,-0.1,90")
+    assert (x, y) == (6.5, -0.1) and abs(th - math.pi / 2) < 1e-12
+    with pytest.raises(SystemExit) as e:
+        demo.main(["--goal", "nan,1"])
+    assert e.value.code == 2 and "not finite" in capsys.readouterr().err
