@@ -24,6 +24,8 @@ from sensor_msgs.msg import Image
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
+pytestmark = pytest.mark.wall_clock   # rates at rate 1.0 and prompt stops in wall time
+
 from mobi_bag.mcap_io import scan_mcap
 from mobi_bag.storage import BagWriter, open_bag
 from mobi_bag.testing import PlayerHarness, same_cdr, start_recorder, stop_recorder

@@ -199,6 +199,7 @@ def test_killed_node_reported_with_signal_and_restarted(tmp_path, env, runs):
     assert run.run_yaml()["failed"] == ["a"]
 
 
+@pytest.mark.wall_clock
 def test_escalation_sigint_sigterm_sigkill_with_bounded_waits(tmp_path, env, runs):
     t_int, t_term = 1.0, 1.0
     prof = write_profile(tmp_path, [

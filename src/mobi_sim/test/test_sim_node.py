@@ -183,6 +183,7 @@ def test_command_timeout_stops_the_motors():
         assert sim._timed_out
 
 
+@pytest.mark.wall_clock
 def test_rate_one_runs_near_real_time_and_rate_zero_faster():
     def measure(rate, advance):
         with running_sim(rate=rate) as sim, Probe("pr") as probe:
