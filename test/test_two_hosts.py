@@ -218,12 +218,13 @@ def test_link_cut_stops_the_robot_within_the_watchdog_and_only_a_fresh_goal_move
     assert n_to >= 1, note
 
 
-@pytest.mark.timeout(240)
+@pytest.mark.timeout(420)
 def test_mission_across_the_link_under_30_percent_loss(tmp_path):
     # office_104 (behind the open door_104, 6.5 m down the hall): the demo's mission (go_to, stop and
-    # sense, the door, guarded creep) in the suite's 4-minute budget; `mobi experiment two_hosts`
-    # runs the demo's office_105 over five seeds through this same run_mission
-    r = run_mission(tmp_path / "mission", loss=30, seed=1, goal="office_104", timeout=200.0, domain=31, echo=print)
+    # sense, the door, guarded creep), about 140 s of wall time here; the limit leaves room for a
+    # busy machine (a dozen processes start in two namespaces). `mobi experiment two_hosts` runs the
+    # demo's office_105 over five seeds through this same run_mission
+    r = run_mission(tmp_path / "mission", loss=30, seed=1, goal="office_104", timeout=360.0, domain=31, echo=print)
     print(summary_line(r))
     assert r["success"], r
     assert r["goal_err_cm"] is not None and r["goal_err_cm"] < 15.0, r
