@@ -35,6 +35,8 @@ import time
 from pathlib import Path
 from typing import Dict, List, Optional
 
+from mobi_bag.report_metrics import nees_band
+
 TOP = Path(__file__).resolve().parents[3]
 WORLDS_DIR = TOP / "src" / "mobi_sim" / "worlds"
 PLANS_DIR = TOP / "src" / "mobi_planner" / "plans"
@@ -209,6 +211,17 @@ def demo_command(world: Path, goal: str, seed: int, mode: str, run_dir: Path) ->
     return cmd
 
 
+def frame_nees(run_dir: Path) -> List[float]:
+    """The NEES of every merged frame's pose against the truth (3 dof), from the run's report
+    (mobi report: ``stops[].truth_error``); [] without one."""
+    try:
+        m = json.loads((run_dir / "report" / "metrics.json").read_text())
+    except (OSError, ValueError):
+        return []
+    return [s["truth_error"]["nees"] for s in m.get("stops", [])
+            if (s.get("truth_error") or {}).get("nees") is not None]
+
+
 def analyse_run(run_dir: Path, stdout: str, exit_code: int, world, meta: dict) -> dict:
     """One run's record from its stdout, its planner.log and its bag."""
     demo = parse_demo(stdout)
@@ -216,7 +229,7 @@ def analyse_run(run_dir: Path, stdout: str, exit_code: int, world, meta: dict) -
     planner = parse_planner_log(log.read_text(errors="replace")) if log.exists() else \
         {"closed_doors_sensed": [], "replans": 0, "missing": True}
     hier = hierarchy_score(run_dir / "bag", world)
-    return {**meta, "exit": exit_code, "success": exit_code == 0 and demo["outcome"] == "ARRIVED",
+    return {**meta, "frame_nees": frame_nees(run_dir), "exit": exit_code, "success": exit_code == 0 and demo["outcome"] == "ARRIVED",
             "outcome": demo["outcome"], "message": demo["message"], "route": demo["route"],
             "goal_err_cm": demo["goal_err_cm"], "goal_err_deg": demo["goal_err_deg"],
             "filtered_err_cm": demo["filtered_err_cm"], "filtered_err_deg": demo["filtered_err_deg"],
@@ -333,6 +346,9 @@ def summarize(runs: List[dict]) -> Dict[str, Dict[str, dict]]:
                                         "n": sum(h.get("door_true_positives", 0) for h in hs)},
                  "door_state_accuracy": _stats(sa),
                  "wall_s": _stats([r["wall_s"] for r in rs])}
+            ne = [v for r in rs for v in r.get("frame_nees") or []]
+            s["frame_nees"] = {"mean": sum(ne) / len(ne) if ne else None, "frames": len(ne),
+                               "band_95": list(nees_band(3, len(ne))) if ne else None}
             s["within_bounds"] = {
                 "hall_width": s["hall_width_err_cm"]["max"] is not None and s["hall_width_err_cm"]["max"] <= BOUNDS["hall_width_cm"],
                 "hall_direction": s["hall_direction_err_deg"]["max"] is not None
