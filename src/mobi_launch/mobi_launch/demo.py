@@ -67,6 +67,10 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--goal", default=DEFAULT_GOAL, type=_goal_arg,
                     help=f"place to go to (default {DEFAULT_GOAL}), or a pose in map (the start frame) "
                          f"as X,Y[,THETA_DEG] [m, deg]")
+    ap.add_argument("--then", action="append", default=[], type=_goal_arg, metavar="GOAL",
+                    help="another go_to after the first (a place or a pose; repeatable): e.g. to an office "
+                         "and back, '--goal office_105 --then 0,0,0'; each mission starts where the last "
+                         "ended (out of a room through its door)")
     ap.add_argument("--world", help="world file (default: the shipped default building)")
     ap.add_argument("--plan", help="a-priori plan (default: the shipped one, or drafted from --world)")
     ap.add_argument("--rate", type=float, default=0.0,
@@ -226,7 +230,6 @@ def _mission(probe, args, launcher, record: bool, t0: float) -> int:
         except TimeoutError:
             print("[demo] the recorder has not subscribed yet: the bag may miss the start of the run")
     truth0 = _pose_of(probe.last("sim/ground_truth"))      # the robot has not moved: no goal yet
-    print(f"[demo] go_to {args.goal}", flush=True)
     last = {"line": None}
 
     def on_feedback(fb):
@@ -238,11 +241,6 @@ def _mission(probe, args, launcher, record: bool, t0: float) -> int:
         if line != last["line"]:
             print(line, flush=True)
             last["line"] = line
-    pose = goal_pose(args.goal)
-    if pose is None:
-        goal = GoTo.Goal(place=args.goal)
-    else:
-        goal = GoTo.Goal(use_pose=True, pose=Pose2D(x=pose[0], y=pose[1], theta=pose[2]))
     seen = {"t": -1.0, "gids": set()}
 
     def planners() -> set:
@@ -253,33 +251,53 @@ def _mission(probe, args, launcher, record: bool, t0: float) -> int:
             seen["t"] = now
             seen["gids"] = {bytes(i.endpoint_gid) for i in probe.node.get_publishers_info_by_topic("/planner/route")}
         return seen["gids"]
-
-    def send():
-        known = planners()
-        sent = probe.in_spin(lambda: client.send_goal_async(goal, feedback_callback=on_feedback))
-        h = probe.wait_for_future(sent, 60.0, "go_to accepted")
-        return h, (probe.in_spin(h.get_result_async) if h.accepted else None), known
-    handle, fut, known = send()
-    if not handle.accepted:
-        print(f"[demo] the planner refused go_to {args.goal!r}")
-        return 1
     deadline = t0 + args.timeout
-    for resend in range(3):
-        # the mission's result, or a restarted planner (its goal died with it): the task again
-        probe.wait_for(lambda: fut.done() or launcher.poll() is not None or bool(planners() - known),
-                       max(10.0, deadline - time.monotonic()), f"the mission to {args.goal}")
-        if fut.done() or launcher.poll() is not None or resend == 2:
-            break
-        print(f"[demo] the planner restarted during the mission: go_to {args.goal} again", flush=True)
-        probe.wait_for(lambda: client.server_is_ready(), 120.0, "the restarted planner")
+
+    def mission(text: str):
+        """One go_to: its result, or None (refused, or the launcher stopped: said here)."""
+        print(f"[demo] go_to {text}", flush=True)
+        pose = goal_pose(text)
+        if pose is None:
+            goal = GoTo.Goal(place=text)
+        else:
+            goal = GoTo.Goal(use_pose=True, pose=Pose2D(x=pose[0], y=pose[1], theta=pose[2]))
+
+        def send():
+            known = planners()
+            sent = probe.in_spin(lambda: client.send_goal_async(goal, feedback_callback=on_feedback))
+            h = probe.wait_for_future(sent, 60.0, "go_to accepted")
+            return h, (probe.in_spin(h.get_result_async) if h.accepted else None), known
         handle, fut, known = send()
         if not handle.accepted:
-            print(f"[demo] the restarted planner refused go_to {args.goal!r}")
+            print(f"[demo] the planner refused go_to {text!r}")
+            return None
+        for resend in range(3):
+            # the mission's result, or a restarted planner (its goal died with it): the task again
+            probe.wait_for(lambda: fut.done() or launcher.poll() is not None or bool(planners() - known),
+                           max(10.0, deadline - time.monotonic()), f"the mission to {text}")
+            if fut.done() or launcher.poll() is not None or resend == 2:
+                break
+            print(f"[demo] the planner restarted during the mission: go_to {text} again", flush=True)
+            probe.wait_for(lambda: client.server_is_ready(), 120.0, "the restarted planner")
+            handle, fut, known = send()
+            if not handle.accepted:
+                print(f"[demo] the restarted planner refused go_to {text!r}")
+                return None
+        if not fut.done():
+            print(f"[demo] the launcher stopped during the mission (code {launcher.returncode})")
+            return None
+        return fut.result().result
+    goals = [args.goal] + list(args.then)
+    for k, text in enumerate(goals):
+        res = mission(text)
+        if res is None:
             return 1
-    if not fut.done():
-        print(f"[demo] the launcher stopped during the mission (code {launcher.returncode})")
-        return 1
-    res = fut.result().result
+        if k + 1 < len(goals):
+            print(f"[demo] {'ARRIVED' if res.success else 'FAILED'} ({text}): {res.message}", flush=True)
+            if not res.success:
+                break
+    args.goal = text                       # the report below is of the last mission
+    pose = goal_pose(text)
     # the robot at rest after the mission (it may still settle from its last turn): the latest
     # odometry and truth, and the filtered pose map->odom + odometry, as `mobi report` takes them
     # from the bag's last messages

@@ -173,6 +173,9 @@ class PlannerNode(Node):
         self._estop: Optional[EStop] = None
         self._busy = threading.Lock()
         self.closed_doors: set = set()
+        #: (room, door, hall) the robot is in after a mission that ended in a room: the next mission
+        #: leaves through that door first
+        self._inside: Optional[tuple] = None
         self.missions = self.replans = 0
         self._sweeps = 0
         self._last_sense_turned = False
@@ -561,6 +564,11 @@ class PlannerNode(Node):
             self._feedback(gh, "path", [], 0, "sense at the start (F_0 = map)")
             self.do_sense(gh, what="start")
         hall = self.plan.start.hall
+        if self._inside is not None:         # the last mission ended in a room: out through its door
+            room, door_id, hall = self._inside
+            if not g.use_pose and goal == room:
+                return True, f"already in {room} (through {door_id})", []
+            hall = self._leave_room(gh, room, door_id, hall)
         taken: List[str] = []
         for attempt in range(self.s.max_replans + 1 + len(self.plan.doors)):
             if gh.is_cancel_requested:
@@ -752,11 +760,29 @@ class PlannerNode(Node):
             e = Replan(f"{door_id}: could not pass ({r.message})", closed_door=door_id)
             e.hall = hall
             raise e
+        self._inside = (room, door_id, hall)
         # in the room: turn in place to face in (the goal pose's heading)
         turn = se2.wrap(math.atan2(door.normal[1], door.normal[0]) - self.pose_map()[2])
         if abs(turn) > math.radians(2.0):
             self._feedback(gh, "path", route.halls, leg + 1, f"face into {room}")
             self._check_leg(self.do_rotate(gh, turn, f"{leg + 1} (face into {room})"), f"turn in {room}", hall)
+
+    def _leave_room(self, gh, room: str, door_id: str, hall: str) -> str:
+        """Out of ``room`` the way the robot came in: by guarded creep back through ``door_id`` (its
+        centre, then the hall's centreline in front of it), the heading kept; then a sense in the
+        hall. Returns the hall. A blocked doorway ends the mission (there is no other way out known)."""
+        frames = self._frames()
+        door = self._door(frames, door_id)
+        f = frames[hall]
+        out = f.point(f.locate(door.centre)[0])
+        self._feedback(gh, "path", [hall], 0, f"out of {room} through {door_id}")
+        r = self.do_leg(gh, [door.centre, out], None, f"0 (out of {room} through {door_id})", creep=True)
+        if r is not None and r.outcome != FollowPath.Result.OUTCOME_SUCCEEDED:
+            self._check_leg_quiet()
+            raise MissionFailed(f"could not leave {room} through {door_id}: {r.message}")
+        self._inside = None
+        self.do_sense(gh, what=f"out of {room}")
+        return hall
 
     def _check_leg_quiet(self) -> None:
         with self._cond:
