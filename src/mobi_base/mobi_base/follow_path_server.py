@@ -51,6 +51,7 @@ from mobi_base import bspline as _bspline  # noqa: F401 - imported now, not at t
 from mobi_base import smooth_driver as _smooth_driver  # noqa: F401
 from mobi_base import trajectory as tj
 from mobi_base.follower import Follower, FollowerSettings
+from mobi_base.safety import guard_text
 from mobi_base.topics import FOLLOW_PATH as ACTION_NAME
 
 SUCCEEDED = FollowPath.Result.OUTCOME_SUCCEEDED
@@ -382,8 +383,7 @@ class FollowPathServer:
             vcap, free, k = self.safety.guard_cap(direction, now)
             if vcap < cap_v:
                 cap_v = vcap
-                r.guard_text = (f"sonar_{k} sees an obstacle {free:.2f} m ahead of the shell "
-                                f"(direction {math.degrees(direction):.0f} deg): speed cap {vcap:.2f} m/s")
+                r.guard_text = guard_text(k, free, direction, vcap)
             if vcap < s.guard_stop_speed and self.speed < s.guard_stop_speed \
                     and np.hypot(*self.node.last_twist[:2]) < s.guard_stop_speed:
                 self._finish(OBSTRUCTED, f"obstructed: {r.guard_text}", pose)

@@ -398,6 +398,45 @@ class SonarGuard:
         return guard_speed(d, s.guard_decel, s.guard_latency, s.guard_margin), d, k
 
 
+def guard_text(sensor: int, free: float, direction: float, vcap: float) -> str:
+    """What the sonar guard says when it caps or stops a goal (FollowPath's result message of an
+    OBSTRUCTED goal is ``obstructed: `` + this); :func:`parse_guard_text` reads it back."""
+    return (f"sonar_{sensor} sees an obstacle {free:.2f} m ahead of the shell "
+            f"(direction {math.degrees(direction):.0f} deg): speed cap {vcap:.2f} m/s")
+
+
+_GUARD_RE = None
+
+
+def parse_guard_text(text: str) -> Optional[Tuple[int, float, float]]:
+    """(sensor, free distance [m], travel direction in base_link [rad]) from a :func:`guard_text`
+    inside ``text``; None when there is none."""
+    global _GUARD_RE
+    import re
+    if _GUARD_RE is None:
+        _GUARD_RE = re.compile(r"sonar_(\d+) sees an obstacle (-?[\d.]+) m ahead of the shell "
+                               r"\(direction (-?[\d.]+) deg\)")
+    m = _GUARD_RE.search(text or "")
+    if not m:
+        return None
+    return int(m.group(1)), float(m.group(2)), math.radians(float(m.group(3)))
+
+
+def guard_obstacle(sensor: int, free: float, direction: float, angles: Sequence[float],
+                   body_radius: float) -> Optional[np.ndarray]:
+    """The echoing point in base_link that made the guard report ``free`` along ``direction``
+    (the inverse of :meth:`SonarGuard.free_distance`: on sensor ``sensor``'s axis at
+    (free + body) / cos(axis - direction) from the centre); None for a sensor not in the list."""
+    if not 0 <= sensor < len(angles):
+        return None
+    a = float(angles[sensor])
+    c = math.cos(_wrap(a - direction))
+    if c <= 1e-3:
+        return None
+    d = (free + body_radius) / c
+    return np.array([d * math.cos(a), d * math.sin(a)])
+
+
 # ----------------------------------------------------------------------------------------------
 # Link watchdog
 

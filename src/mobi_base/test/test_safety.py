@@ -213,3 +213,22 @@ def test_stop_ramp():
     assert r.duration == pytest.approx(1.0)
     np.testing.assert_allclose(r(1.5), [0.2, 0.15, 0.1])
     assert np.all(r(2.0) == 0.0) and r.done(2.0) and not r.done(1.9)
+
+
+def test_guard_text_reads_back_to_the_echoing_point():
+    """The guard's OBSTRUCTED message (what the planner gets) gives back the sensor, the free distance,
+    the travel direction, and from them the echoing point on that sensor's axis."""
+    angles = [2 * math.pi * k / 12 for k in range(12)]
+    g = sf.SonarGuard(angles, 0.30, 0.325, S)
+    g.update(11, 0.33, 10.0)                                    # sonar_11 (-30 deg) sees 0.33 m
+    direction = math.radians(11.0)
+    free, k = g.free_distance(direction, 10.0)
+    assert k == 11
+    text = "obstructed: " + sf.guard_text(k, free, direction, 0.0)
+    k2, free2, d2 = sf.parse_guard_text(text)
+    assert (k2, free2) == (11, round(free, 2)) and abs(d2 - direction) < math.radians(0.5)
+    p = sf.guard_obstacle(k2, free2, d2, angles, 0.325)
+    true = (0.30 + 0.33) * np.array([math.cos(angles[11]), math.sin(angles[11])])
+    assert np.linalg.norm(p - true) < 0.01, (p, true)
+    assert sf.parse_guard_text("obstructed: something else") is None
+    assert sf.guard_obstacle(12, 0.1, 0.0, angles, 0.325) is None

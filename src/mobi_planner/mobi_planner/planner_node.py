@@ -164,6 +164,11 @@ class PlannerNode(Node):
         from mobi_base.odometry import OdometrySettings
         self.odo_settings = OdometrySettings()
         self.pan_limits = tuple(float(v) for v in robot["pan_tilt"]["pan_limits"])
+        from mobi_common.description import RobotGeometry
+        geom = RobotGeometry.from_description(robot)
+        self._sonar_angles, self._body_radius = list(geom.sonar_angles), float(geom.body_radius)
+        #: echoes that stopped a leg this mission (map): obstacles the next legs keep clear of
+        self._obstacles: List[np.ndarray] = []
         self.diag = Diagnostics(self, title="planner")
         self._cond = threading.Condition()
         self._odom = None                 # (stamp ns, pose (3,), cov (3, 3))
@@ -564,6 +569,7 @@ class PlannerNode(Node):
             self._feedback(gh, "path", [], 0, "sense at the start (F_0 = map)")
             self.do_sense(gh, what="start")
         hall = self.plan.start.hall
+        self._obstacles = []
         if self._inside is not None:         # the last mission ended in a room: out through its door
             room, door_id, hall = self._inside
             if not g.use_pose and goal == room:
@@ -630,6 +636,8 @@ class PlannerNode(Node):
         if r.outcome == FollowPath.Result.OUTCOME_CANCELED:
             raise MissionFailed("canceled")
         why = r.message
+        if r.outcome == FollowPath.Result.OUTCOME_OBSTRUCTED:
+            self._remember_obstacle(r.message)
         with self._cond:
             es = self._estop
         if es is not None and es.active:
@@ -703,7 +711,7 @@ class PlannerNode(Node):
             spacing = M.sense_spacing(cov, heading, self.odo_settings, self.path_s)
             nxt = M.next_stop(at, target, spacing, self.path_s)
             walls, pts = M.walls_and_points(self._objects(), self._points())
-            lateral, clr = M.clear_lateral(f, X, nxt, walls, pts, self.path_s)
+            lateral, clr = M.clear_lateral(f, X, nxt, walls, pts + list(self._obstacles), self.path_s)
             leg += 1
             name = f"{hall} at {nxt:.2f} m" + (f" ({st.kind} {st.id})" if nxt == target else "")
             self._feedback(gh, "path", route.halls, leg, name)
@@ -783,6 +791,24 @@ class PlannerNode(Node):
         self._inside = None
         self.do_sense(gh, what=f"out of {room}")
         return hall
+
+    def _remember_obstacle(self, message: str) -> None:
+        """The base's sonar guard stopped a leg: the echo it reported, in map, joins the points the
+        next legs keep the robot's radius + margin from (the world model need not have seen it:
+        stereo sees a post's silhouette, which moves with the viewpoint)."""
+        from mobi_base.safety import guard_obstacle, parse_guard_text
+        g = parse_guard_text(message)
+        if g is None:
+            return
+        p = guard_obstacle(g[0], g[1], g[2], self._sonar_angles, self._body_radius)
+        if p is None:
+            return
+        X = self.pose_map()
+        c, sn = math.cos(X[2]), math.sin(X[2])
+        q = np.array([X[0] + c * p[0] - sn * p[1], X[1] + sn * p[0] + c * p[1]])
+        self._obstacles.append(q)
+        self.get_logger().info(f"obstacle from the sonar guard (sonar_{g[0]}) at ({q[0]:.2f}, {q[1]:.2f}) in map: "
+                               f"the next legs keep clear of it")
 
     def _check_leg_quiet(self) -> None:
         with self._cond:

@@ -102,3 +102,27 @@ def test_walls_and_points_keeps_points_off_the_walls():
     off = NS(position=NS(x=3.0, y=0.3))
     walls, pts = M.walls_and_points([wall], [on, off])
     assert len(walls) == 1 and len(pts) == 1 and pts[0] == pytest.approx([3.0, 0.3])
+
+
+def test_an_echo_that_stopped_a_leg_moves_the_next_one_clear():
+    """A leg along a hall whose axis was found 10 cm south of the truth passed a post the world
+    model had not mapped, and the base's sonar guard stopped it 0.15 m short (a crash-recovery run):
+    the guard's echo, read back from its message into map, makes the replanned leg step north,
+    clear of the post by the radius + margin."""
+    from mobi_base.safety import guard_obstacle, parse_guard_text
+    angles = [2 * math.pi * k / 12 for k in range(12)]
+    X = np.array([8.47, -0.11, math.radians(-11.0)])           # where the robot stopped (map)
+    post = np.array([9.0, -0.7])                               # the pillar (radius 0.12), not in the map
+    k, free, d = parse_guard_text("obstructed: sonar_11 sees an obstacle 0.15 m ahead of the shell "
+                                  "(direction 11 deg): speed cap 0.01 m/s")
+    p = guard_obstacle(k, free, d, angles, 0.325)
+    c, s = math.cos(X[2]), math.sin(X[2])
+    q = X[:2] + np.array([c * p[0] - s * p[1], s * p[0] + c * p[1]])
+    assert np.linalg.norm(q - post) < 0.12 + 0.1               # on the post's face, within 10 cm
+    f = M.HallFrame("corridor_1", np.array([-0.76, -0.11]), np.array([1.0, 0.0]), 2.0, 20.0)
+    ps = M.PathSettings()
+    lat0, clr0 = M.clear_lateral(f, X, 10.78 + 0.76, [], [], ps)
+    assert lat0 == 0.0                                         # nothing known: the axis
+    lat, clr = M.clear_lateral(f, X, 10.78 + 0.76, [], [q], ps)
+    assert lat > 0.0 and clr >= ps.radius + ps.margin, (lat, clr)
+    assert M.clearance(X[:2], f.point(10.78 + 0.76, lat), [], [post]) > ps.radius + 0.12
