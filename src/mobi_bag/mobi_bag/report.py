@@ -94,11 +94,16 @@ class Series:
     t: array = field(default_factory=lambda: array("q"))
     pose: array = field(default_factory=lambda: array("d"))
     cov: array = field(default_factory=lambda: array("d"))
+    stamp: array = field(default_factory=lambda: array("q"))    # header stamps [ns] (-1: none)
 
-    def add(self, t: int, p, c) -> None:
+    def add(self, t: int, p, c, stamp: int = -1) -> None:
         self.t.append(t)
         self.pose.extend(p)
         self.cov.extend(np.asarray(c, float).reshape(-1))
+        self.stamp.append(-1 if stamp is None else int(stamp))
+
+    def stamps(self) -> np.ndarray:
+        return np.asarray(self.stamp, dtype=np.int64)
 
     def arrays(self):
         return (np.asarray(self.t, dtype=np.int64), np.asarray(self.pose, float).reshape(-1, 3),
@@ -247,6 +252,7 @@ def read_run(bag: Bag, progress: Progress | None = None) -> RunData:
     for topic, t, data in bag.messages():
         tt = run.times[topic]
         tt.log.append(t)
+        s = None
         if stamped[topic]:
             s = _cdr_stamp(data)
             if s is not None:
@@ -254,7 +260,7 @@ def read_run(bag: Bag, progress: Progress | None = None) -> RunData:
         short = want.get(topic)
         if topic in fast:
             try:
-                _keep_fast(run, fast[topic][0], t, fast[topic][1](data))
+                _keep_fast(run, fast[topic][0], t, fast[topic][1](data), s)
                 short = None
             except (ValueError, struct.error):
                 pass                              # big-endian or odd: decoded the ordinary way
@@ -272,14 +278,14 @@ def read_run(bag: Bag, progress: Progress | None = None) -> RunData:
     return run
 
 
-def _keep_fast(run: RunData, short: str, t: int, v) -> None:
+def _keep_fast(run: RunData, short: str, t: int, v, stamp=None) -> None:
     if short == "bumpers":
         run.bumpers.append((t, v))
         return
     p, c = v
     if np.all(np.isfinite(p)):
         s = {"odom": run.odom, "sim/ground_truth": run.truth, "worldmodel/pose": run.filtered}[short]
-        s.add(t, p, c)
+        s.add(t, p, c, stamp)
 
 
 def _keep(run: RunData, short: str, t: int, m) -> None:
@@ -288,7 +294,7 @@ def _keep(run: RunData, short: str, t: int, m) -> None:
         p = RM.pose_of(m)
         c = _cov3(m.pose.covariance)
         if np.all(np.isfinite(p)):
-            s.add(t, p, c)
+            s.add(t, p, c, m.header.stamp.sec * NS + m.header.stamp.nanosec)
     elif short == "worldmodel/map":
         run.maps.append((t, m))
     elif short == "worldmodel/map_to_odom":
@@ -381,6 +387,20 @@ def _m2o_at(run: RunData, t: int):
     return best
 
 
+def _m2o_for(run: RunData, t: int, X, op) -> "np.ndarray | None":
+    """The map -> odom published with the map logged at ``t`` for its new frame at ``X`` (map): of
+    those logged within 5 s of the map (a loaded recorder logs the two apart, in either order), the
+    one that puts the frame on the odometry the robot drove, ⊖T ⊕ X (nearest sample); without
+    odometry, the latest logged up to t + 0.5 s."""
+    near = [T for tm, T in run.m2o if abs(tm - t) <= 5 * NS]
+    if not near or not len(op):
+        return _m2o_at(run, t)
+    def miss(T):
+        O = se2.compose(se2.inverse(T), X)
+        return float(np.min(np.hypot(op[:, 0] - O[0], op[:, 1] - O[1]) + 0.3 * np.abs(se2.wrap(op[:, 2] - O[2]))))
+    return min(near, key=miss)
+
+
 def stops(run: RunData) -> list[dict]:
     """Per stop the pose uncertainty before the merge (the world model's odometry prediction, as it
     published it on worldmodel/pose just before the stop's sense) and after (the map's pose of the
@@ -389,12 +409,14 @@ def stops(run: RunData) -> list[dict]:
     ft, fp, fc = run.filtered.arrays()
     ot, op, oc = run.odom.arrays()
     tt, tp, _ = run.truth.arrays()
+    ost, tst = run.odom.stamps(), run.truth.stamps()
     prev_T = None
     prev_t = None
     seen: set = set()
     for t, wm in run.maps:
         frames = _frame_poses(wm)
-        T = _m2o_at(run, t)
+        fresh = [n for n in wm.frames if n not in seen and n in frames]
+        T = _m2o_for(run, t, frames[fresh[-1]][0], op) if fresh else _m2o_at(run, t)
         for name in wm.frames:
             if name in seen or name not in frames:
                 continue
@@ -409,8 +431,12 @@ def stops(run: RunData) -> list[dict]:
                     k = int(np.argmin(np.hypot(op[:, 0] - O[0], op[:, 1] - O[1])
                                       + 0.3 * np.abs(se2.wrap(op[:, 2] - O[2]))))
                     rec["odometry"] = _sig(oc[k])
-                    if len(tt):                              # the truth when the frame was made
-                        j = min(int(np.searchsorted(tt, ot[k])), len(tt) - 1)
+                    if len(tt):                              # the truth when the frame was made:
+                        # by header stamps (sim time; a loaded recorder logs the two streams apart)
+                        if ost[k] >= 0 and len(tst) and tst[0] >= 0:
+                            j = min(int(np.searchsorted(tst, ost[k])), len(tt) - 1)
+                        else:
+                            j = min(int(np.searchsorted(tt, ot[k])), len(tt) - 1)
                         rec["truth_error"] = RM.frame_error(X, C, RM.in_start_frame(tp[0], tp[j]))
                 if prev_T is not None and len(ft):
                     prior = se2.compose(prev_T, O)
