@@ -88,27 +88,8 @@ def started_at(run_dir: Path, node: str, not_pid: int | None = None, after: floa
 
 
 def wait(pred, timeout: float, what: str):
-    """Poll ``pred`` every POLL s until truthy; raise TimeoutError after ``timeout``."""
-    deadline = time.monotonic() + timeout
-    while True:
-        v = pred()
-        if v:
-            return v
-        if time.monotonic() > deadline:
-            raise TimeoutError(f"no {what} within {timeout:g} s")
-        time.sleep(POLL)
-
-
-def pid_gone(pid: int, timeout: float) -> bool:
-    try:
-        fd = os.pidfd_open(pid)
-    except ProcessLookupError:
-        return True
-    import select
-    try:
-        return bool(select.select([fd], [], [], timeout)[0])
-    finally:
-        os.close(fd)
+    from mobi_common.testing import poll_until
+    return poll_until(pred, timeout, what, POLL)
 
 
 class Readiness:
@@ -262,7 +243,8 @@ def one_launch(i: int, repeat: int, nodes: list[str], timeout: float) -> dict:
             t_kill = time.time()
             os.kill(pid, signal.SIGKILL)
             try:
-                if not pid_gone(pid, 10.0):
+                from mobi_launch.launcher import wait_pid_gone
+                if not wait_pid_gone(pid, 10.0):
                     raise TimeoutError(f"pid {pid} still alive 10 s after SIGKILL")
                 new = wait(lambda: started_at(run_dir, n, not_pid=pid, after=t_kill - 1.0), timeout, f"restart of {n}")
                 rec["restart_s"][n] = new[1] - t_kill

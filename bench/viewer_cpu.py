@@ -51,14 +51,8 @@ def free_port() -> int:
 
 
 def wait(pred, timeout: float, what: str, poll: float = 0.2):
-    deadline = time.monotonic() + timeout
-    while True:
-        v = pred()
-        if v:
-            return v
-        if time.monotonic() > deadline:
-            raise TimeoutError(f"no {what} within {timeout:g} s")
-        time.sleep(poll)
+    from mobi_common.testing import poll_until
+    return poll_until(pred, timeout, what, poll)
 
 
 def pids(run_dir: Path) -> dict:

@@ -82,7 +82,7 @@ def pids_in_group(pgid: int) -> list[int]:
     return out
 
 
-def _wait_pid_gone(pid: int, timeout: float) -> bool:
+def wait_pid_gone(pid: int, timeout: float) -> bool:
     """Wait (bounded) for any process ``pid`` to exit, on a pidfd; True when it is gone."""
     try:
         fd = os.pidfd_open(pid)
@@ -361,7 +361,7 @@ class Launcher:
             self.say(f"{child.name}: killing {len(leftovers)} process(es) left in its group: {leftovers}")
             self._killpg(child, signal.SIGKILL)
             for pid in leftovers:
-                _wait_pid_gone(pid, self.stop_settings.sigkill_timeout)
+                wait_pid_gone(pid, self.stop_settings.sigkill_timeout)
         if self.stopping and child.stop_phase is not None:
             escalation = child.stop_phase
             failed = escalation == "SIGKILL" or rc not in (0, -signal.SIGINT, -signal.SIGTERM)
@@ -608,7 +608,7 @@ class Launcher:
                 if left:
                     self._killpg(c, signal.SIGKILL)
                     for pid in left:
-                        _wait_pid_gone(pid, self.stop_settings.sigkill_timeout)
+                        wait_pid_gone(pid, self.stop_settings.sigkill_timeout)
             if c.pidfd is not None:
                 try:
                     os.close(c.pidfd)
