@@ -88,7 +88,7 @@ def started_at(run_dir: Path, node: str, not_pid: int | None = None, after: floa
 
 
 def wait(pred, timeout: float, what: str):
-    from mobi_common.testing import poll_until
+    from benchutil import poll_until
     return poll_until(pred, timeout, what, POLL)
 
 

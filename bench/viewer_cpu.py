@@ -51,7 +51,7 @@ def free_port() -> int:
 
 
 def wait(pred, timeout: float, what: str, poll: float = 0.2):
-    from mobi_common.testing import poll_until
+    from benchutil import poll_until
     return poll_until(pred, timeout, what, poll)
 
 

@@ -51,21 +51,6 @@ def pick_domain_id(worker: str = "") -> int:
 closed_contexts = 0
 
 
-def poll_until(pred, timeout: float, what: str, poll: float = 0.2):
-    """Call ``pred`` every ``poll`` s until it returns something truthy (returned); raise
-    ``TimeoutError`` naming ``what`` after ``timeout`` s. For conditions no message announces (a
-    process's file, a port, the graph); waits on messages use :meth:`Probe.wait_for`."""
-    import time
-    deadline = time.monotonic() + timeout
-    while True:
-        v = pred()
-        if v:
-            return v
-        if time.monotonic() > deadline:
-            raise TimeoutError(f"no {what} within {timeout:g} s")
-        time.sleep(poll)
-
-
 def note_closed() -> None:
     global closed_contexts
     closed_contexts += 1
