@@ -58,6 +58,7 @@ robot again.
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, field
 from typing import List, Optional, Sequence, Tuple
 
@@ -405,17 +406,12 @@ def guard_text(sensor: int, free: float, direction: float, vcap: float) -> str:
             f"(direction {math.degrees(direction):.0f} deg): speed cap {vcap:.2f} m/s")
 
 
-_GUARD_RE = None
+_GUARD_RE = re.compile(r"sonar_(\d+) sees an obstacle (-?[\d.]+) m ahead of the shell \(direction (-?[\d.]+) deg\)")
 
 
 def parse_guard_text(text: str) -> Optional[Tuple[int, float, float]]:
     """(sensor, free distance [m], travel direction in base_link [rad]) from a :func:`guard_text`
     inside ``text``; None when there is none."""
-    global _GUARD_RE
-    import re
-    if _GUARD_RE is None:
-        _GUARD_RE = re.compile(r"sonar_(\d+) sees an obstacle (-?[\d.]+) m ahead of the shell "
-                               r"\(direction (-?[\d.]+) deg\)")
     m = _GUARD_RE.search(text or "")
     if not m:
         return None

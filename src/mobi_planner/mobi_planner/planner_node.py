@@ -803,9 +803,7 @@ class PlannerNode(Node):
         p = guard_obstacle(g[0], g[1], g[2], self._sonar_angles, self._body_radius)
         if p is None:
             return
-        X = self.pose_map()
-        c, sn = math.cos(X[2]), math.sin(X[2])
-        q = np.array([X[0] + c * p[0] - sn * p[1], X[1] + sn * p[0] + c * p[1]])
+        q = se2.compose(self.pose_map(), [p[0], p[1], 0.0])[:2]
         self._obstacles.append(q)
         self.get_logger().info(f"obstacle from the sonar guard (sonar_{g[0]}) at ({q[0]:.2f}, {q[1]:.2f}) in map: "
                                f"the next legs keep clear of it")
