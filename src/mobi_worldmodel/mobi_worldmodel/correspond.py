@@ -20,7 +20,7 @@ from typing import Dict, List, Optional, Sequence
 
 import numpy as np
 
-__all__ = ["CorrespondSettings", "Edge", "Correspondence", "characteristics_agree", "correspond"]
+__all__ = ["CorrespondSettings", "Edge", "Correspondence", "characteristics_agree", "correspond", "correspond_tiers"]
 
 CHI2_2_95 = 5.991464547107979
 
@@ -110,3 +110,20 @@ def correspond(predicted: Sequence[Edge], observed: Sequence[Edge],
         else:
             assign.append(None), status.append("rejected"), d2.append(float("nan"))
     return Correspondence(assign, status, d2, n_char)
+
+
+def correspond_tiers(tiers: Sequence[Sequence[Edge]], observed: Sequence[Edge],
+                     settings: CorrespondSettings = CorrespondSettings()) -> Correspondence:
+    """:func:`correspond` against ``tiers[0]``; the observations left "new" (no candidate) are
+    matched against ``tiers[1]`` (without the keys already matched), and so on."""
+    out = correspond(tiers[0] if tiers else [], observed, settings)
+    for tier in tiers[1:]:
+        left = [a for a, st in enumerate(out.status) if st == "new"]
+        if not left or not tier:
+            continue
+        taken = {k for k in out.assign if k is not None}
+        more = correspond([p for p in tier if p.key not in taken], [observed[a] for a in left], settings)
+        out.n_characteristic_fail += more.n_characteristic_fail
+        for a, k, st, d2 in zip(left, more.assign, more.status, more.d2):
+            out.assign[a], out.status[a], out.d2[a] = k, st, d2
+    return out

@@ -31,7 +31,7 @@ from scipy.stats import chi2
 
 from mobi_common import se2
 
-from .correspond import CorrespondSettings, Edge, characteristics_agree, correspond, mahalanobis2
+from .correspond import CorrespondSettings, Edge, characteristics_agree, correspond, correspond_tiers, mahalanobis2
 from .frames import observe_point, observe_point_jacobians
 from .merge import Estimate, MergeSettings, PairwiseFilter, batch, full_ekf, odometry_only, pairwise
 from .problem import Problem
@@ -172,13 +172,11 @@ def odometry_legs(poses: np.ndarray, seed: int, s: Fig11Settings):
 def _supported(filt: PairwiseFilter, last_obs, views, T, C, s: "Fig11Settings"):
     """The unambiguous matches of every view (χ²₂ 95 % gate, characteristics) around the prediction
     through T ± C: (tracks, z list, per-view index lists, Σ d²). A track is counted once."""
-    pred = filt.predict(T, C)
-    cands = [Edge(m, c, last_obs[k].polarity, last_obs[k].grey_left, last_obs[k].grey_right,
-                  last_obs[k].contrast, k) for k, m, c in pred]
+    tiers = prediction_tiers(filt, filt.predict(T, C), last_obs)
     tracks, z, sels, d2 = [], [], [], 0.0
     for vw in views:
         obs_e = _view_edges(vw)
-        cr = correspond(cands, obs_e, s.correspond)
+        cr = correspond_tiers(tiers, obs_e, s.correspond)
         sel = [a for a in range(len(obs_e)) if cr.assign[a] is not None and cr.assign[a] not in tracks]
         for a in sel:
             tracks.append(cr.assign[a])
@@ -186,6 +184,19 @@ def _supported(filt: PairwiseFilter, last_obs, views, T, C, s: "Fig11Settings"):
             d2 += cr.d2[a]
         sels.append(sel)
     return tracks, z, sels, d2
+
+
+def prediction_tiers(filt: PairwiseFilter, pred, last_obs, exclude=()) -> List[List[Edge]]:
+    """The predictions ``filt.predict`` made, as correspondence tiers with the tracks' edge
+    characteristics: [the previous stop's points, the older points carried into its frame]."""
+    current = set(filt.keys)
+    tiers: List[List[Edge]] = [[], []]
+    for k, m, c in pred:
+        if k in exclude:
+            continue
+        lo = last_obs[k]
+        tiers[0 if k in current else 1].append(Edge(m, c, lo.polarity, lo.grey_left, lo.grey_right, lo.contrast, k))
+    return tiers
 
 
 def _view_edges(vw) -> List[Edge]:
@@ -239,7 +250,8 @@ def coarse_motion(filt: PairwiseFilter, pred, last_obs, views, T, C, s: "Fig11Se
     T = np.asarray(T, float)
     C = np.asarray(C, float)
     wide = filt.predict(T, C * s.coarse_gate_scale)
-    keys = {k: a for a, k in enumerate(filt.keys)}
+    prior_keys, prior_y, prior_Py = filt.prior_points()
+    keys = {k: a for a, k in enumerate(prior_keys)}
     best = None
     tried = set()
     for vw in views:
@@ -251,8 +263,8 @@ def coarse_motion(filt: PairwiseFilter, pred, last_obs, views, T, C, s: "Fig11Se
                 if not characteristics_agree(o, p_e, s.correspond) or mahalanobis2(o, p_e) > s.correspond.gate:
                     continue
                 j = keys[k]
-                p = filt.y[2 * j:2 * j + 2]
-                Pp = filt.Py[2 * j:2 * j + 2, 2 * j:2 * j + 2]
+                p = prior_y[2 * j:2 * j + 2]
+                Pp = prior_Py[2 * j:2 * j + 2, 2 * j:2 * j + 2]
                 T_h, C_h = one_point_motion(T, C, p, Pp, o.mean, o.cov)
                 sig = tuple(np.round(T_h / np.array([1e-3, 1e-3, 1e-4])).astype(int))
                 if sig in tried:

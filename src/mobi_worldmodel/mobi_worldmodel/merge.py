@@ -56,9 +56,15 @@ class MergeSettings:
     iterations: int = field(default=10, metadata={"description": "IEKF iterations at most (1 = plain EKF)"})
     tol: float = field(default=1e-10, metadata={"description": "IEKF convergence: step norm [m, rad]"})
     flat_sigma: float = field(default=10.0, metadata={"description": "prior sigma of a point seen for the first time [m]"})
+    reacquire_frames: int = field(default=8, metadata={
+        "description": "points last seen up to this many stops before the previous one are offered to the next stop "
+                       "again, carried through the merged links (0: only the previous stop's points)"})
+    reacquire_range: float = field(default=9.0, metadata={
+        "description": "... if they lie within this distance of the previous stop [m]"})
 
     def __post_init__(self):
-        if int(self.iterations) < 1 or not self.tol > 0 or not self.flat_sigma > 0:
+        if (int(self.iterations) < 1 or not self.tol > 0 or not self.flat_sigma > 0 or int(self.reacquire_frames) < 0
+                or not self.reacquire_range >= 0):
             raise ValueError(f"bad MergeSettings {self}")
 
 
@@ -160,6 +166,15 @@ class PairwiseFilter:
     Attributes after each step: ``keys`` (tracks seen at the current stop), ``y`` (2m,) their
     positions in the current frame, ``Py`` (2m, 2m); ``estimates[track] = (frame, xy, cov)`` the
     latest estimate of every track in the frame of its last stop.
+
+    Reacquisition (the relational map's query "where is point j in frame k"): a point last seen at
+    an earlier stop F_f (up to ``reacquire_frames`` before the current one, within
+    ``reacquire_range`` of it) is offered to the next stop too, carried into the current frame
+    through the merged links T_{f,f+1} .. with their covariances compounded onto its own. When the
+    next stop sees it again it joins that step's state as a prior point, like the current stop's
+    points; the correlation between the carried point and the links it rode on is dropped (the
+    chaining approximation again). Correspondence tries these older points only for the
+    observations that have no candidate among the current stop's points (online.py).
     """
 
     def __init__(self, settings: MergeSettings = MergeSettings()):
@@ -172,22 +187,81 @@ class PairwiseFilter:
         self.links: List[np.ndarray] = []
         self.link_covs: List[np.ndarray] = []
         self.steps: List[dict] = []
+        self._prior_cache = None         # (frame, the reacquirable older points carried into it)
 
     def predict(self, T, C) -> List[Tuple[int, np.ndarray, np.ndarray]]:
-        """The current stop's points seen from the next frame at T (3,) ± C (3, 3): [(key, mean, cov)]."""
+        """The points the next stop may see again -- the current stop's (``keys``) first, then the
+        reacquirable older ones -- seen from the next frame at T (3,) ± C (3, 3): [(key, mean, cov)]."""
+        keys, y, Py = self.prior_points()
         out = []
-        for a, key in enumerate(self.keys):
-            p = self.y[2 * a:2 * a + 2]
+        for a, key in enumerate(keys):
+            p = y[2 * a:2 * a + 2]
             HX, Hp = observe_point_jacobians(T, p)
-            cov = HX @ C @ HX.T + Hp @ self.Py[2 * a:2 * a + 2, 2 * a:2 * a + 2] @ Hp.T
+            cov = HX @ C @ HX.T + Hp @ Py[2 * a:2 * a + 2, 2 * a:2 * a + 2] @ Hp.T
             out.append((key, observe_point(T, p), _symm(cov)))
+        return out
+
+    def prior_points(self, extra: Sequence[int] = ()) -> Tuple[List[int], np.ndarray, np.ndarray]:
+        """(keys, y (2m,), Py (2m, 2m)) in the current frame: the current stop's points with their
+        joint covariance, then the older points within reach (reacquisition; block-diagonal), then
+        any other earlier track named in ``extra`` however old (a recorded problem's decision)."""
+        if self.frame < 0:
+            return [], np.zeros(0), np.zeros((0, 0))
+        cached = getattr(self, "_prior_cache", None)
+        if cached is None or cached[0] != self.frame:
+            old = self._carried(self._recent_tracks(), self.s.reacquire_range)
+            cached = (self.frame, old)
+            self._prior_cache = cached
+        old = dict(cached[1])
+        current = set(self.keys)
+        more = [k for k in extra if k not in current and k not in old and k in self.estimates]
+        if more:
+            old.update(self._carried(more, None))
+        keys = list(self.keys) + [k for k in old if k not in current]
+        n0 = len(self.keys)
+        y = np.zeros(2 * len(keys))
+        Py = np.zeros((2 * len(keys), 2 * len(keys)))
+        y[:2 * n0] = self.y
+        Py[:2 * n0, :2 * n0] = self.Py
+        for b, k in enumerate(keys[n0:], start=n0):
+            y[2 * b:2 * b + 2], Py[2 * b:2 * b + 2, 2 * b:2 * b + 2] = old[k]
+        return keys, y, Py
+
+    def _recent_tracks(self) -> List[int]:
+        lo = self.frame - int(self.s.reacquire_frames)
+        current = set(self.keys)
+        return [k for k, (f, _, _) in self.estimates.items() if lo <= f < self.frame and k not in current]
+
+    def _carried(self, tracks: Sequence[int], max_range: Optional[float]) -> Dict[int, Tuple[np.ndarray, np.ndarray]]:
+        """Earlier tracks' estimates carried into the current frame: {track: (xy, cov)}."""
+        chain: Dict[int, Tuple[np.ndarray, np.ndarray]] = {self.frame: (np.zeros(3), np.zeros((3, 3)))}
+        out = {}
+        for k in sorted(tracks, key=lambda t: -self.estimates[t][0]):
+            f, p, Cp = self.estimates[k]
+            g = min(chain)
+            while g > f:                      # T_{g-1,current} = T_{g-1,g} ⊕ T_{g,current}
+                chain[g - 1] = se2.compose_cov(self.links[g - 1], self.link_covs[g - 1], *chain[g])
+                g -= 1
+            X, CX = chain[f]
+            q = observe_point(X, p)
+            if max_range is not None and float(np.hypot(*q)) > max_range:
+                continue
+            HX, Hp = observe_point_jacobians(X, p)
+            out[k] = (q, _symm(HX @ CX @ HX.T + Hp @ Cp @ Hp.T))
         return out
 
     def step(self, T, C, tracks: Sequence[int], z: np.ndarray, R: np.ndarray) -> dict:
         """Merge one stop: odometry T_{i-1,i} (3,) ± C (3, 3) (ignored at the first stop, pass None),
         observations of tracks ``tracks`` (m,) stacked in z (2m,) with joint noise R (2m, 2m)."""
         first = self.frame < 0
-        prior_keys = [] if first else list(self.keys)
+        prior_keys, prior_y, prior_Py = [], np.zeros(0), np.zeros((0, 0))
+        if not first:                  # the current stop's points, and the older ones seen again
+            keys, y_all, P_all = self.prior_points(extra=tracks)
+            seen_now = set(tracks)
+            sel = [a for a, k in enumerate(keys) if a < len(self.keys) or k in seen_now]
+            prior_keys = [keys[a] for a in sel]
+            idx = np.array([[2 * a, 2 * a + 1] for a in sel], int).reshape(-1)
+            prior_y, prior_Py = y_all[idx], P_all[np.ix_(idx, idx)]
         pidx = {k: a for a, k in enumerate(prior_keys)}
         new_keys: List[int] = []
         for k in tracks:
@@ -202,8 +276,8 @@ class PairwiseFilter:
         if not first:
             x0[:3] = T
             P0[:3, :3] = C
-            x0[3:3 + nC] = self.y
-            P0[3:3 + nC, 3:3 + nC] = self.Py
+            x0[3:3 + nC] = prior_y
+            P0[3:3 + nC, 3:3 + nC] = prior_Py
         for r, k in enumerate(tracks):                       # flat prior at the first observation
             if k in nidx and not np.any(P0[nT + nC + 2 * nidx[k]]):
                 a = nT + nC + 2 * nidx[k]

@@ -3,7 +3,8 @@ node runs at each stop-and-sense and :func:`mobi_worldmodel.fig11.build_problem`
 
 Per stop: correspondence (two passes, :func:`mobi_worldmodel.fig11.coarse_motion`) against the
 pairwise filter's prediction of the previous stop's points and against the earlier views of the same
-stop, then the pairwise IEKF step. The map file (``MAP_FORMAT``) replays the stops.
+stop -- then, for the edges left without a candidate, against the older points the filter carries
+into this frame (reacquisition) -- then the pairwise IEKF step. The map file (``MAP_FORMAT``) replays the stops.
 """
 from __future__ import annotations
 
@@ -11,8 +12,8 @@ from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
-from .correspond import Edge, correspond
-from .fig11 import Fig11Settings, coarse_motion
+from .correspond import Edge, correspond_tiers
+from .fig11 import Fig11Settings, coarse_motion, prediction_tiers
 from .merge import PairwiseFilter, view_blocks
 from .problem import Observation, Problem, View
 
@@ -67,13 +68,12 @@ class WorldModelCore:
         for vw in views:
             m = len(vw["xy"])
             cnt["edges"] += m
-            cands = [Edge(mean, cov, last_obs[key].polarity, last_obs[key].grey_left, last_obs[key].grey_right,
-                          last_obs[key].contrast, key) for key, mean, cov in pred if key not in here]
-            cands += [Edge(o.mean, o.cov, o.polarity, o.grey_left, o.grey_right, o.contrast, key)
-                      for key, o in here.items()]
+            tiers = prediction_tiers(filt, pred, last_obs, exclude=here)
+            tiers[0] += [Edge(o.mean, o.cov, o.polarity, o.grey_left, o.grey_right, o.contrast, key)
+                         for key, o in here.items()]
             obs_e = [Edge(vw["xy"][a], vw["cov"][a], int(vw["polarity"][a]), float(vw["grey_left"][a]),
                           float(vw["grey_right"][a]), float(vw["contrast"][a])) for a in range(m)]
-            cr = correspond(cands, obs_e, s.correspond)
+            cr = correspond_tiers(tiers, obs_e, s.correspond)
             ids = []
             for a in range(m):
                 if cr.assign[a] is None:

@@ -115,3 +115,33 @@ def test_the_demo_stop_that_merged_nothing_links(scale):
     odo = d["stops"][4]["odometry"]["mean"][2]
     moved = math.degrees(core.filt.links[3][2] - odo)
     assert -7.0 < moved < -4.5, moved
+
+
+def test_a_stop_that_sees_one_point_of_the_last_links_through_older_ones():
+    """A default demo's snapshot from a stress run (test/data): after a leg 4.9 deg and 18 cm off,
+    F_4 saw again only one of F_3's points, so with the previous stop's points alone it merged
+    nothing and the demo ended 29 cm from its goal. Four of its edges are points seen from F_1 and
+    F_2, which the relational map carries into F_3 through the merged links: offered those, F_4
+    merges and its link lands on the truth (from the bag's sim/ground_truth)."""
+    import math
+    from pathlib import Path
+    from mobi_common import se2
+    from mobi_worldmodel.merge import MergeSettings
+    from mobi_worldmodel.online import WorldModelCore
+    d = json.loads((Path(__file__).parent / "data" / "demo_stop_seeing_older_points.json").read_text())
+    truth = np.array([2.304, -0.858, math.radians(-30.82)])
+    only_last, _, _ = WorldModelCore.from_json(d, fig11.Fig11Settings(merge=MergeSettings(reacquire_frames=0)))
+    assert only_last.counts[4]["matched"] == 0          # the failure, kept as it was
+    core, names, _ = WorldModelCore.from_json(d)
+    assert names[4] == "F_4"
+    merged = [c["matched"] for c in core.counts]
+    print(f"matched per stop {merged}; F_4 link {core.filt.links[3]}")
+    assert merged[4] >= 3 and min(merged[1:]) >= 3
+    older = [k for k in core.filt.steps[4]["matched"] if k not in set(core.filt.steps[3]["new"])
+             and not any(o.frame == 3 and o.track == k for o in core.prob.observations)]
+    assert older, "F_4's matches should include points F_3 did not see"
+    err = core.filt.links[3] - truth
+    err[2] = se2.wrap(err[2])
+    assert np.hypot(err[0], err[1]) < 0.03 and abs(math.degrees(err[2])) < 0.5, err
+    d2 = float(err @ np.linalg.solve(core.filt.link_covs[3], err))
+    assert d2 < 16.27, d2                                # chi2_3 99.9 %: the link's covariance owns its error
