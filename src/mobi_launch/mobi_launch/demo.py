@@ -61,6 +61,11 @@ def _goal_arg(text: str) -> str:
     return text
 
 
+def _domain_arg(text: str) -> int:
+    from mobi_launch.cli import domain_arg
+    return domain_arg(text)
+
+
 def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="mobi demo", description=DEMO_DOC,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -79,7 +84,9 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--no-merge", action="store_true",
                     help="odometry and the sketch alone: the planner never senses (planner.use_worldmodel=false)")
     ap.add_argument("--seed", type=int, default=1, help="simulator seed")
-    ap.add_argument("--domain", type=int, default=None, help="ROS_DOMAIN_ID (default: from the pid)")
+    ap.add_argument("--domain", type=_domain_arg, default=None,
+                    help="ROS_DOMAIN_ID (refused if a Mobi stack is on it already); default: the first "
+                         "domain from the pid's on with no ROS node on it (docs/demo.md)")
     ap.add_argument("--run-dir", default=None, help="run directory (default runs/demo-<time>)")
     ap.add_argument("--timeout", type=float, default=900.0, help="wall-clock limit [s]")
     ap.add_argument("--no-record", action="store_true", help="do not record the run as an MCAP bag")
@@ -98,9 +105,15 @@ def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     if args.attach:
         return _attached(args)
-    from mobi_common.testing import Probe, isolated_ros_env, pick_domain_id
+    from mobi_common.testing import Probe, isolated_ros_env
+    from mobi_launch import domains
 
-    domain = args.domain if args.domain is not None else pick_domain_id()
+    try:                                       # a domain nobody uses (a leftover stack would answer go_to)
+        domain, how = domains.for_demo(args.domain)
+    except domains.DomainError as e:
+        print(f"[demo] {e}", file=sys.stderr, flush=True)
+        return 2
+    print(f"[demo] ROS_DOMAIN_ID={domain} ({how})", flush=True)
     run_dir = Path(args.run_dir or Path("runs") / time.strftime("demo-%Y%m%d-%H%M%S")).resolve()
     run_dir.mkdir(parents=True, exist_ok=True)
     args.run_dir = str(run_dir)
