@@ -355,6 +355,8 @@ class WorldModelNode(Node):
         self.pose_pub = self.create_publisher(PoseWithCovarianceStamped, topics.POSE, topics.POSE_QOS)
         self.map_pub = self.create_publisher(WorldModel, topics.MAP, topics.MAP_QOS)
         self.m2o_pub = self.create_publisher(TransformStamped, topics.MAP_TO_ODOM, topics.MAP_TO_ODOM_QOS)
+        # the base's answer to each base/new_frame call as taken, for the bag (docs/replay.md)
+        self.new_frame_pub = self.create_publisher(FrameTransform, "worldmodel/new_frame", topics.COMMAND_QOS)
         self.tf = TFPublisher(self) if self.s.publish_tf else None
         self.marker_pub = (self.create_publisher(MarkerArray, topics.MARKERS, topics.MARKERS_QOS)
                            if MarkerArray is not None else None)
@@ -599,6 +601,7 @@ class WorldModelNode(Node):
                 r = self._call(self.new_frame, NewFrame.Request(name=name), self.s.service_timeout, "base/new_frame")
                 if not r.success:
                     raise SenseFailed(f"base/new_frame: {r.message}")
+                self.new_frame_pub.publish(r.transform)
                 T = np.array([r.transform.x, r.transform.y, r.transform.theta])
                 C = np.asarray(r.transform.covariance, float).reshape(3, 3)
                 if i > 0 and r.transform.parent != self.names[-1]:
