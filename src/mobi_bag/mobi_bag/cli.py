@@ -61,6 +61,10 @@ def _parser() -> argparse.ArgumentParser:
                     help="wait this long before playing (discovery of subscribers) [s]")
     pl.add_argument("--no-keyboard", action="store_true", help="ignore the terminal's keys")
     pl.add_argument("--node-name", default="bag_player")
+    pl.add_argument("--replay-offboard", action="store_true",
+                    help="instead: replay the run's robot side into fresh stereo and worldmodel nodes in "
+                         "lockstep and compare the rebuilt map with the recorded one (docs/replay.md)")
+    pl.add_argument("--out", default="", help="--replay-offboard: directory of the fresh nodes' logs and replay.json")
 
     rp = sub.add_parser("repair", help="copy the readable part of a damaged bag into a complete one")
     rp.add_argument("bag")
@@ -89,6 +93,9 @@ def main(argv: list[str] | None = None) -> int:
             return _record(args)
         if args.cmd == "repair":
             return _repair(args)
+        if args.cmd == "play" and args.replay_offboard:
+            from . import replay_offboard
+            return replay_offboard.main([args.bag] + (["--out", args.out] if args.out else []))
         return _play(args)
     except BagError as e:                 # nothing readable: the path and the problem (exit 2, as
         print(f"bag {args.cmd}: error: {e}", file=sys.stderr)      # the world, plan and report commands)

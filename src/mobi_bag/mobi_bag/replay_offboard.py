@@ -874,7 +874,16 @@ def replay(bag: str, out: str = "", domain: Optional[int] = None, timeout: float
         f"{sum(len(v.captures) for s in rec.stops for v in s.views)} captures, "
         f"{sum(s.scan is not None for s in rec.stops)} scans; parameters from "
         f"{run_dir / 'run.yaml' if run else 'the shipped config files'}; fresh nodes' logs in {outd}")
-    dom = domain if domain is not None else pick_domain_id()
+    if domain is not None:
+        dom = domain
+    else:                                          # a domain nobody uses (the demo's choice)
+        try:
+            from mobi_launch.domains import for_demo
+            dom, note = for_demo(None)
+            log(f"[replay] ROS_DOMAIN_ID={dom} ({note})")
+        except Exception as e:  # noqa: BLE001 - no launcher package: the pid's domain
+            dom = pick_domain_id()
+            log(f"[replay] ROS_DOMAIN_ID={dom} (the pid's; no free-domain look: {e})")
     r = Replayer(rec, run, outd, dom, timeout, tol, log)
     report: dict = {"bag": str(bag_dir), "out": str(outd), "domain": dom}
     try:
@@ -913,6 +922,10 @@ def replay(bag: str, out: str = "", domain: Optional[int] = None, timeout: float
         log(f"[replay] {report['sim_s']:.1f} s of recorded run replayed in {report['wall_s']:.1f} s of wall time: "
             f"real-time factor {report['real_time_factor']:.1f} ({report['total_wall_s']:.1f} s with reading the bag "
             f"and starting the nodes)")
+    if report.get("new_frame_from"):
+        nf = report.get("new_frame_odometry_difference")
+        log(f"[replay] base/new_frame answered from {report['new_frame_from']}"
+            + (f" (the base's odometry over wheels/state at the sense's start within {nf:.1e})" if nf is not None else ""))
     log(f"[replay] {'SAME MAP' if report['equal'] else 'NOT THE SAME MAP'}: {len(report.get('stops', []))}/"
         f"{len(rec.stops)} stops replayed, tolerance {tol:g}")
     try:

@@ -1,0 +1,143 @@
+"""Offboard replay (docs/replay.md): a short recorded run of the sim profile (two stops, each with
+stereo views and a sonar scan, a leg between) replayed into fresh stereo and worldmodel processes
+gives the same map: frames, links, points within 1e-9 m, walls/halls/doors, and every
+observation's track and status (the snapshot). Plus the comparison itself on perturbed maps.
+
+:func:`check_demo_replay` is what test/test_demo.py calls on the demo's own bag."""
+from __future__ import annotations
+
+import copy
+import math
+import time
+
+import pytest
+
+from mobi_bag import replay_offboard as ro
+
+WAIT = 120.0
+
+
+def _map(points=((0, 1.0, 2.0),)):
+    from mobi_interfaces.msg import FrameTransform, Gaussian2, WorldModel, WorldPoint
+    wm = WorldModel(frames=["F_0", "F_1"])
+    wm.transforms = [FrameTransform(parent="F_0", child="F_1", x=1.0, y=0.0, theta=0.1, covariance=[1e-4] * 9)]
+    wm.points = [WorldPoint(id=i, position=Gaussian2(x=x, y=y, covariance=[1e-4, 0.0, 0.0, 1e-4]), observations=2)
+                 for i, x, y in points]
+    return wm
+
+
+def test_compare_maps_finds_a_point_moved_by_more_than_the_tolerance():
+    a = _map()
+    assert ro.compare_maps(a, copy.deepcopy(a), 1e-9) == []
+    b = copy.deepcopy(a)
+    b.points[0].position.x += 2e-9
+    assert ro.compare_maps(a, b, 1e-9) and "point 0" in ro.compare_maps(a, b, 1e-9)[0]
+    c = copy.deepcopy(a)
+    c.points[0].position.x += 5e-10
+    assert ro.compare_maps(a, c, 1e-9) == []
+    d = copy.deepcopy(a)
+    d.points[0].id = 7                    # another track
+    assert any("point ids" in x for x in ro.compare_maps(a, d, 1e-9))
+    e = copy.deepcopy(a)
+    e.frames = ["F_0"]
+    assert ro.compare_maps(a, e, 1e-9)[0].startswith("frames")
+
+
+def test_compare_snapshots_finds_another_track():
+    snap = {"frames": ["F_0"], "stops": [{"name": "F_0", "odometry": None, "views": []}],
+            "problem": {"observations": [{"frame": 0, "view": 0, "track": 3, "status": "new"}]}}
+    assert ro.compare_snapshots(snap, copy.deepcopy(snap), 1e-9) == []
+    other = copy.deepcopy(snap)
+    other["problem"]["observations"][0]["track"] = 4
+    assert "another track or status" in ro.compare_snapshots(snap, other, 1e-9)[0]
+
+
+def test_a_bag_without_the_world_model_is_refused_naming_it(tmp_path):
+    from mobi_bag.storage import BagWriter
+    bag = tmp_path / "bag"
+    with BagWriter(bag) as w:
+        h = w.add_topic("/chatter", "std_msgs/msg/String")
+        from rclpy.serialization import serialize_message
+        from std_msgs.msg import String
+        w.write(h, 1, serialize_message(String(data="x")))
+    with pytest.raises(ro.BagError, match=r"no /pan_tilt/command.*not a recorded run"):
+        ro.read_recording(bag)
+    assert ro.main([str(bag)]) == ro.EXIT_UNREADABLE
+
+
+def check_demo_replay(run_dir, min_rtf: float = 5.0) -> dict:
+    """Replay ``run_dir``/bag (the demo's) into fresh nodes: the same map as the live run, at least
+    ``min_rtf`` times real time. Returns the report."""
+    rep = ro.replay(str(run_dir / "bag"), str(run_dir / "replay"))
+    assert rep["equal"], (rep.get("diverged"), [s["differences"][:3] for s in rep.get("stops", [])],
+                          rep.get("snapshot_differences"))
+    assert rep["real_time_factor"] >= min_rtf, rep["real_time_factor"]
+    return rep
+
+
+@pytest.mark.integration
+def test_replay_of_a_short_recorded_run_gives_the_same_map(tmp_path, ros_domain_id):
+    from geometry_msgs.msg import Pose2D
+    from nav_msgs.msg import Odometry
+    from rclpy.action import ActionClient
+
+    from mobi_common import authority
+    from mobi_common.node_util import SENSOR_QOS
+    from mobi_common.testing import Probe
+    from mobi_interfaces.action import FollowPath, Sense
+    from mobi_launch.harness import LaunchedRun
+
+    t0 = time.monotonic()
+    run_dir = tmp_path / "run"
+    run = LaunchedRun("sim", run_dir, ["--domain", str(ros_domain_id), "--rate", "0.0", "--record",
+                                       "--set", "sim.seed=3", "--set", "base.safety.link_timeout=0.0"]).start()
+    probe = None
+    try:
+        run.wait_started(60.0)
+        probe = Probe(f"probe_replay_{ros_domain_id}", use_sim_time=True, domain_id=ros_domain_id)
+        probe.subscribe("odom", Odometry, SENSOR_QOS, keep=50)
+        follow = probe.in_spin(lambda: ActionClient(probe.node, FollowPath, "base/follow_path"))
+        sense = probe.in_spin(lambda: ActionClient(probe.node, Sense, "worldmodel/sense"))
+        probe.wait_for(lambda: follow.server_is_ready() and sense.server_is_ready() and probe.last("odom")
+                       and "bag_recorder" in probe.node.get_node_names(), WAIT,
+                       "base/follow_path, worldmodel/sense, odom, the recorder")
+
+        def goal(client, g, what):
+            h = probe.wait_for_future(probe.in_spin(lambda: client.send_goal_async(g)), WAIT, f"{what} accepted")
+            assert h.accepted, what
+            return probe.wait_for_future(probe.in_spin(h.get_result_async), WAIT, f"{what} result").result
+
+        pans = [1.5, -1.5]                 # two views a stop: the test stays short
+        r = goal(sense, Sense.Goal(use_stereo=True, use_sonar=True, pan_angles=pans), "sense 0")
+        assert r.success, r.message
+        m = probe.last("odom").pose.pose
+        yaw = 2 * math.atan2(m.orientation.z, m.orientation.w)
+        g = FollowPath.Goal(frame_id="odom", mode=FollowPath.Goal.MODE_SMOOTH_DRIVER,
+                            heading_mode=FollowPath.Goal.HEADING_FIXED, max_speed=0.4, max_accel=0.4,
+                            max_lat_accel=0.4, max_lat_jerk=1.0, max_yaw_rate=0.5)
+        g.points = [Pose2D(x=m.position.x, y=m.position.y, theta=yaw),
+                    Pose2D(x=m.position.x + 1.0 * math.cos(yaw), y=m.position.y + 1.0 * math.sin(yaw), theta=yaw)]
+        res = goal(follow, authority.sign_goal(run.signer(), g), "leg")
+        assert res.outcome == FollowPath.Result.OUTCOME_SUCCEEDED, res.message
+        r = goal(sense, Sense.Goal(use_stereo=True, use_sonar=True, pan_angles=pans[::-1]), "sense 1")
+        assert r.success, r.message
+        assert r.points_merged > 0, r.message
+        print(f"[t={time.monotonic() - t0:5.1f} s] recorded: {r.message}")
+    finally:
+        if probe is not None:
+            probe.close()
+        run.stop(40.0)
+        run.close()
+    rep = ro.replay(str(run_dir / "bag"), str(tmp_path / "replay"), domain=ros_domain_id, timeout=WAIT)
+    print(f"[t={time.monotonic() - t0:5.1f} s] replayed: real-time factor {rep.get('real_time_factor')}")
+    assert not rep["diverged"], rep["diverged"]
+    assert [s["name"] for s in rep["stops"]] == ["F_0", "F_1"]
+    for s in rep["stops"]:
+        assert s["differences"] == [], (s["name"], s["differences"][:5])
+        assert s["max_point_difference"] <= 1e-9
+        assert all(c["head_equal"] and c["edges_equal"] for c in s["captures"]), s["captures"]
+        assert len(s["captures"]) == len(pans)
+    assert rep["snapshot_differences"] == [], rep["snapshot_differences"]
+    assert rep["correspondences"]["F_1"]["matched"] > 0
+    assert rep["new_frame_from"] == "the bag's worldmodel/new_frame"
+    assert rep["equal"]
