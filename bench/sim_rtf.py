@@ -22,6 +22,7 @@ Figures are printed as ratios against real time (1x) and against the baseline ru
 with the CPU seconds each process spends per sim second (what bounds the RTF when a core is free).
 
     python bench/sim_rtf.py [--seconds 6] [--steps-per-spin 40] [--physics-rate 200] [--only-loop] [--tick-rate 50]
+                            [--repeat N] [--baseline-tree DIR]
 """
 from __future__ import annotations
 
@@ -136,8 +137,6 @@ def measure(rate: float, with_base: bool, seconds: float, domain: int, sps: int,
 def measure_loop(lockstep: bool, seconds: float, domain: int, outdir: Path, tick_rate: float = 50.0):
     """The robot profile (all sensors) with the base following a loop (two laps of 7 m x 0.3 m, 29 m),
     at rate 0: (RTF, waited on the base per wall second or None, [CPU s per sim s of sim, base])."""
-    import math
-
     from geometry_msgs.msg import Pose2D
     from rclpy.action import ActionClient
 
@@ -168,8 +167,12 @@ def measure_loop(lockstep: bool, seconds: float, domain: int, outdir: Path, tick
                 if st.name.startswith("sim:") and st.hardware_id == "/sim":
                     kv = {v.key: v.value for v in st.values}
                     if "sim_time" in kv:
-                        samples.append((time.monotonic(), float(kv["sim_time"]),
-                                        float(kv.get("lockstep.wait_s.base", "nan")), [cpu(p) for p in pids]))
+                        # the sim's own monotonic reading (same clock, system-wide) when it sends one:
+                        # a probe starved on a loaded machine takes its messages late and unevenly
+                        wall = float(kv.get("wall_monotonic", time.monotonic()))
+                        waits = {k[len("lockstep.wait_s."):]: float(v) for k, v in kv.items()
+                                 if k.startswith("lockstep.wait_s.")}
+                        samples.append((wall, float(kv["sim_time"]), waits, [cpu(p) for p in pids]))
 
         probe.node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 10)
         client = ActionClient(probe.node, FollowPath, "base/follow_path")
@@ -201,28 +204,67 @@ def measure_loop(lockstep: bool, seconds: float, domain: int, outdir: Path, tick
         run.stop(30.0)
         run.close()
     (w0, s0, q0, c0), (w1, s1, q1, c1) = samples[n0 + 1], samples[-1]
-    waited = (q1 - q0) / (w1 - w0) if lockstep and not math.isnan(q0) else None
+    # wall seconds waited on each participant per wall second of the window
+    waited = {n: (q1[n] - q0[n]) / (w1 - w0) for n in q1 if n in q0} if lockstep else None
     return (s1 - s0) / (w1 - w0), waited, [(b - a) / (s1 - s0) for a, b in zip(c0, c1)]
 
 
-def loop_runs(seconds: float, domain: int, outdir: Path, tick_rate: float = 50.0) -> None:
-    print(f"base closing the loop (robot profile, all sensors, FollowPath, rate 0, wheels/state and "
-          f"lockstep ticks at {tick_rate:g} Hz):", flush=True)
+def loop_pair(seconds: float, domain: int, outdir: Path, tick_rate: float = 50.0):
+    """Free running then lockstep, back to back: (free RTF, lockstep RTF, waited, CPU free, CPU lockstep)."""
     try:
         free, _, cf = measure_loop(False, seconds, domain, outdir, tick_rate)
     except RuntimeError as e:             # free running, the base may lose the loop at once
         print(f"  free running: not measured ({e})", flush=True)
         free, cf = float("nan"), [float("nan")] * 2
-    print(f"  free running: {free:.2f}x", flush=True)
     lock, waited, cl = measure_loop(True, seconds, domain, outdir, tick_rate)
-    print(f"  lockstep:     {lock:.2f}x", flush=True)
-    print(f"\n{'configuration':34s} {'sim s / wall s':>15s} {'CPU s per sim s (sim + base)':>30s}")
-    print(f"{'free running, base following':34s} {free:14.2f}x {cf[0]:>14.4f} + {cf[1]:.4f}")
-    print(f"{'lockstep, base following':34s} {lock:14.2f}x {cl[0]:>14.4f} + {cl[1]:.4f}")
-    print(f"lockstep / free running = {lock / free:.2f} (target >= 0.7: {'met' if lock / free >= 0.7 else 'NOT met'}); "
-          f"lockstep target >= 10x: {'met' if lock >= 10.0 else 'NOT met'}")
-    if waited is not None:
-        print(f"the sim waited on the base {waited:.2f} s per wall second ({100 * waited:.0f} % of the run)")
+    return free, lock, waited, cf, cl
+
+
+def loop_runs(seconds: float, domain: int, outdir: Path, tick_rate: float = 50.0, repeat: int = 1,
+              baseline_tree: Path | None = None) -> None:
+    """Issue 10's figures, ``repeat`` times. With ``baseline_tree`` (the root of another checkout,
+    e.g. a ``git worktree`` of an older commit) each repetition measures that tree's sim and base
+    first and then this tree's, in the same minute: the load of a shared machine changes faster
+    than a bench runs, so a before/after is only fair side by side."""
+    print(f"base closing the loop (robot profile, all sensors, FollowPath, rate 0, wheels/state and "
+          f"lockstep ticks at {tick_rate:g} Hz; {seconds:g} s windows):", flush=True)
+    trees = [("baseline", baseline_tree), ("this tree", None)] if baseline_tree is not None else [("", None)]
+    rows = []
+    for k in range(repeat):
+        for label, tree in trees:
+            saved = os.environ.get("PYTHONPATH")
+            if tree is not None:          # the other tree's nodes shadow this tree's (the launcher passes the env on)
+                os.environ["PYTHONPATH"] = os.pathsep.join(
+                    [str(tree / "src" / p) for p in ("mobi_sim", "mobi_base", "mobi_common")]
+                    + ([saved] if saved else []))
+            try:
+                load = os.getloadavg()[0]
+                free, lock, waited, cf, cl = loop_pair(seconds, domain, outdir, tick_rate)
+            finally:
+                if saved is None:
+                    os.environ.pop("PYTHONPATH", None)
+                else:
+                    os.environ["PYTHONPATH"] = saved
+            rows.append((label, k, load, free, lock, waited, cf, cl))
+            wait_txt = ", ".join(f"{n} {100 * w:.0f} %" for n, w in (waited or {}).items())
+            print(f"  {(label + ' ') if label else ''}run {k + 1}: free running {free:.2f}x, lockstep {lock:.2f}x, "
+                  f"ratio {lock / free:.2f}; waited on {wait_txt or '-'} of the wall time; "
+                  f"load {load:.1f}", flush=True)
+    print(f"\n{'tree':10s} {'run':>3s} {'load':>5s} {'free':>7s} {'lockstep':>8s} {'ratio':>6s} "
+          f"{'waited':>12s} {'CPU s/sim s free (sim+base)':>28s} {'lockstep (sim+base)':>20s}")
+    for label, k, load, free, lock, waited, cf, cl in rows:
+        wait_txt = ",".join(f"{100 * w:.0f}%" for w in (waited or {}).values())
+        print(f"{label or '-':10s} {k + 1:3d} {load:5.1f} {free:6.2f}x {lock:7.2f}x {lock / free:6.2f} {wait_txt:>12s} "
+              f"{cf[0]:>14.4f} + {cf[1]:.4f} {cl[0]:>11.4f} + {cl[1]:.4f}")
+    mine = [r for r in rows if r[0] != "baseline"]
+    ratios = [r[4] / r[3] for r in mine]
+    locks = [r[4] for r in mine]
+    print(f"lockstep: {min(locks):.2f}-{max(locks):.2f}x (target >= 10x: {'met' if min(locks) >= 10.0 else 'NOT met'}); "
+          f"lockstep / free running: {min(ratios):.2f}-{max(ratios):.2f} (target >= 0.7: "
+          f"{'met' if min(ratios) >= 0.7 else 'NOT met'}); load average {os.getloadavg()[0]:.1f} on "
+          f"{os.cpu_count()} cores")
+    print("waited: wall time the sim spent waiting on each participant's answer, per wall second; CPU s per "
+          "sim s: per process, what bounds the RTF when each process has a core")
 
 
 #: places of the default hallway where the all-sensor runs stand: the start (west end, facing the
@@ -244,11 +286,16 @@ def main() -> int:
                     "(free running and lockstep)")
     ap.add_argument("--tick-rate", type=float, default=50.0, help="the sim's wheel_state_rate in the loop runs "
                     "[Hz]: the lockstep control period (the trade of control rate against speed)")
+    ap.add_argument("--repeat", type=int, default=1, help="loop runs: measure the free-running/lockstep pair "
+                    "this many times")
+    ap.add_argument("--baseline-tree", type=Path, default=None, help="loop runs: the root of another checkout "
+                    "(e.g. `git worktree add /tmp/old HEAD~3`): its sim, base and mobi_common are measured "
+                    "alternately with this tree's, in the same minute")
     args = ap.parse_args()
     outdir = ROOT / "bench" / "out" / "sim_rtf"
     outdir.mkdir(parents=True, exist_ok=True)
     if args.only_loop:
-        loop_runs(args.seconds, args.domain, outdir, args.tick_rate)
+        loop_runs(args.seconds, args.domain, outdir, args.tick_rate, args.repeat, args.baseline_tree)
         return 0
     has_base = (ROOT / "src/mobi_base/mobi_base/base_node.py").is_file()
     rows = []
@@ -299,7 +346,7 @@ def main() -> int:
     print("target >= 20x for sim + base at rate 0 without sensors (issue 2)")
     if has_base:
         print()
-        loop_runs(args.seconds, args.domain, outdir, args.tick_rate)
+        loop_runs(args.seconds, args.domain, outdir, args.tick_rate, args.repeat, args.baseline_tree)
     print(f"node logs: {outdir}")
     return 0
 

@@ -66,7 +66,7 @@ from mobi_common import authority, tf_frames
 from mobi_common.description import DescriptionError, RobotGeometry, load_robot
 from mobi_common.tf_pub import TFPublisher, transform_msg
 from mobi_common.node_util import (Diagnostics, SubscriptionWaiter, create_draining_subscription,
-                                   declare_settings, run_node, take_queued)
+                                   declare_settings, run_node, take_one)
 from mobi_interfaces.msg import AuthorizedTwist, FrameTransform
 from mobi_interfaces.srv import NewFrame
 
@@ -149,7 +149,10 @@ class TickInputs:
 
     Their subscriptions live on a helper node that no executor spins, so a sonar reading or a
     bumper state never wakes the base between ticks: they wait in their queues (keep-last
-    ``depth``) until the tick takes them (``take_queued``)."""
+    ``depth``) until the tick takes them (``take_one``)."""
+
+    #: at most this many messages per topic and tick (as ``take_queued``)
+    LIMIT = 1000
 
     def __init__(self):
         self.entries: list = []
@@ -160,7 +163,10 @@ class TickInputs:
     def handle(self) -> int:
         n = 0
         for sub, callback in self.entries:
-            for m in take_queued(sub):
+            for _ in range(self.LIMIT):        # (an empty take costs less than asking which queues hold one)
+                m = take_one(sub)
+                if m is None:
+                    break
                 callback(m)
                 n += 1
         return n
@@ -221,6 +227,7 @@ class BaseNode(Node):
         self._odom_msg = OdometryMsg()
         self._odom_msg.header.frame_id = self.settings.odom_frame
         self._odom_msg.child_frame_id = self.settings.base_frame
+        self._odom_tf = None                   # the odom -> base_link transform, refilled per odom
         self._cmd_msg = JointState(name=list(self.wheel_names))
         self._robot = robot
         self.tf = None
@@ -228,6 +235,9 @@ class BaseNode(Node):
             self.tf = TFPublisher(self, static=tf_frames.static_frames(robot, self.settings.base_frame))
             self.create_subscription(JointState, topics.PAN_TILT_STATE, self._on_pan_tilt, topics.PAN_TILT_STATE_QOS)
         self.tick_inputs = TickInputs()
+        self._wheel_names_seen = None          # joint names of the last wheels/state and their indices
+        self._wheel_idx = None
+        self._tick_now: Optional[float] = None  # lockstep: the time of the tick handled [s] (= the clock)
         self._odom_later = False
         self._odom_pending = None
         self._tick_node = None                 # lockstep: holds the tick and input subscriptions (not spun)
@@ -236,8 +246,8 @@ class BaseNode(Node):
         if self.settings.lockstep:
             drive_clock_by_ticks(self)
         if self.settings.lockstep:
-            # ticks: waited for and taken in a loop of their own (one executor turn per
-            # TICK_SLICE_S of wall time, not one per tick: an rclpy executor turn costs more than a tick)
+            # ticks: waited for and taken in a loop of their own (an executor turn every few ticks,
+            # TICK_SLICE_S, not one per tick: an rclpy executor turn costs more than a tick)
             self._tick_sub = self._tick_helper().create_subscription(
                 JointState, self.resolve_topic_name(topics.WHEELS_STATE), lambda m: None, topics.WHEELS_STATE_QOS)
             self._tick_waiter = SubscriptionWaiter(self, [self._tick_sub])
@@ -309,20 +319,37 @@ class BaseNode(Node):
                                    start_parameter_services=False, enable_rosout=False)
         return self._tick_node
 
-    #: lockstep: wall seconds the tick loop runs before it gives the executor a turn (goals, services)
+    #: lockstep: the tick loop gives the executor a turn (goals, services) after TICK_SLICE_S of wall
+    #: time once it has handled TICK_TURN_TICKS ticks or no tick came for TICK_IDLE_S (the simulation
+    #: is held: perhaps waiting for what the executor serves), and after TICK_SLICE_MAX_S in any case.
+    #: A turn costs more CPU than a tick: on a loaded machine, where ticks come slowly, a turn per
+    #: TICK_SLICE_S would be more than one per tick.
     TICK_SLICE_S = 0.01
+    TICK_TURN_TICKS = 5
+    TICK_IDLE_S = 0.02
+    TICK_SLICE_MAX_S = 0.05
 
     def _tick_loop(self) -> None:
-        """Lockstep: wait for ticks and answer them, for TICK_SLICE_S of wall time."""
-        end = time.monotonic() + self.TICK_SLICE_S
+        """Lockstep: wait for ticks and answer them, until the executor's turn (see TICK_SLICE_S)."""
+        start = last = time.monotonic()
+        n = 0
         try:
             while self.context.ok():
-                for msg in take_queued(self._tick_sub):
-                    self._on_wheels(msg)
-                left = end - time.monotonic()
+                now = time.monotonic()
+                if n >= self.TICK_TURN_TICKS:
+                    end = start + self.TICK_SLICE_S
+                else:
+                    end = min(start + self.TICK_SLICE_MAX_S, max(start + self.TICK_SLICE_S, last + self.TICK_IDLE_S))
+                left = end - now
                 if left <= 0:
                     return
-                self._tick_waiter.wait(left)
+                # one tick per wake-up: a tick still queued wakes the next wait at once (no empty take)
+                if self._tick_waiter.wait_ready(left):
+                    msg = take_one(self._tick_sub)
+                    if msg is not None:
+                        self._on_wheels(msg)
+                        n += 1
+                        last = time.monotonic()
         except RuntimeError:
             if self.context.ok():
                 raise                           # shutting down under a take: the executor ends the spin
@@ -339,6 +366,8 @@ class BaseNode(Node):
 
     # ---- inputs ------------------------------------------------------------------------------
     def _now(self) -> float:
+        if self._tick_now is not None:         # lockstep: the clock is the last tick's time
+            return self._tick_now
         return self.get_clock().now().nanoseconds * 1e-9
 
     def _on_cmd_vel(self, msg: TwistStamped) -> None:
@@ -394,18 +423,25 @@ class BaseNode(Node):
         self.limiter.command(v, self._now())
 
     def _on_wheels(self, msg: JointState) -> None:
-        try:
-            idx = [list(msg.name).index(n) for n in self.wheel_names]
-        except ValueError:
-            self.diag.reject("wheels_names", f"names {list(msg.name)} lack {self.wheel_names}")
-            return
-        if len(msg.position) != len(msg.name):
+        names = msg.name
+        if names == self._wheel_names_seen:    # the same joint order as the last state: the same indices
+            idx = self._wheel_idx
+        else:
+            try:
+                idx = [list(names).index(n) for n in self.wheel_names]
+            except ValueError:
+                self.diag.reject("wheels_names", f"names {list(msg.name)} lack {self.wheel_names}")
+                return
+            self._wheel_names_seen, self._wheel_idx = list(names), idx
+        position = msg.position
+        if len(position) != len(names):
             self.diag.reject("wheels_length", f"{len(msg.position)} positions for {len(msg.name)} names")
             return
-        angles = np.array([msg.position[i] for i in idx], dtype=float)
-        if not np.all(np.isfinite(angles)):
-            self.diag.reject("wheels_non_finite", f"angles {angles}")
+        values = [position[i] for i in idx]
+        if not all(map(math.isfinite, values)):
+            self.diag.reject("wheels_non_finite", f"angles {np.array(values, dtype=float)}")
             return
+        angles = np.array(values, dtype=float)
         stamp = _stamp_s(msg.header.stamp)
         if self.settings.lockstep:
             self._on_tick(msg, angles, stamp)
@@ -423,7 +459,8 @@ class BaseNode(Node):
             if t_ns < last:
                 self.diag.reject("wheels_out_of_order", f"tick {stamp:.6f} before {last * 1e-9:.6f}")
                 return
-        self.get_clock().set_ros_time_override(Time.from_msg(msg.header.stamp))
+        self.get_clock().set_ros_time_override(Time(nanoseconds=t_ns, clock_type=ClockType.ROS_TIME))
+        self._tick_now = t_ns * 1e-9           # what the clock now reads, without a Time object per call
         self._odom_later = True                # odom goes out after the answer (off the critical path)
         try:
             self._odometry_step(msg, angles, stamp)
@@ -482,7 +519,16 @@ class BaseNode(Node):
         m.twist.covariance = pose_cov_6x6(twist_cov, s.planar_variance)
         self.odom_pub.publish(m)
         if self.tf is not None:     # the same pose and stamp as the odom message, bit for bit
-            t = transform_msg(stamp, tf_frames.Frame(s.odom_frame, s.base_frame, (float(p[0]), float(p[1]), 0.0), q))
+            t = self._odom_tf
+            if t is None:           # one message, refilled (frames and z never change)
+                t = self._odom_tf = transform_msg(
+                    stamp, tf_frames.Frame(s.odom_frame, s.base_frame, (float(p[0]), float(p[1]), 0.0), q))
+            else:
+                t.header.stamp = stamp
+                t.transform.translation.x = float(p[0])
+                t.transform.translation.y = float(p[1])
+                r = t.transform.rotation
+                r.x, r.y, r.z, r.w = q
             self.tf.send([t])
 
     def _on_pan_tilt(self, msg: JointState) -> None:

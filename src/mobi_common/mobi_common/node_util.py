@@ -77,30 +77,65 @@ class SubscriptionWaiter:
     The messages stay queued: take them with :func:`take_queued`."""
 
     def __init__(self, node: Node, subs: list):
+        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
         self._subs = list(subs)
         self._context = node.context
+        self._handles = [sub.handle for sub in self._subs]
+        self._by_pointer = None              # handle pointer -> subscription, filled at the first wait
         self._ws = None                      # the rcl wait set, built once (building one costs ~0.1 ms)
+        self._wait_set_type = _rclpy.WaitSet
 
     def wait(self, timeout_s: float) -> bool:
         """True when a subscription has data (or the context is going down); False on timeout."""
-        from contextlib import ExitStack
+        ready = self.wait_ready(timeout_s)
+        return ready is None or bool(ready)
 
-        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
-
-        if not self._context.ok():
-            return True
-        with ExitStack() as stack:
-            for sub in self._subs:
-                stack.enter_context(sub.handle)
-            stack.enter_context(self._context.handle)
-            if self._ws is None:
-                self._ws = _rclpy.WaitSet(len(self._subs), 0, 0, 0, 0, 0, self._context.handle)
+    def wait_ready(self, timeout_s: float):
+        """The subscriptions that have data, in the order given (empty on timeout); None when the
+        context is going down. A subscription stays ready while it holds a message (level, not
+        edge), so taking one message per wake-up misses nothing. Costs one rcl wait and no
+        Python-level object per call (it runs once or twice per lockstep tick)."""
+        ctx = self._context
+        if not ctx.ok():
+            return None
+        handles = self._handles
+        entered = []
+        try:
+            ctx.handle.__enter__()
+            entered.append(ctx.handle)
+            for h in handles:
+                h.__enter__()
+                entered.append(h)
             ws = self._ws
+            if ws is None:
+                ws = self._ws = self._wait_set_type(len(handles), 0, 0, 0, 0, 0, ctx.handle)
+                self._by_pointer = {h.pointer: sub for h, sub in zip(handles, self._subs)}
             ws.clear_entities()
-            for sub in self._subs:
-                ws.add_subscription(sub.handle)
+            for h in handles:
+                ws.add_subscription(h)
             ws.wait(max(0, int(timeout_s * 1e9)))
-            return bool(ws.get_ready_entities("subscription"))
+            ready = ws.get_ready_entities("subscription")
+        finally:
+            for h in reversed(entered):
+                h.__exit__(None, None, None)
+        if not ready:
+            return []
+        by = self._by_pointer
+        if len(ready) == 1:
+            sub = by.get(ready[0])
+            return [] if sub is None else [sub]
+        got = set(ready)
+        return [sub for h, sub in zip(handles, self._subs) if h.pointer in got]
+
+
+def take_one(sub):
+    """One message queued on subscription ``sub`` (rclpy's own take call, as :func:`take_queued`),
+    or None when its queue is empty."""
+    handle = sub.handle
+    with handle:
+        taken = handle.take_message(sub.msg_type, sub.raw)
+    return None if taken is None else taken[0]
 
 
 def create_draining_subscription(node: Node, msg_type, topic: str, callback: Callable[[Any], None],

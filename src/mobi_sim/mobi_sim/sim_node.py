@@ -59,7 +59,7 @@ from std_msgs.msg import Header
 
 from mobi_common.description import load_robot
 from mobi_common.lockstep import Barrier, LockstepSettings
-from mobi_common.node_util import Diagnostics, SubscriptionWaiter, declare_settings, run_node, take_queued
+from mobi_common.node_util import Diagnostics, SubscriptionWaiter, declare_settings, run_node, take_one, take_queued
 
 from . import topics
 from .clock import SimClock
@@ -190,6 +190,8 @@ class SimNode(Node):
         self._flushed_block = 0
         self._tick_sent_wall = 0.0
         self._answer_cmd = None                  # the base's command answering the open tick
+        self._truth_at_tick = None               # lockstep: t [ns] of the period's last step, whose truth
+        self._truth_pending = None               # goes out after the tick (off the critical path)
         self._wall_start = None
         self.late_reports = []                   # Late records, newest last
         self._gt_period_ns = int(round(1e9 / s.ground_truth_rate)) if s.ground_truth_rate > 0 else 0
@@ -308,13 +310,20 @@ class SimNode(Node):
             return None
         return cmd
 
-    def _take_answers(self) -> None:
+    def _take_all(self) -> None:
         """Lockstep: take every queued command and ack (no executor turn) into the barrier."""
+        self._take_ready([self._cmd_sub, self._ack_sub], limit=1000)
+
+    def _take_ready(self, ready, limit: int = 1) -> None:
+        """Lockstep: up to ``limit`` queued messages from each subscription the waiter found ready."""
         try:
-            for msg in take_queued(self._cmd_sub):
-                self._on_command(msg)
-            for msg in take_queued(self._ack_sub):
-                self._on_ack(msg)
+            for sub in ready:
+                handle = self._on_command if sub is self._cmd_sub else self._on_ack
+                for _ in range(limit):
+                    msg = take_one(sub)
+                    if msg is None:
+                        break
+                    handle(msg)
         except RuntimeError:
             if self.context.ok():
                 raise
@@ -373,14 +382,20 @@ class SimNode(Node):
             # shutting down (SIGINT/SIGTERM) in the middle of a burst: nothing left to do
 
     # ------------------------------------------------------------------ lockstep
-    #: wall seconds one timer turn may spend stepping and waiting before it returns to the executor
+    #: wall seconds one timer turn may spend stepping and waiting before it returns to the executor,
+    #: once it has sent LOCKSTEP_TURN_TICKS ticks; LOCKSTEP_TURN_MAX_S in any case (an executor turn
+    #: costs more CPU than a tick: on a loaded machine, where ticks are slow, one per LOCKSTEP_TURN_S
+    #: would be one per tick)
     LOCKSTEP_TURN_S = 0.02
+    LOCKSTEP_TURN_TICKS = 5
+    LOCKSTEP_TURN_MAX_S = 0.05
     #: wall seconds between re-sends of the t = 0 tick while the participants join
     JOIN_RESEND_S = 0.5
 
     def _lockstep_turn(self) -> None:
-        """Step periods and wait for the participants' answers, for at most LOCKSTEP_TURN_S of wall
-        time; then return to the executor (parameter services, device subscriptions, diagnostics)."""
+        """Step periods and wait for the participants' answers, for LOCKSTEP_TURN_S of wall time
+        (LOCKSTEP_TURN_MAX_S while fewer than LOCKSTEP_TURN_TICKS ticks went out); then return to the
+        executor (parameter services, device subscriptions, diagnostics)."""
         s = self.settings
         b = self._barrier
         start = time.monotonic()
@@ -389,27 +404,34 @@ class SimNode(Node):
             self._anchor_wall_ns = None
             self._send_tick(start)                   # /clock and the tick at t = 0
         steps_per_tick = self._ws_period_ns // self.clock.dt_ns
+        ticks = 0
         while self.context.ok():
             now = time.monotonic()
+            turn = self.LOCKSTEP_TURN_S if ticks >= self.LOCKSTEP_TURN_TICKS else self.LOCKSTEP_TURN_MAX_S
             if self._tick_open:
-                self._take_answers()
-                now = time.monotonic()
+                if b.dropped:                        # a dropped participant rejoins by answering the open
+                    self._take_all()                 # tick: take its answers, though nothing waits for them
                 if not b.complete():
-                    for late in b.check(now):
-                        self._report_late(late)
-                    if b.complete():
-                        continue
-                    if not b.joined and now - self._tick_sent_wall >= self.JOIN_RESEND_S:
-                        self._publish_clock()        # a participant that matched late missed t = 0
-                        self._publish_wheel_state(self.clock.t_ns)
-                        self._tick_sent_wall = now
-                    left = self.LOCKSTEP_TURN_S - (now - start)
+                    # wait for an answer (at once when one is queued), take one message per ready
+                    # subscription (one still queued wakes the next wait at once: no empty takes)
+                    left = turn - (now - start)
                     if left <= 0:
                         return
                     wait = min(left, b.next_deadline(now) + 1e-3)
                     if not b.joined:
                         wait = min(wait, max(0.0, self._tick_sent_wall + self.JOIN_RESEND_S - now) + 1e-3)
-                    self._waiter.wait(wait)
+                    ready = self._waiter.wait_ready(wait)
+                    if ready:
+                        self._take_ready(ready)
+                    if b.complete():
+                        continue
+                    now = time.monotonic()
+                    for late in b.check(now):
+                        self._report_late(late)
+                    if not b.complete() and not b.joined and now - self._tick_sent_wall >= self.JOIN_RESEND_S:
+                        self._publish_clock()        # a participant that matched late missed t = 0
+                        self._publish_wheel_state(self.clock.t_ns)
+                        self._tick_sent_wall = now
                     continue
                 self._close_tick(now)
             if s.rate > 0:                           # capped at rate x wall time since the run started
@@ -424,15 +446,18 @@ class SimNode(Node):
                     due = self.clock.steps + steps_per_tick
                 if self.clock.steps + steps_per_tick > due:
                     return                           # the timer comes back when the period is due
-            if now - start >= self.LOCKSTEP_TURN_S:
+            if now - start >= turn:
                 return
+            self._truth_at_tick = self.clock.t_ns + self._ws_period_ns
             for _ in range(steps_per_tick):
                 self.step_once(wheel_state=False)
+            self._truth_at_tick = None
             block = self.clock.steps // s.steps_per_spin
             if block > self._flushed_block:          # batching devices every steps_per_spin steps, as free running
                 self._flushed_block = block
                 self.flush_devices()
             self._send_tick(time.monotonic())
+            ticks += 1
 
     def _send_tick(self, wall: float) -> None:
         """End of a period: /clock and the wheels/state tick (the period's last messages); the
@@ -445,7 +470,12 @@ class SimNode(Node):
         self._tick_open = True
         self._tick_sent_wall = wall
         self._answer_cmd = None
-        self._take_answers()                         # answers that came in before the tick opened are stale
+        # (an answer that came in before the tick opened is taken with the next ones: stale, counted)
+        if self._barrier.dropped:
+            self._take_all()
+        if self._truth_pending is not None:          # the ground truth of the period's last step: no
+            self._publish_truth(self._truth_pending)  # participant reads it; the body has not moved since
+            self._truth_pending = None
         for entry in list(self._after_tick):
             try:
                 entry[1].after_tick()
@@ -517,7 +547,10 @@ class SimNode(Node):
             while self._next_ws_ns <= t_ns:
                 self._next_ws_ns += self._ws_period_ns
         if t_ns >= self._next_gt_ns:
-            self._publish_truth(t_ns)
+            if t_ns == self._truth_at_tick:
+                self._truth_pending = t_ns           # lockstep: sent after the tick (_send_tick)
+            else:
+                self._publish_truth(t_ns)
             while self._next_gt_ns <= t_ns:
                 self._next_gt_ns += self._gt_period_ns or clk.dt_ns
         if self.devices:
@@ -596,6 +629,9 @@ class SimNode(Node):
                 self.diag.set_value("real_time_factor", f"{(self.clock.t - t0) / (now - w0):.2f}")
         self._rtf_mark = (now, self.clock.t)
         self.diag.set_value("sim_time", f"{self.clock.t:.3f}")
+        # the sim's own reading of the (system-wide) monotonic clock with its sim time: a bench
+        # takes RTF and waits from these, not from when a probe on a loaded machine got the message
+        self.diag.set_value("wall_monotonic", f"{now:.6f}")
         self.diag.set_value("overruns", self.overruns)
         self.diag.set_value("in_contact", self.body.in_contact)
         b = self._barrier
