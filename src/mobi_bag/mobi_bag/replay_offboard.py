@@ -61,6 +61,7 @@ NEW_FRAME = "/worldmodel/new_frame"          # the base's answers to base/new_fr
 CLOCK, ODOM, STATE, WHEELS = "/clock", "/odom", "/pan_tilt/state", "/wheels/state"
 LEFT, RIGHT = "/stereo/left/image_raw", "/stereo/right/image_raw"
 LEFT_INFO, RIGHT_INFO = "/stereo/left/camera_info", "/stereo/right/camera_info"
+RANGE = "/sonar/range"
 #: the head states the stereo node gets, on a topic of its own: the stream, and the last few
 #: before each pair again (its queue is best effort, 10 deep), with every retake
 STEREO_STATE, STEREO_STATES = "replay/stereo/pan_tilt_state", 10
@@ -71,6 +72,10 @@ PLAYED = (CLOCK, ODOM, STATE)
 PAN_TOL = 1e-9
 #: a pair's head pan within this of a view's commanded pan is that view's (the settle tolerance)
 VIEW_PAN_TOL = 0.01
+#: messages published between two flow-control round trips (Replayer.flow)
+FLOW_EVERY = 100
+#: passive scans asked for at most, to see the fresh sonar node take the readings sent to it
+HANDSHAKES = 20
 #: a pair taken again at most this often when the stereo node had not yet taken its head states
 RETAKES = 50
 #: the fresh stereo node's head_state_tolerance: a pair it takes before its head states gives
@@ -118,13 +123,15 @@ class Recording:
     info: Dict[str, bytes]           # the last camera_info of each side before the first capture
     states: list = field(default_factory=list)    # (log ns, CDR, (stamp, pan, tilt)) of pan_tilt/state
     stereo_prefix: Dict[int, list] = field(default_factory=dict)  # pair stamp -> states the live stereo node had
+    ranges: list = field(default_factory=list)    # (stamp ns, sensor, CDR) of sonar/range, by stamp
 
 
 def read_recording(bag_path, progress=None) -> Recording:
     """One pass over the bag: the stops, the played streams and the captured pairs' images."""
     from rclpy.serialization import deserialize_message
     from mobi_interfaces.msg import FrameTransform, SonarFeatures, SonarScan, VerticalEdgeArray, WorldModel
-    from sensor_msgs.msg import Image, JointState
+    from nav_msgs.msg import Odometry
+    from sensor_msgs.msg import Image, JointState, Range
 
     bag = open_bag(bag_path)
     if bag.damaged:
@@ -141,7 +148,8 @@ def read_recording(bag_path, progress=None) -> Recording:
     infos: Dict[str, bytes] = {}
     total = max(1, bag.message_count)
     feats: Dict[str, object] = {}
-    want = need + [SCAN, FEAT, NEW_FRAME] + list(PLAYED) + [WHEELS, LEFT, RIGHT, LEFT_INFO, RIGHT_INFO]
+    ranges = []
+    want = need + [SCAN, FEAT, NEW_FRAME, RANGE] + list(PLAYED) + [WHEELS, LEFT, RIGHT, LEFT_INFO, RIGHT_INFO]
     n = 0
     for topic, t, data in bag.messages(want):
         n += 1
@@ -149,12 +157,21 @@ def read_recording(bag_path, progress=None) -> Recording:
             progress(n, total)
         start = t if start is None else start
         if topic in PLAYED or topic == WHEELS:
-            stream.append((t, topic, data, _ns(deserialize_message(data, JointState).header.stamp) if topic == STATE else 0))
+            stamp = 0
+            if topic == STATE:
+                stamp = _ns(deserialize_message(data, JointState).header.stamp)
+            elif topic == ODOM:
+                stamp = _ns(deserialize_message(data, Odometry).header.stamp)
+            stream.append((t, topic, data, stamp))
         elif topic in (LEFT, RIGHT):
             st = _ns(deserialize_message(data, Image).header.stamp)
             images.setdefault(st, {})[topic] = data
         elif topic in (LEFT_INFO, RIGHT_INFO):
             infos[topic] = data
+        elif topic == RANGE:
+            m = deserialize_message(data, Range)
+            fid = m.header.frame_id
+            ranges.append((_ns(m.header.stamp), int(fid.rsplit("_", 1)[-1]) if fid.rsplit("_", 1)[-1].isdigit() else -1, data))
         elif topic == CMD:
             m = deserialize_message(data, JointState)
             pan = float(m.position[list(m.name).index("pan")])
@@ -224,7 +241,8 @@ def read_recording(bag_path, progress=None) -> Recording:
             for c in v.captures:
                 S = _ns(c.header.stamp)
                 prefix[S] = stereo_prefix(states, bisect.bisect_left(logs, S), S, (float(c.pan), float(c.tilt)))
-    return Recording(stops, stream, images, start or 0, infos, states, prefix)
+    ranges.sort(key=lambda x: (x[0], x[1]))
+    return Recording(stops, stream, images, start or 0, infos, states, prefix, ranges)
 
 
 def head_at(states: list, t: int, tol_s: float = 0.2):
@@ -381,6 +399,30 @@ def _drop_param(args: List[str], names) -> List[str]:
     return out
 
 
+def node_params(run: Optional[dict], name: str, module: str) -> dict:
+    """The parameters (dotted names) of node ``name`` as the run gave them: its params files, then -p."""
+    vals: dict = {}
+
+    def flat(d, prefix=""):
+        for k, v in (d or {}).items():
+            if isinstance(v, dict):
+                flat(v, f"{prefix}{k}.")
+            else:
+                vals[f"{prefix}{k}"] = v
+    args = _node_args(run, name, module)
+    for k, a in enumerate(args):
+        if a == "--params-file" and k + 1 < len(args):
+            try:
+                d = yaml.safe_load(Path(args[k + 1]).read_text()) or {}
+            except (OSError, yaml.YAMLError):
+                continue
+            flat((d.get(name) or d.get("/**") or {}).get("ros__parameters", {}))
+        if a == "-p" and k + 1 < len(args) and ":=" in args[k + 1]:
+            n, v = args[k + 1].split(":=", 1)
+            vals[n] = yaml.safe_load(v)
+    return vals
+
+
 def odometry_settings(run: Optional[dict]):
     """The base's odometry model and wheel names as the run had them (its params files and -p)."""
     from mobi_base.odometry import OdometrySettings
@@ -414,6 +456,11 @@ class Replayer:
         self._cond = threading.Condition()
         self._verticals: list = []
         self.procs: Dict[str, subprocess.Popen] = {}
+        self.sonar_scans: list = []
+        self.fresh_sonar = bool(rec.ranges)         # the sonar node re-run on the recorded ranges
+        sp = node_params(run, "sonar", "mobi_sonar.sonar_node")
+        self.sonar_per_step = int(sp.get("readings_per_step", 5))
+        self.sonar_settle_ns = int(float(sp.get("settle", 0.05)) * 1e9)
         self.report: dict = {"stops": []}
 
     # -------------------------------------------------------------- processes
@@ -432,8 +479,12 @@ class Replayer:
         st += ["-p", "continuous:=true", "-p", "rate:=0.0", "-p", "reliable_images:=true", "-p", "use_sim_time:=true",
                "-p", f"head_state_tolerance:={HEAD_TOLERANCE_REPLAY}",
                "-r", "stereo/verticals:=replay/stereo/verticals", "-r", "pan_tilt/state:=replay/stereo/pan_tilt_state", "-r", "stereo/capture:=replay/stereo/own_capture"]
-        for name, module, args in (("stereo", "mobi_stereo.stereo_node", st),
-                                   ("worldmodel", "mobi_worldmodel.worldmodel_node", wm)):
+        nodes = [("stereo", "mobi_stereo.stereo_node", st), ("worldmodel", "mobi_worldmodel.worldmodel_node", wm)]
+        if self.fresh_sonar:
+            # the replayer is the base its rotation steps go to: no command key needed
+            so = _drop_param(_node_args(self.run, "sonar", "mobi_sonar.sonar_node"), {"authority.key_file", "use_sim_time"})
+            nodes.append(("sonar", "mobi_sonar.sonar_node", so + ["-p", "use_sim_time:=true"]))
+        for name, module, args in nodes:
             snap = self.out / "worldmodel.snapshot.json"
             if name == "worldmodel" and snap.exists():
                 snap.unlink()
@@ -501,9 +552,23 @@ class Replayer:
                             callback_group=g)
         node.create_service(Trigger, "stereo/capture", lambda req, resp: self._ask("capture", req, resp),
                             callback_group=g)
-        self.scan_server = ActionServer(node, RotationalScan, "sonar/rotational_scan", self._on_scan,
-                                        goal_callback=lambda _: GoalResponse.ACCEPT,
-                                        cancel_callback=lambda _: CancelResponse.REJECT, callback_group=g)
+        if self.fresh_sonar:
+            from mobi_interfaces.action import FollowPath
+            from mobi_interfaces.msg import SonarScan
+            from sensor_msgs.msg import Range
+            self.FollowPath = FollowPath
+            self.pubs[RANGE] = node.create_publisher(Range, "sonar/range", rel(2000))
+            self.follow_server = ActionServer(node, FollowPath, "base/follow_path", self._on_follow,
+                                              goal_callback=lambda _: GoalResponse.ACCEPT,
+                                              cancel_callback=lambda _: CancelResponse.REJECT, callback_group=g)
+            node.create_subscription(RotationalScan.Impl.FeedbackMessage, "sonar/rotational_scan/_action/feedback",
+                                     lambda m: self.events.put(("scan_step", int(m.feedback.step))), rel(50),
+                                     callback_group=g)
+            node.create_subscription(SonarScan, "sonar/scan", self._on_sonar_scan, LATCHED_QOS, callback_group=g)
+        else:
+            self.scan_server = ActionServer(node, RotationalScan, "sonar/rotational_scan", self._on_scan,
+                                            goal_callback=lambda _: GoalResponse.ACCEPT,
+                                            cancel_callback=lambda _: CancelResponse.REJECT, callback_group=g)
         self.sense = ActionClient(node, Sense, "worldmodel/sense", callback_group=g)
         self.Sense, self.RotationalScan = Sense, RotationalScan
         self.executor = MultiThreadedExecutor(num_threads=4, context=self.ctx)
@@ -591,6 +656,20 @@ class Replayer:
             resp.success, resp.message = False, "the replayer did not answer"
         return resp
 
+    def _on_sonar_scan(self, msg) -> None:
+        with self._cond:
+            self.sonar_scans.append(msg)
+            self._cond.notify_all()
+
+    def _on_follow(self, handle):
+        box = {"req": handle.request, "resp": self.FollowPath.Result(), "done": threading.Event()}
+        self.events.put(("follow", box))
+        if not box["done"].wait(self.timeout + 5):
+            handle.abort()
+        else:
+            handle.succeed()
+        return box["resp"]
+
     def _on_scan(self, handle):
         box = {"req": handle.request, "resp": self.RotationalScan.Result(), "done": threading.Event()}
         self.events.put(("scan", box))
@@ -643,6 +722,8 @@ class Replayer:
             if os.environ.get("MOBI_REPLAY_DEBUG"):
                 self.log(f"[replay] debug: event {ev[0]} {self._pan(ev[1]) if ev[0] == 'command' else ''} at cursor "
                          f"{self.played_to / 1e9:.3f} s")
+            if ev[0] == "scan_step" and not getattr(self, "_want_steps", False):
+                continue
             if ev[0] == "command" and ignore_pan is not None and abs(self._pan(ev[1]) - ignore_pan) <= PAN_TOL:
                 continue                      # the command again (the worldmodel repeats it until settled)
             return ev
@@ -702,6 +783,121 @@ class Replayer:
         return {"stamp": S / 1e9, "edges": len(got.edges), "recorded_edges": len(recorded.edges),
                 "head_equal": (float(got.pan), float(got.tilt)) == want, "edges_equal": bool(same)}
 
+    # -------------------------------------------------------------- one rotational scan
+    def _scan_steps(self, stop) -> list:
+        """The recorded scan's steps: (first stamp, last stamp, {(stamp, sensor)}) each."""
+        rows = [(_ns(r.stamp), int(r.sensor)) for r in stop.scan.readings]
+        n = self.sonar_per_step * self.ring_count
+        if not rows or len(rows) % n:
+            raise Diverged(f"the recorded scan of {stop.name} has {len(rows)} readings, not steps of "
+                           f"{self.sonar_per_step} x {self.ring_count}")
+        return [(min(t for t, _ in rows[j:j + n]), max(t for t, _ in rows[j:j + n]), set(rows[j:j + n]))
+                for j in range(0, len(rows), n)]
+
+    def publish_ranges(self, until: int) -> None:
+        """sonar/range by stamp up to ``until``, the readings within the steps of the scan under way
+        (no other is taken): those the live node took (one it did not take there it had lost: its
+        input is best effort)."""
+        r = self.rec.ranges
+        while self.rk < len(r) and r[self.rk][0] <= until:
+            t, k, data = r[self.rk]
+            self.rk += 1
+            w = next(((a, b, keys) for a, b, keys in self.windows if a <= t <= b), None)
+            if w is None:                     # between the steps and scans: no reading there is taken
+                continue
+            if (t, k) not in w[2]:
+                self.ranges_dropped += 1
+                continue
+            self.pubs[RANGE].publish(data)
+            self.since_flow += 1
+
+    def sonar_handshake(self) -> None:
+        """Before the first scan: the sonar node takes the range readings published to it (its input
+        is best effort: readings sent before its subscription has matched this publisher are lost).
+        Readings from before the first scan are sent and a passive scan asked for until it counts
+        every one of them (a passive scan leaves the rotational scans' state alone)."""
+        from std_srvs.srv import Trigger
+        first = min((self._scan_steps(st)[0][0] for st in self.rec.stops if st.scan is not None), default=None)
+        if first is None:
+            return
+        cli = self.node.create_client(Trigger, "sonar/passive_scan")
+        r = self.rec.ranges
+        for attempt in range(HANDSHAKES):
+            t_odom = max((x[3] for x in self.rec.stream[:self.k] if x[1] == ODOM), default=None)
+            batch = []
+            while self.rk < len(r) and r[self.rk][0] < first and len(batch) < 24:
+                batch.append(r[self.rk])
+                self.rk += 1
+            if t_odom is None or not batch or batch[-1][0] > t_odom:
+                return                           # no odometry yet or no reading left before the scan
+            for _, _, d in batch:
+                self.pubs[RANGE].publish(d)
+            if not cli.wait_for_service(timeout_sec=self.timeout):
+                raise Diverged("the fresh sonar node serves no sonar/passive_scan")
+            resp = self.wait_future(cli.call_async(Trigger.Request()), "the sonar node's passive scan")
+            if resp.success and resp.message.startswith(f"{len(batch)} readings"):
+                self.log(f"[replay] sonar node takes the range readings ({len(batch)} of a passive scan, "
+                         f"attempt {attempt + 1})")
+                return
+        raise Diverged(f"the fresh sonar node did not take the range readings sent to it ({HANDSHAKES} tries)")
+
+    def sonar_preposition(self, stop) -> None:
+        """Before the scan's goal: the odometry up to the latest message at or before the scan's
+        first reading (the start the live node took, the robot at rest), the first step's readings."""
+        self.windows = self._scan_steps(stop)
+        t_first = self.windows[0][0]
+        s = self.rec.stream
+        while self.k < len(s) and not (s[self.k][1] == ODOM and s[self.k][3] > t_first):
+            self.play_one()
+        self.publish_ranges(self.windows[0][1])
+        self.flow()
+
+    def serve_scan_fresh(self, stop, last_pan) -> dict:
+        """The fresh sonar node's scan: its rotation steps answered (ended where the recorded step's
+        readings begin, less the node's settle), the readings of each step, the odometry through
+        the turn; its scan compared with the recorded one."""
+        from builtin_interfaces.msg import Time
+        steps = self.windows
+        for j in range(1, len(steps)):
+            box = self.expect("follow", f"base/follow_path (rotation step {j + 1}/{len(steps)} of {stop.name}'s scan)",
+                              ignore_pan=last_pan)
+            self.publish_ranges(steps[j][1])
+            self.play_until(steps[j][1] + 1)
+            self.flow()
+            end = steps[j][0] - self.sonar_settle_ns
+            res = box["resp"]
+            res.outcome = self.FollowPath.Result.OUTCOME_SUCCEEDED
+            res.end_time = Time(sec=end // 1_000_000_000, nanosec=end % 1_000_000_000)
+            res.message = "replayed rotation step"
+            box["done"].set()
+        self._want_steps = True
+        try:
+            while True:
+                step = self.expect("scan_step", f"the last step of {stop.name}'s scan", ignore_pan=last_pan)
+                if step >= len(steps):
+                    break
+        finally:
+            self._want_steps = False
+        s, t_last = self.rec.stream, steps[-1][1]
+        while self.k < len(s) and not (s[self.k - 1][1] == ODOM and s[self.k - 1][3] >= t_last):
+            self.play_one()                       # the odometry after the last reading
+        self.play_until(stop.scan_t)
+        self.windows = []
+        got = self.wait(lambda: next((m for m in self.sonar_scans if m.header.frame_id == stop.name), None),
+                        f"sonar/scan {stop.name} from the fresh sonar node")
+        diff = ""
+        a, b = stop.scan.readings, got.readings
+        if len(a) != len(b):
+            diff = f"{len(b)} readings, recorded {len(a)}"
+        else:
+            for x, y in zip(a, b):
+                u = [x.range, x.bearing, x.robot_pose.x, x.robot_pose.y, x.robot_pose.theta, *x.robot_pose_covariance]
+                v = [y.range, y.bearing, y.robot_pose.x, y.robot_pose.y, y.robot_pose.theta, *y.robot_pose_covariance]
+                if (_ns(x.stamp), x.sensor) != (_ns(y.stamp), y.sensor) or not np.allclose(u, v, rtol=0, atol=self.tol, equal_nan=True):
+                    diff = f"reading of sensor {y.sensor} at {_ns(y.stamp) / 1e9:.3f} s differs"
+                    break
+        return {"equal": not diff, "difference": diff, "readings": len(b), "steps": len(steps)}
+
     def feed_stereo(self, indices: list) -> None:
         """The stereo node's head states (on its own topic): these of the stream, once each."""
         for i in indices:
@@ -709,10 +905,30 @@ class Replayer:
                 self.fed.add(i)
                 self.pubs[STEREO_STATE].publish(self.rec.states[i][1])
 
+    def flow(self) -> None:
+        """Flow control: a parameter request to each fresh node, answered. Their inputs are best
+        effort, and a burst larger than a process's transport queue is dropped in part; the request
+        queues behind what was published before it, so its answer says that has been taken in."""
+        from rcl_interfaces.srv import GetParameters
+        if not hasattr(self, "_param_clients"):
+            self._param_clients = [self.node.create_client(GetParameters, f"/{n}/get_parameters") for n in self.procs]
+        futs = []
+        for c in self._param_clients:
+            if not c.wait_for_service(timeout_sec=self.timeout):
+                self._check_alive()
+                raise Diverged(f"{c.srv_name} is not served")
+            futs.append(c.call_async(GetParameters.Request(names=["use_sim_time"])))
+        for f in futs:
+            self.wait_future(f, "a fresh node's parameter answer (flow control)")
+        self.since_flow = 0
+
     def play_one(self) -> None:
         """Publish the next message of the played streams (only that one)."""
         t, topic, data, stamp = self.rec.stream[self.k]
         self.k += 1
+        self.since_flow += 1
+        if self.since_flow >= FLOW_EVERY:
+            self.flow()
         if topic == WHEELS:
             self._wheels(data)
         else:
@@ -732,7 +948,10 @@ class Replayer:
         self.odo = Odometry(self.geom, odometry_settings(self.run))
         self.last_wheel = None
         self.k, self.played_to, self.states = 0, self.rec.start, []
+        self.since_flow = 0
         self.fed: set = set()
+        self.rk, self.windows, self.ranges_dropped = 0, [], 0
+        self.ring_count = int(robot["sonar"]["count"])
         self.new_frame_check: list = []
         caps = [_ns(c.header.stamp) for st in self.rec.stops for v in st.views for c in v.captures]
         self.next_prefix = {a: self.rec.stereo_prefix.get(b, []) for a, b in zip(caps, caps[1:])}
@@ -742,6 +961,8 @@ class Replayer:
         node = self.node
         # the fresh nodes are up when their subscriptions and servers have matched ours
         self.wait_ready()
+        if self.fresh_sonar:
+            self.sonar_handshake()
         if caps:                                   # the stereo node's head states ahead of the first pair
             self.feed_stereo(self.rec.stereo_prefix.get(caps[0], []))
         for topic in (LEFT_INFO, RIGHT_INFO):       # the cameras' calibration before any pair
@@ -778,8 +999,15 @@ class Replayer:
                 for c in v.captures:
                     self.play_until(self._pair_log_time(c))
                     box = self.expect("capture", f"stereo/capture at pan {v.pan:.4f} ({stop.name})", ignore_pan=last_pan)
+                    if self.fresh_sonar and stop.scan is not None and v is stop.views[-1] and c is v.captures[-1]:
+                        self.sonar_preposition(stop)   # before the last pair's answer: the scan comes next
                     caps.append(self.serve_capture(c, box))
-            if stop.scan is not None:
+            sonar = None
+            if stop.scan is not None and self.fresh_sonar:
+                if not stop.views:
+                    self.sonar_preposition(stop)
+                sonar = self.serve_scan_fresh(stop, last_pan)
+            elif stop.scan is not None:
                 box = self.expect("scan", f"sonar/rotational_scan of {stop.name}", ignore_pan=last_pan)
                 if box["req"].frame_id != stop.name:
                     raise Diverged(f"scan goal for {box['req'].frame_id!r}, recorded {stop.name!r}")
@@ -802,18 +1030,22 @@ class Replayer:
             diffs = compare_maps(stop.map, rep, self.tol)
             entry = {"name": stop.name, "differences": diffs, "points": len(rep.points),
                      "objects": len(rep.objects), "max_point_difference": max_point_difference(stop.map, rep),
-                     "captures": caps, "message": result.message}
+                     "captures": caps, "sonar": sonar, "message": result.message}
             self.report["stops"].append(entry)
             ok = "same" if not diffs else f"DIFFERENT ({len(diffs)}: {diffs[0]})"
             stereo = sum(c["edges_equal"] for c in caps)
             self.log(f"[replay] {stop.name}: {len(rep.frames)} frames, {len(rep.points)} points, {len(rep.objects)} "
                      f"objects: {ok}; max point difference {entry['max_point_difference']:.2e} m; stereo edges equal "
-                     f"to the recorded in {stereo}/{len(caps)} captures; {result.message}")
+                     f"to the recorded in {stereo}/{len(caps)} captures"
+                     + (f"; sonar scan {'equal to' if sonar['equal'] else 'DIFFERENT from'} the recorded"
+                        f"{'' if sonar['equal'] else ' (' + sonar['difference'] + ')'}" if sonar else "")
+                     + f"; {result.message}")
         wall = time.monotonic() - t_wall0
         sim = (self.rec.stops[-1].map_t - self.rec.start) / 1e9
         self.report.update(new_frame_from="the bag's worldmodel/new_frame" if self.new_frame_check else
                            "the base's odometry over the recorded wheels/state",
-                           new_frame_odometry_difference=max(self.new_frame_check, default=None), retakes=self.retakes, wall_s=wall, sim_s=sim, real_time_factor=sim / wall if wall > 0 else math.inf)
+                           new_frame_odometry_difference=max(self.new_frame_check, default=None), retakes=self.retakes,
+                           sonar="fresh" if self.fresh_sonar else "recorded results", ranges_dropped=self.ranges_dropped, wall_s=wall, sim_s=sim, real_time_factor=sim / wall if wall > 0 else math.inf)
         return self.report
 
     def _pair_log_time(self, capture) -> int:
@@ -827,7 +1059,9 @@ class Replayer:
             return (p[LEFT].get_subscription_count() >= 1 and p[RIGHT].get_subscription_count() >= 1
                     and p[STATE].get_subscription_count() >= 1 and p[STEREO_STATE].get_subscription_count() >= 1 and p[ODOM].get_subscription_count() >= 1
                     and p[CLOCK].get_subscription_count() >= 2 and self.vert_pub.get_subscription_count() >= 1
-                    and self.node.count_publishers("pan_tilt/command") >= 1 and self.sense.server_is_ready())
+                    and self.node.count_publishers("pan_tilt/command") >= 1 and self.sense.server_is_ready()
+                    and (not self.fresh_sonar or (p[RANGE].get_subscription_count() >= 1
+                                                  and p[ODOM].get_subscription_count() >= 2)))
         deadline = time.monotonic() + max(self.timeout, 60.0)
         while not ready():
             self._check_alive()
