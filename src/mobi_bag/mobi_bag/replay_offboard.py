@@ -73,9 +73,7 @@ PAN_TOL = 1e-9
 #: a pair's head pan within this of a view's commanded pan is that view's (the settle tolerance)
 VIEW_PAN_TOL = 0.01
 #: messages published between two flow-control round trips (Replayer.flow)
-FLOW_EVERY = 100
-#: passive scans asked for at most, to see the fresh sonar node take the readings sent to it
-HANDSHAKES = 20
+FLOW_EVERY = 250
 #: a pair taken again at most this often when the stereo node had not yet taken its head states
 RETAKES = 50
 #: the fresh stereo node's head_state_tolerance: a pair it takes before its head states gives
@@ -90,6 +88,14 @@ class Diverged(RuntimeError):
 
 def _ns(stamp) -> int:
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def _cdr_stamp(data: bytes) -> int:
+    """header.stamp [ns] of a CDR message that begins with a std_msgs/Header (Image, JointState,
+    Odometry, Range): after the 4-byte encapsulation, sec (int32) and nanosec (uint32)."""
+    import struct
+    sec, nsec = struct.unpack("<iI" if data[1] == 1 else ">iI", data[4:12])
+    return sec * 1_000_000_000 + nsec
 
 
 # ---------------------------------------------------------------------------------------------
@@ -133,7 +139,8 @@ def read_recording(bag_path, progress=None) -> Recording:
     from nav_msgs.msg import Odometry
     from sensor_msgs.msg import Image, JointState, Range
 
-    bag = open_bag(bag_path)
+    bag = open_bag(bag_path) if not hasattr(bag_path, "messages") else bag_path
+    bag_path = getattr(bag, "path", bag_path)
     if bag.damaged:
         raise BagError(f"{bag_path}: damaged ({'; '.join(str(p) for p in bag.problems[:3])}); repair it first "
                        f"(mobi bag repair) and replay the readable part")
@@ -157,15 +164,9 @@ def read_recording(bag_path, progress=None) -> Recording:
             progress(n, total)
         start = t if start is None else start
         if topic in PLAYED or topic == WHEELS:
-            stamp = 0
-            if topic == STATE:
-                stamp = _ns(deserialize_message(data, JointState).header.stamp)
-            elif topic == ODOM:
-                stamp = _ns(deserialize_message(data, Odometry).header.stamp)
-            stream.append((t, topic, data, stamp))
+            stream.append((t, topic, data, _cdr_stamp(data) if topic in (STATE, ODOM) else 0))
         elif topic in (LEFT, RIGHT):
-            st = _ns(deserialize_message(data, Image).header.stamp)
-            images.setdefault(st, {})[topic] = data
+            images.setdefault(_cdr_stamp(data), {})[topic] = data
         elif topic in (LEFT_INFO, RIGHT_INFO):
             infos[topic] = data
         elif topic == RANGE:
@@ -448,8 +449,8 @@ def odometry_settings(run: Optional[dict]):
 # the replayer (the robot side and the planner)
 
 class Replayer:
-    def __init__(self, rec: Recording, run: Optional[dict], out: Path, domain: int, timeout: float, tol: float,
-                 log=print):
+    def __init__(self, rec: Optional[Recording], run: Optional[dict], out: Path, domain: int, timeout: float, tol: float,
+                 log=print, fresh_sonar: bool = True):
         self.rec, self.run, self.out, self.domain, self.timeout, self.tol, self.log = rec, run, out, domain, timeout, tol, log
         self.events: "queue.Queue" = queue.Queue()
         self.maps: list = []
@@ -457,7 +458,7 @@ class Replayer:
         self._verticals: list = []
         self.procs: Dict[str, subprocess.Popen] = {}
         self.sonar_scans: list = []
-        self.fresh_sonar = bool(rec.ranges)         # the sonar node re-run on the recorded ranges
+        self.fresh_sonar = fresh_sonar              # the sonar node re-run on the recorded ranges
         sp = node_params(run, "sonar", "mobi_sonar.sonar_node")
         self.sonar_per_step = int(sp.get("readings_per_step", 5))
         self.sonar_settle_ns = int(float(sp.get("settle", 0.05)) * 1e9)
@@ -811,36 +812,6 @@ class Replayer:
             self.pubs[RANGE].publish(data)
             self.since_flow += 1
 
-    def sonar_handshake(self) -> None:
-        """Before the first scan: the sonar node takes the range readings published to it (its input
-        is best effort: readings sent before its subscription has matched this publisher are lost).
-        Readings from before the first scan are sent and a passive scan asked for until it counts
-        every one of them (a passive scan leaves the rotational scans' state alone)."""
-        from std_srvs.srv import Trigger
-        first = min((self._scan_steps(st)[0][0] for st in self.rec.stops if st.scan is not None), default=None)
-        if first is None:
-            return
-        cli = self.node.create_client(Trigger, "sonar/passive_scan")
-        r = self.rec.ranges
-        for attempt in range(HANDSHAKES):
-            t_odom = max((x[3] for x in self.rec.stream[:self.k] if x[1] == ODOM), default=None)
-            batch = []
-            while self.rk < len(r) and r[self.rk][0] < first and len(batch) < 24:
-                batch.append(r[self.rk])
-                self.rk += 1
-            if t_odom is None or not batch or batch[-1][0] > t_odom:
-                return                           # no odometry yet or no reading left before the scan
-            for _, _, d in batch:
-                self.pubs[RANGE].publish(d)
-            if not cli.wait_for_service(timeout_sec=self.timeout):
-                raise Diverged("the fresh sonar node serves no sonar/passive_scan")
-            resp = self.wait_future(cli.call_async(Trigger.Request()), "the sonar node's passive scan")
-            if resp.success and resp.message.startswith(f"{len(batch)} readings"):
-                self.log(f"[replay] sonar node takes the range readings ({len(batch)} of a passive scan, "
-                         f"attempt {attempt + 1})")
-                return
-        raise Diverged(f"the fresh sonar node did not take the range readings sent to it ({HANDSHAKES} tries)")
-
     def sonar_preposition(self, stop) -> None:
         """Before the scan's goal: the odometry up to the latest message at or before the scan's
         first reading (the start the live node took, the robot at rest), the first step's readings."""
@@ -961,8 +932,6 @@ class Replayer:
         node = self.node
         # the fresh nodes are up when their subscriptions and servers have matched ours
         self.wait_ready()
-        if self.fresh_sonar:
-            self.sonar_handshake()
         if caps:                                   # the stereo node's head states ahead of the first pair
             self.feed_stereo(self.rec.stereo_prefix.get(caps[0], []))
         for topic in (LEFT_INFO, RIGHT_INFO):       # the cameras' calibration before any pair
@@ -1103,11 +1072,9 @@ def replay(bag: str, out: str = "", domain: Optional[int] = None, timeout: float
             raise BagError(f"{run_dir / 'run.yaml'}: cannot read the run's parameters: {e}") from None
     outd = Path(out).expanduser() if out else run_dir / "replay"
     log(f"[replay] reading {bag_dir}")
-    rec = read_recording(bag_dir, progress=lambda n, tot: log(f"[replay] read {n}/{tot} messages"))
-    log(f"[replay] {len(rec.stops)} stops ({', '.join(s.name for s in rec.stops)}), "
-        f"{sum(len(v.captures) for s in rec.stops for v in s.views)} captures, "
-        f"{sum(s.scan is not None for s in rec.stops)} scans; parameters from "
-        f"{run_dir / 'run.yaml' if run else 'the shipped config files'}; fresh nodes' logs in {outd}")
+    bag = open_bag(bag_dir)
+    if any(t not in bag.topics for t in (CMD, MAP)):
+        read_recording(bag)                        # the error naming what is missing
     if domain is not None:
         dom = domain
     else:                                          # a domain nobody uses (the demo's choice)
@@ -1118,10 +1085,21 @@ def replay(bag: str, out: str = "", domain: Optional[int] = None, timeout: float
         except Exception as e:  # noqa: BLE001 - no launcher package: the pid's domain
             dom = pick_domain_id()
             log(f"[replay] ROS_DOMAIN_ID={dom} (the pid's; no free-domain look: {e})")
-    r = Replayer(rec, run, outd, dom, timeout, tol, log)
+    r = Replayer(None, run, outd, dom, timeout, tol, log, fresh_sonar=RANGE in bag.topics)
+    r.start_nodes()                                # they start while the bag is read
+    try:
+        rec = read_recording(bag, progress=lambda n, tot: log(f"[replay] read {n}/{tot} messages"))
+    except BaseException:
+        r.stop_nodes()
+        raise
+    r.rec = rec
+    log(f"[replay] {len(rec.stops)} stops ({', '.join(s.name for s in rec.stops)}), "
+        f"{sum(len(v.captures) for s in rec.stops for v in s.views)} captures, "
+        f"{sum(s.scan is not None for s in rec.stops)} scans; fresh stereo, worldmodel"
+        f"{', sonar' if r.fresh_sonar else ' (the sonar results recorded: no sonar/range in the bag)'} nodes with the "
+        f"parameters of {run_dir / 'run.yaml' if run else 'the shipped config files'}; their logs in {outd}")
     report: dict = {"bag": str(bag_dir), "out": str(outd), "domain": dom}
     try:
-        r.start_nodes()
         r.make_node()
         try:
             report.update(r.replay())

@@ -1,7 +1,8 @@
-"""Offboard replay (docs/replay.md): a short recorded run of the sim profile (two stops, each with
-stereo views and a sonar scan, a leg between) replayed into fresh stereo and worldmodel processes
-gives the same map: frames, links, points within 1e-9 m, walls/halls/doors, and every
-observation's track and status (the snapshot). Plus the comparison itself on perturbed maps.
+"""Offboard replay (docs/replay.md): a short recorded run of the sim profile (two stops with stereo
+views, the second with a sonar scan, a 1 m leg between) replayed into fresh stereo, sonar and
+worldmodel processes gives the same map: frames, links, points within 1e-9 m, walls/halls/doors,
+every observation's track and status (the snapshot), the same scan. Plus the comparison itself on
+perturbed maps and a bag that is no run.
 
 :func:`check_demo_replay` is what test/test_demo.py calls on the demo's own bag."""
 from __future__ import annotations
@@ -107,8 +108,8 @@ def test_replay_of_a_short_recorded_run_gives_the_same_map(tmp_path, ros_domain_
             assert h.accepted, what
             return probe.wait_for_future(probe.in_spin(h.get_result_async), WAIT, f"{what} result").result
 
-        pans = [1.5, -1.5]                 # two views a stop: the test stays short
-        r = goal(sense, Sense.Goal(use_stereo=True, use_sonar=True, pan_angles=pans), "sense 0")
+        pans = [0.75, -0.75]               # two views a stop (both see edges): the test stays short
+        r = goal(sense, Sense.Goal(use_stereo=True, use_sonar=False, pan_angles=pans), "sense 0")
         assert r.success, r.message
         m = probe.last("odom").pose.pose
         yaw = 2 * math.atan2(m.orientation.z, m.orientation.w)
@@ -137,6 +138,8 @@ def test_replay_of_a_short_recorded_run_gives_the_same_map(tmp_path, ros_domain_
         assert s["max_point_difference"] <= 1e-9
         assert all(c["head_equal"] and c["edges_equal"] for c in s["captures"]), s["captures"]
         assert len(s["captures"]) == len(pans)
+    assert rep["stops"][0]["sonar"] is None and rep["stops"][1]["sonar"]["equal"], rep["stops"][1]["sonar"]
+    assert rep["sonar"] == "fresh"
     assert rep["snapshot_differences"] == [], rep["snapshot_differences"]
     assert rep["correspondences"]["F_1"]["matched"] > 0
     assert rep["new_frame_from"] == "the bag's worldmodel/new_frame"
