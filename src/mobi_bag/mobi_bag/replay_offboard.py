@@ -72,6 +72,8 @@ PLAYED = (CLOCK, ODOM, STATE)
 PAN_TOL = 1e-9
 #: a pair's head pan within this of a view's commanded pan is that view's (the settle tolerance)
 VIEW_PAN_TOL = 0.01
+#: how much later than its stamp the recorder may have logged a head state [ns]
+LOG_LAG = 500_000_000
 #: messages published between two flow-control round trips (Replayer.flow)
 FLOW_EVERY = 250
 #: a pair taken again at most this often when the stereo node had not yet taken its head states
@@ -897,6 +899,9 @@ class Replayer:
         """Publish the next message of the played streams (only that one)."""
         t, topic, data, stamp = self.rec.stream[self.k]
         self.k += 1
+        if self.k - 1 in self.early:              # published already (play_to_pair)
+            self.played_to = t
+            return
         self.since_flow += 1
         if self.since_flow >= FLOW_EVERY:
             self.flow()
@@ -920,6 +925,7 @@ class Replayer:
         self.last_wheel = None
         self.k, self.played_to, self.states = 0, self.rec.start, []
         self.since_flow = 0
+        self.early: set = set()
         self.fed: set = set()
         self.rk, self.windows, self.ranges_dropped = 0, [], 0
         self.ring_count = int(robot["sonar"]["count"])
@@ -966,7 +972,7 @@ class Replayer:
                     raise Diverged(f"{stop.name}: the head commanded to {self._pan(cmd):.6f}, recorded {v.pan:.6f}")
                 last_pan = v.pan
                 for c in v.captures:
-                    self.play_until(self._pair_log_time(c))
+                    self.play_to_pair(_ns(c.header.stamp))
                     box = self.expect("capture", f"stereo/capture at pan {v.pan:.4f} ({stop.name})", ignore_pan=last_pan)
                     if self.fresh_sonar and stop.scan is not None and v is stop.views[-1] and c is v.captures[-1]:
                         self.sonar_preposition(stop)   # before the last pair's answer: the scan comes next
@@ -1017,10 +1023,18 @@ class Replayer:
                            sonar="fresh" if self.fresh_sonar else "recorded results", ranges_dropped=self.ranges_dropped, wall_s=wall, sim_s=sim, real_time_factor=sim / wall if wall > 0 else math.inf)
         return self.report
 
-    def _pair_log_time(self, capture) -> int:
-        """Play up to the pair's stamp: the states before it (the worldmodel settles on them); the
-        pair itself goes out when the capture asks for it."""
-        return _ns(capture.header.stamp)
+    def play_to_pair(self, S: int) -> None:
+        """Before a capture: the streams logged before the pair's stamp and every head state
+        stamped up to it that the recorder logged a little later (the worldmodel may have settled on
+        it: a capture takes the next pair to complete, and the pair completes after its tick's
+        state); the pair itself goes out when the capture asks for it."""
+        self.play_until(S)
+        s, i = self.rec.stream, self.k
+        while i < len(s) and s[i][0] <= S + LOG_LAG:   # ahead of the rest (odometry, clock): a scan
+            if s[i][1] == STATE and s[i][3] <= S and i not in self.early:   # may start at the pair
+                self.early.add(i)
+                self.pubs[STATE].publish(s[i][2])
+            i += 1
 
     def wait_ready(self) -> None:
         def ready():
