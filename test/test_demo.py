@@ -45,7 +45,7 @@ def test_demo_as_the_readme_gives_it(tmp_path):
         assert (runs[0] / f"{name}.log").is_file(), name
     _check_report(runs[0], out)
     # --- issue 14 part 5 (docs/replay.md; src/mobi_bag/test/test_replay_offboard.py): the demo's own
-    # bag replayed into fresh stereo and worldmodel nodes in lockstep rebuilds the same map (frames,
+    # bag replayed into fresh stereo, sonar and worldmodel nodes in lockstep rebuilds the same map (frames,
     # correspondences, points within 1e-9 m) at >= 5x real time
     from mobi_bag.replay_offboard import replay
     rep = replay(str(runs[0] / "bag"), str(runs[0] / "replay"))

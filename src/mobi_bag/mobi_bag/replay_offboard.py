@@ -3,27 +3,30 @@ lockstep, rebuilding the world model (docs/replay.md).
 
 ``mobi bag play BAG --replay-offboard [--out DIR]``
 
-Fresh processes on an isolated ROS domain, with the run's own parameters (``run.yaml`` next to the
-bag): the ``stereo`` node (OpenCV again on the recorded images) and the ``worldmodel`` node. The
+Fresh processes on a ROS domain nobody uses, with the run's own parameters (``run.yaml`` next to
+the bag): the ``stereo`` node (OpenCV again on the recorded images), the ``sonar`` node (the
+rotational scans again: readings, poses, interpretation) and the ``worldmodel`` node. The
 replayer plays the robot side and the planner:
 
 - the planner: one ``worldmodel/sense`` goal per recorded stop (frame name from the recorded
   ``worldmodel/map``, pans from the recorded ``pan_tilt/command``, sonar when the stop has a
   recorded ``sonar/scan``);
-- the base: ``base/new_frame`` answered by the base's own odometry code
-  (:class:`mobi_base.odometry.Odometry`, the run's ``odometry.*`` parameters) run over the
-  recorded ``wheels/state``; ``odom``, ``pan_tilt/state`` and ``/clock`` published from the bag;
+- the base: ``base/new_frame`` answered as the worldmodel recorded the base's answer
+  (``worldmodel/new_frame``; in older bags from the base's own odometry code,
+  :class:`mobi_base.odometry.Odometry`, over the recorded ``wheels/state``); ``base/follow_path``
+  rotation steps of a scan answered as ended where the recorded step's readings begin; ``odom``,
+  ``pan_tilt/state`` and ``/clock`` published from the bag;
 - the cameras: ``stereo/capture`` (the trigger the worldmodel calls) is answered by publishing
   the recorded pair that capture used in the live run (its stamp is the recorded
-  ``stereo/verticals`` stamp) to the fresh stereo node, waiting for that node's verticals of the
-  pair and handing them on to the worldmodel unchanged;
-- the sonar: ``sonar/rotational_scan`` answered with the recorded scan and features (the sonar
-  node's interpretation is not re-run; the worldmodel's hierarchy is).
+  ``stereo/verticals`` stamp) to the fresh stereo node, with the head states it had then, waiting
+  for that node's verticals of the pair and handing them on to the worldmodel unchanged;
+- the sonar ring: each scan step's ``sonar/range`` readings that the live node took.
 
 Lockstep: the recorded streams advance only when the fresh nodes have answered what the live run
 had them answer at that point (the sense's new_frame call, each head command, each capture, each
-scan, the sense result); every wait is bounded (``--timeout`` wall seconds) and event-driven.
-The recorded ``sim/*`` topics are never published.
+rotation step, the sense result); every wait is bounded (``--timeout`` wall seconds) and
+event-driven; flow control by parameter round trips keeps bursts within what the nodes' best
+effort inputs take. The recorded ``sim/*`` topics are never published.
 
 Compared at each stop: the replayed ``worldmodel/map`` against the recorded one (frames, links
 and poses, points with their ids and observation counts, walls/halls/doors), all numbers within
@@ -39,7 +42,6 @@ import json
 import math
 import os
 import queue
-import shlex
 import signal
 import subprocess
 import sys
@@ -65,7 +67,7 @@ RANGE = "/sonar/range"
 #: the head states the stereo node gets, on a topic of its own: the stream, and the last few
 #: before each pair again (its queue is best effort, 10 deep), with every retake
 STEREO_STATE, STEREO_STATES = "replay/stereo/pan_tilt_state", 10
-#: states fewer or more than played so far tried for the live stereo node's view of the head
+#: states fewer or more than those logged before a pair tried for the live stereo node's view of the head
 MAX_STATE_SHIFT = 8
 #: robot-side streams the fresh nodes subscribe to, played in log order between the lockstep points
 PLAYED = (CLOCK, ODOM, STATE)
@@ -138,8 +140,7 @@ def read_recording(bag_path, progress=None) -> Recording:
     """One pass over the bag: the stops, the played streams and the captured pairs' images."""
     from rclpy.serialization import deserialize_message
     from mobi_interfaces.msg import FrameTransform, SonarFeatures, SonarScan, VerticalEdgeArray, WorldModel
-    from nav_msgs.msg import Odometry
-    from sensor_msgs.msg import Image, JointState, Range
+    from sensor_msgs.msg import JointState, Range
 
     bag = open_bag(bag_path) if not hasattr(bag_path, "messages") else bag_path
     bag_path = getattr(bag, "path", bag_path)
@@ -688,7 +689,6 @@ class Replayer:
         s = self.rec.stream
         while self.k < len(s) and s[self.k][0] < t_ns:
             self.play_one()
-        del self.states[:-400]
 
     def _wheels(self, data: bytes) -> None:
         from rclpy.serialization import deserialize_message
@@ -746,8 +746,6 @@ class Replayer:
     def serve_capture(self, recorded, box) -> dict:
         """Publish the recorded pair of this capture to the fresh stereo node, take its verticals,
         check the head angles against the recorded ones, hand them to the worldmodel, answer."""
-        from rclpy.serialization import deserialize_message
-        from sensor_msgs.msg import JointState
         S = _ns(recorded.header.stamp)
         want = (float(recorded.pan), float(recorded.tilt))
         feed = self.rec.stereo_prefix.get(S, [])
@@ -909,8 +907,6 @@ class Replayer:
             self._wheels(data)
         else:
             self.pubs[topic].publish(data)
-            if topic == STATE:
-                self.states.append(data)
         self.played_to = t
 
     # -------------------------------------------------------------- the run
@@ -923,7 +919,7 @@ class Replayer:
         self.wheel_names = list(robot["wheels"]["names"])
         self.odo = Odometry(self.geom, odometry_settings(self.run))
         self.last_wheel = None
-        self.k, self.played_to, self.states = 0, self.rec.start, []
+        self.k, self.played_to = 0, self.rec.start
         self.since_flow = 0
         self.early: set = set()
         self.fed: set = set()
@@ -932,7 +928,6 @@ class Replayer:
         self.new_frame_check: list = []
         caps = [_ns(c.header.stamp) for st in self.rec.stops for v in st.views for c in v.captures]
         self.next_prefix = {a: self.rec.stereo_prefix.get(b, []) for a, b in zip(caps, caps[1:])}
-        self.head_tol = 0.2
         self.retakes = 0
         frame_parent = "F_0"
         node = self.node
@@ -1147,7 +1142,8 @@ def replay(bag: str, out: str = "", domain: Optional[int] = None, timeout: float
     if "real_time_factor" in report:
         log(f"[replay] {report['sim_s']:.1f} s of recorded run replayed in {report['wall_s']:.1f} s of wall time: "
             f"real-time factor {report['real_time_factor']:.1f} ({report['total_wall_s']:.1f} s with reading the bag "
-            f"and starting the nodes)")
+            f"and starting the nodes); pairs retaken {report.get('retakes', 0)} times, sonar readings the live node "
+            f"had lost left out: {report.get('ranges_dropped', 0)}")
     if report.get("new_frame_from"):
         nf = report.get("new_frame_odometry_difference")
         log(f"[replay] base/new_frame answered from {report['new_frame_from']}"
