@@ -797,8 +797,9 @@ class Replayer:
 
     def publish_ranges(self, until: int) -> None:
         """sonar/range by stamp up to ``until``, the readings within the steps of the scan under way
-        (no other is taken): those the live node took (one it did not take there it had lost: its
-        input is best effort)."""
+        (no other is taken): those the live node took. One it did not take although it lies among
+        a sensor's taken ones it had lost (its input is best effort) or had got after the step's
+        last (it takes a sensor's first readings in arrival order): left out, counted."""
         r = self.rec.ranges
         while self.rk < len(r) and r[self.rk][0] <= until:
             t, k, data = r[self.rk]
@@ -806,8 +807,10 @@ class Replayer:
             w = next(((a, b, keys) for a, b, keys in self.windows if a <= t <= b), None)
             if w is None:                     # between the steps and scans: no reading there is taken
                 continue
-            if (t, k) not in w[2]:
-                self.ranges_dropped += 1
+            if (t, k) not in w[2]:             # not taken: after the sensor's last of the step, or
+                # among its readings but not taken live (lost, or it came after the step's last)
+                if any(k == k2 and t < t2 for t2, k2 in w[2]):
+                    self.ranges_dropped += 1
                 continue
             self.pubs[RANGE].publish(data)
             self.since_flow += 1
@@ -1142,8 +1145,8 @@ def replay(bag: str, out: str = "", domain: Optional[int] = None, timeout: float
     if "real_time_factor" in report:
         log(f"[replay] {report['sim_s']:.1f} s of recorded run replayed in {report['wall_s']:.1f} s of wall time: "
             f"real-time factor {report['real_time_factor']:.1f} ({report['total_wall_s']:.1f} s with reading the bag "
-            f"and starting the nodes); pairs retaken {report.get('retakes', 0)} times, sonar readings the live node "
-            f"had lost left out: {report.get('ranges_dropped', 0)}")
+            f"and starting the nodes); pairs retaken {report.get('retakes', 0)} times; sonar readings within a "
+            f"sensor's readings of a step that the live node did not take, left out: {report.get('ranges_dropped', 0)}")
     if report.get("new_frame_from"):
         nf = report.get("new_frame_odometry_difference")
         log(f"[replay] base/new_frame answered from {report['new_frame_from']}"
