@@ -12,6 +12,7 @@ import math
 import time
 
 import pytest
+import yaml
 
 from mobi_bag import replay_offboard as ro
 
@@ -90,7 +91,14 @@ def test_replay_of_a_short_recorded_run_gives_the_same_map(tmp_path, ros_domain_
 
     t0 = time.monotonic()
     run_dir = tmp_path / "run"
-    run = LaunchedRun("sim", run_dir, ["--domain", str(ros_domain_id), "--rate", "0.0", "--record",
+    # the sim profile without the nodes this run does not use (planner, viewer, bumpers): a lighter run
+    from mobi_launch.profile import find_profile
+    prof = yaml.safe_load(find_profile("sim").read_text())
+    prof["nodes"] = [n for n in prof["nodes"] if n["name"] in ("sim", "base", "stereo", "sonar", "worldmodel")]
+    prof["lockstep"]["participants"] = ["base"]
+    prof["authority"]["commanders"] = ["sonar"]
+    (tmp_path / "sense.yaml").write_text(yaml.safe_dump(prof))
+    run = LaunchedRun(str(tmp_path / "sense.yaml"), run_dir, ["--domain", str(ros_domain_id), "--rate", "0.0", "--record",
                                        "--set", "sim.seed=3", "--set", "base.safety.link_timeout=0.0"]).start()
     probe = None
     try:
