@@ -2,10 +2,11 @@
 
 Two stacks, each started once for the module (their start is most of the cost):
 
-* ``sim`` profile (sim, base, stereo) at ``--rate 0`` in lockstep: ``topic list`` against the
-  graph, ``echo --once`` YAML round trips, ``hz`` at rate 0, ``param`` set/get and rejections;
-* ``robot`` profile (sim, base) at ``--rate 1``: ``hz`` at rate 1, ``action send_goal``, and the
-  teleop in tmux (send-keys, capture-pane) against the simulator's truth.
+* ``sim`` profile (every node; the stereo node streaming) at ``--rate 0`` in lockstep: ``topic
+  list`` against the graph, ``echo --once`` YAML round trips, ``hz`` at rate 0;
+* ``robot`` profile (sim, base) at ``--rate 1``: ``param`` set/get and rejections, ``hz`` at rate 1,
+  ``action send_goal``, and the teleop in tmux (send-keys, capture-pane) against the simulator's
+  truth.
 
 The tools run as the user runs them (``python -m mobi_launch.cli topic ...``, i.e. ``scripts/mobi``),
 on the session's domain through ``--domain``. Waits are bounded: on the probe's messages
@@ -38,6 +39,10 @@ pytestmark = [
 
 START_TIMEOUT = 60.0
 WAIT = 30.0          # [s] wall bound on any single wait
+LIST_BOUND = 90.0    # [s] wall bound on running `topic list` until it agrees with the graph
+ECHO_WAIT = 120.0    # [s] wall bound on the probe's copy of an echoed message (the probe lags under load)
+TOOL_TIMEOUT = 120.0  # [s] wall bound on one tool run: a Python start, rclpy, discovery (one `param
+                      # get` took over 30 s at load average 22, two busy loops and two demos beside it)
 SONAR_HZ = 12 * 10.0  # 12 sensors at robot.yaml's sonar.rate_per_sensor (10 Hz), sim time
 BUMPERS_HZ = 50.0     # the sim's bumpers.rate (no contact in the open hallway: no extra messages)
 
@@ -119,10 +124,28 @@ def mobi_argv(domain: int, *args: str) -> list[str]:
     return [sys.executable, "-m", "mobi_launch.cli", verb, *rest, "--domain", str(domain)]
 
 
-def mobi(domain: int, *args: str, timeout: float = WAIT) -> subprocess.CompletedProcess:
+def mobi(domain: int, *args: str, timeout: float = TOOL_TIMEOUT) -> subprocess.CompletedProcess:
     """Run one tool to its end; its output as text."""
     return subprocess.run(mobi_argv(domain, *args), capture_output=True, text=True, timeout=timeout,
                           stdin=subprocess.DEVNULL)
+
+
+def mobi_many(domain: int, *calls: tuple, timeout: float = TOOL_TIMEOUT) -> list[subprocess.CompletedProcess]:
+    """Run independent tools at the same time, each to its end; their outputs, in order."""
+    procs = [subprocess.Popen(mobi_argv(domain, *c), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                              stdin=subprocess.DEVNULL) for c in calls]
+    deadline = time.monotonic() + timeout
+    out = []
+    try:
+        for p in procs:
+            o, e = p.communicate(timeout=max(1.0, deadline - time.monotonic()))
+            out.append(subprocess.CompletedProcess(p.args, p.returncode, o, e))
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait(5.0)
+    return out
 
 
 class Tool:
@@ -194,6 +217,43 @@ def measure_hz(domain: int, topics_windows: dict[str, int]) -> dict[str, tuple[f
     return out
 
 
+def graph_topics(probe) -> dict[str, tuple[str, ...]]:
+    """The probe's view of the graph's non-hidden topics: name -> types."""
+    return {t: tuple(ts) for t, ts in probe.node.get_topic_names_and_types()
+            if not any(p.startswith("_") for p in t.split("/") if p)}
+
+
+def listing_agrees(probe, domain: int, flags: list[str], parse, expect, bound: float = LIST_BOUND):
+    """Run ``topic list FLAGS`` until its parsed output equals ``expect(graph)``, the probe's view
+    of the graph the same before and after the run; bounded by ``bound`` [s, wall]. Returns the
+    last run's (parsed output, graph): the caller's asserts then fail on the last disagreement.
+
+    A tool run that disagrees is run again: the tool's new participant has to discover every
+    endpoint of every node, and beside two busy loops its settle (docs/cli.md) sometimes ends
+    before a node's later endpoints arrive (the world model's /tf, /tf_static, /worldmodel/markers
+    were missed). The graph the probe has held all along does not have that problem. Each run
+    ends on its own (no sleep between runs); a tool that keeps printing a wrong list fails."""
+    deadline = time.monotonic() + bound
+    attempt = 0
+    while True:
+        attempt += 1
+        before = graph_topics(probe)
+        res = mobi(domain, "topic", "list", *flags)
+        after = graph_topics(probe)
+        assert res.returncode == 0, res.stderr
+        listed = parse(res.stdout)
+        if before == after and listed == expect(before):
+            if attempt > 1:
+                print(f"topic list {' '.join(flags)}: agreed with the graph on attempt {attempt}")
+            return listed, before
+        shown = set(listed)
+        print(f"topic list {' '.join(flags)} attempt {attempt}: graph still {before == after}, "
+              f"missing {sorted(set(before) - shown)}, extra {sorted(shown - set(before))}")
+        if time.monotonic() >= deadline:
+            assert before == after, f"the graph kept changing for {bound:g} s"
+            return listed, before
+
+
 def stamp_s(st) -> float:
     return st.sec + 1e-9 * st.nanosec
 
@@ -209,38 +269,25 @@ class TestSimAtRate0:
     """The sim profile at --rate 0 (lockstep)."""
 
     def test_topic_list_equals_the_graph(self, sim0):
-        """``topic list -t`` prints exactly the graph's (non-hidden) topics with their types."""
-        probe = sim0.probe
-
-        def graph():
-            return {t: tuple(ts) for t, ts in probe.node.get_topic_names_and_types()
-                    if not any(p.startswith("_") for p in t.split("/") if p)}
-        for attempt in range(6):
-            before = graph()
-            res = mobi(sim0.domain, "topic", "list", "-t")
-            after = graph()
-            assert res.returncode == 0, res.stderr
+        """``topic list -t`` prints exactly the graph's (non-hidden) topics with their types, and
+        ``topic list`` their names, sorted."""
+        def typed(out: str) -> dict:
             listed = {}
-            for line in res.stdout.splitlines():
+            for line in out.splitlines():
                 name, _, types = line.partition(" [")
                 listed[name] = tuple(types.rstrip("]").split(", "))
-            if before == after and listed == before:
-                break
-            # the graph changed while the tool looked, or the tool missed a participant that
-            # answered discovery late (a loaded machine: seen three times in a row beside two busy
-            # loops, the planner's and world model's later endpoints): look again, at most six times
-            print(f"topic list attempt {attempt + 1}: graph still {before == after}, "
-                  f"missing {sorted(set(before) - set(listed))}, extra {sorted(set(listed) - set(before))}")
-        assert before == after, "the graph kept changing"
+            return listed
+
+        listed, graph = listing_agrees(sim0.probe, sim0.domain, ["-t"], typed, lambda g: g)
         # the probe's own endpoints (its /clock subscription) are in both views: the graph is shared
-        assert listed == before
+        assert listed == graph
         assert {"/odom", "/bumpers", "/sonar/range", "/clock", "/cmd_vel", "/base/estop"} <= set(listed)
         assert listed["/odom"] == ("nav_msgs/msg/Odometry",)
         assert listed["/bumpers"] == ("mobi_interfaces/msg/BumperState",)
-        plain = mobi(sim0.domain, "topic", "list")
-        assert plain.stdout.split() == sorted(before)
+        names, graph = listing_agrees(sim0.probe, sim0.domain, [], str.split, sorted)
+        assert names == sorted(graph)
 
-
+    @pytest.mark.timeout(600)       # echoes again when the loaded probe missed a message
     def test_echo_once_round_trips(self, sim0):
         """``echo --once`` of odom, bumpers, stereo/verticals and sonar/range parses back into the very
         message the probe received (matched by stamp and frame); the YAML of the project's own types
@@ -260,22 +307,78 @@ class TestSimAtRate0:
                 probe.subscribe(t, get_message(ty), reliable, keep=5000)
         for t in topics:
             probe.wait_for_messages(t, 1, WAIT)
-        procs = {t: subprocess.Popen(mobi_argv(sim0.domain, "topic", "echo", t, "--once"), stdout=subprocess.PIPE,
-                                     stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL) for t in topics}
-        outs = {}
-        for t, p in procs.items():
-            out, err = p.communicate(timeout=60.0)
-            assert p.returncode == 0, f"echo {t}: {err}"
-            outs[t] = out
-        for t, out in outs.items():
-            assert out.endswith("---\n") and out.count("\n---\n") == 1, out
-            data = yaml.safe_load(out[: -len("---\n")])
-            msg = set_message_fields(get_message(topics[t])(), data)
+        import queue
+        ended: queue.Queue = queue.Queue()
 
-            def same(_t=t, _msg=msg):
-                return [m for m in probe.messages[_t] if stamp_s(m.header.stamp) == stamp_s(_msg.header.stamp)
-                        and m.header.frame_id == _msg.header.frame_id and messages_equal(m, _msg)]
-            probe.wait_for(same, WAIT, f"the probe's copy of the echoed {t} message")
+        def echo(t: str) -> subprocess.Popen:
+            """``echo T --once`` started; (t, process, stdout, stderr) into ``ended`` when it ends."""
+            p = subprocess.Popen(mobi_argv(sim0.domain, "topic", "echo", t, "--once"), stdout=subprocess.PIPE,
+                                 stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
+
+            def wait_end():
+                try:
+                    ended.put((t, p, *p.communicate(timeout=TOOL_TIMEOUT)))
+                except Exception as e:  # noqa: BLE001 - reported by the test thread
+                    ended.put((t, p, None, repr(e)))
+            threading.Thread(target=wait_end, daemon=True).start()
+            return p
+
+        def compare(t: str, out: str) -> bool:
+            """The echoed message against the probe's copy of it (same stamp and frame): True when
+            equal (a copy that differs fails here), False when the probe missed that message.
+
+            Beside two busy loops and more, the probe in this loaded test process takes its messages
+            late (its reader queues hold 5000 each) and sometimes misses one: a reliable writer's
+            history overwrote it before the probe took it. A message the probe missed cannot be
+            compared; the probe has missed it once it holds a later message of that frame (one
+            writer's messages arrive in order) or its buffer has moved past that stamp."""
+            assert out.endswith("---\n") and out.count("\n---\n") == 1, out
+            msg = set_message_fields(get_message(topics[t])(), yaml.safe_load(out[: -len("---\n")]))
+            key, frame = stamp_s(msg.header.stamp), msg.header.frame_id
+
+            def heard():
+                copies, later = [], False
+                for m in reversed(probe.messages[t]):
+                    if m.header.frame_id != frame:
+                        continue
+                    s = stamp_s(m.header.stamp)
+                    if s > key:
+                        later = True
+                    elif s == key:
+                        copies.append(m)
+                    else:
+                        break
+                return ("copies", copies) if copies else (("missed", None) if later else None)
+            try:
+                kind, copies = probe.wait_for(heard, ECHO_WAIT, f"the probe's copy of the echoed {t} message")
+            except TimeoutError:
+                last = probe.messages[t][-1] if probe.messages[t] else None
+                raise AssertionError(f"echo {t}: {frame} at {key:.3f} s; the probe's last {t} after "
+                                     f"{ECHO_WAIT:g} s: {last and (last.header.frame_id, stamp_s(last.header.stamp))}") from None
+            if kind == "missed":
+                return False
+            assert any(messages_equal(m, msg) for m in copies), \
+                f"echo {t} printed\n{out}\nthe probe's message of that stamp and frame: {copies[-1]}"
+            return True
+
+        procs = {t: echo(t) for t in topics}
+        attempts = dict.fromkeys(topics, 1)
+        try:
+            while any(attempts[t] for t in topics):
+                t, p, out, err = ended.get(timeout=TOOL_TIMEOUT + 10.0)
+                assert out is not None and p.returncode == 0, f"echo {t}: {err}"
+                if compare(t, out):          # the checks one at a time, in the order the echoes end
+                    attempts[t] = 0
+                    continue
+                print(f"echo {t} attempt {attempts[t]}: the probe missed the echoed message: echo again")
+                assert attempts[t] < 5, f"echo {t}: the probe missed all five echoed messages"
+                attempts[t] += 1
+                procs[t] = echo(t)
+        finally:
+            for p in procs.values():
+                if p.poll() is None:
+                    p.kill()
+                    p.wait(5.0)
 
 
     def test_hz_at_rate_0_within_2_percent_of_sim_time_rate(self, sim0):
@@ -286,24 +389,6 @@ class TestSimAtRate0:
             err = (rate - want) / want
             print(f"hz {topic} at rate 0: {rate:.3f} Hz vs {want:g} ({100 * err:+.2f} %)")
             assert abs(err) < 0.02, lines[-6:]
-
-
-    def test_param_set_get_and_rejections(self, sim0):
-        d = sim0.domain
-        assert mobi(d, "param", "get", "/base", "limits.max_speed").stdout == "Double value is: 0.4\n"
-        res = mobi(d, "param", "set", "/base", "limits.max_speed", "0.3")
-        assert (res.returncode, res.stdout) == (0, "Set parameter successful\n")
-        assert mobi(d, "param", "get", "base", "limits.max_speed").stdout == "Double value is: 0.3\n"
-        bad = mobi(d, "param", "set", "/base", "limits.max_speed", "fast")
-        assert bad.returncode == 1
-        assert bad.stdout == "Setting parameter failed: Wrong parameter type, expected 'Type.DOUBLE' got 'Type.STRING'\n"
-        ro = mobi(d, "param", "set", "/sim", "rate", "2.0")      # the sim refuses changes after start
-        assert ro.returncode == 1 and ro.stdout.startswith("Setting parameter failed: sim parameters are read at start only")
-        assert mobi(d, "param", "get", "/base", "limits.max_speed").stdout == "Double value is: 0.3\n"
-        dump = yaml.safe_load(mobi(d, "param", "dump", "/base").stdout)
-        assert dump["/base"]["ros__parameters"]["limits"]["max_speed"] == 0.3
-        assert "  limits.max_speed" in mobi(d, "param", "list", "/base").stdout.splitlines()
-        assert mobi(d, "param", "set", "/base", "limits.max_speed", "0.4").returncode == 0
 
 
 # ---------------------------------------------------------------------------------- teleop in tmux
@@ -370,6 +455,28 @@ class Repeater:
 class TestRobotAtRate1:
     """The robot profile at --rate 1 (lockstep)."""
 
+    def test_param_set_get_and_rejections(self, robot1):
+        # here, not beside the rate-0 stack: a tool run is mostly its Python start, which a stack at
+        # rate 0 (as fast as the two cores go) slowed to 2.5-4 s a tool; tools that do not depend on
+        # each other run at once
+        d = robot1.domain
+        get = ("param", "get", "/base", "limits.max_speed")
+        first, ro, names = mobi_many(d, get, ("param", "set", "/sim", "rate", "2.0"), ("param", "list", "/base"))
+        assert first.stdout == "Double value is: 0.4\n", first.stdout + first.stderr
+        # the sim refuses changes after start
+        assert ro.returncode == 1 and ro.stdout.startswith("Setting parameter failed: sim parameters are read at start only")
+        assert "  limits.max_speed" in names.stdout.splitlines()
+        res = mobi(d, "param", "set", "/base", "limits.max_speed", "0.3")
+        assert (res.returncode, res.stdout) == (0, "Set parameter successful\n")
+        relative, bad, dump = mobi_many(d, ("param", "get", "base", "limits.max_speed"),
+                                        ("param", "set", "/base", "limits.max_speed", "fast"), ("param", "dump", "/base"))
+        assert relative.stdout == "Double value is: 0.3\n"
+        assert bad.returncode == 1
+        assert bad.stdout == "Setting parameter failed: Wrong parameter type, expected 'Type.DOUBLE' got 'Type.STRING'\n"
+        assert yaml.safe_load(dump.stdout)["/base"]["ros__parameters"]["limits"]["max_speed"] == 0.3
+        assert mobi(d, *get).stdout == "Double value is: 0.3\n"       # the rejected set changed nothing
+        assert mobi(d, "param", "set", "/base", "limits.max_speed", "0.4").returncode == 0
+
     def test_hz_at_rate_1_within_2_percent_of_sim_time_rate(self, robot1):
         # header stamps (the default in sim time): within 2 %. ros2cli's arrival times, in sim time
         # as the tool's last /clock gives it, read to a few % over 5 s (+1.5 % seen with three tools
@@ -401,7 +508,7 @@ class TestRobotAtRate1:
         goal = (f"{{frame_id: odom, mode: 1, points: [{{x: {x!r}, y: {y!r}}}, {{x: {ex!r}, y: {ey!r}}}], "
                 f"max_speed: 0.3, max_accel: 0.3, max_lat_accel: 0.3, max_lat_jerk: 1.0, max_yaw_rate: 0.5}}")
         res = mobi(robot1.domain, "action", "send_goal", "base/follow_path", "mobi_interfaces/action/FollowPath",
-                   goal, "--feedback", timeout=60.0)
+                   goal, "--feedback")
         assert res.returncode == 0, res.stdout + res.stderr
         assert "Goal accepted with ID: " in res.stdout
         assert res.stdout.count("Feedback:\n    progress: ") >= 3
