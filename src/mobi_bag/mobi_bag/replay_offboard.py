@@ -76,8 +76,9 @@ PAN_TOL = 1e-9
 VIEW_PAN_TOL = 0.01
 #: how much later than its stamp the recorder may have logged a head state [ns]
 LOG_LAG = 500_000_000
-#: messages published between two flow-control round trips (Replayer.flow)
-FLOW_EVERY = 250
+#: messages published between two flow-control round trips (Replayer.flow) besides those before
+#: each pair and each scan step, where a lost message would matter
+FLOW_EVERY = 1000
 #: a pair taken again at most this often when the stereo node had not yet taken its head states
 RETAKES = 50
 #: the fresh stereo node's head_state_tolerance: a pair it takes before its head states gives
@@ -763,6 +764,7 @@ class Replayer:
                     self.pubs[topic].publish(self.rec.info[topic])
             for d in tail:
                 self.pubs[STEREO_STATE].publish(d)
+            self.flow("stereo")                  # the states in before the images
             self.pubs[LEFT].publish(self.rec.images[S][LEFT])
             self.pubs[RIGHT].publish(self.rec.images[S][RIGHT])
             got = self.wait(lambda: next((v for v in self._verticals[n0:] if _ns(v.header.stamp) == S), None),
@@ -814,17 +816,49 @@ class Replayer:
                 continue
             self.pubs[RANGE].publish(data)
             self.since_flow += 1
+            self.unsynced += 1
 
     def sonar_preposition(self, stop) -> None:
         """Before the scan's goal: the odometry up to the latest message at or before the scan's
         first reading (the start the live node took, the robot at rest), the first step's readings."""
-        self.windows = self._scan_steps(stop)
-        t_first = self.windows[0][0]
+        steps = self._scan_steps(stop)
+        t_first = steps[0][0]
         s = self.rec.stream
         while self.k < len(s) and not (s[self.k][1] == ODOM and s[self.k][3] > t_first):
             self.play_one()
+        self.flow()
+        self.sonar_sync(t_first)
+        self.windows = steps
         self.publish_ranges(self.windows[0][1])
         self.flow()
+
+    def sonar_sync(self, t_first: int) -> None:
+        """Until the sonar node has taken the odometry played so far: the scan's start is its
+        latest odometry when the goal comes. A recorded reading from just before the scan (no scan
+        takes it) is sent, and passive scans (they leave the rotational scans' state alone) are asked
+        for until one has counted it: a passive scan takes the readings up to its latest odometry."""
+        from std_srvs.srv import Trigger
+        r = self.rec.ranges
+        probe = None
+        while self.rk < len(r) and r[self.rk][0] < t_first:
+            probe = r[self.rk]
+            self.rk += 1
+        if probe is None:
+            return
+        self.pubs[RANGE].publish(probe[2])
+        self.unsynced += 1
+        if self._passive is None:
+            self._passive = self.node.create_client(Trigger, "sonar/passive_scan")
+        if not self._passive.wait_for_service(timeout_sec=self.timeout):
+            raise Diverged("the fresh sonar node serves no sonar/passive_scan")
+        deadline = time.monotonic() + self.timeout
+        while self.unsynced > 0:
+            resp = self.wait_future(self._passive.call_async(Trigger.Request()), "the sonar node's passive scan")
+            if resp.success:
+                self.unsynced -= int(resp.message.split(" ", 1)[0])
+            if time.monotonic() > deadline:
+                raise Diverged(f"the fresh sonar node did not take the odometry up to {probe[0] / 1e9:.3f} s")
+        self.syncs += 1
 
     def serve_scan_fresh(self, stop, last_pan) -> dict:
         """The fresh sonar node's scan: its rotation steps answered (ended where the recorded step's
@@ -868,7 +902,9 @@ class Replayer:
                 u = [x.range, x.bearing, x.robot_pose.x, x.robot_pose.y, x.robot_pose.theta, *x.robot_pose_covariance]
                 v = [y.range, y.bearing, y.robot_pose.x, y.robot_pose.y, y.robot_pose.theta, *y.robot_pose_covariance]
                 if (_ns(x.stamp), x.sensor) != (_ns(y.stamp), y.sensor) or not np.allclose(u, v, rtol=0, atol=self.tol, equal_nan=True):
-                    diff = f"reading of sensor {y.sensor} at {_ns(y.stamp) / 1e9:.3f} s differs"
+                    d = np.abs(np.asarray(u, float) - np.asarray(v, float))
+                    diff = (f"reading of sensor {y.sensor} at {_ns(y.stamp) / 1e9:.3f} s differs (largest by "
+                            f"{np.nanmax(d):.2e} in field {int(np.nanargmax(d))} of range, bearing, x, y, theta, cov)")
                     break
         return {"equal": not diff, "difference": diff, "readings": len(b), "steps": len(steps)}
 
@@ -879,7 +915,7 @@ class Replayer:
                 self.fed.add(i)
                 self.pubs[STEREO_STATE].publish(self.rec.states[i][1])
 
-    def flow(self) -> None:
+    def flow(self, only: Optional[str] = None) -> None:
         """Flow control: a parameter request to each fresh node, answered. Their inputs are best
         effort, and a burst larger than a process's transport queue is dropped in part; the request
         queues behind what was published before it, so its answer says that has been taken in."""
@@ -888,6 +924,8 @@ class Replayer:
             self._param_clients = [self.node.create_client(GetParameters, f"/{n}/get_parameters") for n in self.procs]
         futs = []
         for c in self._param_clients:
+            if only is not None and c.srv_name != f"/{only}/get_parameters":
+                continue
             if not c.wait_for_service(timeout_sec=self.timeout):
                 self._check_alive()
                 raise Diverged(f"{c.srv_name} is not served")
@@ -927,6 +965,7 @@ class Replayer:
         self.early: set = set()
         self.fed: set = set()
         self.rk, self.windows, self.ranges_dropped = 0, [], 0
+        self.unsynced, self.syncs, self._passive = 0, 0, None
         self.ring_count = int(robot["sonar"]["count"])
         self.new_frame_check: list = []
         caps = [_ns(c.header.stamp) for st in self.rec.stops for v in st.views for c in v.captures]
@@ -971,6 +1010,7 @@ class Replayer:
                 last_pan = v.pan
                 for c in v.captures:
                     self.play_to_pair(_ns(c.header.stamp))
+                    self.flow()
                     box = self.expect("capture", f"stereo/capture at pan {v.pan:.4f} ({stop.name})", ignore_pan=last_pan)
                     if self.fresh_sonar and stop.scan is not None and v is stop.views[-1] and c is v.captures[-1]:
                         self.sonar_preposition(stop)   # before the last pair's answer: the scan comes next
