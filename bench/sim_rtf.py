@@ -15,9 +15,13 @@ Runs, each in its own ROS domain (localhost only):
      sensor on, the base following a 30 m Smooth Driver loop (a FollowPath goal) at rate 0, once
      free running (``--no-lockstep``) and once in lockstep, in the same invocation: the lockstep
      real-time factor, its ratio to the free-running one, and the wall time the sim spent waiting
-     on the base (its /diagnostics ``lockstep.wait_s.base``).
-The sim's own /diagnostics (1 Hz, wall) report its sim time; a probe takes the wall time of
-their arrival, so RTF = delta sim time / delta wall time over the window after a warm-up.
+     on each participant (its /diagnostics ``lockstep.wait_s.<name>``). ``--repeat N`` measures the
+     pair N times; ``--baseline-tree DIR`` (another checkout, e.g. ``git worktree add /tmp/old
+     HEAD~1``) measures that tree's sim, base and mobi_common alternately with this tree's, so a
+     before/after on a shared machine sees the same load.
+The sim's own /diagnostics (1 Hz, wall) report its sim time with its own reading of the monotonic
+clock (``wall_monotonic``; a probe's arrival time when the sim does not send one), so RTF = delta
+sim time / delta wall time over the window after a warm-up.
 Figures are printed as ratios against real time (1x) and against the baseline run of this process,
 with the CPU seconds each process spends per sim second (what bounds the RTF when a core is free).
 

@@ -231,16 +231,23 @@ class BaseNode(Node):
         self._cmd_msg = JointState(name=list(self.wheel_names))
         self._robot = robot
         self.tf = None
+        self._tick_node = None                 # lockstep: holds the tick and input subscriptions (not spun)
+        self.tick_inputs = TickInputs()
+        #: lockstep: inputs no answer depends on, handled after the answer (the head's joints, for /tf)
+        self.after_answer_inputs = TickInputs()
         if self.settings.publish_tf:
             self.tf = TFPublisher(self, static=tf_frames.static_frames(robot, self.settings.base_frame))
-            self.create_subscription(JointState, topics.PAN_TILT_STATE, self._on_pan_tilt, topics.PAN_TILT_STATE_QOS)
-        self.tick_inputs = TickInputs()
+            if self.settings.lockstep:         # not an executor turn per head state: taken at the tick
+                self.after_answer_inputs.add(self._held_subscription(JointState, topics.PAN_TILT_STATE,
+                                                                     topics.PAN_TILT_STATE_QOS), self._on_pan_tilt)
+            else:
+                self.create_subscription(JointState, topics.PAN_TILT_STATE, self._on_pan_tilt,
+                                         topics.PAN_TILT_STATE_QOS)
         self._wheel_names_seen = None          # joint names of the last wheels/state and their indices
         self._wheel_idx = None
         self._tick_now: Optional[float] = None  # lockstep: the time of the tick handled [s] (= the clock)
         self._odom_later = False
         self._odom_pending = None
-        self._tick_node = None                 # lockstep: holds the tick and input subscriptions (not spun)
         self._last_tick_ns = None              # lockstep: stamp [ns] of the tick last answered
         self.ticks_answered = 0
         if self.settings.lockstep:
@@ -298,13 +305,17 @@ class BaseNode(Node):
         control period (:class:`TickInputs`), so the answer does not depend on arrival timing."""
         if not self.settings.lockstep:
             return create_draining_subscription(self, msg_type, topic, callback, qos)
-        # held until the tick: the queue must hold a period's burst (a sonar batch is 24 readings)
-        deep = QoSProfile(history=qos.history, depth=max(int(qos.depth), self.TICK_INPUT_DEPTH),
-                          reliability=qos.reliability, durability=qos.durability)
-        sub = self._tick_helper().create_subscription(msg_type, self.resolve_topic_name(topic),
-                                                      lambda m: None, deep)
+        sub = self._held_subscription(msg_type, topic, qos)
         self.tick_inputs.add(sub, callback)
         return sub
+
+    def _held_subscription(self, msg_type, topic: str, qos):
+        """Lockstep: a subscription on the helper node, its messages held until the tick takes them."""
+        # the queue must hold a period's burst (a sonar batch is 24 readings)
+        deep = QoSProfile(history=qos.history, depth=max(int(qos.depth), self.TICK_INPUT_DEPTH),
+                          reliability=qos.reliability, durability=qos.durability)
+        return self._tick_helper().create_subscription(msg_type, self.resolve_topic_name(topic),
+                                                       lambda m: None, deep)
 
     #: lockstep: queue depth of the inputs held until the tick
     TICK_INPUT_DEPTH = 200
@@ -326,7 +337,7 @@ class BaseNode(Node):
     #: TICK_SLICE_S would be more than one per tick.
     TICK_SLICE_S = 0.01
     TICK_TURN_TICKS = 5
-    TICK_IDLE_S = 0.02
+    TICK_IDLE_S = 0.04
     TICK_SLICE_MAX_S = 0.05
 
     def _tick_loop(self) -> None:
@@ -473,6 +484,7 @@ class BaseNode(Node):
         pending, self._odom_pending = self._odom_pending, None
         if pending is not None:
             self._publish_odom(*pending)
+        self.after_answer_inputs.handle()
 
     def _odometry_step(self, msg: JointState, angles: np.ndarray, stamp: float) -> None:
         if self._last_wheel_stamp is not None and stamp <= self._last_wheel_stamp:
