@@ -261,12 +261,12 @@ def loop_runs(seconds: float, domain: int, outdir: Path, tick_rate: float = 50.0
         print(f"{label or '-':10s} {k + 1:3d} {load:5.1f} {free:6.2f}x {lock:7.2f}x {lock / free:6.2f} {wait_txt:>12s} "
               f"{cf[0]:>14.4f} + {cf[1]:.4f} {cl[0]:>11.4f} + {cl[1]:.4f}")
     mine = [r for r in rows if r[0] != "baseline"]
-    ratios = [r[4] / r[3] for r in mine]
+    ratios = [r[4] / r[3] for r in mine if r[3] == r[3]]     # a free run that failed has no ratio
     locks = [r[4] for r in mine]
+    ratio_txt = (f"{min(ratios):.2f}-{max(ratios):.2f} (target >= 0.7: {'met' if min(ratios) >= 0.7 else 'NOT met'})"
+                 if ratios else "not measured (no free run completed)")
     print(f"lockstep: {min(locks):.2f}-{max(locks):.2f}x (target >= 10x: {'met' if min(locks) >= 10.0 else 'NOT met'}); "
-          f"lockstep / free running: {min(ratios):.2f}-{max(ratios):.2f} (target >= 0.7: "
-          f"{'met' if min(ratios) >= 0.7 else 'NOT met'}); load average {os.getloadavg()[0]:.1f} on "
-          f"{os.cpu_count()} cores")
+          f"lockstep / free running: {ratio_txt}; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     print("waited: wall time the sim spent waiting on each participant's answer, per wall second; CPU s per "
           "sim s: per process, what bounds the RTF when each process has a core")
 

@@ -640,7 +640,10 @@ class SimNode(Node):
             self.diag.set_value("lockstep.waiting_for", ",".join(b.open_names()) if self._tick_open else "")
             self.diag.set_value("lockstep.joined", b.joined)
             for n in b.names:
-                self.diag.set_value(f"lockstep.wait_s.{n}", f"{b.waited[n]:.3f}")
+                waited = b.waited[n]
+                if self._tick_open:                  # and the open tick's wait so far (a long one counts as it goes)
+                    waited += max(0.0, b.answer_wall.get(n, now) - b.opened)
+                self.diag.set_value(f"lockstep.wait_s.{n}", f"{waited:.3f}")
                 self.diag.set_value(f"lockstep.timeouts.{n}", b.timeouts[n])
                 self.diag.set_value(f"lockstep.out_of_step.{n}", b.stale[n])
                 self.diag.set_value(f"lockstep.dropped.{n}", n in b.dropped)
