@@ -574,12 +574,17 @@ class Replayer:
             self.scan_server = ActionServer(node, RotationalScan, "sonar/rotational_scan", self._on_scan,
                                             goal_callback=lambda _: GoalResponse.ACCEPT,
                                             cancel_callback=lambda _: CancelResponse.REJECT, callback_group=g)
-        self.sense = ActionClient(node, Sense, "worldmodel/sense", callback_group=g)
+        # the action client's responses and the calls that send its goals in one exclusive group:
+        # rclpy's ActionClient registers a goal's future only after sending it, so a response
+        # handled meanwhile on another executor thread would be dropped
+        from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+        self.g_client = MutuallyExclusiveCallbackGroup()
+        self.sense = ActionClient(node, Sense, "worldmodel/sense", callback_group=self.g_client)
         self.Sense, self.RotationalScan = Sense, RotationalScan
         self.executor = MultiThreadedExecutor(num_threads=4, context=self.ctx)
         self.executor.add_node(node)
         self._calls: list = []
-        self._gc = node.create_guard_condition(self._run_calls)
+        self._gc = node.create_guard_condition(self._run_calls, callback_group=self.g_client)
         self.spin_thread = threading.Thread(target=self._spin, daemon=True)
         self.spin_thread.start()
 
@@ -1009,7 +1014,10 @@ class Replayer:
                     raise Diverged(f"{stop.name}: the head commanded to {self._pan(cmd):.6f}, recorded {v.pan:.6f}")
                 last_pan = v.pan
                 for c in v.captures:
-                    self.play_to_pair(_ns(c.header.stamp))
+                    last = self.fresh_sonar and stop.scan is not None and v is stop.views[-1] and c is v.captures[-1]
+                    # before the stop's scan the odometry goes no further than the scan's start (the
+                    # live sonar node's latest odometry may have been older than the last pair)
+                    self.play_to_pair(_ns(c.header.stamp), self._scan_steps(stop)[0][0] if last else None)
                     self.flow()
                     box = self.expect("capture", f"stereo/capture at pan {v.pan:.4f} ({stop.name})", ignore_pan=last_pan)
                     if self.fresh_sonar and stop.scan is not None and v is stop.views[-1] and c is v.captures[-1]:
@@ -1061,13 +1069,16 @@ class Replayer:
                            sonar="fresh" if self.fresh_sonar else "recorded results", ranges_dropped=self.ranges_dropped, wall_s=wall, sim_s=sim, real_time_factor=sim / wall if wall > 0 else math.inf)
         return self.report
 
-    def play_to_pair(self, S: int) -> None:
+    def play_to_pair(self, S: int, odom_limit: Optional[int] = None) -> None:
         """Before a capture: the streams logged before the pair's stamp and every head state
         stamped up to it that the recorder logged a little later (the worldmodel may have settled on
         it: a capture takes the next pair to complete, and the pair completes after its tick's
         state); the pair itself goes out when the capture asks for it."""
-        self.play_until(S)
-        s, i = self.rec.stream, self.k
+        s = self.rec.stream
+        while self.k < len(s) and s[self.k][0] < S and not (
+                odom_limit is not None and s[self.k][1] == ODOM and s[self.k][3] > odom_limit):
+            self.play_one()
+        i = self.k
         while i < len(s) and s[i][0] <= S + LOG_LAG:   # ahead of the rest (odometry, clock): a scan
             if s[i][1] == STATE and s[i][3] <= S and i not in self.early:   # may start at the pair
                 self.early.add(i)
