@@ -604,8 +604,10 @@ class TestRobotAtRate1:
                 assert wait_gone(tmux.pid, 10.0) and not process_alive(tmux.pid)
             finally:
                 held.release()
-            probe.wait_for(stopped, WAIT, "the robot stopping after the teleop was killed")
-            took = sim_now() - killed
+            # the truth's own stamp when it is at rest, not the probe's clock when that message was
+            # taken (a loaded probe takes it late: 0.70 s was read at load average 22)
+            rest = probe.wait_for(lambda: stopped() and gt(), WAIT, "the robot stopping after the teleop was killed")
+            took = stamp_s(rest.header.stamp) - killed
             print(f"teleop killed at {v_kill:.3f} m/s: stopped {took:.2f} s (sim) later")
             # cmd_timeout 0.1 s + stop_time 0.15 s + the wheels' lag (docs/base.md: < 0.45 s), and
             # well under the 0.6 s key timeout a live teleop would take
