@@ -186,11 +186,16 @@ def measure_loop(lockstep: bool, seconds: float, domain: int, outdir: Path, tick
                                max_lat_accel=0.4, max_lat_jerk=1.0, max_yaw_rate=0.5)
         lap = ((7.0, 0.0), (7.0, 0.3), (0.0, 0.3), (0.0, 0.0))    # twice, west of the pillar at x = 10
         goal.points = [Pose2D(x=x, y=y, theta=0.0) for x, y in ((0.0, 0.0),) + lap + lap]
-        handle = probe.wait_for_future(probe.in_spin(lambda: client.send_goal_async(goal)), 60.0,
-                                       f"{tag}: goal accepted")
+        feedback = []
+        handle = probe.wait_for_future(
+            probe.in_spin(lambda: client.send_goal_async(goal, feedback_callback=feedback.append)), 60.0,
+            f"{tag}: goal accepted")
         if not handle.accepted:
             raise RuntimeError(f"{tag}: goal rejected")
         done = probe.in_spin(handle.get_result_async)
+        # the window starts once the base follows (its first feedback): planning the goal is a one-off
+        # (seconds of CPU on a loaded machine, the simulation holding for it in lockstep)
+        probe.wait_for(lambda: feedback or done.done(), 60.0, f"{tag}: first feedback")
         n0 = len(samples)
         probe.wait_for(lambda: len(samples) >= n0 + 2, 30.0, f"{tag}: sim diagnostics")
         t0 = time.monotonic()
