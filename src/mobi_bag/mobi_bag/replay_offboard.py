@@ -157,15 +157,14 @@ def read_recording(bag_path, progress=None) -> Recording:
     cur = Stop()
     stream, images, start = [], {}, None
     infos: Dict[str, bytes] = {}
-    total = max(1, bag.message_count)
     feats: Dict[str, object] = {}
     ranges = []
     want = need + [SCAN, FEAT, NEW_FRAME, RANGE] + list(PLAYED) + [WHEELS, LEFT, RIGHT, LEFT_INFO, RIGHT_INFO]
     n = 0
     for topic, t, data in bag.messages(want):
         n += 1
-        if progress is not None and n % 20000 == 0:
-            progress(n, total)
+        if progress is not None and n % 20000 == 0 and bag.end and bag.start is not None and bag.end > bag.start:
+            progress(t - bag.start, bag.end - bag.start)
         start = t if start is None else start
         if topic in PLAYED or topic == WHEELS:
             stream.append((t, topic, data, _cdr_stamp(data) if topic in (STATE, ODOM) else 0))
@@ -1151,7 +1150,7 @@ def replay(bag: str, out: str = "", domain: Optional[int] = None, timeout: float
     r = Replayer(None, run, outd, dom, timeout, tol, log, fresh_sonar=RANGE in bag.topics)
     r.start_nodes()                                # they start while the bag is read
     try:
-        rec = read_recording(bag, progress=lambda n, tot: log(f"[replay] read {n}/{tot} messages"))
+        rec = read_recording(bag, progress=lambda n, tot: log(f"[replay] read {100 * n / tot:.0f} % of the bag"))
     except BaseException:
         r.stop_nodes()
         raise
