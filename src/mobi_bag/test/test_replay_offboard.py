@@ -67,13 +67,12 @@ def test_a_bag_without_the_world_model_is_refused_naming_it(tmp_path):
     assert ro.main([str(bag)]) == ro.EXIT_UNREADABLE
 
 
-def check_demo_replay(run_dir, min_rtf: float = 5.0) -> dict:
-    """Replay ``run_dir``/bag (the demo's) into fresh nodes: the same map as the live run, at least
-    ``min_rtf`` times real time. Returns the report."""
+def check_demo_replay(run_dir) -> dict:
+    """Replay ``run_dir``/bag (the demo's) into fresh nodes: the same map as the live run. Returns
+    the report (its speed is measured by bench/replay_rtf.py, not asserted here)."""
     rep = ro.replay(str(run_dir / "bag"), str(run_dir / "replay"))
     assert rep["equal"], (rep.get("diverged"), [s["differences"][:3] for s in rep.get("stops", [])],
                           rep.get("snapshot_differences"))
-    assert rep["real_time_factor"] >= min_rtf, rep["real_time_factor"]
     return rep
 
 
