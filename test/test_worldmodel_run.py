@@ -197,7 +197,9 @@ def _check_tf(probe) -> None:
     assert {f"sonar_{k}" for k in range(12)} | {f"bumper_{k}" for k in range(12)} | {"camera_left", "camera_right", "head_base"} <= set(kids)
     assert kids["sonar_3"].transform.translation.y == pytest.approx(0.325) and kids["camera_left"].header.frame_id == "pan_tilt"
     # map->odom comes with each worldmodel/pose at its stamp; a stop republishes a stamp's pose (and
-    # map->odom) with the merge's correction, so pair the k-th of each stamp with the k-th
+    # map->odom) with the merge's correction. Every pose must be the composition of a map->odom and an
+    # odom->base_link published at its stamp: which of a stamp's copies came first on the two topics
+    # is not an order a loaded probe can rely on, so each pose is checked against all of them
     m2o, o2b, heads = {}, {}, 0
     for msg in probe.messages["/tf"]:
         for t in msg.transforms:
@@ -206,18 +208,17 @@ def _check_tf(probe) -> None:
             if (t.header.frame_id, t.child_frame_id) == ("map", "odom"):
                 m2o.setdefault(key, []).append(v)
             elif (t.header.frame_id, t.child_frame_id) == ("odom", "base_link"):
-                o2b[key] = v
+                o2b.setdefault(key, []).append(v)
             elif t.child_frame_id == "pan_tilt":
                 heads += 1
     assert heads > 0 and len(o2b) > 100 and len(m2o) > 10, (heads, len(o2b), len(m2o))
-    checked, worst, seen = 0, 0.0, {}
+    checked, worst = 0, 0.0
     for p in probe.messages["worldmodel/pose"]:
         key = (p.header.stamp.sec, p.header.stamp.nanosec)
-        k = seen[key] = seen.get(key, -1) + 1
-        if key in o2b and k < len(m2o.get(key, [])):
-            chain = se2.compose(m2o[key][k], o2b[key])
-            d = se2.difference(chain, _pose(p))
-            worst = max(worst, float(np.max(np.abs(d))))
+        if key in o2b and key in m2o:
+            d = min(float(np.max(np.abs(se2.difference(se2.compose(a, b), _pose(p)))))
+                    for a in m2o[key] for b in o2b[key])
+            worst = max(worst, d)
             checked += 1
     print(f"/tf: map->odom->base_link against worldmodel/pose at {checked} stamps: worst {worst:.2e}")
     assert checked >= 10 and worst < 1e-9, (checked, worst)
