@@ -251,19 +251,9 @@ def read_recording(bag_path, progress=None) -> Recording:
 
 def head_at(states: list, t: int, tol_s: float = 0.2):
     """The stereo node's view of the head at t [ns] from its states (stamp, pan, tilt) in arrival
-    order (as mobi_stereo.stereo_node: sorted by stamp, the last 200, interpolated)."""
-    st = sorted(states, key=lambda s: s[0])[-200:]
-    tol = tol_s * 1e9
-    if not st:
-        return None
-    ts = np.array([s[0] for s in st])
-    i = int(np.searchsorted(ts, t))
-    if 0 < i < len(st) and st[i][0] - st[i - 1][0] <= 2 * tol:
-        (t0, p0, q0), (t1, p1, q1) = st[i - 1], st[i]
-        a = 0.0 if t1 == t0 else (t - t0) / (t1 - t0)
-        return p0 + a * (p1 - p0), q0 + a * (q1 - q0)
-    j = int(np.argmin(np.abs(ts - t)))
-    return (st[j][1], st[j][2]) if abs(st[j][0] - t) <= tol else None
+    order: as mobi_stereo.stereo_node keeps them (sorted by stamp, the last KEEP), interpolated."""
+    from mobi_stereo.head import KEEP, head_at as interpolate
+    return interpolate(sorted(states, key=lambda s: s[0])[-KEEP:], t, tol_s)
 
 
 def stereo_prefix(states: list, base: int, S: int, want) -> list:

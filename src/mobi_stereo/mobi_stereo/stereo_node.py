@@ -40,6 +40,7 @@ from mobi_common.node_util import Diagnostics, declare_settings, run_node
 from mobi_interfaces.msg import VerticalEdge, VerticalEdgeArray
 
 from . import topics
+from .head import KEEP, head_at
 from .pipeline import CameraModel, StereoSettings, process_pair
 
 
@@ -133,7 +134,7 @@ class StereoNode(Node):
         with self._lock:
             self._states.append((_ns(msg.header.stamp), float(pan), float(tilt)))
             self._states.sort(key=lambda s: s[0])
-            del self._states[:-200]
+            del self._states[:-KEEP]
 
     def _to_grey(self, msg: Image) -> np.ndarray | None:
         ch = {"mono8": 1, "rgb8": 3}.get(msg.encoding)
@@ -182,20 +183,7 @@ class StereoNode(Node):
     # ------------------------------------------------------------------ processing
     def _head_at(self, t: int):
         """(pan, tilt) at stamp t [ns], linearly interpolated; None if no state near enough."""
-        tol = self.s.head_state_tolerance * 1e9
-        st = self._states
-        if not st:
-            return None
-        ts = np.array([s[0] for s in st])
-        i = int(np.searchsorted(ts, t))
-        if 0 < i < len(st) and st[i][0] - st[i - 1][0] <= 2 * tol:
-            (t0, p0, q0), (t1, p1, q1) = st[i - 1], st[i]
-            a = 0.0 if t1 == t0 else (t - t0) / (t1 - t0)
-            return p0 + a * (p1 - p0), q0 + a * (q1 - q0)
-        j = int(np.argmin(np.abs(ts - t)))
-        if abs(st[j][0] - t) <= tol:
-            return st[j][1], st[j][2]
-        return None
+        return head_at(self._states, t, self.s.head_state_tolerance)
 
     def _on_timer(self) -> None:
         self._process_latest()
