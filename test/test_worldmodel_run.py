@@ -212,13 +212,17 @@ def _check_tf(probe) -> None:
             elif t.child_frame_id == "pan_tilt":
                 heads += 1
     assert heads > 0 and len(o2b) > 100 and len(m2o) > 10, (heads, len(o2b), len(m2o))
-    checked, worst = 0, 0.0
-    for p in probe.messages["worldmodel/pose"]:
+    checked, worst, bad = 0, 0.0, []
+    for n, p in enumerate(probe.messages["worldmodel/pose"]):
         key = (p.header.stamp.sec, p.header.stamp.nanosec)
         if key in o2b and key in m2o:
             d = min(float(np.max(np.abs(se2.difference(se2.compose(a, b), _pose(p)))))
                     for a in m2o[key] for b in o2b[key])
             worst = max(worst, d)
             checked += 1
+            if d >= 1e-9:
+                bad.append(dict(pose=n, stamp=key, err=d, m2o=len(m2o[key]), o2b=len(o2b[key]),
+                                poses_at_stamp=sum(1 for q in probe.messages["worldmodel/pose"]
+                                                   if (q.header.stamp.sec, q.header.stamp.nanosec) == key)))
     print(f"/tf: map->odom->base_link against worldmodel/pose at {checked} stamps: worst {worst:.2e}")
-    assert checked >= 10 and worst < 1e-9, (checked, worst)
+    assert checked >= 10 and worst < 1e-9, (checked, worst, len(bad), bad[:6])

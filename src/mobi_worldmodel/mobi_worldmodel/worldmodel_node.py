@@ -678,22 +678,27 @@ class WorldModelNode(Node):
         n = self.core.n_frames
         X, CX = est.poses[-1], est.pose_covs[-1]
         odo = self.odom_at[-1]
-        with self._cond:
+        T_mo = None if odo is None else map_to_odom(X, odo[0])
+        with self._cond:                 # one update: _on_odom (the executor's thread) reads both together
             self._stop_pose = (X.copy(), CX.copy())
-        stamp = now if self._odom is None else _time(self._odom[0])
+            self.T_map_odom = T_mo
+            latest = self._odom
+        stamp = now if latest is None else _time(latest[0])
         if odo is not None:
-            self.T_map_odom = map_to_odom(X, odo[0])
             tf = TransformStamped()
             tf.header.stamp, tf.header.frame_id, tf.child_frame_id = stamp, self.s.map_frame, self.s.odom_frame
-            tf.transform.translation.x, tf.transform.translation.y = float(self.T_map_odom[0]), float(self.T_map_odom[1])
-            q = _yaw_quat(float(self.T_map_odom[2]))
+            tf.transform.translation.x, tf.transform.translation.y = float(T_mo[0]), float(T_mo[1])
+            q = _yaw_quat(float(T_mo[2]))
             tf.transform.rotation.x, tf.transform.rotation.y, tf.transform.rotation.z, tf.transform.rotation.w = q
             self.m2o_pub.publish(tf)
             if self.tf is not None:
                 self.tf.send([tf])
+        if odo is not None and latest is not None:
+            # the pose at the latest odometry's stamp: the stop's merged pose and the motion since it
+            # (a scan turns the base after the stop's frame was taken)
+            self._publish_pose_between(*latest)
         else:
-            self.T_map_odom = None
-        self.pose_pub.publish(self._pose_msg(stamp, X, CX))
+            self.pose_pub.publish(self._pose_msg(stamp, X, CX))
         wm = WorldModel()
         wm.header.stamp, wm.header.frame_id = now, self.s.map_frame
         wm.frames = list(self.names)
