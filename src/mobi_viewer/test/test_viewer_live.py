@@ -126,9 +126,10 @@ def test_foxglove_client_and_status_page_on_the_sim_profile(stack, tmp_path):
     # the pose: exactly a worldmodel/pose the world model published (same stamp, same numbers)
     fp = got["/worldmodel/pose"][-1]
     stamp = fp.timestamp.seconds * 10**9 + fp.timestamp.nanos
-    ros = {m.header.stamp.sec * 10**9 + m.header.stamp.nanosec: m for m in probe.messages["worldmodel/pose"]}
-    assert stamp in ros, "the Foxglove pose is not one the world model published"
-    rp = ros[stamp].pose.pose
+    def published():        # the Foxglove client may be ahead of the (loaded) probe: wait, bounded
+        return {m.header.stamp.sec * 10**9 + m.header.stamp.nanosec: m for m in probe.messages["worldmodel/pose"]}
+    probe.wait_for(lambda: stamp in published(), WAIT, "the Foxglove pose among the world model's (one it never published)")
+    rp = published()[stamp].pose.pose
     assert fp.frame_id == "map"
     assert math.isclose(fp.pose.position.x, rp.position.x, abs_tol=1e-9)
     assert math.isclose(fp.pose.position.y, rp.position.y, abs_tol=1e-9)
@@ -168,9 +169,11 @@ def test_foxglove_client_and_status_page_on_the_sim_profile(stack, tmp_path):
         page.wait_for("window.mobiState && mobiState.map_version >= 1 && mobiState.robot_px !== null "
                       "&& mobiState.pose_source === 'worldmodel/pose'", WAIT, "the map and the robot drawn")
         st = page.eval("JSON.parse(JSON.stringify(mobiState))")
-        ros = {m.header.stamp.sec * 10**9 + m.header.stamp.nanosec: m for m in probe.messages["worldmodel/pose"]}
-        assert st["robot"]["stamp_ns"] in ros, "the page's pose is not one the world model published"
-        rp = ros[st["robot"]["stamp_ns"]].pose.pose.position
+        # the page may draw a pose the (loaded) probe has not taken yet: wait, bounded, until it holds
+        # that stamp; a pose the world model never published still fails here
+        probe.wait_for(lambda: st["robot"]["stamp_ns"] in published(), WAIT,
+                       "the page's pose among the world model's (a pose it never published)")
+        rp = published()[st["robot"]["stamp_ns"]].pose.pose.position
         ox, oy = st["origin"]
         want = (ox + st["scale"] * rp.x, oy - st["scale"] * rp.y)
         err = math.hypot(st["robot_px"][0] - want[0], st["robot_px"][1] - want[1])
