@@ -188,6 +188,7 @@ class PairwiseFilter:
         self.link_covs: List[np.ndarray] = []
         self.steps: List[dict] = []
         self._prior_cache = None         # (frame, the reacquirable older points carried into it)
+        self._last_frame: Dict[int, set] = {}   # frame -> the tracks whose latest estimate is in it
 
     def predict(self, T, C) -> List[Tuple[int, np.ndarray, np.ndarray]]:
         """The points the next stop may see again -- the current stop's (``keys``) first, then the
@@ -228,9 +229,16 @@ class PairwiseFilter:
         return keys, y, Py
 
     def _recent_tracks(self) -> List[int]:
-        lo = self.frame - int(self.s.reacquire_frames)
-        current = set(self.keys)
-        return [k for k, (f, _, _) in self.estimates.items() if lo <= f < self.frame and k not in current]
+        current = set(self.keys)         # the last few frames' tracks only: the cost stays flat in the stops
+        return [k for f in range(max(0, self.frame - int(self.s.reacquire_frames)), self.frame)
+                for k in sorted(self._last_frame.get(f, ())) if k not in current]
+
+    def _set_estimate(self, k: int, frame: int, xy: np.ndarray, cov: np.ndarray) -> None:
+        old = self.estimates.get(k)
+        if old is not None:
+            self._last_frame.get(old[0], set()).discard(k)
+        self.estimates[k] = (frame, xy, cov)
+        self._last_frame.setdefault(frame, set()).add(k)
 
     def _carried(self, tracks: Sequence[int], max_range: Optional[float]) -> Dict[int, Tuple[np.ndarray, np.ndarray]]:
         """Earlier tracks' estimates carried into the current frame: {track: (xy, cov)}."""
@@ -315,7 +323,7 @@ class PairwiseFilter:
             self.link_covs.append(P[:3, :3].copy())
             for k in prior_keys:                              # estimates in the earlier frame
                 a = nT + 2 * pidx[k]
-                self.estimates[k] = (frame - 1, x[a:a + 2].copy(), P[a:a + 2, a:a + 2].copy())
+                self._set_estimate(k, frame - 1, x[a:a + 2].copy(), P[a:a + 2, a:a + 2].copy())
         # carry the points seen at this stop into F_i
         seen = [k for k in prior_keys if k in set(tracks)] + new_keys
         G = np.zeros((2 * len(seen), n))
@@ -333,7 +341,7 @@ class PairwiseFilter:
                 G[2 * b:2 * b + 2, a:a + 2] = np.eye(2)
         self.keys, self.y, self.Py, self.frame = seen, y, _symm(G @ P @ G.T), frame
         for b, k in enumerate(seen):
-            self.estimates[k] = (frame, y[2 * b:2 * b + 2].copy(), self.Py[2 * b:2 * b + 2, 2 * b:2 * b + 2].copy())
+            self._set_estimate(k, frame, y[2 * b:2 * b + 2].copy(), self.Py[2 * b:2 * b + 2, 2 * b:2 * b + 2].copy())
         self.steps.append(info)
         return info
 
