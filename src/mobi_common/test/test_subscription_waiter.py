@@ -6,6 +6,8 @@ import time
 import rclpy
 from rclpy.context import Context
 from rclpy.duration import Duration
+from rclpy.event_handler import PublisherEventCallbacks
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Int32
@@ -21,12 +23,18 @@ def test_wait_ready_lists_queued_subscriptions_in_order_until_taken():
     try:
         node = Node("waiter_test", context=ctx)
         subs = [node.create_subscription(Int32, name, lambda m: None, QOS) for name in ("wa", "wb")]
-        pubs = [node.create_publisher(Int32, name, QOS) for name in ("wa", "wb")]
+        matched = set()
+        pubs = [node.create_publisher(Int32, name, QOS, event_callbacks=PublisherEventCallbacks(
+                    matched=lambda info, n=name: matched.add(n) if info.current_count > 0 else None))
+                for name in ("wa", "wb")]
         waiter = SubscriptionWaiter(node, subs)
+        ex = SingleThreadedExecutor(context=ctx)       # the matched events wake it: no polling
+        ex.add_node(node)
         deadline = time.monotonic() + 10.0
-        while any(p.get_subscription_count() == 0 for p in pubs):
+        while any(p.get_subscription_count() == 0 for p in pubs) and len(matched) < 2:
             assert time.monotonic() < deadline, "subscriptions never matched"
-            time.sleep(0.02)
+            ex.spin_once(timeout_sec=deadline - time.monotonic())
+        ex.remove_node(node)
         t0 = time.monotonic()
         assert waiter.wait_ready(0.05) == []                      # nothing queued: a timeout
         assert time.monotonic() - t0 >= 0.04
