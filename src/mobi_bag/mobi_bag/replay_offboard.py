@@ -616,17 +616,12 @@ class Replayer:
         return box["value"]
 
     def wait(self, pred, what: str):
-        deadline = time.monotonic() + self.timeout
-        with self._cond:
-            while True:
-                v = pred()
-                if v:
-                    return v
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    self._check_alive()
-                    raise Diverged(f"no {what} within {self.timeout:g} s")
-                self._cond.wait(min(left, 0.5))
+        from mobi_common.node_util import wait_until
+        try:
+            return wait_until(self._cond, pred, self.timeout, what, error=Diverged, poll=0.5)
+        except Diverged:
+            self._check_alive()          # a fresh node that died is named rather than the wait
+            raise
 
     def wait_future(self, fut, what: str):
         fut.add_done_callback(lambda _: self._notify())
