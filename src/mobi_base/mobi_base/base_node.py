@@ -16,12 +16,15 @@ Outputs
   ``odom``           nav_msgs/Odometry odom -> base_link at up to ``odom_rate``; pose covariance 6x6
                      from the 3x3 (x, y, yaw -> indices 0, 1, 5; z, roll, pitch get ``planar_variance``),
                      twist in base_link with covariance (see Odometry.twist).
-  (no /tf broadcast: tf2_msgs is not in this environment; consumers use ``odom``.)
+  ``/tf``, ``/tf_static`` odom -> base_link and the head's joints with every odom; the sensor frames of
+                     the robot description, latched (``publish_tf``; docs/tf.md).
   ``/diagnostics``   counted rejections, watchdog state, active twist source.
 Service
   ``base/new_frame`` mobi_interfaces/srv/NewFrame: T_{i-1,i} (x, y, theta, 3x3 covariance) since the
                      previous call, then restarts the accumulation. parent = previous frame name
-                     (``first_frame`` initially), child = request name or ``F_<n>``.
+                     (``first_frame`` initially), child = request name or ``F_<n>``. A request
+                     carrying the ``request_id`` of the last one answered is a resend: answered
+                     again, unchanged, with no new frame (a lost answer on the link).
 
 Lockstep (``lockstep: true``; docs/lockstep.md): the base is the simulator's lockstep participant.
 Each ``wheels/state`` is a tick: the base updates its odometry, handles every input that came in
@@ -219,6 +222,7 @@ class BaseNode(Node):
         self._last_control: Optional[float] = None
         self._frame_parent = self.settings.first_frame
         self._frame_count = 0
+        self._last_frame_answer = None         # (request_id, response) of the last frame opened with an id
         self.last_twist = np.zeros(3)          # body twist last sent (after filters, saturation)
         self.last_wheel_command = np.zeros(3)
 
@@ -602,6 +606,12 @@ class BaseNode(Node):
             response.success = False
             response.message = "no wheels/state received yet: odometry not started"
             return response
+        last = self._last_frame_answer
+        if request.request_id and last is not None and last[0] == request.request_id:
+            # a resend of the last call (its answer was lost on the link): the same answer, no new frame
+            response.transform, response.success = last[1].transform, True
+            response.message = last[1].message + " (answered again)"
+            return response
         rel, cov = self.odometry.new_frame()
         self._frame_count += 1
         child = request.name or f"F_{self._frame_count}"
@@ -611,6 +621,8 @@ class BaseNode(Node):
         response.success = True
         response.message = f"{self._frame_parent} -> {child}"
         self._frame_parent = child
+        if request.request_id:
+            self._last_frame_answer = (request.request_id, response)
         return response
 
 

@@ -119,6 +119,24 @@ def test_drive_silence_and_new_frame(setup):
     r = probe.wait_for_future(client.call_async(NewFrame.Request(name="next")), 5.0, "new_frame")
     assert r.transform.parent == "F_2" and abs(r.transform.x) < 1e-12
 
+    # a resend (the same request_id: its answer was lost on the link) is answered again, unchanged,
+    # and opens no frame; the next id opens the next frame from there
+    for k in range(30):
+        sim.step(before_clock=lambda: sim.send_cmd(0.2, 0.0, 0.0))
+    first = probe.wait_for_future(client.call_async(NewFrame.Request(name="G_1", request_id=77)), 5.0, "new_frame")
+    for k in range(30):
+        sim.step(before_clock=lambda: sim.send_cmd(0.2, 0.0, 0.0))
+    again = probe.wait_for_future(client.call_async(NewFrame.Request(name="G_1", request_id=77)), 5.0, "new_frame")
+    assert first.success and again.success and first.transform.parent == "next" and first.transform.x > 0.005
+    assert (again.transform.parent, again.transform.child, again.transform.x, list(again.transform.covariance)) == \
+        (first.transform.parent, first.transform.child, first.transform.x, list(first.transform.covariance))
+    assert again.message.endswith("(answered again)")
+    nxt = probe.wait_for_future(client.call_async(NewFrame.Request(name="G_2", request_id=78)), 5.0, "new_frame")
+    assert nxt.transform.parent == "G_1" and nxt.transform.x > 0.005     # the motion since G_1 was opened
+    for k in range(80):                       # silence: at rest again for the next test
+        sim.step()
+    assert np.all(sim.rate == 0.0)
+
 
 def test_bad_inputs_are_counted_and_ignored(setup):
     sim, base, probe, geom = setup

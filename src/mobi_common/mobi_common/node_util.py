@@ -364,6 +364,42 @@ def run_action(client, goal, timeout: float, attempts: int = 1):
     return box["result"].result
 
 
+def call_service(client, request, timeout: float, resend: float = 0.0):
+    """Call service ``client`` from a worker thread (the node spins in an executor elsewhere) and
+    block until the first answer, at most ``timeout`` wall seconds in all. With ``resend > 0`` the
+    request is sent again every ``resend`` s while unanswered (a request, or its answer, lost on a
+    lossy link or sent before the server's answer writer matched our reader is never repeated by
+    the middleware); an answer to any copy counts, the pending rest are dropped. Only for requests
+    the server treats as idempotent (e.g. one carrying an id it answers again). Returns the
+    response; raises ``TimeoutError`` or the call's own exception."""
+    import threading
+    import time
+
+    done = threading.Event()
+    sent: list = []
+    deadline = time.monotonic() + timeout
+    try:
+        while True:
+            fut = client.call_async(request)
+            fut.add_done_callback(lambda _f: done.set())
+            sent.append(fut)
+            left = deadline - time.monotonic()
+            if done.wait(min(left, resend) if resend > 0 else left):
+                break
+            if time.monotonic() >= deadline:
+                n = len(sent)
+                raise TimeoutError(f"no answer within {timeout:g} s"
+                                   + (f" ({n} request{'s' if n != 1 else ''} sent)" if resend > 0 else ""))
+        first = next(f for f in sent if f.done())
+        if first.exception() is not None:
+            raise first.exception()
+        return first.result()
+    finally:
+        for f in sent:
+            if not f.done():
+                client.remove_pending_request(f)
+
+
 def wait_until(cond, pred, timeout: float, what: str, error=TimeoutError, poll: float = 0.1):
     """Block on threading.Condition ``cond`` until ``pred()`` is truthy (checked under the lock
     and on every notify, at least every ``poll`` s), at most ``timeout`` wall seconds; returns

@@ -16,7 +16,8 @@ worldmodel:
     settle_timeout: 30.0          # give up a view when the head has not settled [s, wall]
     capture_timeout: 30.0         # wait for stereo/capture and its verticals [s, wall]
     capture_attempts: 3           # captures per view off the pan (pairs from before the head settled are retaken freely)
-    service_timeout: 15.0         # wait for base/new_frame [s, wall]
+    service_timeout: 30.0         # wait for base/new_frame [s, wall]
+    service_resend: 2.0           # send it again while unanswered, every [s, wall] (same request_id: no new frame)
     scan_timeout: 600.0           # wait for a sonar rotational scan [s, wall]
     pose_rate: 10.0               # worldmodel/pose between stops, at most [Hz, odom stamps] (0: at stops only)
     planar_variance: 1.0e-06      # variance of z, roll, pitch in the 6x6 pose covariance

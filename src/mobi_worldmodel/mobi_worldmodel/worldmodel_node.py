@@ -222,7 +222,8 @@ from std_srvs.srv import Trigger  # noqa: E402
 from mobi_common.description import load_robot  # noqa: E402
 from mobi_common.tf_frames import Frame  # noqa: E402
 from mobi_common.tf_pub import TFPublisher, transform_msg  # noqa: E402
-from mobi_common.node_util import odom_refused, Diagnostics, GoalRejected, declare_settings, run_action, run_node, wait_until  # noqa: E402
+from mobi_common.node_util import (odom_refused, Diagnostics, GoalRejected, call_service, declare_settings,  # noqa: E402
+                                   run_action, run_node, wait_until)
 from mobi_interfaces.action import RotationalScan, Sense  # noqa: E402
 from mobi_interfaces.msg import FrameTransform, Gaussian2, VerticalEdgeArray, WorldModel, WorldPoint  # noqa: E402
 from mobi_interfaces.srv import LoadMap, NewFrame, SaveMap  # noqa: E402
@@ -256,7 +257,9 @@ class WorldModelNodeSettings:
     settle_timeout: float = field(default=30.0, metadata={"description": "give up a view when the head has not settled [s, wall]"})
     capture_timeout: float = field(default=30.0, metadata={"description": "wait for stereo/capture and its verticals [s, wall]"})
     capture_attempts: int = field(default=3, metadata={"description": "captures tried per view whose pair is off the commanded pan; pairs from before the head settled are retaken without counting, within capture_timeout x capture_attempts [s, wall]"})
-    service_timeout: float = field(default=15.0, metadata={"description": "wait for base/new_frame [s, wall]"})
+    service_timeout: float = field(default=30.0, metadata={"description": "wait for base/new_frame [s, wall]"})
+    service_resend: float = field(default=2.0, metadata={
+        "description": "send base/new_frame again while unanswered, every this many s (the base answers a resend of the same request_id again without a new frame; 0: never) [s, wall]"})
     scan_timeout: float = field(default=600.0, metadata={"description": "wait for a sonar rotational scan [s, wall]"})
     publish_tf: bool = field(default=True, metadata={"description": "publish map->odom on /tf with every worldmodel/pose (same stamp; docs/tf.md)"})
     pose_rate: float = field(default=10.0, metadata={"description": "worldmodel/pose between stops, at most [Hz, odom stamps] (0: at stops only)"})
@@ -366,6 +369,9 @@ class WorldModelNode(Node):
                                  callback_group=g_in)
         self.create_subscription(Odometry, topics.ODOM, self._on_odom, topics.ODOM_QOS, callback_group=g_in)
         self.new_frame = self.create_client(NewFrame, topics.NEW_FRAME, callback_group=g)
+        # ids of our base/new_frame calls: a random start, so a restarted world model never sends the
+        # id of the last call the base answered for its predecessor
+        self._request_id = int.from_bytes(os.urandom(6), "big") << 8
         self.capture = self.create_client(Trigger, topics.CAPTURE, callback_group=g)
         self.scan = ActionClient(self, RotationalScan, topics.ROTATIONAL_SCAN, callback_group=g)
         self._server = ActionServer(self, Sense, topics.SENSE, self._execute, goal_callback=self._on_goal,
@@ -452,18 +458,16 @@ class WorldModelNode(Node):
     def _wait(self, pred, timeout: float, what: str):
         return wait_until(self._cond, pred, timeout, what, SenseFailed)
 
-    def _call(self, client, request, timeout: float, what: str):
+    def _call(self, client, request, timeout: float, what: str, resend: float = 0.0):
+        t0 = time.monotonic()
         if not client.wait_for_service(timeout_sec=timeout):
             raise SenseFailed(f"{what}: service {client.srv_name} not available")
-        done = threading.Event()
-        fut = client.call_async(request)
-        fut.add_done_callback(lambda _: done.set())
-        if not done.wait(timeout):
-            client.remove_pending_request(fut)
-            raise SenseFailed(f"{what}: no answer within {timeout:g} s")
-        if fut.exception() is not None:
-            raise SenseFailed(f"{what}: {fut.exception()}")
-        return fut.result()
+        try:
+            return call_service(client, request, max(0.1, timeout - (time.monotonic() - t0)), resend)
+        except TimeoutError as e:
+            raise SenseFailed(f"{what}: {e}") from None
+        except Exception as e:                 # the call's own failure (e.g. the client was destroyed)
+            raise SenseFailed(f"{what}: {e}") from None
 
     # ------------------------------------------------------------------ sense
     def _on_goal(self, goal) -> GoalResponse:
@@ -598,7 +602,9 @@ class WorldModelNode(Node):
                 done[0] += 1
             try:
                 fb("new_frame")
-                r = self._call(self.new_frame, NewFrame.Request(name=name), self.s.service_timeout, "base/new_frame")
+                self._request_id += 1
+                r = self._call(self.new_frame, NewFrame.Request(name=name, request_id=self._request_id),
+                               self.s.service_timeout, "base/new_frame", resend=self.s.service_resend)
                 if not r.success:
                     raise SenseFailed(f"base/new_frame: {r.message}")
                 self.new_frame_pub.publish(r.transform)
