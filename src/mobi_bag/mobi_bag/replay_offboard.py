@@ -110,6 +110,8 @@ def _cdr_stamp(data: bytes) -> int:
 class View:
     pan: float
     captures: list = field(default_factory=list)     # recorded VerticalEdgeArray, in order
+    tilt: float = 0.0                # the commanded tilt ...
+    cmd_t: int = 0                   # ... and the log time of the view's first command [ns]
 
 
 @dataclass
@@ -135,6 +137,7 @@ class Recording:
     states: list = field(default_factory=list)    # (log ns, CDR, (stamp, pan, tilt)) of pan_tilt/state
     stereo_prefix: Dict[int, list] = field(default_factory=dict)  # pair stamp -> states the live stereo node had
     ranges: list = field(default_factory=list)    # (stamp ns, sensor, CDR) of sonar/range, by stamp
+    speeds: list = field(default_factory=list)    # the head's speed (largest |velocity|) of each of ``states``
 
 
 def read_recording(bag_path, progress=None) -> Recording:
@@ -179,21 +182,33 @@ def read_recording(bag_path, progress=None) -> Recording:
         elif topic == CMD:
             m = deserialize_message(data, JointState)
             pan = float(m.position[list(m.name).index("pan")])
+            tilt = float(m.position[list(m.name).index("tilt")]) if "tilt" in list(m.name) else 0.0
             if not cur.views and not cur.anchor:
                 cur.anchor = t
             last = cur.views[-1] if cur.views else None
             if last is None or last.captures or abs(last.pan - pan) > PAN_TOL:
-                cur.views.append(View(pan))
+                cur.views.append(View(pan, tilt=tilt, cmd_t=t))
         elif topic == VERT:
             # the recorder may log a view's verticals after the next view's command: a pair belongs
             # to the latest view still without a pair at its pan (else to the current view)
             m = deserialize_message(data, VerticalEdgeArray)
-            own = [v for v in cur.views if not any(abs(c.pan - v.pan) <= VIEW_PAN_TOL for c in v.captures)
+            if not cur.views and not any(st.views for st in stops):
+                # a capture before any head command in the bag: the recorder was not yet subscribed
+                # to the command when the first sense began (the stop would be replayed without
+                # this view and give another map)
+                raise BagError(f"{bag_path}: the stereo/verticals of the pair stamped {_ns(m.header.stamp) / 1e9:.3f} s "
+                               f"(pan {m.pan:.3f}), logged {(t - (start or t)) / 1e9:.3f} s into the bag, come before "
+                               f"any {CMD}: the bag misses the start of the first sense (the recorder subscribed to "
+                               f"its topics late: record with the recorder subscribed first: unrecorded_topics), or the "
+                               f"stereo node ran continuous")
+            # logged after its stop's map (no command of the next stop yet): that stop's
+            views = cur.views or next(st.views for st in reversed(stops) if st.views)
+            own = [v for v in views if not any(abs(c.pan - v.pan) <= VIEW_PAN_TOL for c in v.captures)
                    and abs(m.pan - v.pan) <= VIEW_PAN_TOL]
             if own:
                 own[-1].captures.append(m)
-            elif cur.views:
-                cur.views[-1].captures.append(m)
+            else:
+                views[-1].captures.append(m)
         elif topic == SCAN:
             m = deserialize_message(data, SonarScan)
             if m.header.frame_id != "odom":          # a passive scan is no stop's
@@ -229,7 +244,7 @@ def read_recording(bag_path, progress=None) -> Recording:
         raise BagError(f"{bag_path}: the image pair of capture(s) stamped {[x / 1e9 for x in lost[:5]]} s is not "
                        f"in the bag: those views cannot be replayed")
     images = {st: images[st] for st in used}
-    states = []
+    states, speeds = [], []
     for t, topic, data, _ in stream:
         if topic == STATE:
             m = deserialize_message(data, JointState)
@@ -237,6 +252,9 @@ def read_recording(bag_path, progress=None) -> Recording:
             if "pan" in nm and "tilt" in nm and len(m.position) == len(nm):
                 states.append((t, data, (_ns(m.header.stamp), float(m.position[nm.index("pan")]),
                                          float(m.position[nm.index("tilt")]))))
+                vel = list(m.velocity)
+                speeds.append(max(abs(float(vel[nm.index("pan")])), abs(float(vel[nm.index("tilt")])))
+                              if len(vel) == len(nm) else 0.0)
     prefix = {}
     import bisect
     logs = [x[0] for x in states]
@@ -246,7 +264,52 @@ def read_recording(bag_path, progress=None) -> Recording:
                 S = _ns(c.header.stamp)
                 prefix[S] = stereo_prefix(states, bisect.bisect_left(logs, S), S, (float(c.pan), float(c.tilt)))
     ranges.sort(key=lambda x: (x[0], x[1]))
-    return Recording(stops, stream, images, start or 0, infos, states, prefix, ranges)
+    return Recording(stops, stream, images, start or 0, infos, states, prefix, ranges, speeds)
+
+
+def settled_at(rec: Recording, view: View, tol: float, vtol: float, need: int) -> Optional[int]:
+    """Log time [ns] of the head state with which the world model saw the head settled at the
+    view (its criterion: ``need`` consecutive states stamped after the command, within ``tol`` of
+    the commanded pan and tilt and slower than ``vtol``), from the recorded states; None if none.
+    A capture asks for the next pair after that: a pair stamped earlier (queued images on a
+    loaded machine) is one from before the head settled, which the world model retakes."""
+    run = 0
+    for (t, _, (stamp, p, q)), v in zip(rec.states, rec.speeds):
+        if t < view.cmd_t:
+            continue
+        if stamp >= view.cmd_t and abs(p - view.pan) <= tol and abs(q - view.tilt) <= tol and v <= vtol:
+            run += 1
+            if run >= need:
+                return t
+        else:
+            run = 0
+    return None
+
+
+def check_views(rec: Recording, snap: dict, where) -> None:
+    """BagError when a stop of the bag has other views than the run's snapshot says the live world
+    model took (a message the recorder did not get: the replay would give another map)."""
+    for st, ss in zip(rec.stops, snap.get("stops", [])):
+        got = [v.pan for v in st.views]                       # the commanded pans
+        live = [float(v["pan"]) for v in ss.get("views", [])]  # the pans measured with their pairs
+        if ss.get("name") != st.name or len(got) != len(live) or any(abs(a - b) > 2 * VIEW_PAN_TOL for a, b in zip(got, live)):
+            raise BagError(f"{where}: stop {st.name} has views commanded to pans {[round(x, 4) for x in got]} in the "
+                           f"bag, the run's snapshot has {ss.get('name')} with views at pans "
+                           f"{[round(x, 4) for x in live]}: the bag misses part of that sense (a message the "
+                           f"recorder did not get)")
+
+
+#: the topics the replay reads from a bag (a recording for it has the recorder subscribed to all
+#: of them before the first sense: unrecorded_topics)
+REPLAY_TOPICS = (CMD, VERT, MAP, SCAN, FEAT, NEW_FRAME, CLOCK, ODOM, STATE, WHEELS, LEFT, RIGHT, LEFT_INFO, RIGHT_INFO,
+                 RANGE)
+
+
+def unrecorded_topics(node, recorder: str = "bag_recorder", topics=REPLAY_TOPICS) -> list:
+    """The topics of ``topics`` the recorder named ``recorder`` (its subscriptions' node is
+    ``<recorder>_subscriptions``) does not subscribe to yet, as ``node`` (any rclpy node on the
+    run's domain) sees the graph; [] when a sense started now would be recorded whole."""
+    return [t for t in topics if not any(i.node_name.startswith(recorder) for i in node.get_subscriptions_info_by_topic(t))]
 
 
 def head_at(states: list, t: int, tol_s: float = 0.2):
@@ -455,6 +518,10 @@ class Replayer:
         sp = node_params(run, "sonar", "mobi_sonar.sonar_node")
         self.sonar_per_step = int(sp.get("readings_per_step", 5))
         self.sonar_settle_ns = int(float(sp.get("settle", 0.05)) * 1e9)
+        wp = node_params(run, "worldmodel", "mobi_worldmodel.worldmodel_node")
+        #: the world model's criterion of a settled head (settled_at)
+        self.head_settle = (float(wp.get("settle_tolerance", 0.01)), float(wp.get("settle_velocity", 0.01)),
+                            int(wp.get("settle_count", 2)))
         self.report: dict = {"stops": []}
 
     # -------------------------------------------------------------- processes
@@ -997,11 +1064,17 @@ class Replayer:
                 if abs(self._pan(cmd) - v.pan) > PAN_TOL:
                     raise Diverged(f"{stop.name}: the head commanded to {self._pan(cmd):.6f}, recorded {v.pan:.6f}")
                 last_pan = v.pan
+                # the world model asks for the view's first capture once it has seen the head
+                # settled: when the pair it got is older (a queued one, which it retakes), the
+                # streams go on to that point first
+                t_settled = settled_at(self.rec, v, *self.head_settle)
                 for c in v.captures:
                     last = self.fresh_sonar and stop.scan is not None and v is stop.views[-1] and c is v.captures[-1]
+                    S = _ns(c.header.stamp)
+                    until = t_settled + 1 if c is v.captures[0] and t_settled is not None and t_settled >= S else S
                     # before the stop's scan the odometry goes no further than the scan's start (the
                     # live sonar node's latest odometry may have been older than the last pair)
-                    self.play_to_pair(_ns(c.header.stamp), self._scan_steps(stop)[0][0] if last else None)
+                    self.play_to_pair(S, self._scan_steps(stop)[0][0] if last else None, until)
                     self.flow()
                     box = self.expect("capture", f"stereo/capture at pan {v.pan:.4f} ({stop.name})", ignore_pan=last_pan)
                     if self.fresh_sonar and stop.scan is not None and v is stop.views[-1] and c is v.captures[-1]:
@@ -1053,17 +1126,19 @@ class Replayer:
                            sonar="fresh" if self.fresh_sonar else "recorded results", ranges_dropped=self.ranges_dropped, wall_s=wall, sim_s=sim, real_time_factor=sim / wall if wall > 0 else math.inf)
         return self.report
 
-    def play_to_pair(self, S: int, odom_limit: Optional[int] = None) -> None:
-        """Before a capture: the streams logged before the pair's stamp and every head state
-        stamped up to it that the recorder logged a little later (the worldmodel may have settled on
-        it: a capture takes the next pair to complete, and the pair completes after its tick's
-        state); the pair itself goes out when the capture asks for it."""
+    def play_to_pair(self, S: int, odom_limit: Optional[int] = None, until: Optional[int] = None) -> None:
+        """Before a capture: the streams logged before the pair's stamp (or ``until``, later: where
+        the world model saw the head settled) and every head state stamped up to the pair's stamp
+        that the recorder logged a little later (the worldmodel may have settled on it: a capture
+        takes the next pair to complete, and the pair completes after its tick's state); the pair
+        itself goes out when the capture asks for it."""
         s = self.rec.stream
-        while self.k < len(s) and s[self.k][0] < S and not (
+        until = S if until is None else max(S, until)
+        while self.k < len(s) and s[self.k][0] < until and not (
                 odom_limit is not None and s[self.k][1] == ODOM and s[self.k][3] > odom_limit):
             self.play_one()
         i = self.k
-        while i < len(s) and s[i][0] <= S + LOG_LAG:   # ahead of the rest (odometry, clock): a scan
+        while i < len(s) and s[i][0] <= until + LOG_LAG:   # ahead of the rest (odometry, clock): a scan
             if s[i][1] == STATE and s[i][3] <= S and i not in self.early:   # may start at the pair
                 self.early.add(i)
                 self.pubs[STATE].publish(s[i][2])
@@ -1136,6 +1211,13 @@ def replay(bag: str, out: str = "", domain: Optional[int] = None, timeout: float
     r.start_nodes()                                # they start while the bag is read
     try:
         rec = read_recording(bag, progress=lambda n, tot: log(f"[replay] read {100 * n / tot:.0f} % of the bag"))
+        if (run_dir / "worldmodel.snapshot.json").is_file():
+            try:
+                snap = json.loads((run_dir / "worldmodel.snapshot.json").read_text())
+            except (OSError, ValueError):
+                snap = None                        # reported with the comparison at the end
+            if isinstance(snap, dict):
+                check_views(rec, snap, bag_dir)
     except BaseException:
         r.stop_nodes()
         raise

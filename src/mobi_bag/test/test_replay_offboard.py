@@ -67,6 +67,37 @@ def test_a_bag_without_the_world_model_is_refused_naming_it(tmp_path):
     assert ro.main([str(bag)]) == ro.EXIT_UNREADABLE
 
 
+def test_a_bag_that_misses_the_first_head_command_is_refused(tmp_path):
+    """The recorder subscribed to pan_tilt/command after the first sense began: its first pair's
+    verticals come before any command. Refused naming the pair (replayed, the stop had a view less)."""
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import JointState
+    from mobi_bag.storage import BagWriter
+    from mobi_interfaces.msg import VerticalEdgeArray, WorldModel
+    bag = tmp_path / "bag"
+    with BagWriter(bag) as w:
+        h = {t: w.add_topic(t, ty) for t, ty in [(ro.CMD, "sensor_msgs/msg/JointState"), (ro.STATE, "sensor_msgs/msg/JointState"),
+                                                 (ro.WHEELS, "sensor_msgs/msg/JointState"), (ro.LEFT, "sensor_msgs/msg/Image"),
+                                                 (ro.RIGHT, "sensor_msgs/msg/Image"), (ro.MAP, "mobi_interfaces/msg/WorldModel"),
+                                                 (ro.VERT, "mobi_interfaces/msg/VerticalEdgeArray")]}
+        v = VerticalEdgeArray(pan=0.749)
+        v.header.stamp.sec = 2
+        w.write(h[ro.VERT], 2_000_000_000, serialize_message(v))
+        w.write(h[ro.CMD], 2_000_000_001, serialize_message(JointState(name=["pan", "tilt"], position=[-0.75, 0.0])))
+        w.write(h[ro.MAP], 4_000_000_000, serialize_message(WorldModel(frames=["F_0"])))
+    with pytest.raises(ro.BagError, match=r"stamped 2\.000 s \(pan 0\.749\).*before any /pan_tilt/command"):
+        ro.read_recording(bag)
+
+
+def test_a_bag_with_other_views_than_the_snapshot_is_refused():
+    rec = ro.Recording(stops=[ro.Stop(name="F_0", views=[ro.View(-0.75)])], stream=[], images={}, start=0, info={})
+    snap = {"stops": [{"name": "F_0", "views": [{"pan": 0.7493}, {"pan": -0.7511}]}]}
+    with pytest.raises(ro.BagError, match=r"stop F_0 has views commanded to pans \[-0\.75\].*misses part"):
+        ro.check_views(rec, snap, "the bag")
+    snap["stops"][0]["views"] = snap["stops"][0]["views"][1:]
+    ro.check_views(rec, snap, "the bag")           # the same views: no error
+
+
 def check_demo_replay(run_dir) -> dict:
     """Replay ``run_dir``/bag (the demo's) into fresh nodes: the same map as the live run. Returns
     the report (its speed is measured by bench/replay_rtf.py, not asserted here)."""
@@ -77,10 +108,6 @@ def check_demo_replay(run_dir) -> dict:
 
 
 @pytest.mark.integration
-@pytest.mark.xfail(strict=False, reason="KNOWN FLAKY (2026-12-17, not yet traced): the short two-stop run's replay "
-                   "sometimes rebuilds F_0 with fewer points than recorded (a pair's edges differ); failed 4 of 6 "
-                   "runs at the end of the session. The demo test's replay of a whole demo bag passed in both "
-                   "fresh-clone runs and stays a hard assertion.")
 def test_replay_of_a_short_recorded_run_gives_the_same_map(tmp_path, ros_domain_id):
     from geometry_msgs.msg import Pose2D
     from nav_msgs.msg import Odometry
@@ -110,9 +137,11 @@ def test_replay_of_a_short_recorded_run_gives_the_same_map(tmp_path, ros_domain_
         probe.subscribe("odom", Odometry, SENSOR_QOS, keep=50)
         follow = probe.in_spin(lambda: ActionClient(probe.node, FollowPath, "base/follow_path"))
         sense = probe.in_spin(lambda: ActionClient(probe.node, Sense, "worldmodel/sense"))
+        # the recorder subscribed to every topic the replay reads before the first sense: one that
+        # came up later missed the first head command (the replay then had stop F_0 with one view)
         probe.wait_for(lambda: follow.server_is_ready() and sense.server_is_ready() and probe.last("odom")
-                       and "bag_recorder" in probe.node.get_node_names(), WAIT,
-                       "base/follow_path, worldmodel/sense, odom, the recorder")
+                       and not ro.unrecorded_topics(probe.node), WAIT,
+                       "base/follow_path, worldmodel/sense, odom, the recorder subscribed to the replay's topics")
 
         def goal(client, g, what):
             h = probe.wait_for_future(probe.in_spin(lambda: client.send_goal_async(g)), WAIT, f"{what} accepted")
