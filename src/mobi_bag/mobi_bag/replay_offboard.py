@@ -81,10 +81,8 @@ LOG_LAG = 500_000_000
 FLOW_EVERY = 1000
 #: a pair taken again at most this often when the stereo node had not yet taken its head states
 RETAKES = 50
-#: the fresh stereo node's head_state_tolerance: a pair it takes before its head states gives
-#: verticals with other angles (caught, retaken) rather than none; with the states it had live the
-#: result is the same as with the run's 0.2 s (the states are 50 ms apart)
-HEAD_TOLERANCE_REPLAY = 1.0e6
+#: the stereo node's head_state_tolerance when the run's parameters do not say [s]
+HEAD_TOLERANCE = 0.2
 
 
 class Diverged(RuntimeError):
@@ -137,10 +135,10 @@ class Recording:
     states: list = field(default_factory=list)    # (log ns, CDR, (stamp, pan, tilt)) of pan_tilt/state
     stereo_prefix: Dict[int, list] = field(default_factory=dict)  # pair stamp -> states the live stereo node had
     ranges: list = field(default_factory=list)    # (stamp ns, sensor, CDR) of sonar/range, by stamp
-    speeds: list = field(default_factory=list)    # the head's speed (largest |velocity|) of each of ``states``
+    heads: Dict[int, tuple] = field(default_factory=dict)  # stream index of a head state -> (pan, tilt, speed)
 
 
-def read_recording(bag_path, progress=None) -> Recording:
+def read_recording(bag_path, progress=None, head_tol: float = HEAD_TOLERANCE) -> Recording:
     """One pass over the bag: the stops, the played streams and the captured pairs' images."""
     from rclpy.serialization import deserialize_message
     from mobi_interfaces.msg import FrameTransform, SonarFeatures, SonarScan, VerticalEdgeArray, WorldModel
@@ -170,7 +168,7 @@ def read_recording(bag_path, progress=None) -> Recording:
             progress(t - bag.start, bag.end - bag.start)
         start = t if start is None else start
         if topic in PLAYED or topic == WHEELS:
-            stream.append((t, topic, data, _cdr_stamp(data) if topic in (STATE, ODOM) else 0))
+            stream.append((t, topic, data, _cdr_stamp(data) if topic in (STATE, ODOM, CLOCK) else 0))
         elif topic in (LEFT, RIGHT):
             images.setdefault(_cdr_stamp(data), {})[topic] = data
         elif topic in (LEFT_INFO, RIGHT_INFO):
@@ -244,17 +242,17 @@ def read_recording(bag_path, progress=None) -> Recording:
         raise BagError(f"{bag_path}: the image pair of capture(s) stamped {[x / 1e9 for x in lost[:5]]} s is not "
                        f"in the bag: those views cannot be replayed")
     images = {st: images[st] for st in used}
-    states, speeds = [], []
-    for t, topic, data, _ in stream:
+    states, heads = [], {}
+    for j, (t, topic, data, _) in enumerate(stream):
         if topic == STATE:
             m = deserialize_message(data, JointState)
             nm = list(m.name)
             if "pan" in nm and "tilt" in nm and len(m.position) == len(nm):
-                states.append((t, data, (_ns(m.header.stamp), float(m.position[nm.index("pan")]),
-                                         float(m.position[nm.index("tilt")]))))
+                pan, tilt = float(m.position[nm.index("pan")]), float(m.position[nm.index("tilt")])
+                states.append((t, data, (_ns(m.header.stamp), pan, tilt)))
                 vel = list(m.velocity)
-                speeds.append(max(abs(float(vel[nm.index("pan")])), abs(float(vel[nm.index("tilt")])))
-                              if len(vel) == len(nm) else 0.0)
+                heads[j] = (pan, tilt, max(abs(float(vel[nm.index("pan")])), abs(float(vel[nm.index("tilt")])))
+                            if len(vel) == len(nm) else 0.0)
     prefix = {}
     import bisect
     logs = [x[0] for x in states]
@@ -262,25 +260,29 @@ def read_recording(bag_path, progress=None) -> Recording:
         for v in st.views:
             for c in v.captures:
                 S = _ns(c.header.stamp)
-                prefix[S] = stereo_prefix(states, bisect.bisect_left(logs, S), S, (float(c.pan), float(c.tilt)))
+                prefix[S] = stereo_prefix(states, bisect.bisect_left(logs, S), S, (float(c.pan), float(c.tilt)), head_tol)
     ranges.sort(key=lambda x: (x[0], x[1]))
-    return Recording(stops, stream, images, start or 0, infos, states, prefix, ranges, speeds)
+    return Recording(stops, stream, images, start or 0, infos, states, prefix, ranges, heads)
 
 
-def settled_at(rec: Recording, view: View, tol: float, vtol: float, need: int) -> Optional[int]:
-    """Log time [ns] of the head state with which the world model saw the head settled at the
-    view (its criterion: ``need`` consecutive states stamped after the command, within ``tol`` of
-    the commanded pan and tilt and slower than ``vtol``), from the recorded states; None if none.
-    A capture asks for the next pair after that: a pair stamped earlier (queued images on a
-    loaded machine) is one from before the head settled, which the world model retakes."""
+def settled_at(rec: Recording, k: int, t_cmd: int, pan: float, tilt: float, tol: float, vtol: float,
+               need: int) -> Optional[int]:
+    """The stream index of the head state with which a world model that commanded (pan, tilt) at
+    clock ``t_cmd`` [ns], the stream played up to index ``k``, sees the head settled by its
+    criterion: ``need`` consecutive states from then on stamped at or after t_cmd, within ``tol``
+    of the command and slower than ``vtol``. None if no such states are recorded. Its capture asks
+    for the next pair after that, which can be older (images queued on a loaded machine: it
+    retakes it)."""
     run = 0
-    for (t, _, (stamp, p, q)), v in zip(rec.states, rec.speeds):
-        if t < view.cmd_t:
+    s = rec.stream
+    for j in range(k, len(s)):
+        h = rec.heads.get(j)
+        if h is None:
             continue
-        if stamp >= view.cmd_t and abs(p - view.pan) <= tol and abs(q - view.tilt) <= tol and v <= vtol:
+        if s[j][3] >= t_cmd and abs(h[0] - pan) <= tol and abs(h[1] - tilt) <= tol and h[2] <= vtol:
             run += 1
             if run >= need:
-                return t
+                return j
         else:
             run = 0
     return None
@@ -312,31 +314,33 @@ def unrecorded_topics(node, recorder: str = "bag_recorder", topics=REPLAY_TOPICS
     return [t for t in topics if not any(i.node_name.startswith(recorder) for i in node.get_subscriptions_info_by_topic(t))]
 
 
-def head_at(states: list, t: int, tol_s: float = 0.2):
+def head_at(states: list, t: int, tol_s: float = HEAD_TOLERANCE):
     """The stereo node's view of the head at t [ns] from its states (stamp, pan, tilt) in arrival
     order: as mobi_stereo.stereo_node keeps them (sorted by stamp, the last KEEP), interpolated."""
     from mobi_stereo.head import KEEP, head_at as interpolate
     return interpolate(sorted(states, key=lambda s: s[0])[-KEEP:], t, tol_s)
 
 
-def stereo_prefix(states: list, base: int, S: int, want) -> list:
+def stereo_prefix(states: list, base: int, S: int, want, tol_s: float = HEAD_TOLERANCE) -> list:
     """The head states (indices into ``states``, log order) to give the stereo node before the pair
-    stamped S so that its view of the head is the recorded (pan, tilt): it depends only on the
-    states around S it had. Tried: those logged before the pair (``base``); else every state
-    before S and one pair around it (a before S, b at or after S: the live node had lost or not
-    yet taken the others); else the last before S alone. [] when none gives ``want``."""
+    stamped S so that its view of the head (with its tolerance ``tol_s``) is the recorded (pan,
+    tilt): it depends only on the states around S it had. Tried: those logged before the pair
+    (``base``); else every state before S and one pair around it (a before S, b at or after S: the
+    live node had lost or not yet taken the others), the states within 0.5 s of S by stamp (a
+    loaded recorder logs a burst of states late, at one time); else the last before S alone. []
+    when none gives ``want``."""
     hs = [h for _, _, h in states]
-    if base > 0 and head_at(hs[max(0, base - 400):base], S) == want:
+    if base > 0 and head_at(hs[max(0, base - 400):base], S, tol_s) == want:
         return list(range(base))
-    near = [i for i in range(max(0, base - 40), min(len(states), base + 40)) if abs(hs[i][0] - S) <= 500_000_000]
-    before = [i for i in near if hs[i][0] < S]
-    after = [i for i in near if hs[i][0] >= S]
+    near = [i for i in range(len(states)) if abs(hs[i][0] - S) <= 500_000_000]
+    before = sorted((i for i in near if hs[i][0] < S), key=lambda i: (hs[i][0], i))
+    after = sorted((i for i in near if hs[i][0] >= S), key=lambda i: (hs[i][0], i))
     for ia in reversed(before):
         older = [i for i in range(ia) if hs[i][0] < hs[ia][0]]
         for ib in [None] + after:
             pick = older[-400:] + [ia] + ([] if ib is None else [ib])
-            if head_at([hs[i] for i in pick], S) == want:
-                return [i for i in range(ia) if hs[i][0] < hs[ia][0]] + [ia] + ([] if ib is None else [ib])
+            if head_at([hs[i] for i in pick], S, tol_s) == want:
+                return older + [ia] + ([] if ib is None else [ib])
     return []
 
 
@@ -538,7 +542,6 @@ class Replayer:
         # the recorded pair), the node's own capture is moved aside; its verticals go through the
         # replayer, which checks them against the pair's recorded head angles
         st += ["-p", "continuous:=true", "-p", "rate:=0.0", "-p", "reliable_images:=true", "-p", "use_sim_time:=true",
-               "-p", f"head_state_tolerance:={HEAD_TOLERANCE_REPLAY}",
                "-r", "stereo/verticals:=replay/stereo/verticals", "-r", "pan_tilt/state:=replay/stereo/pan_tilt_state", "-r", "stereo/capture:=replay/stereo/own_capture"]
         nodes = [("stereo", "mobi_stereo.stereo_node", st), ("worldmodel", "mobi_worldmodel.worldmodel_node", wm)]
         if self.fresh_sonar:
@@ -1004,6 +1007,8 @@ class Replayer:
             self._wheels(data)
         else:
             self.pubs[topic].publish(data)
+            if topic == CLOCK:
+                self.clock_ns = stamp
         self.played_to = t
 
     # -------------------------------------------------------------- the run
@@ -1017,6 +1022,7 @@ class Replayer:
         self.odo = Odometry(self.geom, odometry_settings(self.run))
         self.last_wheel = None
         self.k, self.played_to = 0, self.rec.start
+        self.clock_ns = 0                          # the latest /clock published
         self.since_flow = 0
         self.early: set = set()
         self.fed: set = set()
@@ -1065,16 +1071,22 @@ class Replayer:
                     raise Diverged(f"{stop.name}: the head commanded to {self._pan(cmd):.6f}, recorded {v.pan:.6f}")
                 last_pan = v.pan
                 # the world model asks for the view's first capture once it has seen the head
-                # settled: when the pair it got is older (a queued one, which it retakes), the
-                # streams go on to that point first
-                t_settled = settled_at(self.rec, v, *self.head_settle)
+                # settled on states that came after its command: those go to it before the pair,
+                # even when the pair is older (a queued one, which it retakes) or the recorder
+                # logged them late (a loaded recorder logs a burst of them at one time)
+                settle = settled_at(self.rec, self.k, self.clock_ns, v.pan, v.tilt, *self.head_settle)
+                if os.environ.get("MOBI_REPLAY_DEBUG"):
+                    self.log(f"[replay] debug: view at pan {v.pan:.4f}: commanded at clock {self.clock_ns / 1e9:.3f} s, "
+                             + ("no settled head states recorded" if settle is None else
+                                f"settled on the state stamped {self.rec.stream[settle][3] / 1e9:.3f} s, logged "
+                                f"{self.rec.stream[settle][0] / 1e9:.3f} s")
+                             + f"; pairs {[round(_ns(c.header.stamp) / 1e9, 3) for c in v.captures]}")
                 for c in v.captures:
                     last = self.fresh_sonar and stop.scan is not None and v is stop.views[-1] and c is v.captures[-1]
-                    S = _ns(c.header.stamp)
-                    until = t_settled + 1 if c is v.captures[0] and t_settled is not None and t_settled >= S else S
                     # before the stop's scan the odometry goes no further than the scan's start (the
                     # live sonar node's latest odometry may have been older than the last pair)
-                    self.play_to_pair(S, self._scan_steps(stop)[0][0] if last else None, until)
+                    self.play_to_pair(_ns(c.header.stamp), self._scan_steps(stop)[0][0] if last else None,
+                                      settle if c is v.captures[0] else None)
                     self.flow()
                     box = self.expect("capture", f"stereo/capture at pan {v.pan:.4f} ({stop.name})", ignore_pan=last_pan)
                     if self.fresh_sonar and stop.scan is not None and v is stop.views[-1] and c is v.captures[-1]:
@@ -1126,19 +1138,22 @@ class Replayer:
                            sonar="fresh" if self.fresh_sonar else "recorded results", ranges_dropped=self.ranges_dropped, wall_s=wall, sim_s=sim, real_time_factor=sim / wall if wall > 0 else math.inf)
         return self.report
 
-    def play_to_pair(self, S: int, odom_limit: Optional[int] = None, until: Optional[int] = None) -> None:
-        """Before a capture: the streams logged before the pair's stamp (or ``until``, later: where
-        the world model saw the head settled) and every head state stamped up to the pair's stamp
-        that the recorder logged a little later (the worldmodel may have settled on it: a capture
-        takes the next pair to complete, and the pair completes after its tick's state); the pair
-        itself goes out when the capture asks for it."""
+    def play_to_pair(self, S: int, odom_limit: Optional[int] = None, settle: Optional[int] = None) -> None:
+        """Before a capture: the streams logged before the pair's stamp; ahead of the rest, the head
+        states up to the stream index ``settle`` (those the world model settles on: settled_at) and
+        every head state stamped up to the pair's stamp that the recorder logged a little later (the
+        worldmodel may have settled on it: a capture takes the next pair to complete, and the pair
+        completes after its tick's state); the pair itself goes out when the capture asks for it."""
         s = self.rec.stream
-        until = S if until is None else max(S, until)
-        while self.k < len(s) and s[self.k][0] < until and not (
+        while self.k < len(s) and s[self.k][0] < S and not (
                 odom_limit is not None and s[self.k][1] == ODOM and s[self.k][3] > odom_limit):
             self.play_one()
+        for i in range(self.k, self.k if settle is None else min(settle + 1, len(s))):
+            if s[i][1] == STATE and i not in self.early:
+                self.early.add(i)
+                self.pubs[STATE].publish(s[i][2])
         i = self.k
-        while i < len(s) and s[i][0] <= until + LOG_LAG:   # ahead of the rest (odometry, clock): a scan
+        while i < len(s) and s[i][0] <= S + LOG_LAG:   # ahead of the rest (odometry, clock): a scan
             if s[i][1] == STATE and s[i][3] <= S and i not in self.early:   # may start at the pair
                 self.early.add(i)
                 self.pubs[STATE].publish(s[i][2])
@@ -1210,7 +1225,9 @@ def replay(bag: str, out: str = "", domain: Optional[int] = None, timeout: float
     r = Replayer(None, run, outd, dom, timeout, tol, log, fresh_sonar=RANGE in bag.topics)
     r.start_nodes()                                # they start while the bag is read
     try:
-        rec = read_recording(bag, progress=lambda n, tot: log(f"[replay] read {100 * n / tot:.0f} % of the bag"))
+        head_tol = float(node_params(run, "stereo", "mobi_stereo.stereo_node").get("head_state_tolerance", HEAD_TOLERANCE))
+        rec = read_recording(bag, progress=lambda n, tot: log(f"[replay] read {100 * n / tot:.0f} % of the bag"),
+                             head_tol=head_tol)
         if (run_dir / "worldmodel.snapshot.json").is_file():
             try:
                 snap = json.loads((run_dir / "worldmodel.snapshot.json").read_text())
