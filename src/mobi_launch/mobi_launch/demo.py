@@ -233,11 +233,12 @@ def _mission(probe, args, launcher, record: bool, t0: float) -> int:
         print(f"[demo] the launcher exited early with code {launcher.returncode}")
         return 1
     if record:                                 # the bag should hold the run from the start
+        from mobi_bag.replay_offboard import REPLAY_TOPICS
         from mobi_launch.cli import RECORDER_NODE
 
-        def recording() -> bool:
+        def recording() -> bool:     # the truth, and every topic the replay of the bag reads (docs/replay.md)
             return all(any(i.node_name.startswith(RECORDER_NODE) for i in probe.node.get_subscriptions_info_by_topic(t))
-                       for t in ("/odom", "/sim/ground_truth", "/worldmodel/map"))
+                       for t in ("/sim/ground_truth",) + tuple(REPLAY_TOPICS))
         try:
             probe.wait_for(lambda: recording() or launcher.poll() is not None, 60.0, "the recorder")
         except TimeoutError:
