@@ -173,11 +173,16 @@ def test_replay_of_a_short_recorded_run_gives_the_same_map(tmp_path, ros_domain_
     print(f"[t={time.monotonic() - t0:5.1f} s] replayed: real-time factor {rep.get('real_time_factor')}")
     assert not rep["diverged"], rep["diverged"]
     assert [s["name"] for s in rep["stops"]] == ["F_0", "F_1"]
+    # every pair the live world model captured, a retaken one too (a pair queued from before the
+    # head settled: the live run took 3 at F_0 in one of 8 runs at load 20-30), replayed to its edges
+    recorded = {st.name: [ro._ns(c.header.stamp) for v in st.views for c in v.captures]
+                for st in ro.read_recording(run_dir / "bag").stops}
     for s in rep["stops"]:
         assert s["differences"] == [], (s["name"], s["differences"][:5])
         assert s["max_point_difference"] <= 1e-9
         assert all(c["head_equal"] and c["edges_equal"] for c in s["captures"]), s["captures"]
-        assert len(s["captures"]) == len(pans)
+        assert [round(c["stamp"] * 1e9) for c in s["captures"]] == recorded[s["name"]], s["captures"]
+        assert len(s["captures"]) >= len(pans)
     assert rep["stops"][0]["sonar"] is None and rep["stops"][1]["sonar"]["equal"], rep["stops"][1]["sonar"]
     assert rep["sonar"] == "fresh"
     assert rep["snapshot_differences"] == [], rep["snapshot_differences"]
