@@ -1,7 +1,8 @@
 """The robot profile through the real launcher and real processes (sim + base over DDS).
 
-A probe publishes cmd_vel (geometry_msgs/TwistStamped) on a sim-time timer; ``odom`` and
-``sim/ground_truth`` must move as commanded; silence must stop the robot; a base killed with
+A probe publishes cmd_vel (geometry_msgs/TwistStamped): in lockstep as a lockstep participant, on
+the sim's ticks; free running on a sim-time timer. ``odom`` and ``sim/ground_truth`` must move as
+commanded; silence must stop the robot; a base killed with
 SIGKILL must be reported by the launcher with its exit code (and restarted, as the profile says);
 shutdown must leave no process behind. All waits are bounded and event-driven (Probe.wait_for,
 LaunchedRun.wait_for on launcher events).
@@ -23,9 +24,13 @@ pytestmark = [
                        reason="needs mobi_sim.sim_node and mobi_base.base_node (not written yet)"),
 ]
 
-RATE = 2.0        # real-time factor: fast, yet the probe's 20 Hz (sim time) cmd_vel keeps up
+RATE = 2.0        # real-time factor cap in lockstep (the probe's cmd_vel is a participant: any rate works)
+FREE_RATE = 1.0   # free running: real time, so the probe's 20 Hz cmd_vel keeps up on a loaded machine
+CMD_TIMEOUT = 0.1       # [s] the base's cmd_vel watchdog (base.yaml)
+FREE_CMD_TIMEOUT = 0.5  # [s] ... widened for the free-running run
 WAIT = 60.0       # [s] wall bound on any single wait (loaded 2-core machine)
-CMD_PERIOD = 0.05  # [s] sim time between cmd_vel messages (watchdog: base.limits.cmd_timeout 0.15 s)
+CMD_PERIOD = 0.05  # [s] sim time between cmd_vel messages (watchdog: CMD_TIMEOUT)
+PARTICIPANT = "cmd_vel_probe"   # the lockstep run's probe answers the sim's ticks under this name
 
 
 def stamp_s(stamp) -> float:
@@ -44,23 +49,39 @@ def wrap(a: float) -> float:
 
 
 class CmdVel:
-    """Publishes ``twist`` (vx, vy, wz) on cmd_vel every CMD_PERIOD of sim time; None = silence."""
+    """Publishes ``twist`` (vx, vy, wz) on cmd_vel every CMD_PERIOD of sim time; None = silence.
 
-    def __init__(self, probe):
+    With ``participant`` (the lockstep run, the sim started ``--lockstep-with`` that name) the probe
+    is a lockstep participant: it publishes on the sim's ticks, before answering them, so the
+    simulation never runs ahead of its commands however loaded the machine is. Without, on a
+    sim-time timer (the free-running run: real time, as a teleop would)."""
+
+    def __init__(self, probe, participant: str | None = None):
         from geometry_msgs.msg import TwistStamped
         from mobi_common.node_util import RELIABLE_QOS
         self.msg_type = TwistStamped
         self.probe = probe
         self.twist: tuple[float, float, float] | None = None
         self.pub = probe.node.create_publisher(TwistStamped, "cmd_vel", RELIABLE_QOS)
-        self.timer = probe.node.create_timer(CMD_PERIOD, self._tick)
+        self._last_ns = None
+        if participant:
+            from mobi_common.participant import LockstepParticipant
+            self.participant = probe.in_spin(lambda: LockstepParticipant(probe.node, participant, on_tick=self._on_tick))
+        else:
+            self.timer = probe.node.create_timer(CMD_PERIOD, self._tick)
 
-    def _tick(self) -> None:
-        twist = self.twist          # read once: the test thread may change it meanwhile
+    def _on_tick(self, stamp) -> None:
+        ns = stamp.sec * 1_000_000_000 + stamp.nanosec
+        if self._last_ns is None or ns - self._last_ns >= int(CMD_PERIOD * 1e9) or ns < self._last_ns:
+            self._last_ns = ns
+            self._tick(stamp)
+
+    def _tick(self, stamp=None) -> None:
+        twist = self.twist
         if twist is None:
             return
         m = self.msg_type()
-        m.header.stamp = self.probe.node.get_clock().now().to_msg()
+        m.header.stamp = stamp if stamp is not None else self.probe.node.get_clock().now().to_msg()
         m.header.frame_id = "base_link"
         m.twist.linear.x, m.twist.linear.y, m.twist.angular.z = map(float, twist)
         self.pub.publish(m)
@@ -131,43 +152,59 @@ def check_motion(probe, ta: float, tb: float, command) -> None:
 
 @pytest.fixture(params=["lockstep", "free running"])
 def robot(launched, request):
-    """The robot profile at RATE, in lockstep (the default) and free running (``--no-lockstep``:
-    the real-time behaviour, kept and tested on its own)."""
+    """The robot profile in lockstep (the default, at RATE) and free running (``--no-lockstep``, at
+    FREE_RATE: the real-time behaviour, kept and tested on its own). In lockstep the probe's
+    cmd_vel is a lockstep participant too (``--lockstep-with``): the sim waits for it from t = 0,
+    and its sim time is the tick it answers (``stack.now``)."""
     from mobi_common.node_util import SENSOR_QOS
     from nav_msgs.msg import Odometry
-    extra = ["--no-lockstep"] if request.param == "free running" else []
-    stack = launched("robot", rate=RATE, extra_args=extra)
+    lockstep = request.param == "lockstep"
+    if lockstep:
+        stack = launched("robot", rate=RATE, extra_args=["--lockstep-with", PARTICIPANT], use_sim_time=False)
+    else:
+        # the watchdog widened to FREE_CMD_TIMEOUT: a starved probe's late cmd_vel must not read as
+        # silence (the default 0.1 s watchdog is tested in lockstep, where nothing is late)
+        stack = launched("robot", rate=FREE_RATE, extra_args=["--no-lockstep"],
+                         sets=[f"base.limits.cmd_timeout={FREE_CMD_TIMEOUT}"])
+    stack.cmd_timeout = CMD_TIMEOUT if lockstep else FREE_CMD_TIMEOUT
     stack.probe.subscribe("odom", Odometry, SENSOR_QOS)
     stack.probe.subscribe("sim/ground_truth", Odometry, SENSOR_QOS)
+    stack.cmd = CmdVel(stack.probe, PARTICIPANT if lockstep else None)
+    if lockstep:
+        part = stack.cmd.participant
+        stack.now = lambda: stamp_s(part.last_tick) if part.last_tick is not None else 0.0
+    else:
+        stack.now = lambda: sim_now(stack.probe)
     stack.probe.wait_for_messages("odom", 1, WAIT)
     first = stack.probe.wait_for_messages("sim/ground_truth", 1, WAIT)[0]
-    # the probe's own sim clock (its /clock subscription) must be running too: sim_now() below
-    stack.probe.wait_for(lambda: sim_now(stack.probe) >= stamp_s(first.header.stamp), WAIT, "/clock at the probe")
+    # the probe's own view of sim time must be running too: stack.now() below
+    stack.probe.wait_for(lambda: stack.now() >= stamp_s(first.header.stamp), WAIT, "sim time at the probe")
     return stack
 
 
 def test_cmd_vel_moves_odom_and_ground_truth_and_silence_stops(robot):
     probe = robot.probe
-    cmd = CmdVel(probe)
+    cmd = robot.cmd
     probe.wait_for(lambda: cmd.pub.get_subscription_count() > 0, WAIT, "base subscribed to cmd_vel")
     gt, od = "sim/ground_truth", "odom"
 
     # translation (vx, vy) within the base's limits; measure once the acceleration ramp is over
     cmd.twist = (0.30, 0.10, 0.0)
-    t0 = sim_now(probe)
+    t0 = robot.now()
     check_motion(probe, t0 + 1.0, t0 + 4.0, [0.30, 0.10, 0.0])
 
     # rotation in place
     cmd.twist = (0.0, 0.0, 0.5)
-    t1 = sim_now(probe)
+    t1 = robot.now()
     check_motion(probe, t1 + 1.5, t1 + 2.5, [0.0, 0.0, 0.5])
 
-    # silence: the watchdog stops the robot within 0.5 s (sim time)
+    # silence: the watchdog stops the robot within its timeout + 0.4 s (sim time): 0.5 s in lockstep
     cmd.twist = None
-    ts = sim_now(probe)
-    s0_gt, s0_od = wait_sim_time(probe, gt, ts + 0.5, "gt"), wait_sim_time(probe, od, ts + 0.5, "odom")
-    s1_gt, s1_od = wait_sim_time(probe, gt, ts + 1.5, "gt"), wait_sim_time(probe, od, ts + 1.5, "odom")
-    tw = s0_gt.twist.twist        # 0.5 s after the last command: (nearly) stopped already
+    ts = robot.now()
+    stop = robot.cmd_timeout + 0.4
+    s0_gt, s0_od = wait_sim_time(probe, gt, ts + stop, "gt"), wait_sim_time(probe, od, ts + stop, "odom")
+    s1_gt, s1_od = wait_sim_time(probe, gt, ts + stop + 1.0, "gt"), wait_sim_time(probe, od, ts + stop + 1.0, "odom")
+    tw = s0_gt.twist.twist        # that long after the last command: (nearly) stopped already
     assert math.hypot(tw.linear.x, tw.linear.y) < 0.01 and abs(tw.angular.z) < 0.05, tw
     for s0, s1 in ((s0_gt, s1_gt), (s0_od, s1_od)):     # and then it stays put
         d = pose_of(s1) - pose_of(s0)
