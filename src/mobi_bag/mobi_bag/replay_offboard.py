@@ -538,10 +538,11 @@ class Replayer:
         wm += ["-p", f"snapshot:={self.out / 'worldmodel.snapshot.json'}", "-p", "use_sim_time:=true"]
         st = _drop_param(_node_args(self.run, "stereo", "mobi_stereo.stereo_node"),
                          {"continuous", "rate", "reliable_images", "use_sim_time"})
-        # every pair is processed as it arrives; the trigger is the replayer's (its capture serves
-        # the recorded pair), the node's own capture is moved aside; its verticals go through the
-        # replayer, which checks them against the pair's recorded head angles
-        st += ["-p", "continuous:=true", "-p", "rate:=0.0", "-p", "reliable_images:=true", "-p", "use_sim_time:=true",
+        # the trigger is the replayer's (its capture serves the recorded pair); the node's own
+        # capture, moved aside, is called by the replayer for each pair it publishes (its answer
+        # says when the node had no head state near the pair: then the pair goes again); its
+        # verticals go through the replayer, which checks them against the recorded head angles
+        st += ["-p", "continuous:=false", "-p", "rate:=0.0", "-p", "reliable_images:=true", "-p", "use_sim_time:=true",
                "-r", "stereo/verticals:=replay/stereo/verticals", "-r", "pan_tilt/state:=replay/stereo/pan_tilt_state", "-r", "stereo/capture:=replay/stereo/own_capture"]
         nodes = [("stereo", "mobi_stereo.stereo_node", st), ("worldmodel", "mobi_worldmodel.worldmodel_node", wm)]
         if self.fresh_sonar:
@@ -607,6 +608,8 @@ class Replayer:
                      LEFT_INFO: node.create_publisher(CameraInfo, "stereo/left/camera_info", rel(4)),
                      RIGHT_INFO: node.create_publisher(CameraInfo, "stereo/right/camera_info", rel(4))}
         self.vert_pub = node.create_publisher(VerticalEdgeArray, "stereo/verticals", rel(20))
+        self.own_capture = node.create_client(Trigger, "replay/stereo/own_capture", callback_group=g)
+        self.Trigger = Trigger
         node.create_subscription(JointState, "pan_tilt/command", lambda m: self.events.put(("command", m)), rel(50),
                                  callback_group=g)
         node.create_subscription(VerticalEdgeArray, "replay/stereo/verticals", self._on_verticals, rel(50),
@@ -813,8 +816,11 @@ class Replayer:
         tail = [self.rec.states[i][1] for i in feed[-STEREO_STATES:]]
         head_ok = bool(feed)
         # the stereo node takes the pair's images and the head states on separate subscriptions:
-        # when it took the pair before the last states, its verticals carry other head angles;
-        # they are not handed on, and the pair goes again (the states have arrived meanwhile)
+        # when it took the pair before the last states, it had no state near it (its capture says
+        # so) or its verticals carry other head angles (not handed on); the pair goes again (the
+        # states have arrived meanwhile). A capture request it took after the images waits for
+        # the next pair (capture_timeout) and fails: again too.
+        got = None
         for attempt in range(RETAKES):
             with self._cond:
                 n0 = len(self._verticals)
@@ -824,14 +830,23 @@ class Replayer:
             for d in tail:
                 self.pubs[STEREO_STATE].publish(d)
             self.flow("stereo")                  # the states in before the images
+            fut = self.own_capture.call_async(self.Trigger.Request())
+            self.flow("stereo")                  # the capture request in before the images
             self.pubs[LEFT].publish(self.rec.images[S][LEFT])
             self.pubs[RIGHT].publish(self.rec.images[S][RIGHT])
+            answer = self.wait_future(fut, f"the fresh stereo node's capture of the pair stamped {S / 1e9:.3f} s")
+            if not answer.success:
+                if os.environ.get("MOBI_REPLAY_DEBUG"):
+                    self.log(f"[replay] debug: pair {S / 1e9:.3f}: the stereo node's capture: {answer.message}; again")
+                continue
             got = self.wait(lambda: next((v for v in self._verticals[n0:] if _ns(v.header.stamp) == S), None),
                             f"verticals of the pair stamped {S / 1e9:.3f} s from the fresh stereo node")
             if (float(got.pan), float(got.tilt)) == want or not head_ok:
                 break
             if os.environ.get("MOBI_REPLAY_DEBUG"):
                 self.log(f"[replay] debug: pair {S / 1e9:.3f}: head ({got.pan!r}, {got.tilt!r}), recorded {want}; again")
+        if got is None:
+            raise Diverged(f"the fresh stereo node took no verticals of the pair stamped {S / 1e9:.3f} s in {RETAKES} captures")
         self.retakes += attempt
         self.feed_stereo(self.next_prefix.get(S, []))      # the next pair's states, well ahead of it
         self.vert_pub.publish(got)
@@ -1166,6 +1181,7 @@ class Replayer:
                     and p[STATE].get_subscription_count() >= 1 and p[STEREO_STATE].get_subscription_count() >= 1 and p[ODOM].get_subscription_count() >= 1
                     and p[CLOCK].get_subscription_count() >= 2 and self.vert_pub.get_subscription_count() >= 1
                     and self.node.count_publishers("pan_tilt/command") >= 1 and self.sense.server_is_ready()
+                    and self.own_capture.service_is_ready()
                     and (not self.fresh_sonar or (p[RANGE].get_subscription_count() >= 1
                                                   and p[ODOM].get_subscription_count() >= 2)))
         deadline = time.monotonic() + max(self.timeout, 60.0)
