@@ -77,11 +77,16 @@ def test_stop_and_sense_along_the_hallway_beats_odometry(launched):
         assert h.accepted, what
         return probe.wait_for_future(probe.in_spin(h.get_result_async), timeout, f"{what} result").result
 
-    def still_truth():
-        """Ground truth once the robot is at rest (two messages 0.1 s of sim time apart agree)."""
+    def ns(stamp) -> int:
+        return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+    def still_truth(after: int = -1):
+        """Ground truth once the robot is at rest (two messages 0.1 s of sim time apart agree),
+        stamped at or after ``after`` [ns, sim] (a loaded probe's newest truth can still be from
+        before the leg: seen at load 25, the stop's truth 1.2 m behind)."""
         def at_rest():
             buf = probe.messages["sim/ground_truth"]
-            if len(buf) < 2:
+            if len(buf) < 2 or ns(buf[-1].header.stamp) < after:
                 return None
             a, b = buf[-1], buf[-6] if len(buf) >= 6 else buf[0]
             if np.allclose(_pose(a), _pose(b), atol=1e-5) and math.hypot(a.twist.twist.linear.x, a.twist.twist.linear.y) < 1e-3:
@@ -90,9 +95,12 @@ def test_stop_and_sense_along_the_hallway_beats_odometry(launched):
         return probe.wait_for(at_rest, WAIT, "the robot at rest")[0]
 
     truth, priors, posts, results = [], [], [], []
+    leg_end = -1
     for k in range(STOPS):
         if k > 0:                              # drive the next leg on odometry, as the robot knows it
-            here = _pose(probe.last("odom"))
+            # odometry of the robot at rest (after the last leg ended: the probe's newest may be older)
+            here = _pose(probe.wait_for(lambda: probe.last("odom") if ns(probe.last("odom").header.stamp) >= leg_end
+                                        else None, WAIT, "odom after the last leg"))
             c, s = math.cos(here[2]), math.sin(here[2])
             target = here + np.array([SPACING * c, SPACING * s, 0.0])
             g = FollowPath.Goal(frame_id="odom", mode=FollowPath.Goal.MODE_SMOOTH_DRIVER,
@@ -102,7 +110,8 @@ def test_stop_and_sense_along_the_hallway_beats_odometry(launched):
                         Pose2D(x=float(target[0]), y=float(target[1]), theta=float(here[2]))]
             r = goal(follow, authority.sign_goal(signer, g), f"leg {k}")
             assert r.outcome == FollowPath.Result.OUTCOME_SUCCEEDED, r.message
-        truth.append(still_truth())
+            leg_end = ns(r.end_time)
+        truth.append(still_truth(leg_end))
         pans = PANS if k % 2 == 0 else PANS[::-1]
         r = goal(sense, Sense.Goal(use_stereo=True, use_sonar=False, pan_angles=pans), f"sense {k}")
         assert r.success, r.message
