@@ -513,6 +513,9 @@ class Replayer:
                  log=print, fresh_sonar: bool = True):
         self.rec, self.run, self.out, self.domain, self.timeout, self.tol, self.log = rec, run, out, domain, timeout, tol, log
         self.events: "queue.Queue" = queue.Queue()
+        self._ask_lock = threading.Lock()
+        self._new_frame_box = None                 # the last base/new_frame call with an id (resends)
+        self.resends = 0
         self.maps: list = []
         self._cond = threading.Condition()
         self._verticals: list = []
@@ -716,8 +719,24 @@ class Replayer:
 
     def _ask(self, kind: str, req, resp):
         """A request of a fresh node to the robot side: handed to the main thread, which answers it
-        in the recorded order."""
-        box = {"req": req, "resp": resp, "done": threading.Event()}
+        in the recorded order. A ``base/new_frame`` resend (the ``request_id`` of the last call: the
+        world model sends it again while unanswered) is answered as the base does: the first call's
+        answer again, with no new event (no new frame)."""
+        rid = getattr(req, "request_id", 0) if kind == "new_frame" else 0
+        with self._ask_lock:
+            first = self._new_frame_box if rid and self._new_frame_box and self._new_frame_box["id"] == rid else None
+            if first is None:
+                box = {"req": req, "resp": resp, "done": threading.Event(), "id": rid}
+                if rid:
+                    self._new_frame_box = box
+        if first is not None:
+            self.resends += 1
+            if first["done"].wait(self.timeout + 5):
+                r = first["resp"]
+                resp.success, resp.message, resp.transform = r.success, r.message + " (answered again)", r.transform
+            else:
+                resp.success, resp.message = False, "the replayer did not answer"
+            return resp
         self.events.put((kind, box))
         if not box["done"].wait(self.timeout + 5):
             resp.success, resp.message = False, "the replayer did not answer"
@@ -1149,7 +1168,8 @@ class Replayer:
         sim = (self.rec.stops[-1].map_t - self.rec.start) / 1e9
         self.report.update(new_frame_from="the bag's worldmodel/new_frame" if self.new_frame_check else
                            "the base's odometry over the recorded wheels/state",
-                           new_frame_odometry_difference=max(self.new_frame_check, default=None), retakes=self.retakes,
+                           new_frame_odometry_difference=max(self.new_frame_check, default=None), new_frame_resends=self.resends,
+                           retakes=self.retakes,
                            sonar="fresh" if self.fresh_sonar else "recorded results", ranges_dropped=self.ranges_dropped, wall_s=wall, sim_s=sim, real_time_factor=sim / wall if wall > 0 else math.inf)
         return self.report
 

@@ -98,6 +98,38 @@ def test_a_bag_with_other_views_than_the_snapshot_is_refused():
     ro.check_views(rec, snap, "the bag")           # the same views: no error
 
 
+def test_a_new_frame_resend_is_answered_again_without_a_second_call():
+    """The world model sends base/new_frame again while unanswered (same request_id): the replayer,
+    like the base, answers the resend with the first call's answer and asks its main loop once."""
+    import threading
+
+    from mobi_interfaces.srv import NewFrame
+    rp = ro.Replayer(None, None, None, 0, timeout=10.0, tol=1e-9)
+    out = {}
+
+    def call(key, rid):
+        out[key] = rp._ask("new_frame", NewFrame.Request(name="F_1", request_id=rid), NewFrame.Response())
+    first = threading.Thread(target=call, args=("first", 41))
+    first.start()
+    kind, box = rp.events.get(timeout=10.0)              # the main loop gets the first call ...
+    again = threading.Thread(target=call, args=("again", 41))
+    again.start()                                       # ... a resend arrives before it answers
+    box["resp"].success, box["resp"].message = True, "F_0 -> F_1"
+    box["resp"].transform.x = 1.25
+    box["done"].set()
+    first.join(10.0)
+    again.join(10.0)
+    assert kind == "new_frame" and rp.events.empty() and rp.resends == 1
+    assert out["first"].transform.x == out["again"].transform.x == 1.25
+    assert out["again"].success and out["again"].message == "F_0 -> F_1 (answered again)"
+    t = threading.Thread(target=call, args=("next", 42))  # another id: a new call for the main loop
+    t.start()
+    kind, box = rp.events.get(timeout=10.0)
+    box["done"].set()
+    t.join(10.0)
+    assert kind == "new_frame" and box["req"].request_id == 42
+
+
 def check_demo_replay(run_dir) -> dict:
     """Replay ``run_dir``/bag (the demo's) into fresh nodes: the same map as the live run. Returns
     the report (its speed is measured by bench/replay_rtf.py, not asserted here)."""
