@@ -464,9 +464,7 @@ class WorldModelNode(Node):
             raise SenseFailed(f"{what}: service {client.srv_name} not available")
         try:
             return call_service(client, request, max(0.1, timeout - (time.monotonic() - t0)), resend)
-        except TimeoutError as e:
-            raise SenseFailed(f"{what}: {e}") from None
-        except Exception as e:                 # the call's own failure (e.g. the client was destroyed)
+        except Exception as e:                 # no answer in time, or the call's own failure
             raise SenseFailed(f"{what}: {e}") from None
 
     # ------------------------------------------------------------------ sense
