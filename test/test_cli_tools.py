@@ -112,7 +112,13 @@ def sim0(tmp_path_factory, ros_domain_id):
 def robot1(tmp_path_factory, ros_domain_id):
     # a domain of its own, so nothing of the first stack can linger in this one's graph; from the
     # upper range (215..232), which pick_domain_id never gives another test session
-    stack = _start("robot", 1.0, tmp_path_factory.mktemp("cli") / "robot_rate1", 215 + ros_domain_id % 18)
+    # At rate 1 the robot runs free against the wall clock, and the action tool's 10 Hz link
+    # heartbeats are timed by the tool's own process. On a loaded machine (CI at load ~25) that
+    # process was once starved past the base's 1 s link watchdog, which rightly stopped the goal
+    # (a CI failure of send_goal). These tests are about the tools, and the watchdog has its own
+    # tests (test_base_autonomy, test_two_hosts), so the silence allowed here is 5 s.
+    stack = _start("robot", 1.0, tmp_path_factory.mktemp("cli") / "robot_rate1", 215 + ros_domain_id % 18,
+                   ["--set", "base.safety.link_timeout=5.0"])
     yield stack
     _stop(stack)
 
