@@ -61,3 +61,5 @@ worldmodel:
       state_beyond: 0.35          # ... echo this far beyond the door plane: open [m]
       min_votes: 2                # ... votes needed, with a 2:1 majority
       recess: 0.07                # nominal door recess: the panel's distance behind the face [m]
+      door_faces: true            # a found door's jamb faces are a piece of its wall, and sonar lines behind that face
+      #                             within its span (a closed door's panel) are left out of the wall (a second pass)

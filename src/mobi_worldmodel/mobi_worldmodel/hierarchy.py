@@ -80,6 +80,9 @@ class HierarchySettings:
     state_beyond: float = 0.35          # [m] echo this far beyond the door plane: open
     min_votes: int = 2
     recess: float = 0.07                # [m] nominal door recess (the panel's distance behind the face)
+    door_faces: bool = True             # a found door's jamb faces are a piece of its wall, and sonar
+    #                                     pieces behind that face within its span (a closed door's
+    #                                     panel) are left out of the wall (second pass of ``build``)
 
 
 @dataclass
@@ -186,6 +189,9 @@ class Door:
     votes: Tuple[int, int] = (0, 0)     # (open, closed)
     hall: int = 0
     name: str = ""
+    # the front-most edges of each jamb: (mean, 2x2 covariance) in map, or None when a jamb was
+    # seen only behind the face (no face line from this door)
+    faces: Optional[Tuple[Tuple[np.ndarray, np.ndarray], Tuple[np.ndarray, np.ndarray]]] = None
 
     @property
     def values(self) -> np.ndarray:
@@ -238,27 +244,96 @@ def _se2_apply(X, p) -> np.ndarray:
     return np.array([X[0] + c * p[0] - s * p[1], X[1] + s * p[0] + c * p[1]])
 
 
-def fuse_walls(stops: Sequence[Stop], s: HierarchySettings = HierarchySettings()) -> List[Wall]:
-    """Carry every scan line into map and fuse those of one wall (module docstring).
-
-    Agglomerative, so the result does not depend on the order of the stops: the pair of pieces
-    with the smallest Mahalanobis distance that passes the gate and the gap test is fused, until
-    no pair does."""
+def _scan_pieces(stops: Sequence[Stop], s: HierarchySettings) -> List[dict]:
+    """Every scan line within ``max_line_range`` carried into map, oriented away from its robot;
+    ``key`` = (stop index, line index), ``mid`` = the middle of what it saw, in map."""
     Q = np.diag([s.line_sigma_rho ** 2, s.line_sigma_alpha ** 2])
     pieces: List[dict] = []
     for k, st in enumerate(stops):
         viewer = np.asarray(st.pose[:2], float)
-        for ln in st.lines:
+        for li, ln in enumerate(st.lines):
             r, a, C = line_to_map(ln.rho, ln.alpha, ln.cov, st.pose, st.cov)
             r, a = _orient(r, a, viewer)   # flipping to (-rho, alpha + pi) keeps the covariance
             n = np.array([math.cos(a), math.sin(a)])
             if r - float(n @ viewer) > s.max_line_range:
                 continue
             t = np.array([-n[1], n[0]])
-            u = sorted((float(_se2_apply(st.pose, ln.p0) @ t), float(_se2_apply(st.pose, ln.p1) @ t)))
+            e0, e1 = _se2_apply(st.pose, ln.p0), _se2_apply(st.pose, ln.p1)
+            u = sorted((float(e0 @ t), float(e1 @ t)))
             Cq = C + Q
             pieces.append({"rho": r, "alpha": a, "cov": Cq, "info": np.linalg.inv(Cq), "u": u, "stops": {k}, "n": 1,
-                           "corner": ln.may_be_corner})
+                           "corner": ln.may_be_corner, "door": False, "key": (k, li), "mid": 0.5 * (e0 + e1)})
+    return pieces
+
+
+def door_face_piece(door: "Door", s: HierarchySettings = HierarchySettings()) -> Optional[dict]:
+    """The wall face a door's jambs give: the line through the front-most edges of its two jambs,
+    normal as the door's (away from the robot), with the covariance propagated from the two face
+    points' (independent) and the per-line model error; None without both faces."""
+    if door.faces is None:
+        return None
+    (pa, Ca), (pb, Cb) = door.faces
+
+    def line(x: np.ndarray) -> np.ndarray:
+        a_, b_ = x[:2], x[2:]
+        t = (b_ - a_) / float(np.linalg.norm(b_ - a_))
+        n = np.array([t[1], -t[0]])
+        if float(n @ door.normal) < 0:
+            n = -n
+        return np.array([float(n @ (0.5 * (a_ + b_))), math.atan2(n[1], n[0])])
+
+    x0 = np.concatenate([np.asarray(pa, float), np.asarray(pb, float)])
+    if float(np.linalg.norm(x0[2:] - x0[:2])) < s.door_width[0]:
+        return None
+    z = line(x0)
+    J = np.zeros((2, 4))
+    for k in range(4):
+        h = 1e-6
+        q = x0.copy()
+        q[k] += h
+        d = line(q) - z
+        d[1] = wrap(d[1])
+        J[:, k] = d / h
+    Cx = np.zeros((4, 4))
+    Cx[:2, :2], Cx[2:, 2:] = Ca, Cb
+    C = J @ Cx @ J.T + np.diag([s.line_sigma_rho ** 2, s.line_sigma_alpha ** 2])
+    C = 0.5 * (C + C.T)
+    t = np.array([-math.sin(z[1]), math.cos(z[1])])
+    u = sorted((float(x0[:2] @ t), float(x0[2:] @ t)))
+    return {"rho": float(z[0]), "alpha": float(z[1]), "cov": C, "info": np.linalg.inv(C), "u": u, "stops": set(),
+            "n": 1, "corner": False, "door": True, "key": ("door", door.id), "mid": 0.5 * (x0[:2] + x0[2:])}
+
+
+def door_panels(doors: Sequence["Door"], pieces: Sequence[dict], s: HierarchySettings = HierarchySettings()
+                ) -> set:
+    """Keys of the scan pieces that are a door's panel, not its wall: parallel to the door's wall
+    (within ``max_dalpha``), the middle of what they saw within the door's span, and behind its
+    face (through the door's centre) by more than ``face_tol`` and at most ``behind`` (a closed
+    door's recess)."""
+    out = set()
+    for d in doors:
+        n = np.asarray(d.normal, float)
+        t = np.array([-n[1], n[0]])
+        a = math.atan2(n[1], n[0])
+        for p in pieces:
+            if p["door"] or abs(wrap(p["alpha"] - a)) > s.max_dalpha:
+                continue
+            behind = float(n @ (p["mid"] - d.centre))
+            if abs(float(t @ (p["mid"] - d.centre))) <= 0.5 * d.width and s.face_tol < behind <= s.behind:
+                out.add(p["key"])
+    return out
+
+
+def fuse_walls(stops: Sequence[Stop], s: HierarchySettings = HierarchySettings(), extra: Sequence[dict] = (),
+               exclude: frozenset = frozenset()) -> List[Wall]:
+    """Carry every scan line into map and fuse those of one wall (module docstring).
+
+    Agglomerative, so the result does not depend on the order of the stops: the pair of pieces
+    with the smallest Mahalanobis distance that passes the gate and the gap test is fused, until
+    no pair does. ``extra``: pieces already in map (a door's face, ``door_face_piece``); a wall
+    with a door in it is a wall however little of it was seen. ``exclude``: keys of scan pieces
+    to leave out (``door_panels``)."""
+    pieces = [p for p in _scan_pieces(stops, s) if p["key"] not in exclude] + [dict(p) for p in extra]
 
     def distance(p, q) -> float:
         da = wrap(p["alpha"] - q["alpha"])
@@ -277,7 +352,7 @@ def fuse_walls(stops: Sequence[Stop], s: HierarchySettings = HierarchySettings()
         x = np.linalg.solve(I, p["info"] @ np.array([p["rho"], p["alpha"]]) + q["info"] @ np.array([q["rho"], a_u]))
         return {"rho": float(x[0]), "alpha": wrap(float(x[1])), "info": I, "cov": np.linalg.inv(I),
                 "u": [min(p["u"][0], q["u"][0]), max(p["u"][1], q["u"][1])], "stops": p["stops"] | q["stops"],
-                "n": p["n"] + q["n"], "corner": p["corner"] and q["corner"]}
+                "n": p["n"] + q["n"], "corner": p["corner"] and q["corner"], "door": p["door"] or q["door"]}
 
     n = len(pieces)
     D = np.full((n, n), np.inf)
@@ -300,7 +375,7 @@ def fuse_walls(stops: Sequence[Stop], s: HierarchySettings = HierarchySettings()
     for w, ok in zip(pieces, alive):
         if not ok:
             continue
-        if w["u"][1] - w["u"][0] < s.min_wall_length or (len(w["stops"]) < 2 and w["corner"]):
+        if not w["door"] and (w["u"][1] - w["u"][0] < s.min_wall_length or (len(w["stops"]) < 2 and w["corner"])):
             continue
         out.append(Wall(id=len(out) + 1, rho=w["rho"], alpha=w["alpha"], cov=0.5 * (w["cov"] + w["cov"].T),
                         u=(w["u"][0], w["u"][1]), stops=w["stops"], lines=w["n"]))
@@ -477,11 +552,19 @@ def find_doors(walls: Sequence[Wall], points: Dict[int, Tuple[np.ndarray, np.nda
             c = w.point(uc) + d_face * w.normal
             var_u = 0.25 * (a["var"] + b["var"])
             C = var_u * np.outer(w.tangent, w.tangent) + var_n * np.outer(w.normal, w.normal)
+            faces = []
+            for jmb in (a, b):             # each jamb's front-most edges, information-weighted
+                fr = [points[it[2]] for it in jmb["items"] if it[3] < d_min + s.face_tol]
+                if not fr:
+                    break
+                infos = [np.linalg.inv(np.asarray(Cp, float) + 1e-10 * np.eye(2)) for _, Cp in fr]
+                P = np.linalg.inv(sum(infos))
+                faces.append((P @ sum(I @ np.asarray(q, float) for I, (q, _) in zip(infos, fr)), 0.5 * (P + P.T)))
             doors.append(Door(id=0, wall=w.id, centre=c, cov=C, width=float(b["u"] - a["u"]),
                               jambs=(w.point(a["u"]) + d_face * w.normal, w.point(b["u"]) + d_face * w.normal),
                               points=a["pids"] + b["pids"], normal=w.normal.copy(),
                               width_var=a["var"] + b["var"], along_width_cov=0.5 * (b["var"] - a["var"]),
-                              tangent=w.tangent))
+                              tangent=w.tangent, faces=tuple(faces) if len(faces) == 2 else None))
             claimed.update(a["pids"] + b["pids"])
     return doors
 
@@ -628,12 +711,31 @@ def build(stops: Sequence[Stop], points: Dict[int, Tuple[np.ndarray, np.ndarray]
           plan_doors: Sequence[PlanDoor] = (), building: str = "") -> Hierarchy:
     """The whole hierarchy from the stops' sonar and the map's points, named from the plan."""
     viewers = [np.asarray(st.pose[:2], float) for st in stops]
-    walls = fuse_walls(stops, s)
-    halls = find_halls(walls, viewers, s)
-    h = Hierarchy(walls=walls, halls=halls, doors=[], building=building)
-    aligned = name_halls(h, plan_halls) if plan_halls else []
-    sketch = [sketch_support(ph, side, s) for ph in aligned for side in (1.0, -1.0)]
-    h.doors = find_doors(walls, points, s, viewers, sketch)
+
+    def layers(extra=(), exclude=frozenset()) -> Tuple[Hierarchy, list]:
+        walls = fuse_walls(stops, s, extra, exclude)
+        h = Hierarchy(walls=walls, halls=find_halls(walls, viewers, s), doors=[], building=building)
+        aligned = name_halls(h, plan_halls) if plan_halls else []
+        sketch = [sketch_support(ph, side, s) for ph in aligned for side in (1.0, -1.0)]
+        h.doors = find_doors(walls, points, s, viewers, sketch)
+        return h, aligned
+
+    h, aligned = layers()
+    seen = {(0, frozenset())}
+    for _ in range(3 if s.door_faces else 0):
+        # again with the doors' faces as pieces of their walls and their panels out of them (a
+        # closed door's recessed panel fused in moves the wall by the recess, and a door's front
+        # edges may then fall outside the wall's band); until nothing changes, three times at most
+        for k, d in enumerate(h.doors):
+            d.id = -(k + 1)                # keys of the face pieces within this pass
+        extra = [p for p in (door_face_piece(d, s) for d in h.doors) if p is not None]
+        panels = frozenset(door_panels(h.doors, _scan_pieces(stops, s), s))
+        key = (len(extra), panels)
+        if key in seen:
+            break
+        seen.add(key)
+        h, aligned = layers(extra, panels)
+    walls, halls = h.walls, h.halls
     for d in h.doors:
         d.state, o, c = door_state(d, door_line(d), stops, s)
         d.votes = (o, c)

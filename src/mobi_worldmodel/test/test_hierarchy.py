@@ -187,3 +187,79 @@ def test_names_come_from_the_plan_where_the_geometry_agrees():
     h2 = H.build(stops, pts, plan_halls=[H.PlanHall("corridor_9", np.array([5.0, -5.0]), np.array([5.0, 5.0]), 2.0)],
                  plan_doors=[])
     assert all(not x.name for x in h2.halls)
+
+
+def _piece(stop_xy, y_wall, x_mid, sigma_rho, sigma_alpha=math.radians(1.5), length=0.14, corner=False):
+    """A sonar line of a stop at (x, y, 0) of map: the wall y = y_wall seen around x_mid."""
+    sx, sy = stop_xy
+    sgn = 1.0 if y_wall > sy else -1.0
+    rho = abs(y_wall - sy)
+    C = np.diag([sigma_rho ** 2, sigma_alpha ** 2])
+    p0 = np.array([x_mid - sx - length / 2, y_wall - sy])
+    p1 = np.array([x_mid - sx + length / 2, y_wall - sy])
+    return H.ScanLine(rho, sgn * math.pi / 2, C, p0, p1, corner)
+
+
+def test_a_closed_doors_recessed_panel_is_not_its_wall_and_the_door_face_is():
+    """A 2 m hall (y = -1..1 of map) with a closed door in its north wall at x = 1.05..1.95,
+    its panel recessed 7 cm. The north wall's sonar: a face piece at x = 0 that may be a corner
+    (so it is no wall alone), the panel seen from the stop in front of the door, and one far
+    piece at x = 4. Fused, the panel moves the wall by its recess and the hall is 3-4 cm too wide
+    (the two_doors lab missions before the door faces were used); with the door's jamb faces as a
+    piece of the wall and the panel left out, the width is right."""
+    C_pose = np.diag([0.005 ** 2, 0.005 ** 2, math.radians(0.3) ** 2])
+    s0 = H.Stop(pose=np.array([0.0, 0.0, 0.0]), cov=C_pose, lines=[
+        _piece((0, 0), -1.0, 0.0, 0.004), _piece((0, 0), 1.0, 0.0, 0.004, corner=True)])
+    s1 = H.Stop(pose=np.array([1.5, 0.0, 0.0]), cov=C_pose, lines=[
+        _piece((1.5, 0), -1.0, 1.5, 0.004), _piece((1.5, 0), 1.07, 1.5, 0.03)])
+    s2 = H.Stop(pose=np.array([4.0, 0.0, 0.0]), cov=C_pose, lines=[
+        _piece((4.0, 0), -1.0, 4.0, 0.004), _piece((4.0, 0), 1.0, 4.0, 0.12)])
+    rng = np.random.default_rng(11)
+    sig = 0.008
+    edges = [(1.05, 1.0), (1.05, 1.07), (1.95, 1.0), (1.95, 1.07)]    # jamb faces and recess corners
+    pts = {k: (np.array(p) + rng.normal(0.0, sig, 2), np.eye(2) * sig ** 2) for k, p in enumerate(edges)}
+    stops = [s0, s1, s2]
+    import dataclasses
+    before = H.build(stops, pts, dataclasses.replace(H.HierarchySettings(), door_faces=False))
+    after = H.build(stops, pts)
+    assert len(before.halls) == 1 and before.halls[0].width - 2.0 > 0.02, [h.width for h in before.halls]
+    assert len(after.halls) == 1
+    h = after.halls[0]
+    assert abs(h.width - 2.0) < 0.015, h.width
+    assert abs(math.degrees(h.direction)) < 0.5
+    north = next(w for w in after.walls if w.id in h.parts and w.alpha > 0)
+    assert north.rho == pytest.approx(1.0, abs=0.015)
+    # the panel piece is what was left out, and the door is found on the face
+    panels = H.door_panels(after.doors, H._scan_pieces(stops, H.HierarchySettings()))
+    assert panels == {(1, 1)}
+    d = next(x for x in after.doors if abs(x.centre[0] - 1.5) < 0.1)
+    assert d.centre[1] == pytest.approx(1.0, abs=0.015) and d.faces is not None
+
+
+def test_a_door_alone_makes_its_wall_and_with_the_opposite_wall_a_hall():
+    """A branch whose west wall the sonar never saw (a corner at its foot and an open door along
+    it): the open door's jamb faces at x = 0 of map, y = 2.05..2.95, are that wall, and with the
+    east wall (x = 2) the branch is found, 2 m wide, running along y."""
+    C_pose = np.diag([0.005 ** 2, 0.005 ** 2, math.radians(0.3) ** 2])
+
+    def east(stop_y, y_mid):             # the wall x = 2 seen from (1, stop_y), heading 0
+        C = np.diag([0.004 ** 2, math.radians(1.0) ** 2])
+        p0, p1 = np.array([1.0, y_mid - stop_y - 0.07]), np.array([1.0, y_mid - stop_y + 0.07])
+        return H.ScanLine(1.0, 0.0, C, p0, p1, False)
+    stops = [H.Stop(pose=np.array([1.0, 1.0, 0.0]), cov=C_pose, lines=[east(1.0, 1.0)]),
+             H.Stop(pose=np.array([1.0, 3.0, 0.0]), cov=C_pose, lines=[east(3.0, 3.0)])]
+    rng = np.random.default_rng(12)
+    sig = 0.008
+    edges = [(0.0, 2.05), (-0.07, 2.05), (0.0, 2.95), (-0.07, 2.95)]
+    pts = {k: (np.array(p) + rng.normal(0.0, sig, 2), np.eye(2) * sig ** 2) for k, p in enumerate(edges)}
+    # the plan's sketch of the branch (10 cm and 1 deg off) is where the door is looked for
+    ph = [H.PlanHall("branch", np.array([1.1, -0.5]), np.array([1.1 + 6.5 * math.tan(math.radians(1.0)), 6.0]), 2.0)]
+    import dataclasses
+    assert not H.build(stops, pts, dataclasses.replace(H.HierarchySettings(), door_faces=False), plan_halls=ph).halls
+    h = H.build(stops, pts, plan_halls=ph)
+    assert len(h.halls) == 1, [(w.rho, math.degrees(w.alpha)) for w in h.walls]
+    assert h.halls[0].name == "branch"
+    hall = h.halls[0]
+    assert abs(hall.width - 2.0) < 0.02
+    assert abs(abs(math.degrees(hall.direction)) - 90.0) < 1.5
+    assert len(h.doors) == 1 and abs(h.doors[0].width - 0.9) < 0.03
