@@ -55,6 +55,105 @@ def test_demo_as_the_readme_gives_it(tmp_path):
     print(f"[demo test] the demo's bag replayed to the same map at {rep['real_time_factor']:.1f}x real time")
 
 
+def test_demo_stopped_by_sigterm_stops_its_stack(tmp_path):
+    """``timeout``, a CI job's cancel or an experiment being stopped send SIGTERM, not SIGINT: the
+    demo must stop its launcher then too, and leave no node running (a CI run once had a killed
+    experiment's stack go on beside the next test)."""
+    import signal
+    import sys
+    import threading
+    import time
+
+    import yaml
+
+    from mobi_launch.harness import leftover_processes, process_alive, wait_gone
+    run_dir = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "mobi_launch.cli", "demo", "--run-dir", str(run_dir), "--no-report"],
+                            cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    lines: list = []
+    started = threading.Event()
+
+    def read():
+        for ln in proc.stdout:
+            lines.append(ln)
+            if ln.startswith("[launcher]") and "nodes started" in ln:
+                started.set()
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
+    try:
+        assert started.wait(180), "".join(lines[-40:])
+        info = yaml.safe_load((run_dir / "run.yaml").read_text())
+        launcher = int(info["launcher_pid"])
+        pids = {p for n in info["nodes"].values() for p in (n.get("pids") or []) if p}
+        pgids = {n["pgid"] for n in info["nodes"].values() if n.get("pgid")}
+        assert pids and process_alive(launcher)
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=120) == 128 + signal.SIGTERM, "".join(lines[-40:])
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    reader.join(10)
+    out = "".join(lines)
+    assert "[demo] SIGTERM: stopping the stack" in out, out[-3000:]
+    assert wait_gone(launcher, 30.0), out[-3000:]
+    deadline = time.monotonic() + 30.0
+    while leftover_processes(pids, pgids) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not leftover_processes(pids, pgids), (leftover_processes(pids, pgids), out[-3000:])
+    assert "received SIGINT" in (run_dir / "run.yaml").read_text()   # stopped as Ctrl-C stops it
+
+
+def test_experiment_stopped_by_sigterm_stops_the_running_demo(tmp_path):
+    """The missions experiment killed with SIGTERM stops the demo it is running (which stops its
+    stack), keeps what it wrote, and exits 130."""
+    import signal
+    import sys
+    import time
+
+    import yaml
+
+    from mobi_launch.harness import leftover_processes, wait_gone
+    out = tmp_path / "exp"
+    proc = subprocess.Popen([sys.executable, "-m", "mobi_launch.cli", "experiment", "missions", "--worlds",
+                             "default_hallway", "--goals", "office_105", "--seeds", "1", "--modes", "merge",
+                             "--out", str(out)], cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    run_yaml = out / "default_hallway" / "office_105" / "seed1-merge" / "run.yaml"
+
+    def running():
+        try:
+            info = yaml.safe_load(run_yaml.read_text()) or {}
+        except (OSError, yaml.YAMLError):
+            return None
+        nodes = info.get("nodes") or {}
+        up = nodes and all(n.get("pids") for n in nodes.values()) and info.get("state") == "running"
+        return info if up else None
+    try:
+        deadline = time.monotonic() + 180.0
+        info = None
+        while info is None and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.2)
+            info = running()
+        assert info is not None, "the experiment's demo never had its stack running"
+        launcher = int(info["launcher_pid"])
+        pids = {p for n in info["nodes"].values() for p in (n.get("pids") or []) if p}
+        pgids = {n["pgid"] for n in info["nodes"].values() if n.get("pgid")}
+        proc.send_signal(signal.SIGTERM)
+        text, _ = proc.communicate(timeout=150)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 130, text[-3000:]
+    assert "[experiment] interrupted: stopping the demo of default_hallway office_105 seed 1" in text, text[-3000:]
+    assert "[experiment] SIGTERM: 0 of 1 runs written" in text, text[-3000:]
+    assert wait_gone(launcher, 30.0)
+    deadline = time.monotonic() + 30.0
+    while leftover_processes(pids, pgids) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not leftover_processes(pids, pgids)
+
+
 #: the figures `mobi report` writes for a bag of the whole mission (docs/report.md)
 REPORT_FIGURES = ("route", "fig7_sonar", "fig9_stereo", "fig10_uncertainty", "fig11_map", "events", "rates")
 

@@ -137,32 +137,49 @@ def main(argv: list[str] | None = None) -> int:
     print(f"[demo] run dir {run_dir} (ROS_DOMAIN_ID={domain}); starting the sim profile"
           f"{' + recorder' if record else ''}{', lockstep at rate ' + format(args.rate, 'g') if not args.no_lockstep else ''}",
           flush=True)
-    launcher = subprocess.Popen(cmd, env=env, start_new_session=True)
-    code, probe = 1, None
+    from .launcher import Terminated, child_preexec, terminate_as_interrupt
+    code, probe, interrupted = 1, None, False
     t0 = time.monotonic()
-    try:
-        probe = Probe("demo", use_sim_time=True)
+    # SIGTERM/SIGHUP as SIGINT: the launcher is stopped below whichever ends the demo, and it gets
+    # SIGTERM should the demo die without that (it then stops its nodes)
+    with terminate_as_interrupt():
+        launcher = subprocess.Popen(cmd, env=env, start_new_session=True,
+                                    preexec_fn=lambda p=os.getpid(): child_preexec(p))
         try:
-            code = _mission(probe, args, launcher, record, t0)
-        except TimeoutError as e:
-            print(f"[demo] gave up: {e}")
-    finally:
-        if probe is not None:
-            probe.close()
-        if launcher.poll() is None:
-            launcher.send_signal(signal.SIGINT)
             try:
-                launcher.wait(timeout=60)
-            except subprocess.TimeoutExpired:
-                os.killpg(launcher.pid, signal.SIGKILL)
-                launcher.wait()
+                probe = Probe("demo", use_sim_time=True)
+                code = _mission(probe, args, launcher, record, t0)
+            except TimeoutError as e:
+                print(f"[demo] gave up: {e}")
+            except KeyboardInterrupt as e:     # Ctrl-C, or SIGTERM / SIGHUP (Terminated)
+                term = isinstance(e, Terminated)
+                print(f"[demo] {e if term else 'SIGINT'}: stopping the stack", flush=True)
+                code, interrupted = 128 + (signal.SIGTERM if term else signal.SIGINT), True
+        finally:
+            _stop_launcher(launcher, probe)
     bag = run_dir / "bag"
+    if interrupted:
+        print(f"[demo] logs: {run_dir}  (interrupted; wall {time.monotonic() - t0:.0f} s)")
+        return code
     if record and bag.exists():
         print(f"[demo] bag: {bag}  (inspect with: scripts/mobi bag info {bag})")
         if not args.no_report:
             _report(bag, run_dir / "report", args)
     print(f"[demo] logs: {run_dir}  (wall {time.monotonic() - t0:.0f} s)")
     return code
+
+
+def _stop_launcher(launcher, probe) -> None:
+    """Close the probe and stop the launcher (SIGINT; SIGKILL to its group after 60 s)."""
+    if probe is not None:
+        probe.close()
+    if launcher.poll() is None:
+        launcher.send_signal(signal.SIGINT)
+        try:
+            launcher.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            os.killpg(launcher.pid, signal.SIGKILL)
+            launcher.wait()
 
 
 class _NoLauncher:

@@ -21,6 +21,7 @@ restarts, and at the end the exit code and the failed nodes).
 """
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import dataclasses
 import datetime as _dt
@@ -167,6 +168,31 @@ class Child:
             "exits": [e.as_dict() for e in self.exits],
             "failed": any(e.failed for e in self.exits),
         }
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM or SIGHUP, raised where the main thread is, so ``finally`` blocks stop children."""
+
+
+@contextlib.contextmanager
+def terminate_as_interrupt():
+    """Within: SIGTERM and SIGHUP raise :class:`Terminated` (a KeyboardInterrupt), as SIGINT does,
+    so a tool that owns child processes (a demo's launcher, an experiment's demo) stops them in
+    its ``finally`` instead of dying and leaving them running (``timeout``, a CI job's cancel)."""
+    def handler(signum, frame):
+        raise Terminated(signal_name(signum))
+    old = {sig: signal.signal(sig, handler) for sig in (signal.SIGTERM, signal.SIGHUP)}
+    try:
+        yield
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
+
+
+def child_preexec(parent_pid: int) -> None:
+    """``preexec_fn`` of a child that must not outlive this process: it gets SIGTERM when this
+    process dies, even by SIGKILL (PR_SET_PDEATHSIG); SIGINT and SIGTERM at their defaults."""
+    _child_preexec(parent_pid)
 
 
 def _child_preexec(parent_pid: int) -> None:  # runs in the forked child, before exec

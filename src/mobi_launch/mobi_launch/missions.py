@@ -245,17 +245,27 @@ def run_one(world_file: Path, world, goal: str, seed: int, mode: str, out: Path,
     run_dir.parent.mkdir(parents=True, exist_ok=True)
     cmd = demo_command(world_file, goal, seed, mode, run_dir)
     t = time.monotonic()
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        stdout, stderr = proc.communicate(timeout=timeout)
-    except subprocess.TimeoutExpired:          # the demo stops its launcher on SIGINT
+    from .launcher import child_preexec
+    # the demo gets SIGTERM should the experiment die (it then stops its stack)
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda p=os.getpid(): child_preexec(p))
+
+    def stop_demo() -> tuple:                  # the demo stops its launcher on SIGINT
         proc.send_signal(signal.SIGINT)
         try:
-            stdout, stderr = proc.communicate(timeout=90)
+            return proc.communicate(timeout=90)
         except subprocess.TimeoutExpired:
             proc.kill()
-            stdout, stderr = proc.communicate()
+            return proc.communicate()
+    try:
+        stdout, stderr = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        stdout, stderr = stop_demo()
         stderr += f"\n[experiment] killed after {timeout:.0f} s\n"
+    except KeyboardInterrupt:                  # Ctrl-C, or SIGTERM/SIGHUP (terminate_as_interrupt)
+        print(f"[experiment] interrupted: stopping the demo of {label} {goal} seed {seed}", flush=True)
+        stop_demo()
+        raise
     wall = time.monotonic() - t
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "demo.log").write_text(stdout + ("\n--- stderr\n" + stderr if stderr else ""))
@@ -520,11 +530,17 @@ def main(argv: Optional[List[str]] = None) -> int:
           f"modes {', '.join(modes)}); writing to {out}", flush=True)
     runs: List[dict] = []
     t0 = time.monotonic()
-    for i, (wf, g, seed, m) in enumerate(jobs):
-        r = run_one(wf, loaded[wf], g, seed, m, out, args.timeout)
-        runs.append(r)
-        print(progress_line(i + 1, len(jobs), r), flush=True)
-        write_outputs(runs, out, config)       # partial results survive an interrupted experiment
+    from .launcher import terminate_as_interrupt
+    try:
+        with terminate_as_interrupt():         # SIGTERM stops the running demo too, as Ctrl-C does
+            for i, (wf, g, seed, m) in enumerate(jobs):
+                r = run_one(wf, loaded[wf], g, seed, m, out, args.timeout)
+                runs.append(r)
+                print(progress_line(i + 1, len(jobs), r), flush=True)
+                write_outputs(runs, out, config)   # partial results survive an interrupted experiment
+    except KeyboardInterrupt as e:
+        print(f"[experiment] {str(e) or 'interrupted'}: {len(runs)} of {len(jobs)} runs written to {out}", flush=True)
+        return 130
     config["wall_s"] = round(time.monotonic() - t0, 1)
     metrics = write_outputs(runs, out, config)
     paths = figures(runs, metrics["summary"], out) if runs else []
