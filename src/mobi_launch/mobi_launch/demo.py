@@ -171,15 +171,10 @@ def main(argv: list[str] | None = None) -> int:
 
 def _stop_launcher(launcher, probe) -> None:
     """Close the probe and stop the launcher (SIGINT; SIGKILL to its group after 60 s)."""
+    from .launcher import stop_launched
     if probe is not None:
         probe.close()
-    if launcher.poll() is None:
-        launcher.send_signal(signal.SIGINT)
-        try:
-            launcher.wait(timeout=60)
-        except subprocess.TimeoutExpired:
-            os.killpg(launcher.pid, signal.SIGKILL)
-            launcher.wait()
+    stop_launched(launcher, 60.0)
 
 
 class _NoLauncher:

@@ -189,6 +189,19 @@ def terminate_as_interrupt():
             signal.signal(sig, h)
 
 
+def stop_launched(launcher: "subprocess.Popen", timeout: float) -> None:
+    """Stop a launcher a tool started in its own session: SIGINT, then SIGKILL to its process
+    group after ``timeout`` seconds."""
+    if launcher.poll() is not None:
+        return
+    launcher.send_signal(signal.SIGINT)
+    try:
+        launcher.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(launcher.pid, signal.SIGKILL)
+        launcher.wait()
+
+
 def child_preexec(parent_pid: int) -> None:
     """``preexec_fn`` of a child that must not outlive this process: it gets SIGTERM when this
     process dies, even by SIGKILL (PR_SET_PDEATHSIG); SIGINT and SIGTERM at their defaults."""

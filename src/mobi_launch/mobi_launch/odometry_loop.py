@@ -101,27 +101,27 @@ def main(argv: list[str] | None = None) -> int:
     if record:
         cmd.append("--record")
     print(f"[loop] run dir {run_dir} (ROS_DOMAIN_ID={domain}); starting: robot profile{' + recorder' if record else ''}")
-    launcher = subprocess.Popen(cmd, env=env, start_new_session=True)
+    from .launcher import Terminated, child_preexec, stop_launched, terminate_as_interrupt
     s = LoopSettings(width=args.width, length=args.length, speed=args.speed)
     code = 1
     probe = None
-    try:
-        probe = Probe("demo", use_sim_time=True)
+    with terminate_as_interrupt():             # SIGTERM/SIGHUP stop the launcher as Ctrl-C does
+        launcher = subprocess.Popen(cmd, env=env, start_new_session=True,
+                                    preexec_fn=lambda p=os.getpid(): child_preexec(p))
         try:
+            probe = Probe("demo", use_sim_time=True)
             code = _drive(probe, s, args.timeout, launcher, lockstep, record)
         except TimeoutError as e:
             print(f"[loop] gave up: {e}")
             code = 1
-    finally:
-        if probe is not None:
-            probe.close()
-        if launcher.poll() is None:
-            launcher.send_signal(signal.SIGINT)
-            try:
-                launcher.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                os.killpg(launcher.pid, signal.SIGKILL)
-                launcher.wait()
+        except KeyboardInterrupt as e:
+            term = isinstance(e, Terminated)
+            print(f"[loop] {e if term else 'SIGINT'}: stopping the stack", flush=True)
+            code = 128 + (signal.SIGTERM if term else signal.SIGINT)
+        finally:
+            if probe is not None:
+                probe.close()
+            stop_launched(launcher, 30.0)
     bag = run_dir / "bag"
     if record and bag.exists():
         print(f"[loop] bag: {bag}  (inspect with: scripts/mobi bag info {bag})")
