@@ -33,6 +33,7 @@ CHILDREN = {
     "ok_child": COMMON + '''
 print("ready", NAME, flush=True)
 print("to stderr", file=sys.stderr, flush=True)
+open(os.environ["ORDER_FILE"] + ".up." + NAME, "w").close()   # for late_fail_child
 try:
     while True:
         signal.pause()
@@ -43,6 +44,15 @@ except KeyboardInterrupt:
 ''',
     # fails at once with exit code 3
     "fail_child": COMMON + '''
+print("failing", NAME, file=sys.stderr, flush=True)
+sys.exit(3)
+''',
+    # fails with exit code 3 once node `a` (an ok_child) is up: a SIGINT that reaches a Python
+    # child while it is still starting (site import) ends it with code 1, a failure
+    "late_fail_child": COMMON + '''
+deadline = time.monotonic() + 30.0
+while not os.path.exists(os.environ["ORDER_FILE"] + ".up.a") and time.monotonic() < deadline:
+    time.sleep(0.01)
 print("failing", NAME, file=sys.stderr, flush=True)
 sys.exit(3)
 ''',
@@ -269,7 +279,7 @@ def test_launcher_killed_takes_its_nodes_along(tmp_path, env, runs):
 def test_required_node_ending_stops_everything(tmp_path, env, runs):
     prof = write_profile(tmp_path, [
         {"name": "a", "module": "ok_child"},
-        {"name": "clock", "module": "fail_child", "required": True}])
+        {"name": "clock", "module": "late_fail_child", "required": True}])
     run = launch(runs, tmp_path, prof, env)
     code = run.wait_exit(WAIT)
     assert code == 1
