@@ -145,16 +145,28 @@ def test_every_pair_at_rate_zero_and_no_head_state_is_counted(stereo_node):
         ps = probe.node.create_publisher(JointState, "pan_tilt/state", SENSOR_PUB_QOS)
         probe.wait_for(lambda: pl.get_subscription_count() and pr.get_subscription_count() and ps.get_subscription_count()
                        and probe.node.count_publishers("stereo/verticals"), 10.0, "discovery")
-        t0 = rclpy.time.Time(seconds=3).to_msg()
-        pl.publish(image_msg(left, t0))                      # no head state yet: counted, not published
-        pr.publish(image_msg(right, t0))
-        probe.wait_for(lambda: stereo_node.diag.counts.get("no_head_state") == 1, 10.0, "no_head_state")
+        # The images travel best effort (the node's sensor QoS): a loaded machine can drop one (a
+        # fresh-clone run once lost the first pair), so a pair is sent again, with the same stamp,
+        # until the node has taken it; at most 5 times, 3 s each
+        def send_until(t, taken) -> None:
+            for _ in range(5):
+                pl.publish(image_msg(left, t))
+                pr.publish(image_msg(right, t))
+                try:
+                    probe.wait_for(taken, 3.0, f"the pair stamped {t.sec} s taken")
+                    return
+                except TimeoutError:
+                    continue
+            assert taken(), f"the pair stamped {t.sec} s was never taken: {stereo_node.diag.counts}"
+
+        t0 = rclpy.time.Time(seconds=3).to_msg()             # no head state yet: counted, not published
+        send_until(t0, lambda: stereo_node.diag.counts.get("no_head_state", 0) >= 1)
         for k in range(3):                                   # rate 0: every pair, no camera_info: robot.yaml
             t = rclpy.time.Time(seconds=4 + k).to_msg()
             ps.publish(JointState(header=Header(stamp=t), name=["tilt", "pan"], position=[0.0, 0.0]))
             probe.wait_for(lambda: len(stereo_node._states) == k + 1, 10.0, "state")
-            pl.publish(image_msg(left, t))
-            pr.publish(image_msg(right, t))
-        msgs = probe.wait_for_messages("stereo/verticals", 3, timeout=15.0)
-        assert [m.header.stamp.sec for m in msgs[:3]] == [4, 5, 6]
-        assert all(len(m.edges) >= 8 for m in msgs[:3])
+            send_until(t, lambda t=t: any(m.header.stamp == t for m in probe.messages["stereo/verticals"]))
+        msgs = probe.messages["stereo/verticals"]
+        first = list(dict.fromkeys(m.header.stamp.sec for m in msgs))   # stamps in order, a resent pair once
+        assert first == [4, 5, 6], first
+        assert all(len(m.edges) >= 8 for m in msgs)
