@@ -24,6 +24,13 @@ Doors: on a wall, the stereo points from ``front`` in front of its face to ``beh
 jambs ``door_width`` apart make a door. Its centre is on the wall face, midway between the jambs,
 with the covariance of the jambs along the wall and of the wall's offset across it.
 
+Doors in their walls (``door_faces``): the walls, halls and doors are found again, until nothing
+changes (three times at most), with each door's jamb faces as a piece of its wall (the line through
+the front-most edges of its two jambs, ``door_face_piece``) and the sonar lines that are a door's
+panel (behind its face by ``face_tol`` to ``behind``, within its span, ``door_panels``) left out: a
+closed door's recessed panel fused into its wall moves the wall by the recess, and an open door
+alone makes a wall the sonar did not see.
+
 Door state, by sonar: a reading whose sensor axis crosses the central part of the door span at
 near-normal incidence votes *closed* when its echo comes from the door plane (the panel, ``recess``
 behind the face, within ``state_tol``), *open* when it comes from well beyond it. A door is open or
@@ -82,7 +89,7 @@ class HierarchySettings:
     recess: float = 0.07                # [m] nominal door recess (the panel's distance behind the face)
     door_faces: bool = True             # a found door's jamb faces are a piece of its wall, and sonar
     #                                     pieces behind that face within its span (a closed door's
-    #                                     panel) are left out of the wall (second pass of ``build``)
+    #                                     panel) are left out of the wall (``build``'s later passes)
 
 
 @dataclass
