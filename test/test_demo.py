@@ -62,7 +62,6 @@ def test_demo_stopped_by_sigterm_stops_its_stack(tmp_path):
     import signal
     import sys
     import threading
-    import time
 
     import yaml
 
@@ -97,9 +96,7 @@ def test_demo_stopped_by_sigterm_stops_its_stack(tmp_path):
     out = "".join(lines)
     assert "[demo] SIGTERM: stopping the stack" in out, out[-3000:]
     assert wait_gone(launcher, 30.0), out[-3000:]
-    deadline = time.monotonic() + 30.0
-    while leftover_processes(pids, pgids) and time.monotonic() < deadline:
-        time.sleep(0.2)
+    assert all(wait_gone(p, 30.0) for p in pids)        # the launcher waited for its nodes' groups
     assert not leftover_processes(pids, pgids), (leftover_processes(pids, pgids), out[-3000:])
     assert "received SIGINT" in (run_dir / "run.yaml").read_text()   # stopped as Ctrl-C stops it
 
@@ -129,6 +126,9 @@ def test_experiment_stopped_by_sigterm_stops_the_running_demo(tmp_path):
         up = nodes and all(n.get("pids") for n in nodes.values()) and info.get("state") == "running"
         return info if up else None
     try:
+        # run.yaml is a file another process (the demo's launcher, whose output the experiment
+        # keeps) rewrites: there is no event to wait on, so it is re-read, 5 times a second,
+        # for at most 180 s
         deadline = time.monotonic() + 180.0
         info = None
         while info is None and proc.poll() is None and time.monotonic() < deadline:
@@ -148,9 +148,7 @@ def test_experiment_stopped_by_sigterm_stops_the_running_demo(tmp_path):
     assert "[experiment] interrupted: stopping the demo of default_hallway office_105 seed 1" in text, text[-3000:]
     assert "[experiment] SIGTERM: 0 of 1 runs written" in text, text[-3000:]
     assert wait_gone(launcher, 30.0)
-    deadline = time.monotonic() + 30.0
-    while leftover_processes(pids, pgids) and time.monotonic() < deadline:
-        time.sleep(0.2)
+    assert all(wait_gone(p, 30.0) for p in pids)
     assert not leftover_processes(pids, pgids)
 
 

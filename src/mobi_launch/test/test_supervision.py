@@ -33,7 +33,8 @@ CHILDREN = {
     "ok_child": COMMON + '''
 print("ready", NAME, flush=True)
 print("to stderr", file=sys.stderr, flush=True)
-open(os.environ["ORDER_FILE"] + ".up." + NAME, "w").close()   # for late_fail_child
+if os.environ.get("UP_FIFO"):         # tell late_fail_child it is up (blocks until it listens)
+    open(os.environ["UP_FIFO"], "w").close()
 try:
     while True:
         signal.pause()
@@ -47,12 +48,10 @@ except KeyboardInterrupt:
 print("failing", NAME, file=sys.stderr, flush=True)
 sys.exit(3)
 ''',
-    # fails with exit code 3 once node `a` (an ok_child) is up: a SIGINT that reaches a Python
+    # fails with exit code 3 once node `a` (an ok_child with UP_FIFO) is up: a SIGINT that reaches a Python
     # child while it is still starting (site import) ends it with code 1, a failure
     "late_fail_child": COMMON + '''
-deadline = time.monotonic() + 30.0
-while not os.path.exists(os.environ["ORDER_FILE"] + ".up.a") and time.monotonic() < deadline:
-    time.sleep(0.01)
+open(os.environ["UP_FIFO"]).read()   # returns once node a has opened and closed the FIFO
 print("failing", NAME, file=sys.stderr, flush=True)
 sys.exit(3)
 ''',
@@ -280,7 +279,8 @@ def test_required_node_ending_stops_everything(tmp_path, env, runs):
     prof = write_profile(tmp_path, [
         {"name": "a", "module": "ok_child"},
         {"name": "clock", "module": "late_fail_child", "required": True}])
-    run = launch(runs, tmp_path, prof, env)
+    os.mkfifo(tmp_path / "a_up")
+    run = launch(runs, tmp_path, prof, {**env, "UP_FIFO": str(tmp_path / "a_up")})
     code = run.wait_exit(WAIT)
     assert code == 1
     final = run.run_yaml()
