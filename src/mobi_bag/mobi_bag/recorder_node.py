@@ -9,7 +9,8 @@ every queued message each ``poll_period`` (one wait-set rebuild per poll instead
 The log time of a message is the middleware's receive time (system clock) or, with ``stamp: sim``,
 the sim time at that instant: the value of the last /clock received before it
 (:class:`mobi_bag.recorder.SimTimeline`); messages received before the first /clock get the
-first value. Counts and losses go to /diagnostics and are returned by :meth:`RecorderNode.close`.
+first value. Counts and losses go to /diagnostics and are returned by :meth:`RecorderNode.close`,
+with each subscription's matched writer count (``<topic>.matched_publishers``; :mod:`mobi_bag.matching`).
 """
 from __future__ import annotations
 
@@ -244,6 +245,11 @@ class RecorderNode(Node):
         for name, st in self.stats.items():
             self.diag.set_value(f"{name}.messages", st.messages)
             self.diag.set_value(f"{name}.lost", st.lost)
+        for name, sub, _cls, _handle, _st in self._polled:    # the reader's side of discovery
+            try:
+                self.diag.set_value(f"{name}.matched_publishers", sub.get_publisher_count())
+            except InvalidHandle:
+                continue
         self.diag.set_value("messages", sum(st.messages for st in self.stats.values()))
 
     # -- end ---------------------------------------------------------------------------------

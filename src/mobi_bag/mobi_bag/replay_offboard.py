@@ -197,7 +197,7 @@ def read_recording(bag_path, progress=None, head_tol: float = HEAD_TOLERANCE) ->
                 raise BagError(f"{bag_path}: the stereo/verticals of the pair stamped {_ns(m.header.stamp) / 1e9:.3f} s "
                                f"(pan {m.pan:.3f}), logged {(t - (start or t)) / 1e9:.3f} s into the bag, come before "
                                f"any {CMD}: the bag misses the start of the first sense (the recorder subscribed to "
-                               f"its topics late: record with the recorder subscribed first: unrecorded_topics), or the "
+                               f"its topics late: record with the recorder matched first: mobi_bag.matching), or the "
                                f"stereo node ran continuous")
             # logged after its stop's map (no command of the next stop yet): that stop's
             views = cur.views or next(st.views for st in reversed(stops) if st.views)
@@ -302,16 +302,9 @@ def check_views(rec: Recording, snap: dict, where) -> None:
 
 
 #: the topics the replay reads from a bag (a recording for it has the recorder subscribed to all
-#: of them before the first sense: unrecorded_topics)
+#: of them before the first sense: mobi_bag.matching.watch_recording)
 REPLAY_TOPICS = (CMD, VERT, MAP, SCAN, FEAT, NEW_FRAME, CLOCK, ODOM, STATE, WHEELS, LEFT, RIGHT, LEFT_INFO, RIGHT_INFO,
                  RANGE)
-
-
-def unrecorded_topics(node, recorder: str = "bag_recorder", topics=REPLAY_TOPICS) -> list:
-    """The topics of ``topics`` the recorder named ``recorder`` (its subscriptions' node is
-    ``<recorder>_subscriptions``) does not subscribe to yet, as ``node`` (any rclpy node on the
-    run's domain) sees the graph; [] when a sense started now would be recorded whole."""
-    return [t for t in topics if not any(i.node_name.startswith(recorder) for i in node.get_subscriptions_info_by_topic(t))]
 
 
 def head_at(states: list, t: int, tol_s: float = HEAD_TOLERANCE):

@@ -184,6 +184,34 @@ def test_recorder_matches_publisher_qos_and_counts_losses(tmp_path, probe, ns):
     assert b["lost"] >= b["sequence_gaps"] > 0
 
 
+def test_the_recorder_is_matched_both_ways_before_the_first_message(tmp_path, probe, ns):
+    """watch_recording: before the recorder runs it names the topic as not subscribed; once it is
+    empty the recorder's reader and the probe's writer have matched (each reported on /diagnostics
+    by its own process, the writer's count equal to the publisher's own), and the first message
+    published then is in the bag."""
+    from mobi_bag.matching import WRITER_KEY, watch_recording
+    from mobi_common.node_util import Diagnostics
+
+    topic = f"{ns}/match/first"
+    pub = probe.in_spin(lambda: probe.node.create_publisher(String, topic, RELIABLE_10))
+    probe.in_spin(lambda: Diagnostics(probe.node, "matching test", period=0.2))
+    missing = watch_recording(probe, "bag_recorder", [topic])
+    assert missing() == [f"{topic}: the recorder does not subscribe"]
+    bag_dir = tmp_path / "match"
+    rec = start_recorder(bag_dir, "-e", f"^{ns}/match/", "--chunk-interval", "0.2")
+    try:
+        probe.wait_for(lambda: not missing(), 30.0, "the recorder matched both ways")
+        fq = probe.node.get_fully_qualified_name()
+        got = missing.watch.reports[fq][WRITER_KEY + topic]
+        assert got >= 1 and got <= pub.get_subscription_count()
+        pub.publish(String(data="the first one"))
+        probe.wait_for(lambda: _has_payload(bag_dir / "match_0.mcap", b"the first one"), 30.0, "the message recorded")
+    finally:
+        out, err = stop_recorder(rec)
+    assert rec.returncode == 0, err[-2000:]
+    assert open_bag(bag_dir).topics[topic].count == 1
+
+
 def _has_payload(mcap: Path, needle: bytes) -> bool:
     if not mcap.exists():
         return False

@@ -15,6 +15,7 @@ import pytest
 import yaml
 
 from mobi_bag import replay_offboard as ro
+from mobi_bag.matching import watch_recording
 
 WAIT = 120.0
 
@@ -171,9 +172,12 @@ def test_replay_of_a_short_recorded_run_gives_the_same_map(tmp_path, ros_domain_
         sense = probe.in_spin(lambda: ActionClient(probe.node, Sense, "worldmodel/sense"))
         # the recorder subscribed to every topic the replay reads before the first sense: one that
         # came up later missed the first head command (the replay then had stop F_0 with one view)
+        # and matched with their writers (the graph can show the subscription first: mobi_bag.matching)
+        missing = watch_recording(probe, "bag_recorder", ro.REPLAY_TOPICS)
         probe.wait_for(lambda: follow.server_is_ready() and sense.server_is_ready() and probe.last("odom")
-                       and not ro.unrecorded_topics(probe.node), WAIT,
-                       "base/follow_path, worldmodel/sense, odom, the recorder subscribed to the replay's topics")
+                       and not missing(), WAIT,
+                       "base/follow_path, worldmodel/sense, odom, the recorder matched on the replay's topics")
+        missing.close()
 
         def goal(client, g, what):
             h = probe.wait_for_future(probe.in_spin(lambda: client.send_goal_async(g)), WAIT, f"{what} accepted")

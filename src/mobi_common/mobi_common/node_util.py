@@ -203,12 +203,34 @@ def declare_settings(node: Node, cls: Type[T], prefix: str = "", **overrides: An
         raise ValueError(f"node {node.get_name()}: bad parameters: {e}") from None
 
 
+_UNREPORTED = ("/diagnostics", "/rosout", "/parameter_events")
+
+
+def matched_readers(node: Node) -> dict[str, int]:
+    """Per topic the node publishes (but /diagnostics, /rosout, /parameter_events), the number of
+    readers the middleware has matched its publisher with (the least, if it has several)."""
+    out: dict[str, int] = {}
+    for pub in list(node.publishers):
+        try:
+            t, n = pub.topic_name, pub.get_subscription_count()
+        except Exception:  # noqa: BLE001 - a publisher destroyed meanwhile (InvalidHandle)
+            continue
+        if t not in _UNREPORTED:
+            out[t] = min(n, out.get(t, n))
+    return out
+
+
 class Diagnostics:
     """Counted rejections and health, published on /diagnostics at ``period`` seconds.
 
     ``reject(reason, detail)`` logs (throttled) and counts; the counts are published as
     key/values of one DiagnosticStatus named ``<node>: <title>`` (level WARN once anything was
     rejected). ``set_value(key, value)`` adds health figures (rates, link state).
+
+    The first Diagnostics of a node also reports ``matched.<topic>``: for each of the node's
+    publishers, the number of readers the middleware has matched it with (the writer's side of
+    discovery, which no other process can see; :mod:`mobi_bag.matching` reads it to know that a
+    recorder gets what is published).
     """
 
     def __init__(self, node: Node, title: str = "inputs", period: float = 1.0):
@@ -216,6 +238,9 @@ class Diagnostics:
         self._title = title
         self.counts: dict[str, int] = {}
         self.values: dict[str, str] = {}
+        self._matched = not getattr(node, "_mobi_matched_reported", False)
+        if self._matched:
+            node._mobi_matched_reported = True
         self._level = DiagnosticStatus.OK
         self._message = "ok"
         self._pub = node.create_publisher(DiagnosticArray, "/diagnostics", RELIABLE_QOS)
@@ -247,6 +272,8 @@ class Diagnostics:
                               f"{sum(self.counts.values())} inputs rejected")
         st.values = [KeyValue(key=f"rejected.{k}", value=str(v)) for k, v in sorted(self.counts.items())]
         st.values += [KeyValue(key=k, value=v) for k, v in sorted(self.values.items())]
+        if self._matched:
+            st.values += [KeyValue(key=f"matched.{t}", value=str(n)) for t, n in sorted(matched_readers(self._node).items())]
         return st
 
     def publish(self) -> None:

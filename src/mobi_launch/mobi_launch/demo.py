@@ -245,16 +245,19 @@ def _mission(probe, args, launcher, record: bool, t0: float) -> int:
         print(f"[demo] the launcher exited early with code {launcher.returncode}")
         return 1
     if record:                                 # the bag should hold the run from the start
+        from mobi_bag.matching import watch_recording
         from mobi_bag.replay_offboard import REPLAY_TOPICS
         from mobi_launch.cli import RECORDER_NODE
 
-        def recording() -> bool:     # the truth, and every topic the replay of the bag reads (docs/replay.md)
-            return all(any(i.node_name.startswith(RECORDER_NODE) for i in probe.node.get_subscriptions_info_by_topic(t))
-                       for t in ("/sim/ground_truth",) + tuple(REPLAY_TOPICS))
+        # the truth, and every topic the replay of the bag reads (docs/replay.md), matched both ways
+        missing = watch_recording(probe, RECORDER_NODE, ("/sim/ground_truth",) + tuple(REPLAY_TOPICS))
         try:
-            probe.wait_for(lambda: recording() or launcher.poll() is not None, 60.0, "the recorder")
+            probe.wait_for(lambda: not missing() or launcher.poll() is not None, 60.0, "the recorder")
         except TimeoutError:
-            print("[demo] the recorder has not subscribed yet: the bag may miss the start of the run")
+            print(f"[demo] the recorder is not matched yet ({'; '.join(missing())}): the bag may miss the "
+                  f"start of the run")
+        finally:
+            missing.close()
     truth0 = _pose_of(probe.last("sim/ground_truth"))      # the robot has not moved: no goal yet
     last = {"line": None}
 

@@ -196,15 +196,17 @@ def _drive(probe, s: LoopSettings, timeout: float, launcher, lockstep: bool = Tr
         print(f"[loop] launcher exited early with code {launcher.returncode}")
         return 1
     if record and lockstep:                        # the bag holds the run from t = 0: wait for the recorder
+        from mobi_bag.matching import watch_recording
         from mobi_launch.cli import RECORDER_NODE
 
-        def recording() -> bool:
-            return all(any(i.node_name.startswith(RECORDER_NODE) for i in node.get_subscriptions_info_by_topic(t))
-                       for t in ("/odom", "/wheels/command", "/sim/ground_truth"))
+        missing = watch_recording(probe, RECORDER_NODE, ("/odom", "/wheels/command", "/sim/ground_truth"))
         try:
-            probe.wait_for(lambda: recording() or launcher.poll() is not None, 60.0, "the recorder")
+            probe.wait_for(lambda: not missing() or launcher.poll() is not None, 60.0, "the recorder")
         except TimeoutError:
-            print("[loop] the recorder has not subscribed yet: the bag may miss the start of the run")
+            print(f"[loop] the recorder is not matched yet ({'; '.join(missing())}): the bag may miss the "
+                  f"start of the run")
+        finally:
+            missing.close()
 
     def at(topic: str, t_ns: int, what: str):
         """The message of ``topic`` stamped ``t_ns`` (the newest at or before it when free running)."""
