@@ -18,6 +18,7 @@ planner:
     door_realign: 0.08                # move in front of the found door and sense again when the stop is off by more [m]
     pan_angles: [2.3, 1.5, 0.75, -0.75, -1.5, -2.3]  # head pans of each sense [rad]; swept in order, the other way at the next stop (4 pans left 0-2 points merged per stop)
     door_pans: [-0.5, 0.0, 0.5]       # extra pans about the door's bearing at a door stop [rad]
+    door_look_aside: 1.0              # a door not found from in front is looked for from this far past it along the hall (before it where the hall ends), then back [m] (0 = off)
     use_sonar: true                   # a sonar scan at every stop
     resense_before_door: true         # views again (no scan) before passing a door when the last stop's scan turned the base
     max_replans: 3                    # replans after obstructions before giving up

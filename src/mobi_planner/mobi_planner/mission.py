@@ -256,6 +256,27 @@ def walls_and_points(objects: Sequence, points: Sequence) -> Tuple[List[Tuple[np
     return walls, pts
 
 
+def look_aside_at(f: HallFrame, at_door: float, along: float, offset: float, end_margin: float = 0.5
+                  ) -> Optional[float]:
+    """Where along hall ``f`` to look at a door not found from in front of it: ``offset`` past it in
+    the direction of travel ``along`` (+1 / -1), else as far before it, keeping ``end_margin`` from
+    the hall's ends; None when neither fits (or ``offset`` <= 0).
+
+    Seen from in front, an open door's jambs stand against the room behind them, whose grey changes
+    along the edge (walls, floor, the sky above them), so the stereo finds no steady vertical there.
+    From beside the door along the hall, the nearer jamb's recess face stands against the hall wall
+    beside it: one steady step of grey, the edge stereo finds. The jamb farther from a viewpoint
+    is seen that way from the other side: the approach has seen one, the look from past the door
+    sees the other."""
+    if offset <= 0:
+        return None
+    for sgn in (1.0 if along >= 0 else -1.0, -1.0 if along >= 0 else 1.0):
+        at = at_door + sgn * offset
+        if end_margin <= at <= f.length - end_margin:
+            return at
+    return None
+
+
 def door_path(door: DoorGoal, depth: float, s: PathSettings = PathSettings()) -> List[np.ndarray]:
     """The doorway in map: in front of it on its axis, its centre, then ``depth`` into the room."""
     c, n = door.centre, door.normal

@@ -92,6 +92,9 @@ class PlannerSettings:
         "description": "head pans of each sense [rad]; swept in order, the other way at the next stop"})
     door_pans: tuple = field(default=(-0.5, 0.0, 0.5), metadata={
         "description": "extra pans about the door's bearing at a door stop [rad]"})
+    door_look_aside: float = field(default=1.0, metadata={
+        "description": "a door not found from in front of it is looked for from this far past it along the hall "
+                       "(before it where the hall ends), then the robot comes back [m] (0 = off)"})
     use_sonar: bool = field(default=True, metadata={"description": "a sonar scan at every stop"})
     resense_before_door: bool = field(default=True, metadata={
         "description": "views again (no scan) before passing a door when the last stop's scan turned the base"})
@@ -118,8 +121,8 @@ class PlannerSettings:
             raise ValueError("lockstep_lookahead must be a finite number >= 0")
         if self.min_spacing > self.max_spacing:
             raise ValueError("min_spacing must be <= max_spacing")
-        if self.margin < 0 or self.approach < 0 or self.max_replans < 0:
-            raise ValueError("margin, approach, max_replans must be >= 0")
+        if self.margin < 0 or self.approach < 0 or self.max_replans < 0 or not self.door_look_aside >= 0:
+            raise ValueError("margin, approach, max_replans, door_look_aside must be >= 0")
 
 
 class ServerLost(RuntimeError):
@@ -570,6 +573,7 @@ class PlannerNode(Node):
             self.do_sense(gh, what="start")
         hall = self.plan.start.hall
         self._obstacles = []
+        self._along = 1.0                    # the direction of travel along the current hall (+1 / -1)
         if self._inside is not None:         # the last mission ended in a room: out through its door
             room, door_id, hall = self._inside
             if not g.use_pose and goal == room:
@@ -705,6 +709,7 @@ class PlannerNode(Node):
             if abs(target - at) < 0.05 and abs(lat) < 0.1:
                 return leg
             sgn = 1.0 if target >= at else -1.0
+            self._along = sgn
             heading = f.heading if sgn > 0 else se2.wrap(f.heading + math.pi)
             with self._cond:
                 cov = self._pose_cov.copy()
@@ -730,6 +735,9 @@ class PlannerNode(Node):
         if self.s.use_worldmodel:
             if not door.found:              # look at where the sketch says it is
                 self.do_sense(gh, pans=self._door_pans(door), what=f"looking for {door_id}")
+                door = self._door(self._frames(), door_id)
+            if not door.found:              # from beside it along the hall (M.look_aside_at)
+                leg = self._look_aside(gh, route, hall, door_id, door, leg)
                 door = self._door(self._frames(), door_id)
             if door.found:
                 X = self.pose_map()
@@ -774,6 +782,31 @@ class PlannerNode(Node):
         if abs(turn) > math.radians(2.0):
             self._feedback(gh, "path", route.halls, leg + 1, f"face into {room}")
             self._check_leg(self.do_rotate(gh, turn, f"{leg + 1} (face into {room})"), f"turn in {room}", hall)
+
+    def _look_aside(self, gh, route, hall: str, door_id: str, door: M.DoorGoal, leg: int) -> int:
+        """Sense a door not found from in front of it from ``door_look_aside`` past it along the
+        hall (M.look_aside_at), looking back at it; back to this stop when it is still not found."""
+        frames = self._frames()
+        f = frames[hall]
+        X = self.pose_map()
+        at, lat = f.locate(X)
+        at_d = f.locate(door.centre)[0]
+        look = M.look_aside_at(f, at_d, self._along, self.s.door_look_aside)
+        if look is None:
+            return leg
+        walls, pts = M.walls_and_points(self._objects(), self._points())
+        lateral, _clr = M.clear_lateral(f, X, look, walls, pts + list(self._obstacles), self.path_s)
+        leg += 1
+        name = f"beside {door_id}: {hall} at {look:.2f} m"
+        self._feedback(gh, "path", route.halls, leg, name)
+        self._check_leg(self.do_leg(gh, [f.point(look, lateral)], None, f"{leg} ({name})"), name, hall)
+        self.do_sense(gh, pans=self._door_pans(door), what=f"looking for {door_id} from beside it")
+        if not self._door(self._frames(), door_id).found:
+            leg += 1
+            name = f"back to {hall} at {at:.2f} m"
+            self._feedback(gh, "path", route.halls, leg, name)
+            self._check_leg(self.do_leg(gh, [f.point(at, lat)], None, f"{leg} ({name})"), name, hall)
+        return leg
 
     def _leave_room(self, gh, room: str, door_id: str, hall: str) -> str:
         """Out of ``room`` the way the robot came in: by guarded creep back through ``door_id`` (its

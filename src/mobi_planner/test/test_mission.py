@@ -126,3 +126,14 @@ def test_an_echo_that_stopped_a_leg_moves_the_next_one_clear():
     lat, clr = M.clear_lateral(f, X, 10.78 + 0.76, [], [q], ps)
     assert lat > 0.0 and clr >= ps.radius + ps.margin, (lat, clr)
     assert M.clearance(X[:2], f.point(10.78 + 0.76, lat), [], [post]) > ps.radius + 0.12
+
+
+def test_a_door_not_found_from_in_front_is_looked_at_from_past_it_else_before_it():
+    f = M.HallFrame("h", np.array([0.0, 0.0]), np.array([1.0, 0.0]), 2.0, 16.0)
+    assert M.look_aside_at(f, 11.2, +1.0, 1.0) == pytest.approx(12.2)     # past it, the way the robot went
+    assert M.look_aside_at(f, 11.2, -1.0, 1.0) == pytest.approx(10.2)     # travelling the other way
+    assert M.look_aside_at(f, 15.0, +1.0, 1.0) == pytest.approx(14.0)     # the hall ends: before it
+    assert M.look_aside_at(f, 0.8, -1.0, 1.0) == pytest.approx(1.8)
+    short = M.HallFrame("s", np.array([0.0, 0.0]), np.array([1.0, 0.0]), 2.0, 1.5)
+    assert M.look_aside_at(short, 0.75, +1.0, 1.0) is None               # nowhere to look from
+    assert M.look_aside_at(f, 11.2, +1.0, 0.0) is None                    # switched off
