@@ -448,7 +448,8 @@ class WorldModelNode(Node):
         with self._cond:
             self._odom = (t, pose, cov)
             self._cond.notify_all()
-            due = (self.s.pose_rate > 0 and self.T_map_odom is not None and self.odom_at and self.odom_at[-1] is not None
+            due = (self.s.pose_rate > 0 and self.T_map_odom is not None and self._stop_pose is not None
+                   and self._stop_pose[2] is not None
                    and (self._last_pose_ns is None or t - self._last_pose_ns >= 1e9 / self.s.pose_rate or t < self._last_pose_ns))
             if due:
                 self._last_pose_ns = t
@@ -683,8 +684,13 @@ class WorldModelNode(Node):
         X, CX = est.poses[-1], est.pose_covs[-1]
         odo = self.odom_at[-1]
         T_mo = None if odo is None else map_to_odom(X, odo[0])
-        with self._cond:                 # one update: _on_odom (the executor's thread) reads both together
-            self._stop_pose = (X.copy(), CX.copy())
+        with self._cond:                 # one update: _on_odom (the executor's thread) reads them together
+            # the stop's merged pose with the odometry it was taken at: the sense appends the new
+            # frame's odometry to odom_at before this update, so the pose between stops reads it
+            # from here, never from odom_at (a pose of the old stop composed with the new stop's
+            # odometry was off by the whole leg, seen once: 1.2 m)
+            self._stop_pose = (X.copy(), CX.copy(), None if odo is None else
+                               (np.asarray(odo[0], float).copy(), np.asarray(odo[1], float).copy()))
             self.T_map_odom = T_mo
             latest = self._odom
         stamp = now if latest is None else _time(latest[0])
@@ -754,19 +760,26 @@ class WorldModelNode(Node):
         m.pose.covariance = [float(v) for v in c6.reshape(-1)]
         return m
 
-    def _publish_pose_between(self, t: int, pose, cov) -> None:
-        """Pose in map between stops: the last stop's merged pose ⊕ the odometry motion since it."""
-        with self._cond:
-            if self.T_map_odom is None or self._stop_pose is None or not self.odom_at or self.odom_at[-1] is None:
-                return
-            est_pose, est_cov = self._stop_pose
-            T = None if self.T_map_odom is None else np.array(self.T_map_odom)
-            O_i, C_i = np.asarray(self.odom_at[-1][0]), np.asarray(self.odom_at[-1][1])
+    def _pose_between(self, pose, cov):
+        """Pose in map between stops (X, C) and the map->odom T it agrees with: the last stop's
+        merged pose ⊕ the odometry motion since it; None before the first stop with odometry."""
+        with self._cond:               # the stop's pose, its odometry and map->odom: one update's
+            if self.T_map_odom is None or self._stop_pose is None or self._stop_pose[2] is None:
+                return None
+            est_pose, est_cov, (O_i, C_i) = self._stop_pose
+            T = np.array(self.T_map_odom)
         rel = se2.compose(se2.inverse(O_i), pose)
         Crel = relative_odometry_cov(O_i, C_i, cov)
         X, C = se2.compose_cov(est_pose, est_cov, rel, Crel)
+        return X, C, T
+
+    def _publish_pose_between(self, t: int, pose, cov) -> None:
+        got = self._pose_between(pose, cov)
+        if got is None:
+            return
+        X, C, T = got
         self.pose_pub.publish(self._pose_msg(_time(t), X, C))
-        if self.tf is not None and T is not None:   # map->odom again at this stamp: tf2 lookups at t find it
+        if self.tf is not None:        # map->odom again at this stamp: tf2 lookups at t find it
             self.tf.send([transform_msg(_time(t), Frame(self.s.map_frame, self.s.odom_frame,
                                                         (float(T[0]), float(T[1]), 0.0), _yaw_quat(float(T[2]))))])
 

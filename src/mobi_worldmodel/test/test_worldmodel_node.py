@@ -313,6 +313,17 @@ def test_sense_twice_merges_and_publishes_then_rejects_bad_input(node, tmp_path)
         T_mo = np.array([tf.transform.translation.x, tf.transform.translation.y,
                          2 * math.atan2(tf.transform.rotation.z, tf.transform.rotation.w)])
         np.testing.assert_allclose(se2.compose(T_mo, fk.odom_pose()), post, atol=1e-9)
+        # a sense puts its new frame's odometry into odom_at before it updates the merged pose and
+        # map->odom: a pose between stops computed in between agrees with the map->odom it goes with
+        # (it read the new odometry with the old stop once, off by the whole leg)
+        O = fk.odom_pose()
+        node.odom_at.append([list(O + np.array([1.2, 0.0, 0.0])), np.eye(3).tolist()])
+        try:
+            X, _C, T = node._pose_between(O, np.diag([1e-6, 1e-6, 1e-8]))
+        finally:
+            node.odom_at.pop()
+        np.testing.assert_allclose(se2.compose(T, O), X, atol=1e-9)
+        np.testing.assert_allclose(X, post, atol=1e-9)
         mk = probe.wait_for(lambda: probe.last("worldmodel/markers"), WAIT, "markers")
         assert {m.ns for m in mk.markers[1:]} >= {"points_merged", "points_once", "frames", "frame_axes"}
         # save / load confined to the map directory
