@@ -33,7 +33,7 @@ from mobi_common import se2
 
 from .correspond import CorrespondSettings, Edge, characteristics_agree, correspond, correspond_tiers, mahalanobis2
 from .frames import observe_point, observe_point_jacobians
-from .merge import Estimate, MergeSettings, PairwiseFilter, batch, full_ekf, odometry_only, pairwise
+from .merge import Estimate, MergeSettings, PairwiseFilter, batch, fixed_points, full_ekf, odometry_only, pairwise
 from .problem import Problem
 
 __all__ = ["Fig11Settings", "stereo_run", "build_problem", "run_seed", "run"]
@@ -51,6 +51,7 @@ class Fig11Settings:
     jitter_yaw: float = 0.02               # [rad]
     heading_scale: float = 1.0             # scales the odometry heading sigma (q by its square)
     coarse_gate_scale: float = 9.0         # pass-1 motion covariance inflation (<= 1: one pass only)
+    fixed_point_p: float = 0.999           # (b), (c): χ² level of merge.fixed_points (0: off)
     merge: MergeSettings = MergeSettings()
     correspond: CorrespondSettings = CorrespondSettings()
 
@@ -366,15 +367,22 @@ def run_seed(world, seed: int, s: Fig11Settings = Fig11Settings(), variants: boo
     prob, filt, counts = build_problem(rd, links, covs, s)
     est = {"odometry": odometry_only(prob), "pairwise": filt.estimate()}
     t1 = time.monotonic()
-    est["full"] = full_ekf(prob, s.merge)
+    # (b), (c): each on the decided tracks, then again without those that are not one fixed point
+    probs = {"odometry": prob, "pairwise": prob}
+    est["full"], probs["full"], _ = fixed_points(lambda p: full_ekf(p, s.merge), prob, s.fixed_point_p)
     t2 = time.monotonic()
-    est["batch"] = batch(prob)
+    est["batch"], probs["batch"], _ = fixed_points(batch, prob, s.fixed_point_p)
     t3 = time.monotonic()
     pts_truth = _point_truth_f0(prob, rd["poses"][0])
-    tracks = prob.tracks()
-    merged = {t for t, ks in tracks.items() if len({prob.observations[k].frame for k in ks}) > 1}
-    scores = {k: score(prob, e, truth, pts_truth, merged) for k, e in est.items()}
-    out = {"seed": seed, "problem": prob, "estimates": est, "truth_poses": truth, "points_truth": pts_truth,
+    merged = merged_tracks(prob)
+    scores = {}
+    for k, e in est.items():
+        pk = probs[k]
+        scores[k] = score(pk, e, truth, pts_truth if pk is prob else _point_truth_f0(pk, rd["poses"][0]),
+                          merged if pk is prob else merged_tracks(pk))
+        scores[k]["not_fixed"] = len(e.info.get("not_fixed", []))
+    out = {"seed": seed, "problem": prob, "problems": probs, "estimates": est, "truth_poses": truth,
+           "points_truth": pts_truth,
            "merged": merged, "scores": scores, "correspondence": correspondence_score(prob), "counts": counts,
            "times_s": {"stereo": t_stereo, "correspond_pairwise": t1 - t0 - t_stereo, "full": t2 - t1, "batch": t3 - t2},
            "run": rd}
@@ -396,6 +404,11 @@ def run_seed(world, seed: int, s: Fig11Settings = Fig11Settings(), variants: boo
     return out
 
 
+def merged_tracks(prob: Problem) -> set:
+    """The tracks seen from more than one frame."""
+    return {t for t, ks in prob.tracks().items() if len({prob.observations[k].frame for k in ks}) > 1}
+
+
 def seed_json(r: dict) -> dict:
     prob: Problem = r["problem"]
     d = prob.to_json()
@@ -403,11 +416,14 @@ def seed_json(r: dict) -> dict:
     d["per_stop_counts"] = r["counts"]
     d["estimates"] = {}
     for k, e in r["estimates"].items():
+        tracks = r.get("problems", {}).get(k, prob).tracks()
         d["estimates"][k] = {"poses": e.poses.tolist(), "pose_covs": e.pose_covs.tolist(),
                              "points": [{"track": t, "mean": p.tolist(), "cov": c.tolist(),
-                                         "frames_seen": len({prob.observations[j].frame for j in prob.tracks()[t]}),
-                                         "observations": len(prob.tracks()[t])}
+                                         "frames_seen": len({prob.observations[j].frame for j in tracks[t]}),
+                                         "observations": len(tracks[t])}
                                         for t, (p, c) in sorted(e.points.items())]}
+        if "not_fixed" in e.info:
+            d["estimates"][k]["not_fixed"] = list(e.info["not_fixed"])
         if e.links is not None:
             d["estimates"][k]["links"] = e.links.tolist()
             d["estimates"][k]["link_covs"] = e.link_covs.tolist()
@@ -431,7 +447,8 @@ def summarize(results: List[dict], world_name: str) -> dict:
                               "final_yaw_err_rad": float(np.mean([x["final_yaw_err_rad"] for x in sc])),
                               "nees": float(np.nanmean([x["nees"] for x in sc])),
                               "final_pos_rmse_m": float(np.sqrt(np.mean([x["final_pos_err_m"] ** 2 for x in sc]))),
-                              "points_nees": float(np.nanmean([x["points_nees"] for x in sc])) if k != "odometry" else None}
+                              "points_nees": float(np.nanmean([x["points_nees"] for x in sc])) if k != "odometry" else None,
+                              "not_fixed_per_seed": float(np.mean([x.get("not_fixed", 0) for x in sc]))}
         m["points_rms_m"][k] = float(np.sqrt(np.nanmean([x["points_rms_m"] ** 2 for x in sc])))
     lo, hi = chi2.ppf([0.025, 0.975], 3 * N) / N
     m["nees_band_95"] = [float(lo), float(hi)]

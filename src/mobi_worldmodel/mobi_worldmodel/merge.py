@@ -23,6 +23,12 @@ Three estimators over the same :class:`~mobi_worldmodel.problem.Problem`:
     covariance, each view by its joint covariance), scipy.optimize.least_squares, X_0 = 0 fixed;
     covariance (JᵀJ)⁻¹ at the optimum.
 
+:func:`fixed_points` runs (b) or (c) again without the tracks whose observations are not one fixed
+point: a track seen from two frames or more whose residuals about the estimate, Σ rᵀ R⁻¹ r over its n
+observations (each against its own 2x2 R), exceed χ²_{2n-2} at level p (0.999) (a round post's
+silhouette slides round the post as the robot moves; one edge taken for another). Their
+observations become once-seen points (status ``moving``).
+
 :func:`iekf_update` (Bell & Cathey's iterated EKF, a Gauss-Newton on the MAP cost)::
 
     K_k  = P0 H_kᵀ (H_k P0 H_kᵀ + R)⁻¹                 H_k = dh/dx at x_k
@@ -46,7 +52,7 @@ from .frames import observe_point, observe_point_jacobians, transform_point, tra
 from .problem import Problem
 
 __all__ = ["MergeSettings", "iekf_update", "Estimate", "PairwiseFilter", "pairwise", "full_ekf",
-           "batch", "odometry_only", "view_blocks"]
+           "batch", "odometry_only", "view_blocks", "inconsistent_tracks", "split_tracks", "fixed_points"]
 
 
 @dataclass(frozen=True)
@@ -510,3 +516,64 @@ def batch(problem: Problem, init: Optional[Estimate] = None, max_nfev: int = 200
         covs[i] = cov[3 * (i - 1):3 * i, 3 * (i - 1):3 * i]
     pts = {t: (x[tpos[t]:tpos[t] + 2].copy(), cov[tpos[t]:tpos[t] + 2, tpos[t]:tpos[t] + 2].copy()) for t in tkeys}
     return Estimate(poses, covs, pts, info={"cost": float(sol.cost), "nfev": int(sol.nfev), "status": int(sol.status)})
+
+
+# ----------------------------------------------------------------------------------------------
+# fixed points
+
+def inconsistent_tracks(problem: Problem, est: Estimate, p: float) -> List[int]:
+    """Tracks seen from two frames or more whose observations are not one fixed point: Σ rᵀ R⁻¹ r over
+    their n observations, r = z - h(X_frame, point) at the estimate, above χ²_{2n-2}(p)."""
+    from scipy.stats import chi2
+
+    out = []
+    for t, ks in sorted(problem.tracks().items()):
+        if t not in est.points or len({problem.observations[k].frame for k in ks}) < 2:
+            continue
+        m = est.points[t][0]
+        d2 = 0.0
+        for k in ks:
+            o = problem.observations[k]
+            r = o.mean - observe_point(est.poses[o.frame], m)
+            d2 += float(r @ np.linalg.solve(o.cov, r))
+        if d2 > chi2.ppf(p, 2 * len(ks) - 2):
+            out.append(t)
+    return out
+
+
+def split_tracks(problem: Problem, tracks: Sequence[int]) -> Problem:
+    """A copy of ``problem`` with every observation of ``tracks`` its own once-seen point (status
+    ``moving``); the views, odometry and other observations are shared, unchanged."""
+    from dataclasses import replace as _replace
+
+    drop = set(tracks)
+    nxt = max((o.track for o in problem.observations), default=-1) + 1
+    obs = []
+    for o in problem.observations:
+        if o.track in drop:
+            o = _replace(o, track=nxt, status="moving")
+            nxt += 1
+        obs.append(o)
+    return Problem(problem.n_frames, problem.links, problem.link_covs, obs, problem.views)
+
+
+def fixed_points(estimator: Callable[[Problem], Estimate], problem: Problem, p: float = 0.999,
+                 passes: int = 3) -> Tuple[Estimate, Problem, List[int]]:
+    """``estimator`` ((b) or (c)) on ``problem``, then again without the tracks that are not one fixed
+    point at level ``p`` (:func:`inconsistent_tracks`; 0: off), until none is left or after
+    ``passes`` passes. Returns (estimate, the problem it was computed on, the tracks split off)."""
+    if not (0.0 <= p < 1.0 and int(passes) >= 1):
+        raise ValueError(f"fixed_points: p must be in [0, 1) and passes >= 1 (p {p}, passes {passes})")
+    est = estimator(problem)
+    flagged: List[int] = []
+    if p <= 0:
+        return est, problem, flagged
+    for _ in range(int(passes)):
+        bad = inconsistent_tracks(problem, est, p)
+        if not bad:
+            break
+        flagged += bad
+        problem = split_tracks(problem, bad)
+        est = estimator(problem)
+    est.info["not_fixed"] = list(flagged)
+    return est, problem, flagged

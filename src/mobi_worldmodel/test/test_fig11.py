@@ -53,9 +53,10 @@ def test_problem_json_round_trip(runs):
     p = Problem.from_json(d2)
     assert p.n_frames == r["problem"].n_frames == 8
     assert len(p.observations) == len(r["problem"].observations)
-    from mobi_worldmodel.merge import batch
-    b = batch(p)
+    from mobi_worldmodel.merge import batch, fixed_points
+    b, _, flagged = fixed_points(batch, p)
     np.testing.assert_allclose(b.poses, r["estimates"]["batch"].poses, atol=1e-9)
+    assert flagged == d["estimates"]["batch"]["not_fixed"]
 
 
 def test_experiment_command_writes_metrics_and_figures(tmp_path, capsys):

@@ -104,3 +104,49 @@ def test_single_step_ekf_overconfident_with_4x_heading_noise_iekf_inside(monte_c
     assert np.median(monte_carlo["head_err_x4"]) > 4.0          # several degrees per leg
     assert monte_carlo["ekf_x4"].mean() > hi
     assert monte_carlo["iekf_x4"].mean() <= hi
+
+
+def _moving(prob, track, step, frames):
+    """The observations of ``track`` moved by ``step`` (map, per frame index) -- a point that slides
+    as the robot moves (a round post's silhouette)."""
+    from mobi_common import se2
+    for o in prob.observations:
+        if o.track == track:
+            X = frames[o.frame]
+            c, s = np.cos(X[2]), np.sin(X[2])
+            d = np.asarray(step) * o.frame
+            o.mean = o.mean + np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]])
+    return prob
+
+
+def test_a_point_that_slides_is_split_off_and_the_estimate_recovers():
+    from mobi_worldmodel.merge import fixed_points, inconsistent_tracks
+    prob, poses, pts = make_problem(3, n_points=40)
+    seen = {t: {prob.observations[k].frame for k in ks} for t, ks in prob.tracks().items()}
+    track = max(seen, key=lambda t: (len(seen[t]), -t))
+    assert len(seen[track]) >= 3
+    _moving(prob, track, (0.0, 0.03), poses)          # 3 cm per stop across the wall
+    plain = batch(prob)
+    assert track in inconsistent_tracks(prob, plain, 0.999)
+    est, cleaned, flagged = fixed_points(batch, prob)
+    assert track in flagged and len(flagged) <= 2
+    assert all(cleaned.observations[k].status == "moving" for k in prob.tracks()[track])
+    assert track not in cleaned.tracks()
+    err = lambda e: float(np.hypot(*(e.poses[-1][:2] - poses[-1][:2])))
+    assert err(est) < err(plain)
+    # the same problem without the slide: nothing is split off
+    clean, poses2, _ = make_problem(3, n_points=40)
+    assert fixed_points(batch, clean)[2] == []
+    with pytest.raises(ValueError):
+        fixed_points(batch, clean, p=1.0)
+
+
+def test_fixed_point_test_rarely_splits_a_fixed_point():
+    from mobi_worldmodel.merge import fixed_points
+    split = total = 0
+    for seed in range(20):
+        prob, _, _ = make_problem(100 + seed, n_points=40)
+        total += sum(1 for ks in prob.tracks().values() if len({prob.observations[k].frame for k in ks}) > 1)
+        split += len(fixed_points(full_ekf, prob)[2])
+    print(f"fixed points split off: {split} of {total}")
+    assert split <= 0.01 * total                      # 0.1 % expected at p = 0.999
