@@ -8,7 +8,7 @@ worldmodel:
     map_dir: "~/.mobi/maps"       # directory that save/load are confined to
     default_pans: [0.0, 0.75, -0.75, 1.5, -1.5, 2.3, -2.3]   # head pans of a sense goal that gives none [rad]
     tilt: 0.0                     # head tilt during the views [rad]
-    max_range: 8.0                # edges farther than this are not used [m]
+    max_range: 6.0                # edges farther than this are not used [m] (docs/worldmodel.md: why 6)
     view_correlation: true        # joint noise of a view from the common head pan/tilt error (off: edges independent)
     settle_tolerance: 0.01        # head state within this of the target [rad] (5 sigma of the encoders)
     settle_velocity: 0.01         # head slower than this [rad/s]

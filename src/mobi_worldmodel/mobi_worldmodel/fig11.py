@@ -46,7 +46,7 @@ class Fig11Settings:
     n_stops: int = 8
     spacing: float = 1.2                   # [m] between stops
     pans: tuple = (0.0, 0.75, -0.75, 1.5, -1.5, 2.3, -2.3)   # [rad] head pans per stop
-    max_range: float = 8.0                 # [m] edges farther than this are not used
+    max_range: float = 6.0                 # [m] edges farther than this are not used (docs/worldmodel.md)
     jitter_xy: float = 0.05                # [m] truth path jitter (uniform half-width)
     jitter_yaw: float = 0.02               # [rad]
     heading_scale: float = 1.0             # scales the odometry heading sigma (q by its square)

@@ -71,7 +71,7 @@ CHI2_2_95 = 5.991464547107979
 def view_from_edges(pan: float, tilt: float, xy: np.ndarray, cov: np.ndarray, column_left: np.ndarray,
                     column_right: np.ndarray, row_top: np.ndarray, row_bottom: np.ndarray, polarity, grey_left,
                     grey_right, contrast, f: float, cy: float, baseline: float, angle_sigma: float,
-                    detilt_min_tilt: float = 0.005, head_xy=(0.0, 0.0), max_range: float = 8.0,
+                    detilt_min_tilt: float = 0.005, head_xy=(0.0, 0.0), max_range: float = 6.0,
                     correlated: bool = True) -> dict:
     """One stereo view as :func:`mobi_worldmodel.fig11.stereo_run` makes it, from published edges.
 
@@ -248,7 +248,7 @@ class WorldModelNodeSettings:
     default_pans: tuple = field(default=(0.0, 0.75, -0.75, 1.5, -1.5, 2.3, -2.3), metadata={
         "description": "head pans of a sense goal that gives none [rad]"})
     tilt: float = field(default=0.0, metadata={"description": "head tilt during the views [rad]"})
-    max_range: float = field(default=8.0, metadata={"description": "edges farther than this are not used [m]"})
+    max_range: float = field(default=6.0, metadata={"description": "edges farther than this are not used [m]"})
     view_correlation: bool = field(default=True, metadata={
         "description": "joint noise of a view from the common head pan/tilt error (off: edges independent)"})
     settle_tolerance: float = field(default=0.01, metadata={"description": "head state within this of the target [rad]"})
