@@ -395,6 +395,10 @@ def run_seed(world, seed: int, s: Fig11Settings = Fig11Settings(), variants: boo
             p4, f4, _ = build_problem(rd, l4, c4, s_it)
             merged4 = {t for t, ks in p4.tracks().items() if len({p4.observations[k].frame for k in ks}) > 1}
             v[name] = score(p4, f4.estimate(), truth, _point_truth_f0(p4, rd["poses"][0]), merged4)
+        # the same contrast in (b), which is not conservative by construction as the chained (a) is
+        for name, it in (("full_ekf_single_step", 1), ("full_iekf", s.merge.iterations)):
+            e4, pk, _ = fixed_points(lambda p: full_ekf(p, replace(s.merge, iterations=it)), p4, s.fixed_point_p)
+            v[name] = score(pk, e4, truth, _point_truth_f0(pk, rd["poses"][0]), merged_tracks(pk))
         odo = odometry_only(p4)
         v["odometry"] = score(p4, odo, truth, {}, set())
         v["max_heading_err_deg"] = float(np.degrees(np.max(np.abs(se2.wrap(odo.poses[:, 2] - truth[:, 2])))))
@@ -465,8 +469,8 @@ def summarize(results: List[dict], world_name: str) -> dict:
                                              for k in ("matched", "new", "rejected", "edges")}}
     if all("heading_x4" in r for r in results):
         v = {}
-        for k in ("odometry", "ekf_single_step", "iekf"):
-            sc = [r["heading_x4"][k] for r in results]
+        for k in ("odometry", "ekf_single_step", "iekf", "full_ekf_single_step", "full_iekf"):
+            sc = [r["heading_x4"][k] for r in results if k in r["heading_x4"]]
             v[k] = {"final_pos_err_m": float(np.mean([x["final_pos_err_m"] for x in sc])),
                     "final_yaw_err_rad": float(np.mean([x["final_yaw_err_rad"] for x in sc])),
                     "nees": float(np.nanmean([x["nees"] for x in sc]))}

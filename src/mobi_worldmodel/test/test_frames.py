@@ -73,12 +73,22 @@ def test_point_in_frame_covariance_by_monte_carlo():
     mean, cov = g.point_in_frame(rid, 1)
     # sample the links and the reading, chain them
     M = 40000
-    samples = np.empty((M, 2))
-    for m in range(M):
-        T = np.zeros(3)
-        for (L, C) in g.links[1:3]:
-            T = se2.compose(T, rng.multivariate_normal(L, C))
-        samples[m] = transform_point(T, rng.multivariate_normal([2.0, 1.0], np.diag([4e-4, 1e-4])))
+    T = np.zeros((M, 3))                      # every sample at once: T ⊕ D, then T applied to the point
+    draws = []
+    for (L, C) in g.links[1:3]:
+        D = rng.multivariate_normal(L, C, size=M)
+        draws.append(D)
+        c, s = np.cos(T[:, 2]), np.sin(T[:, 2])
+        T = np.column_stack([T[:, 0] + c * D[:, 0] - s * D[:, 1], T[:, 1] + s * D[:, 0] + c * D[:, 1],
+                             T[:, 2] + D[:, 2]])
+    p = rng.multivariate_normal([2.0, 1.0], np.diag([4e-4, 1e-4]), size=M)
+    c, s = np.cos(T[:, 2]), np.sin(T[:, 2])
+    samples = np.column_stack([T[:, 0] + c * p[:, 0] - s * p[:, 1], T[:, 1] + s * p[:, 0] + c * p[:, 1]])
+    for m in range(5):                        # the same chain as the module's compose and transform_point
+        Tm = np.zeros(3)
+        for D in draws:
+            Tm = se2.compose(Tm, D[m])
+        np.testing.assert_allclose(transform_point(Tm, p[m]), samples[m], atol=1e-12)
     np.testing.assert_allclose(samples.mean(axis=0), mean, atol=3e-3)
     np.testing.assert_allclose(np.cov(samples.T), cov, rtol=0.08, atol=2e-5)
     assert [r.id for r in g.readings_of(3)] == [rid]

@@ -75,7 +75,8 @@ def nees(est, truth):
 @pytest.fixture(scope="module")
 def monte_carlo():
     N = 100
-    out = {"pairwise": [], "full": [], "batch": [], "ekf_x4": [], "iekf_x4": [], "head_err_x4": []}
+    out = {"pairwise": [], "full": [], "batch": [], "ekf_x4": [], "iekf_x4": [], "head_err_x4": [],
+           "full_ekf_x4": [], "full_iekf_x4": []}
     for seed in range(N):
         prob, poses, _ = make_problem(100 + seed, n_points=30)
         out["pairwise"].append(nees(pairwise(prob), poses))
@@ -85,6 +86,8 @@ def monte_carlo():
         out["head_err_x4"].append(np.degrees(np.abs(se2.wrap(prob4.links[:, 2] - 0.0)).max()))
         out["ekf_x4"].append(nees(pairwise(prob4, MergeSettings(iterations=1)), poses4))
         out["iekf_x4"].append(nees(pairwise(prob4), poses4))
+        out["full_ekf_x4"].append(nees(full_ekf(prob4, MergeSettings(iterations=1)), poses4))
+        out["full_iekf_x4"].append(nees(full_ekf(prob4), poses4))
     return {k: np.array(v) for k, v in out.items()}
 
 
@@ -104,6 +107,9 @@ def test_single_step_ekf_overconfident_with_4x_heading_noise_iekf_inside(monte_c
     assert np.median(monte_carlo["head_err_x4"]) > 4.0          # several degrees per leg
     assert monte_carlo["ekf_x4"].mean() > hi
     assert monte_carlo["iekf_x4"].mean() <= hi
+    # the joint-state filter (b), consistent at the nominal noise: the same contrast, IEKF inside the band
+    assert monte_carlo["full_ekf_x4"].mean() > hi
+    assert lo <= monte_carlo["full_iekf_x4"].mean() <= hi
 
 
 def _moving(prob, track, step, frames):
