@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import subprocess
 import sys
 import time
@@ -199,7 +200,15 @@ def test_link_cut_stops_the_robot_within_the_watchdog_and_only_a_fresh_goal_move
           f"speed {v_cut:.2f} m/s); watchdog at {es['t']:.2f} s; cut lasted {cut_wall:.1f} s wall; "
           f"fresh goal moved it at {moved['t']:.2f} s; the goal sent during the cut "
           f"{'arrived after the restore and was refused' if stale_seen else 'never arrived'}")
-    assert LINK_TIMEOUT <= es["t"] - t_last <= LINK_TIMEOUT + 0.15
+    # the base's own account of the silence it tripped on (its last receipt of a command or a
+    # heartbeat, sim time): the watchdog's bound, at most one control period past it
+    m = re.search(r"for ([0-9.]+) s > ", es["text"])
+    assert m, es["text"]
+    assert LINK_TIMEOUT <= float(m.group(1)) <= LINK_TIMEOUT + 0.15
+    # and against the recorder's heartbeats: never later than that. The recorder is another reader:
+    # the last heartbeat before the cut can reach it and not the base (seen once on a loaded
+    # machine: 0.92 s), so the bag bounds the trip from above only
+    assert es["t"] - t_last <= LINK_TIMEOUT + 0.15
     assert stop_s <= bound
     # no motion between the rest and the fresh goal, in the truth: the pose stays within 5 mm
     p0 = next(m.pose.pose.position for t, m in truth if t >= rest["t"])
@@ -218,13 +227,13 @@ def test_link_cut_stops_the_robot_within_the_watchdog_and_only_a_fresh_goal_move
     assert n_to >= 1, note
 
 
-@pytest.mark.timeout(420)
+@pytest.mark.timeout(720)
 def test_mission_across_the_link_under_30_percent_loss(tmp_path):
     # office_104 (behind the open door_104, 6.5 m down the hall): the demo's mission (go_to, stop and
-    # sense, the door, guarded creep), about 140 s of wall time here; the limit leaves room for a
-    # busy machine (a dozen processes start in two namespaces). `mobi experiment two_hosts` runs the
+    # sense, the door, guarded creep), about 140 s of wall time on an idle machine and 297-360 s on a
+    # loaded one; the limit leaves room for a busy machine (a dozen processes start in two namespaces). `mobi experiment two_hosts` runs the
     # demo's office_105 over five seeds through this same run_mission
-    r = run_mission(tmp_path / "mission", loss=30, seed=1, goal="office_104", timeout=360.0, domain=31, echo=print)
+    r = run_mission(tmp_path / "mission", loss=30, seed=1, goal="office_104", timeout=600.0, domain=31, echo=print)
     print(summary_line(r))
     assert r["success"], r
     assert r["goal_err_cm"] is not None and r["goal_err_cm"] < 15.0, r
