@@ -106,7 +106,7 @@ def test_experiment_stopped_by_sigterm_stops_the_running_demo(tmp_path):
     stack), keeps what it wrote, and exits 130."""
     import signal
     import sys
-    import time
+    import threading
 
     import yaml
 
@@ -117,33 +117,34 @@ def test_experiment_stopped_by_sigterm_stops_the_running_demo(tmp_path):
                              "--out", str(out)], cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     run_yaml = out / "default_hallway" / "office_105" / "seed1-merge" / "run.yaml"
 
-    def running():
-        try:
-            info = yaml.safe_load(run_yaml.read_text()) or {}
-        except (OSError, yaml.YAMLError):
-            return None
-        nodes = info.get("nodes") or {}
-        up = nodes and all(n.get("pids") for n in nodes.values()) and info.get("state") == "running"
-        return info if up else None
+    lines: list = []
+    mission_started = threading.Event()
+
+    def pump():                    # the experiment prints a line when the demo's stack is up
+        for line in proc.stdout:
+            lines.append(line)
+            if line.startswith("[experiment] default_hallway office_105 seed 1 merge: go_to office_105"):
+                mission_started.set()
+        mission_started.set()      # the experiment ended: nothing more to wait for
+    reader = threading.Thread(target=pump, daemon=True)
+    reader.start()
     try:
-        # run.yaml is a file another process (the demo's launcher, whose output the experiment
-        # keeps) rewrites: there is no event to wait on, so it is re-read, 5 times a second,
-        # for at most 180 s
-        deadline = time.monotonic() + 180.0
-        info = None
-        while info is None and proc.poll() is None and time.monotonic() < deadline:
-            time.sleep(0.2)
-            info = running()
-        assert info is not None, "the experiment's demo never had its stack running"
+        assert mission_started.wait(180.0), "".join(lines)[-3000:]
+        assert proc.poll() is None, "".join(lines)[-3000:]
+        info = yaml.safe_load(run_yaml.read_text()) or {}
+        nodes = info.get("nodes") or {}
+        assert info.get("state") == "running" and nodes and all(n.get("pids") for n in nodes.values()), info
         launcher = int(info["launcher_pid"])
-        pids = {p for n in info["nodes"].values() for p in (n.get("pids") or []) if p}
-        pgids = {n["pgid"] for n in info["nodes"].values() if n.get("pgid")}
+        pids = {p for n in nodes.values() for p in (n.get("pids") or []) if p}
+        pgids = {n["pgid"] for n in nodes.values() if n.get("pgid")}
         proc.send_signal(signal.SIGTERM)
-        text, _ = proc.communicate(timeout=150)
+        proc.wait(timeout=150)
+        reader.join(30.0)
+        text = "".join(lines)
     finally:
         if proc.poll() is None:
             proc.kill()
-            proc.communicate()
+            proc.wait()
     assert proc.returncode == 130, text[-3000:]
     assert "[experiment] interrupted: stopping the demo of default_hallway office_105 seed 1" in text, text[-3000:]
     assert "[experiment] SIGTERM: 0 of 1 runs written" in text, text[-3000:]

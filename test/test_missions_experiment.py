@@ -208,3 +208,43 @@ def test_bad_arguments_fail_before_any_run(tmp_path):
         with pytest.raises(SystemExit) as e:
             missions.main([*bad, "--out", str(tmp_path / "o")])
         assert e.value.code == 2
+
+
+def _stand_in_demo(monkeypatch, script: str):
+    """run_one with a stand-in for the demo: a real process that prints the demo's lines."""
+    monkeypatch.setattr(missions, "demo_command", lambda *a: [sys.executable, "-u", "-c", script])
+
+
+def test_run_one_relays_the_mission_start_and_keeps_both_streams(tmp_path, monkeypatch, capsys):
+    from mobi_sim.world import load_world
+    world_file = missions.world_path("default_hallway")
+    script = ("import sys\n"
+              f"sys.stdout.write({ARRIVED!r})\n"
+              "print('a warning', file=sys.stderr)\n")
+    _stand_in_demo(monkeypatch, script)
+    r = missions.run_one(world_file, load_world(world_file), "office_105", 1, "merge", tmp_path, timeout=60.0)
+    said = capsys.readouterr().out
+    assert "[experiment] default_hallway office_105 seed 1 merge: go_to office_105 (stack up after " in said
+    assert r["exit"] == 0 and r["success"] and r["goal_err_cm"] == 1.8
+    log = (Path(r["run_dir"]) / "demo.log").read_text()
+    assert log.startswith(ARRIVED) and log.endswith("--- stderr\na warning\n")
+
+
+def test_run_one_stops_a_demo_past_its_timeout(tmp_path, monkeypatch, capsys):
+    from mobi_sim.world import load_world
+    world_file = missions.world_path("default_hallway")
+    # the stand-in ends at SIGINT as the demo does (it stops its stack), saying so; the timeout
+    # leaves it ample time to start and set its handler on a loaded machine
+    script = ("import signal, sys, threading\n"
+              "done = threading.Event()\n"
+              "signal.signal(signal.SIGINT, lambda *a: done.set())\n"
+              "print('[demo] go_to office_105', flush=True)\n"
+              "done.wait(60)\n"
+              "print('[demo] SIGINT: stopping the stack', flush=True)\n"
+              "sys.exit(130)\n")
+    _stand_in_demo(monkeypatch, script)
+    r = missions.run_one(world_file, load_world(world_file), "office_105", 2, "merge", tmp_path, timeout=10.0)
+    assert "seed 2 merge: go_to office_105" in capsys.readouterr().out
+    assert r["exit"] == 130 and not r["success"]
+    log = (Path(r["run_dir"]) / "demo.log").read_text()
+    assert "[demo] SIGINT: stopping the stack" in log and "[experiment] killed after 10 s" in log

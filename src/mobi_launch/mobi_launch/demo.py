@@ -34,6 +34,8 @@ from mobi_bag.report_metrics import pose_of as _pose_of
 
 DEMO_DOC = __doc__
 DEFAULT_GOAL = "office_105"
+#: the line the demo prints when its stack is up and it sends the mission (read by `mobi experiment missions`)
+GO_TO_LINE = "[demo] go_to "
 
 
 def goal_pose(text: str):
@@ -284,7 +286,7 @@ def _mission(probe, args, launcher, record: bool, t0: float) -> int:
 
     def mission(text: str):
         """One go_to: its result, or None (refused, or the launcher stopped: said here)."""
-        print(f"[demo] go_to {text}", flush=True)
+        print(f"{GO_TO_LINE}{text}", flush=True)
         pose = goal_pose(text)
         if pose is None:
             goal = GoTo.Goal(place=text)

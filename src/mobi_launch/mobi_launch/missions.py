@@ -2,7 +2,8 @@
 with the hierarchical map scored against the simulator's truth (docs/missions.md).
 
 For each (world, goal, seed, mode) the demo runs as a subprocess, recording, in its own run directory
-under OUT (``OUT/<world>/<goal>/seed<N>-<mode>``); one progress line is printed per run as it goes.
+under OUT (``OUT/<world>/<goal>/seed<N>-<mode>``); two progress lines are printed per run as it goes:
+one when its stack is up and the mission starts (the demo's ``go_to`` line), one when it ends.
 Its stdout gives the outcome, the final goal-pose error, the filtered and odometry errors to the
 truth, the e-stop; its ``planner.log`` the closed doors sensed (``replan: <door> is closed``) and the
 replans; its bag the hierarchy score (the last ``/worldmodel/map`` against the world's halls and
@@ -31,11 +32,14 @@ import re
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Dict, List, Optional
 
 from mobi_bag.report_metrics import nees_band
+
+from .demo import GO_TO_LINE
 
 TOP = Path(__file__).resolve().parents[3]
 WORLDS_DIR = TOP / "src" / "mobi_sim" / "worlds"
@@ -247,18 +251,38 @@ def run_one(world_file: Path, world, goal: str, seed: int, mode: str, out: Path,
     t = time.monotonic()
     from .launcher import child_preexec
     # the demo gets SIGTERM should the experiment die (it then stops its stack)
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, bufsize=1,
                             preexec_fn=lambda p=os.getpid(): child_preexec(p))
+    out_lines: List[str] = []
+    err_lines: List[str] = []
+
+    def pump(stream, sink: List[str], relay: bool) -> None:
+        for line in stream:
+            sink.append(line)
+            if relay and line.startswith(GO_TO_LINE):   # the stack is up and the mission starts
+                print(f"[experiment] {label} {goal} seed {seed} {mode}: {line[len('[demo] '):].rstrip()}"
+                      f" (stack up after {time.monotonic() - t:.0f} s)", flush=True)
+    pumps = [threading.Thread(target=pump, args=(proc.stdout, out_lines, True), daemon=True),
+             threading.Thread(target=pump, args=(proc.stderr, err_lines, False), daemon=True)]
+    for th in pumps:
+        th.start()
+
+    def collected() -> tuple:
+        for th in pumps:                       # the pipes close when the demo exits
+            th.join(30.0)
+        return "".join(out_lines), "".join(err_lines)
 
     def stop_demo() -> tuple:                  # the demo stops its launcher on SIGINT
         proc.send_signal(signal.SIGINT)
         try:
-            return proc.communicate(timeout=90)
+            proc.wait(timeout=90)
         except subprocess.TimeoutExpired:
             proc.kill()
-            return proc.communicate()
+            proc.wait()
+        return collected()
     try:
-        stdout, stderr = proc.communicate(timeout=timeout)
+        proc.wait(timeout=timeout)
+        stdout, stderr = collected()
     except subprocess.TimeoutExpired:
         stdout, stderr = stop_demo()
         stderr += f"\n[experiment] killed after {timeout:.0f} s\n"

@@ -40,7 +40,7 @@ definite for any gain, where P0 - K H P0 loses symmetry and definiteness to roun
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
@@ -544,14 +544,12 @@ def inconsistent_tracks(problem: Problem, est: Estimate, p: float) -> List[int]:
 def split_tracks(problem: Problem, tracks: Sequence[int]) -> Problem:
     """A copy of ``problem`` with every observation of ``tracks`` its own once-seen point (status
     ``moving``); the views, odometry and other observations are shared, unchanged."""
-    from dataclasses import replace as _replace
-
     drop = set(tracks)
     nxt = max((o.track for o in problem.observations), default=-1) + 1
     obs = []
     for o in problem.observations:
         if o.track in drop:
-            o = _replace(o, track=nxt, status="moving")
+            o = replace(o, track=nxt, status="moving")
             nxt += 1
         obs.append(o)
     return Problem(problem.n_frames, problem.links, problem.link_covs, obs, problem.views)
