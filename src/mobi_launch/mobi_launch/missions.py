@@ -260,7 +260,7 @@ def run_one(world_file: Path, world, goal: str, seed: int, mode: str, out: Path,
         for line in stream:
             sink.append(line)
             if relay and line.startswith(GO_TO_LINE):   # the stack is up and the mission starts
-                print(f"[experiment] {label} {goal} seed {seed} {mode}: {line[len('[demo] '):].rstrip()}"
+                print(f"[experiment] {label} {goal} seed {seed} {mode}: go_to {line[len(GO_TO_LINE):].rstrip()}"
                       f" (stack up after {time.monotonic() - t:.0f} s)", flush=True)
     pumps = [threading.Thread(target=pump, args=(proc.stdout, out_lines, True), daemon=True),
              threading.Thread(target=pump, args=(proc.stderr, err_lines, False), daemon=True)]
