@@ -51,6 +51,7 @@ class Fig11Settings:
     jitter_yaw: float = 0.02               # [rad]
     heading_scale: float = 1.0             # scales the odometry heading sigma (q by its square)
     coarse_gate_scale: float = 9.0         # pass-1 motion covariance inflation (<= 1: one pass only)
+    lone_match: bool = True                # pass 1: a stop whose only candidate pair is one edge and one point takes it
     fixed_point_p: float = 0.999           # (b), (c): χ² level of merge.fixed_points (0: off)
     merge: MergeSettings = MergeSettings()
     correspond: CorrespondSettings = CorrespondSettings()
@@ -245,7 +246,8 @@ def coarse_motion(filt: PairwiseFilter, pred, last_obs, views, T, C, s: "Fig11Se
     set of unambiguous matches (χ²₂ 95 % gate) around the prediction through that motion. The best
     hypothesis (most support, then least Σ d²) with at least two matches merges the motion
     provisionally from its support alone; pass 2 then decides every match around the prediction
-    through that motion. No hypothesis with two matches: the odometry (T, C) is returned."""
+    through that motion. A single match is enough only when it is the stop's one candidate point,
+    with one candidate edge per view (``lone_match``). No hypothesis: the odometry (T, C) is returned."""
     import copy
     from scipy.linalg import block_diag
     T = np.asarray(T, float)
@@ -255,7 +257,9 @@ def coarse_motion(filt: PairwiseFilter, pred, last_obs, views, T, C, s: "Fig11Se
     keys = {k: a for a, k in enumerate(prior_keys)}
     best = None
     tried = set()
+    cand_keys, cand_per_view = set(), []
     for vw in views:
+        cand_per_view.append(0)
         obs_e = _view_edges(vw)
         for a, o in enumerate(obs_e):
             for k, m, c in wide:
@@ -263,6 +267,8 @@ def coarse_motion(filt: PairwiseFilter, pred, last_obs, views, T, C, s: "Fig11Se
                 p_e = Edge(m, c, lo.polarity, lo.grey_left, lo.grey_right, lo.contrast, k)
                 if not characteristics_agree(o, p_e, s.correspond) or mahalanobis2(o, p_e) > s.correspond.gate:
                     continue
+                cand_keys.add(k)
+                cand_per_view[-1] += 1
                 j = keys[k]
                 p = prior_y[2 * j:2 * j + 2]
                 Pp = prior_Py[2 * j:2 * j + 2, 2 * j:2 * j + 2]
@@ -275,7 +281,10 @@ def coarse_motion(filt: PairwiseFilter, pred, last_obs, views, T, C, s: "Fig11Se
                 score = (len(tracks), -d2)
                 if best is None or score > best[0]:
                     best = (score, tracks, z, sels)
-    if best is None or len(best[1]) < 2:
+    # two matches make a hypothesis; one does only when the stop has one candidate point at all, and
+    # one candidate edge in each view (lone_match): a frame tied to the map by one point, not by none
+    lone = s.lone_match and len(cand_keys) == 1 and max(cand_per_view, default=0) == 1
+    if best is None or len(best[1]) < (1 if lone else 2):
         return T, C
     _, tracks, z, sels = best
     blocks = []

@@ -131,7 +131,8 @@ def test_a_stop_that_sees_one_point_of_the_last_links_through_older_ones():
     from mobi_worldmodel.online import WorldModelCore
     d = json.loads((Path(__file__).parent / "data" / "demo_stop_seeing_older_points.json").read_text())
     truth = np.array([2.304, -0.858, math.radians(-30.82)])
-    only_last, _, _ = WorldModelCore.from_json(d, fig11.Fig11Settings(merge=MergeSettings(reacquire_frames=0)))
+    only_last, _, _ = WorldModelCore.from_json(d, fig11.Fig11Settings(merge=MergeSettings(reacquire_frames=0),
+                                                                      lone_match=False))
     assert only_last.counts[4]["matched"] == 0          # the failure, kept as it was
     core, names, _ = WorldModelCore.from_json(d)
     assert names[4] == "F_4"
@@ -146,3 +147,38 @@ def test_a_stop_that_sees_one_point_of_the_last_links_through_older_ones():
     assert np.hypot(err[0], err[1]) < 0.03 and abs(math.degrees(err[2])) < 0.5, err
     d2 = float(err @ np.linalg.solve(core.filt.link_covs[3], err))
     assert d2 < 16.27, d2                                # chi2_3 99.9 %: the link's covariance owns its error
+
+
+def test_a_stop_whose_one_candidate_is_one_point_links_through_it():
+    """A two_doors lab mission's snapshot (seed 13, test/data, truth from the bag's
+    sim/ground_truth): in the branch, F_6 saw two edges, and one of them was the junction corner
+    F_5 had seen. The leg F_5 -> F_6 came out 5.9 deg off in heading (3.7 sigma), so the corner fell
+    outside the gate; one candidate makes no two-match hypothesis, so F_6 merged nothing, and the
+    pose stayed 9 cm off through the branch (the mission ended 26 cm from its goal). The stop's only
+    candidate pair, one point and one edge, is taken (``lone_match``): F_6 lands on the truth."""
+    import math
+    from pathlib import Path
+    from mobi_common import se2
+    from mobi_worldmodel.online import WorldModelCore
+    d = json.loads((Path(__file__).parent / "data" / "lab_branch_one_point.json").read_text())
+    truth = {k: np.array(v) for k, v in d["_truth"].items()}
+
+    def errors(core, names):
+        est = core.estimate()
+        out = {}
+        for n, X, C in zip(names, est.poses, est.pose_covs):
+            e = se2.difference(X, truth[n])
+            out[n] = (100 * math.hypot(e[0], e[1]), math.degrees(e[2]),
+                      float(e @ np.linalg.solve(C, e)) if n != "F_0" else 0.0)
+        return out
+
+    old, names, _ = WorldModelCore.from_json(d, fig11.Fig11Settings(coarse_gate_scale=25.0, lone_match=False))
+    assert old.counts[6]["matched"] == 0 and errors(old, names)["F_6"][0] > 8.0     # the failure, kept
+    core, names, _ = WorldModelCore.from_json(d, fig11.Fig11Settings(coarse_gate_scale=25.0))
+    merged = [c["matched"] for c in core.counts]
+    err = errors(core, names)
+    print(f"matched per stop {merged}; errors (cm, deg, NEES) {err}")
+    assert merged[6] == 1 and merged[7] >= 1
+    for n in ("F_6", "F_7"):
+        cm, deg, nees = err[n]
+        assert cm < 3.0 and abs(deg) < 1.0 and nees < 16.27, (n, err[n])   # chi2_3 99.9 %
