@@ -28,6 +28,10 @@ RATE = 2.0        # real-time factor cap in lockstep (the probe's cmd_vel is a p
 FREE_RATE = 1.0   # free running: real time, so the probe's 20 Hz cmd_vel keeps up on a loaded machine
 CMD_TIMEOUT = 0.1       # [s] the base's cmd_vel watchdog (base.yaml)
 FREE_CMD_TIMEOUT = 0.5  # [s] ... widened for the free-running run
+# [s] free running only: the base's control timer fires late on a loaded machine (nothing waits for
+# it), and with the widened watchdog the base itself warns it may need 0.88 s to stop; the silence
+# check allows this much more (a stress run saw 1.4 cm/s left at 0.9 s, still turning at 0.01 rad/s)
+FREE_STOP_SLACK = 0.5
 WAIT = 60.0       # [s] wall bound on any single wait (loaded 2-core machine)
 CMD_PERIOD = 0.05  # [s] sim time between cmd_vel messages (watchdog: CMD_TIMEOUT)
 PARTICIPANT = "cmd_vel_probe"   # the lockstep run's probe answers the sim's ticks under this name
@@ -167,6 +171,7 @@ def robot(launched, request):
         stack = launched("robot", rate=FREE_RATE, extra_args=["--no-lockstep"],
                          sets=[f"base.limits.cmd_timeout={FREE_CMD_TIMEOUT}"])
     stack.cmd_timeout = CMD_TIMEOUT if lockstep else FREE_CMD_TIMEOUT
+    stack.stop_slack = 0.0 if lockstep else FREE_STOP_SLACK
     stack.probe.subscribe("odom", Odometry, SENSOR_QOS)
     stack.probe.subscribe("sim/ground_truth", Odometry, SENSOR_QOS)
     stack.cmd = CmdVel(stack.probe, PARTICIPANT if lockstep else None)
@@ -198,10 +203,11 @@ def test_cmd_vel_moves_odom_and_ground_truth_and_silence_stops(robot):
     t1 = robot.now()
     check_motion(probe, t1 + 1.5, t1 + 2.5, [0.0, 0.0, 0.5])
 
-    # silence: the watchdog stops the robot within its timeout + 0.4 s (sim time): 0.5 s in lockstep
+    # silence: the watchdog stops the robot within its timeout + 0.4 s (sim time): 0.5 s in lockstep;
+    # free running, FREE_STOP_SLACK more for a late control timer
     cmd.twist = None
     ts = robot.now()
-    stop = robot.cmd_timeout + 0.4
+    stop = robot.cmd_timeout + 0.4 + robot.stop_slack
     s0_gt, s0_od = wait_sim_time(probe, gt, ts + stop, "gt"), wait_sim_time(probe, od, ts + stop, "odom")
     s1_gt, s1_od = wait_sim_time(probe, gt, ts + stop + 1.0, "gt"), wait_sim_time(probe, od, ts + stop + 1.0, "odom")
     tw = s0_gt.twist.twist        # that long after the last command: (nearly) stopped already
