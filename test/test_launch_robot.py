@@ -262,7 +262,8 @@ def test_shutdown_stops_every_node_cleanly_and_leaves_nothing(launched, profile)
     log = (stack.run_dir / "launcher.log").read_text().splitlines()
     started = [ln.split()[2] for ln in log if " started " in ln and "(pid" in ln and "all " not in ln]
     stopped = [ln.split()[1] for ln in log if ") stopped" in ln]
-    assert started == list(pids) and stopped == list(reversed(pids))     # stopped in reverse order
+    # the lockstep simulator first (it waits for the others), then the rest in reverse start order
+    assert started == list(pids) and stopped == ["sim"] + [n for n in reversed(pids) if n != "sim"]
 
 
 def test_world_and_set_reach_the_simulator(launched, tmp_path):

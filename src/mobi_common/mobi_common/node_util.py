@@ -139,7 +139,7 @@ def take_one(sub):
 
 
 def create_draining_subscription(node: Node, msg_type, topic: str, callback: Callable[[Any], None],
-                                 qos, limit: int = 100):
+                                 qos, limit: int = 100, callback_group=None):
     """A subscription whose callback, after the message the executor hands it, also handles (in
     arrival order, up to ``limit``) the messages queued behind it.
 
@@ -170,7 +170,7 @@ def create_draining_subscription(node: Node, msg_type, topic: str, callback: Cal
                 raise
             callback(m)
 
-    holder["sub"] = sub = node.create_subscription(msg_type, topic, on_message, qos)
+    holder["sub"] = sub = node.create_subscription(msg_type, topic, on_message, qos, callback_group=callback_group)
     return sub
 
 

@@ -131,6 +131,7 @@ class LaunchPlan:
     env: dict[str, str]
     run_dir: Path
     duration: float | None
+    stop_first: tuple = ()     # the lockstep simulator: stopped before the participants it waits for
 
 
 def default_run_dir(base: Path | None = None) -> Path:
@@ -209,7 +210,12 @@ def plan_launch(args: argparse.Namespace, environ: dict[str, str] | None = None)
     # (the world model's snapshot) is restored only into the launch that wrote it
     import uuid
     env = dict(env, MOBI_RUN_ID=uuid.uuid4().hex)
-    return LaunchPlan(profile=profile, nodes=nodes, env=env, run_dir=run_dir, duration=args.duration)
+    # in lockstep the simulator waits for its participants: stop it first, or it reports each of them
+    # late (and drops it) while the launcher stops them one by one
+    in_lockstep = profile.sim_node is not None and "lockstep.participants" in overrides.get(profile.sim_node, {})
+    stop_first = (profile.sim_node,) if in_lockstep and any(rn.spec.name == profile.sim_node for rn in nodes) else ()
+    return LaunchPlan(profile=profile, nodes=nodes, env=env, run_dir=run_dir, duration=args.duration,
+                      stop_first=stop_first)
 
 
 def _authority_overrides(args, profile: Profile, overrides: dict, run_dir: Path) -> None:
@@ -313,7 +319,7 @@ def cmd_launch(argv: list[str]) -> int:
             "domain": int(plan.env["ROS_DOMAIN_ID"]) if plan.env.get("ROS_DOMAIN_ID", "").isdigit() else None,
             "started": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")}
     launcher = Launcher(plan.nodes, plan.run_dir, plan.env, stop=plan.profile.stop,
-                        duration=plan.duration, meta=meta)
+                        duration=plan.duration, meta=meta, stop_first=plan.stop_first)
     return launcher.run()
 
 

@@ -233,8 +233,22 @@ def _mission(probe, args, launcher, record: bool, t0: float) -> int:
     from mobi_interfaces.msg import EStop, WorldModel
 
     deep = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)
-    probe.subscribe("odom", Odometry, qos=deep, keep=50)
-    probe.subscribe("sim/ground_truth", Odometry, qos=deep, keep=50)
+    streams: dict = {}                         # topic -> its subscription while watched
+
+    def watch_streams():
+        """Odometry and truth, taken at the start and at the end only: at 50 Hz of sim time they
+        would cost this process an executor turn per message through the whole mission."""
+        for t in ("odom", "sim/ground_truth"):
+            def sub(t=t):
+                probe.messages[t] = []
+                return probe.subscribe(t, Odometry, qos=deep, keep=50)
+            streams[t] = probe.in_spin(sub)
+
+    def unwatch_streams():
+        for s in streams.values():
+            probe.in_spin(lambda s=s: probe.node.destroy_subscription(s))
+        streams.clear()
+    watch_streams()
     probe.subscribe("worldmodel/map", WorldModel, qos=LATCHED_QOS)
     probe.subscribe("base/estop", EStop, qos=LATCHED_QOS, keep=10)
     probe.subscribe("worldmodel/map_to_odom", TransformStamped, qos=LATCHED_QOS, keep=10)
@@ -261,6 +275,7 @@ def _mission(probe, args, launcher, record: bool, t0: float) -> int:
         finally:
             missing.close()
     truth0 = _pose_of(probe.last("sim/ground_truth"))      # the robot has not moved: no goal yet
+    unwatch_streams()
     last = {"line": None}
 
     def on_feedback(fb):
@@ -336,11 +351,16 @@ def _mission(probe, args, launcher, record: bool, t0: float) -> int:
 
     def settled():
         return all(at_rest([_pose_of(m) for m in probe.messages[t][-50:]]) for t in ("odom", "sim/ground_truth"))
+    watch_streams()
     try:
         probe.wait_for(settled, 30.0, "the robot at rest")
     except TimeoutError:
         print("[demo] (the robot has not come to rest within 30 s: the final numbers are taken now)")
     od, gt = probe.last("odom"), probe.last("sim/ground_truth")
+    if od is None or gt is None:
+        print(f"[demo] {'ARRIVED' if res.success else 'FAILED'}: {res.message}")
+        print("[demo] no odometry or truth after the mission within 30 s (the simulator stopped?): no final numbers")
+        return 1
     wm, m2o = probe.last("worldmodel/map"), probe.last("worldmodel/map_to_odom")
     print(f"[demo] {'ARRIVED' if res.success else 'FAILED'}: {res.message}")
     print(f"[demo] route taken (building level): {' -> '.join(res.route) or '-'}")

@@ -9,7 +9,9 @@ deadlines, ``--duration``) bound the wait. No polling.
 Each child runs in its own session (``start_new_session``: its own process group, so a Ctrl-C
 on the terminal reaches only the launcher, and a group signal reaches the node's own children)
 and with ``PR_SET_PDEATHSIG`` = SIGTERM, so even a launcher killed with SIGKILL takes its nodes
-with it. Stopping goes through the nodes in reverse start order; for each: SIGINT to its group,
+with it. Stopping goes through the nodes in reverse start order, after the nodes named in
+``stop_first`` (the lockstep simulator: the clock stops before the nodes it waits for go away, so
+it never reports a participant that is only shutting down as late); for each: SIGINT to its group,
 wait ``sigint_timeout``; SIGTERM, wait ``sigterm_timeout``; SIGKILL, wait ``sigkill_timeout``; a
 final SIGKILL to any process left in its group. A node *failed* when it exited on its own with a
 nonzero code or a signal, or when it had to be killed at shutdown (it ignored SIGINT and SIGTERM),
@@ -226,8 +228,9 @@ class Launcher:
     def __init__(self, nodes: list[ResolvedNode], run_dir: Path, env: dict[str, str],
                  stop: StopSettings = StopSettings(), duration: float | None = None,
                  console: IO[str] | None = None, python: str = sys.executable,
-                 meta: dict[str, Any] | None = None):
+                 meta: dict[str, Any] | None = None, stop_first: tuple = ()):
         self.run_dir = Path(run_dir)
+        self.stop_first = tuple(stop_first)
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.env = dict(env)
         self.env.setdefault("PYTHONUNBUFFERED", "1")
@@ -475,7 +478,8 @@ class Launcher:
             if c.state == "restart_wait":
                 c.state = "failed"
                 c.restart_at = None
-        self.stop_queue = [c for c in reversed(self.children)]
+        first = [c for name in self.stop_first for c in self.children if c.name == name]
+        self.stop_queue = first + [c for c in reversed(self.children) if c not in first]
         self.write_summary()
 
     def _advance_stop(self) -> None:

@@ -165,6 +165,25 @@ def test_clean_stop_in_reverse_order(tmp_path, env, runs, sig):
     assert run.leftovers() == []
 
 
+def test_lockstep_simulator_is_stopped_first(tmp_path, env, runs):
+    """In lockstep the simulator waits for its participants: stopped after them (reverse start
+    order) it would report each one late while it shuts down. It goes first; the rest in reverse
+    order. With --no-lockstep the plain reverse order holds."""
+    prof = write_profile(tmp_path, [{"name": n, "module": "ok_child"} for n in ("sim", "b", "c")])
+    data = yaml.safe_load(prof.read_text())
+    data.update(sim_node="sim", lockstep={"participants": ["b", "c"], "timeout": 2.0})
+    prof.write_text(yaml.safe_dump(data, sort_keys=False))
+    for extra, order in (((), ["sim", "c", "b"]), (("--no-lockstep",), ["c", "b", "sim"])):
+        (tmp_path / "order.txt").unlink(missing_ok=True)
+        run = LaunchedRun(prof, tmp_path / f"run{len(extra)}", extra, env=env).start()
+        runs.append(run)
+        run.wait_started(WAIT)
+        for n in ("sim", "b", "c"):
+            run.wait_line(f"[{n}] ready {n}", WAIT)
+        assert run.stop(WAIT) == 0
+        assert [n for n, w, _ in notes(tmp_path)] == order, extra
+
+
 def test_failure_reported_and_restarted_then_exit_code_nonzero(tmp_path, env, runs):
     prof = write_profile(tmp_path, [
         {"name": "a", "module": "ok_child"},

@@ -27,10 +27,10 @@ if __name__ == "__main__":
     note_sigint()
 
 import bisect
+import itertools
 import math
 import sys
 import threading
-from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -45,8 +45,8 @@ from std_srvs.srv import Trigger
 
 from mobi_common import authority, se2
 from mobi_common.description import load_robot
-from mobi_common.node_util import (odom_refused, LATCHED_QOS, Diagnostics, GoalRejected, declare_settings, run_action, run_node,
-                                   wait_until)
+from mobi_common.node_util import (odom_refused, create_draining_subscription, LATCHED_QOS, Diagnostics, GoalRejected,
+                                   declare_settings, run_action, run_node, wait_until)
 from mobi_interfaces.action import FollowPath, RotationalScan
 from mobi_interfaces.msg import SonarFeatures, SonarReading, SonarScan
 
@@ -112,7 +112,8 @@ class SonarNode(Node):
         self.ring = Ring.from_robot(load_robot(self.s.robot_description or None))
         self.diag = Diagnostics(self, title="sonar inputs")
         self._cond = threading.Condition()
-        self._reads: deque = deque()          # (t_ns, sensor, range), in arrival order
+        self._reads: list = []                # (t_ns, sensor, range), sorted by time
+        self._reads_t: list[int] = []         # their t_ns (for bisect)
         self._odom_t: list[int] = []
         self._odom: list[tuple[np.ndarray, np.ndarray]] = []
         self._passive_from = 0
@@ -125,8 +126,11 @@ class SonarNode(Node):
         self.scan_pub = self.create_publisher(SonarScan, topics.SCAN, LATCHED_QOS)
         self.feat_pub = self.create_publisher(SonarFeatures,
                                               topics.FEATURES, LATCHED_QOS)
-        self.create_subscription(Range, topics.SONAR_RANGE, self._on_range, topics.INPUT_QOS, callback_group=g_in)
-        self.create_subscription(Odometry, topics.ODOM, self._on_odom, topics.INPUT_QOS, callback_group=g_in)
+        # the ring's readings come in bursts (the sim's sonar batch): one executor turn per burst, not
+        # per reading (a turn of this multithreaded executor costs more than handling the message)
+        create_draining_subscription(self, Range, topics.SONAR_RANGE, self._on_range, topics.INPUT_QOS,
+                                     callback_group=g_in)
+        create_draining_subscription(self, Odometry, topics.ODOM, self._on_odom, topics.INPUT_QOS, callback_group=g_in)
         self.follow = ActionClient(self, FollowPath, topics.FOLLOW_PATH, callback_group=g_act)
         self._server = ActionServer(self, RotationalScan, topics.ROTATIONAL_SCAN, self._execute,
                                     goal_callback=self._on_goal, cancel_callback=lambda _: CancelResponse.ACCEPT,
@@ -154,10 +158,18 @@ class SonarNode(Node):
             return
         t = _ns(msg.header.stamp)
         with self._cond:
-            self._reads.append((t, k, r))
-            horizon = t - int(self.s.buffer_seconds * 1e9)
-            while self._reads and self._reads[0][0] < horizon:
-                self._reads.popleft()
+            if not self._reads_t or t >= self._reads_t[-1]:
+                self._reads_t.append(t)
+                self._reads.append((t, k, r))
+            else:                             # out of order: kept sorted
+                i = bisect.bisect_right(self._reads_t, t)
+                self._reads_t.insert(i, t)
+                self._reads.insert(i, (t, k, r))
+            horizon = self._reads_t[-1] - int(self.s.buffer_seconds * 1e9)
+            if self._reads_t[0] < horizon:
+                cut = bisect.bisect_left(self._reads_t, horizon)
+                del self._reads_t[:cut]
+                del self._reads[:cut]
             self._cond.notify_all()
 
     def _on_odom(self, msg: Odometry) -> None:
@@ -236,8 +248,8 @@ class SonarNode(Node):
         """The first ``per_sensor`` readings of every sensor stamped at or after ``after_ns``."""
         def ready():
             got = {}
-            for t, k, r in self._reads:
-                if t >= after_ns and len(got.setdefault(k, [])) < per_sensor:
+            for t, k, r in itertools.islice(self._reads, bisect.bisect_left(self._reads_t, after_ns), None):
+                if len(got.setdefault(k, [])) < per_sensor:
                     got[k].append((t, k, r))
             if len(got) == self.ring.count and all(len(v) == per_sensor for v in got.values()):
                 return sorted((x for v in got.values() for x in v), key=lambda x: (x[0], x[1]))
@@ -367,8 +379,9 @@ class SonarNode(Node):
     # ------------------------------------------------------------------ passive scans
     def passive_scan(self):
         with self._cond:
-            rows = [x for x in self._reads if x[0] >= self._passive_from and
-                    (self._odom_t and x[0] <= self._odom_t[-1])]
+            i = bisect.bisect_left(self._reads_t, self._passive_from)
+            j = bisect.bisect_right(self._reads_t, self._odom_t[-1]) if self._odom_t else i
+            rows = self._reads[i:max(i, j)]
         if not rows:
             return None
         self._passive_from = rows[-1][0] + 1

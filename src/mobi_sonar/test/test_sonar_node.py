@@ -74,14 +74,18 @@ def test_bad_readings_are_counted_and_a_passive_scan_is_interpreted(sonar_node):
                         return True
             return False
         probe.wait_for(reported, 10.0, "rejections on /diagnostics")
-        # good readings: +inf is a reading (no echo), finite ones in limits
-        for i in range(24):
+        # good readings: +inf is a reading (no echo), finite ones in limits; the last two arrive out
+        # of order (kept sorted by stamp)
+        for i in list(range(22)) + [23, 22]:
             pr.publish(rng_msg(i % 12, 1.5 if i % 3 else math.inf, 100_000_000 + i * 30_000_000))
         probe.wait_for(lambda: len(sonar_node._reads) == 24, 10.0, "24 readings")
         res = probe.wait_for_future(cli.call_async(Trigger.Request()), 10.0, "passive scan")
         assert res.success, res.message
         scan = probe.wait_for(lambda: probe.last("sonar/scan"), 10.0, "sonar/scan")
         assert scan.header.frame_id == "odom" and len(scan.readings) == 24
+        stamps = [r.stamp.sec * 1_000_000_000 + r.stamp.nanosec for r in scan.readings]
+        assert stamps == [100_000_000 + i * 30_000_000 for i in range(24)]     # in time order
+        assert [r.sensor for r in scan.readings[-2:]] == [22 % 12, 23 % 12]
         r0 = scan.readings[0]                          # stamp 0.1 s: odometry x = 0.1 exactly
         assert r0.robot_pose.x == pytest.approx(0.1) and r0.bearing == pytest.approx(0.0)
         r5 = scan.readings[5]                          # stamp 0.25 s: interpolated between 0.2 and 0.3
