@@ -99,6 +99,11 @@ class ScanAborted(RuntimeError):
     pass
 
 
+#: a reading this much older than the newest one means the clock went back (a new run), not a late
+#: reading (the sim's batches are at most a sonar period late)
+TIME_BACK_NS = 1_000_000_000
+
+
 class SonarNode(Node):
     def __init__(self, **kwargs):
         super().__init__("sonar", **kwargs)
@@ -158,6 +163,9 @@ class SonarNode(Node):
             return
         t = _ns(msg.header.stamp)
         with self._cond:
+            if self._reads_t and t < self._reads_t[-1] - TIME_BACK_NS:
+                self._reads_t.clear()         # time went back (a new run): start again
+                self._reads.clear()
             if not self._reads_t or t >= self._reads_t[-1]:
                 self._reads_t.append(t)
                 self._reads.append((t, k, r))

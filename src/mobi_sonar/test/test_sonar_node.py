@@ -96,3 +96,8 @@ def test_bad_readings_are_counted_and_a_passive_scan_is_interpreted(sonar_node):
         # nothing new since: the next passive scan says so
         res = probe.wait_for_future(cli.call_async(Trigger.Request()), 10.0, "passive scan")
         assert not res.success and "no readings" in res.message
+        # the clock going back by more than a second is a new run: the old readings go
+        pr.publish(rng_msg(3, 1.5, 5_000_000_000))
+        probe.wait_for(lambda: sonar_node._reads_t[-1:] == [5_000_000_000], 10.0, "a reading at 5 s")
+        pr.publish(rng_msg(4, 1.5, 500_000_000))
+        probe.wait_for(lambda: sonar_node._reads_t == [500_000_000], 10.0, "the old readings dropped")
