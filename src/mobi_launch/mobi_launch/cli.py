@@ -213,9 +213,9 @@ def plan_launch(args: argparse.Namespace, environ: dict[str, str] | None = None)
     # in lockstep the simulator waits for its participants: stop it first, or it reports each of them
     # late (and drops it) while the launcher stops them one by one
     in_lockstep = profile.sim_node is not None and "lockstep.participants" in overrides.get(profile.sim_node, {})
-    stop_first = (profile.sim_node,) if in_lockstep and any(rn.spec.name == profile.sim_node for rn in nodes) else ()
+    # (a name not launched on this host, e.g. --host offboard, is ignored by the launcher)
     return LaunchPlan(profile=profile, nodes=nodes, env=env, run_dir=run_dir, duration=args.duration,
-                      stop_first=stop_first)
+                      stop_first=(profile.sim_node,) if in_lockstep else ())
 
 
 def _authority_overrides(args, profile: Profile, overrides: dict, run_dir: Path) -> None:
