@@ -8,7 +8,9 @@ Settings convention (STYLE.md 3-4): each component has one frozen dataclass whos
 from __future__ import annotations
 
 import dataclasses
+import os
 import sys
+import threading
 from typing import Any, Callable, Type, TypeVar
 
 import rclpy
@@ -283,6 +285,159 @@ class Diagnostics:
         self._pub.publish(msg)
 
 
+#: the executor of single-threaded nodes: "single" (rclpy's SingleThreadedExecutor, the default) or
+#: "events" (rclpy's experimental EventsExecutor: half the CPU per message on a 50 Hz topic, but in
+#: the demo the world model's sense views took 3-4 s of sim time each instead of 1 s; docs/lockstep.md)
+EXECUTOR_ENV = "MOBI_EXECUTOR"
+EXECUTORS = ("single", "events")
+
+
+def make_executor(multithreaded: bool = False, kind: str | None = None):
+    """The executor a node spins in: a MultiThreadedExecutor when ``multithreaded``, else the kind
+    named by ``kind`` or the environment's MOBI_EXECUTOR (default "single"). An unknown name is a
+    ValueError that names the variable and the choices."""
+    if multithreaded:
+        return MultiThreadedExecutor()
+    kind = (kind if kind is not None else os.environ.get(EXECUTOR_ENV, "")).strip().lower() or "single"
+    if kind == "single":
+        return SingleThreadedExecutor()
+    if kind == "events":
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor()
+    raise ValueError(f"{EXECUTOR_ENV}={kind!r}: not an executor (choose one of {', '.join(EXECUTORS)})")
+
+
+class ExecutorCall:
+    """``fn()`` run soon on the thread that spins ``node``, once ``trigger()`` is called from any
+    thread: a guard condition's job, for every executor (rclpy's EventsExecutor has no guard
+    conditions: "Guard conditions not supported"). Triggers while a call is still pending make one
+    call, as a guard condition's do. A trigger before the node spins does nothing (no node here
+    triggers before it spins: their triggers come from callbacks or from worker threads the
+    callbacks start)."""
+
+    def __init__(self, node: Node, fn: Callable[[], None] | None = None):
+        self._node = node
+        self._fn = fn if fn is not None else (lambda: None)
+        self._lock = threading.Lock()
+        self._pending = False
+
+    def trigger(self) -> None:
+        ex = self._node.executor
+        if ex is None:
+            return
+        with self._lock:
+            if self._pending:
+                return
+            self._pending = True
+        ex.create_task(self._run)
+
+    def _run(self) -> None:
+        with self._lock:
+            self._pending = False
+        self._fn()
+
+
+class WorkerGoal:
+    """What a worker thread sees of an action goal (:class:`ThreadedGoals`): ``request``,
+    ``goal_id``, ``is_cancel_requested`` and ``publish_feedback`` are the goal handle's;
+    ``succeed()``, ``abort()`` and ``canceled()`` are noted, and applied when the goal ends."""
+
+    def __init__(self, handle):
+        self._handle = handle
+        self.outcome: str | None = None
+
+    @property
+    def request(self):
+        return self._handle.request
+
+    @property
+    def goal_id(self):
+        return self._handle.goal_id
+
+    @property
+    def is_cancel_requested(self) -> bool:
+        return self._handle.is_cancel_requested
+
+    def publish_feedback(self, feedback) -> None:
+        self._handle.publish_feedback(feedback)
+
+    def succeed(self) -> None:
+        self.outcome = "succeed"
+
+    def abort(self) -> None:
+        self.outcome = "abort"
+
+    def canceled(self) -> None:
+        self.outcome = "canceled"
+
+
+class ThreadedGoals:
+    """An action server's goals, each run by ``work(goal) -> result`` in a worker thread of its own
+    (its waits block), while the node spins in one thread. Pass ``accepted`` as the server's
+    ``handle_accepted_callback`` and ``deliver`` as its ``execute_callback``.
+
+    The goal stays ACCEPTED while the worker runs (as base/follow_path's goals do). When the worker
+    returns, the executor's thread calls ``goal_handle.execute()``: ``deliver`` sets the terminal
+    state the worker chose on its :class:`WorkerGoal` (none chosen: aborted) and returns its result.
+    A worker that raised has its exception raised there: rclpy logs it and aborts the goal.
+
+    Not an ``async`` execute callback awaiting the worker: an executor polls such a coroutine, and
+    rclpy's EventsExecutor in a busy loop (a core for as long as the goal runs: a planner mission
+    took 140 CPU s in a 4-minute demo)."""
+
+    def __init__(self, node: Node, work: Callable[[WorkerGoal], Any], name: str = "goal"):
+        self._node = node
+        self._work = work
+        self._name = name
+        self._lock = threading.Lock()
+        self._done: dict[bytes, tuple] = {}
+
+    def accepted(self, handle) -> None:
+        goal = WorkerGoal(handle)
+
+        def run():
+            try:
+                out = (goal, self._work(goal), None)
+            except BaseException as e:  # noqa: BLE001 - raised again on the executor's thread
+                out = (goal, None, e)
+            with self._lock:
+                self._done[bytes(handle.goal_id.uuid)] = out
+            ex = self._node.executor
+            if ex is not None:
+                ex.create_task(handle.execute)
+        threading.Thread(target=run, name=self._name, daemon=True).start()
+
+    def deliver(self, handle):
+        with self._lock:
+            goal, result, error = self._done.pop(bytes(handle.goal_id.uuid))
+        if error is not None:
+            raise error
+        if goal.outcome == "succeed":
+            handle.succeed()
+        elif goal.outcome == "canceled" and handle.is_cancel_requested:
+            handle.canceled()
+        else:
+            handle.abort()
+        return result
+
+
+#: the longest an EventsExecutor waits in one spin_once before looking at the context again [s]
+EVENTS_WAKE_S = 0.25
+
+
+def spin(executor, context) -> None:
+    """Spin ``executor`` until ``context`` shuts down (ExternalShutdownException once rclpy's
+    signal handler has shut it down). rclpy's own executors spin; the EventsExecutor turns in
+    bounded spin_once calls, because its ``spin()`` in this rclpy (7.1) neither ran timers nor
+    returned on SIGINT in a node that notes SIGINT (mobi_common.signals): seen as a node that never
+    started and never stopped."""
+    if isinstance(executor, (SingleThreadedExecutor, MultiThreadedExecutor)):
+        executor.spin()
+        return
+    while context.ok():
+        executor.spin_once(timeout_sec=EVENTS_WAKE_S)
+
+
 def run_node(factory: Callable[[], Node], args: list[str] | None = None, multithreaded: bool = False) -> int:
     """The Jazzy main shape: init, build, spin, and always destroy + try_shutdown.
 
@@ -303,9 +458,9 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None, multith
         if received():          # stopped while still importing: rclpy's handler was not there yet
             return 0
         node = factory()
-        executor = MultiThreadedExecutor() if multithreaded else SingleThreadedExecutor()
+        executor = make_executor(multithreaded)
         executor.add_node(node)
-        executor.spin()
+        spin(executor, node.context)
     except (KeyboardInterrupt, ExternalShutdownException):
         code = 0
     except ValueError as e:  # bad parameters / description: a clear message, no traceback

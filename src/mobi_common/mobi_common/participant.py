@@ -21,6 +21,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Header
 
+from mobi_common.node_util import ExecutorCall
+
 __all__ = ["LockstepParticipant", "TICK_TOPIC", "ACK_TOPIC", "TICK_QOS"]
 
 TICK_TOPIC = "wheels/state"
@@ -56,7 +58,7 @@ class LockstepParticipant:
         self.ticks = 0
         self.acked = 0
         self._pub = node.create_publisher(Header, ACK_TOPIC, TICK_QOS)
-        self._gc = node.create_guard_condition(self._flush)
+        self._gc = ExecutorCall(node, self._flush)
         self._sub = node.create_subscription(JointState, TICK_TOPIC, self._on_tick, TICK_QOS)
 
     def _on_tick(self, msg: JointState) -> None:
@@ -99,4 +101,4 @@ class LockstepParticipant:
         self._gc.trigger()
 
     def close(self) -> None:
-        self.node.destroy_guard_condition(self._gc)
+        self._gc = ExecutorCall(self.node)      # a trigger after close answers nothing

@@ -37,9 +37,10 @@ sys.exit(run_node(Flood))
 '''
 
 
+@pytest.mark.parametrize("executor", ["events", "single"])
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
-def test_a_signal_under_message_load_stops_the_node_cleanly(sig):
-    env = dict(os.environ)                 # the session's isolated domain (conftest.py)
+def test_a_signal_under_message_load_stops_the_node_cleanly(sig, executor):
+    env = dict(os.environ, MOBI_EXECUTOR=executor)      # the session's isolated domain (conftest.py)
     for attempt in range(4):
         p = subprocess.Popen([sys.executable, "-c", NODE], env=env, stdout=subprocess.PIPE,
                              stderr=subprocess.PIPE, text=True)
@@ -80,3 +81,69 @@ def test_node_modules_note_sigint_only_when_run_as_main():
     code = ("import signal; h = signal.getsignal(signal.SIGINT); import mobi_base.base_node, mobi_sim.sim_node; "
             "assert signal.getsignal(signal.SIGINT) is h")
     subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
+
+
+SIM_TIME = r'''
+import sys, time
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rosgraph_msgs.msg import Clock
+from std_msgs.msg import String
+from mobi_common.node_util import RELIABLE_QOS, run_node
+
+
+class SimTimed(Node):
+    """Publishes its own /clock, 20 ms a step, and counts a 0.1 s sim-time timer and a topic."""
+    def __init__(self):
+        super().__init__("sim_timed", parameter_overrides=[Parameter("use_sim_time", value=True)])
+        self.clock_pub = self.create_publisher(Clock, "/clock", 10)
+        self.pub = self.create_publisher(String, "chatter", RELIABLE_QOS)
+        self.create_subscription(String, "chatter", self.on_msg, RELIABLE_QOS)
+        self.ns, self.fired, self.got = 0, 0, 0
+        self.create_timer(0.1, self.on_timer)
+        from rclpy.clock import Clock as RClock, ClockType
+        self.create_timer(0.001, self.step, clock=RClock(clock_type=ClockType.STEADY_TIME))
+
+    def step(self):
+        if self.ns >= 2_000_000_000:                 # 2 s of sim time: 20 timer periods
+            print(f"type {type(self.executor).__name__} fired {self.fired} got {self.got}", flush=True)
+            raise SystemExit(0)
+        self.ns += 20_000_000
+        m = Clock()
+        m.clock.sec, m.clock.nanosec = divmod(self.ns, 1_000_000_000)
+        self.clock_pub.publish(m)
+        self.pub.publish(String(data="x"))
+
+    def on_timer(self):
+        self.fired += 1
+
+    def on_msg(self, msg):
+        self.got += 1
+
+
+try:
+    run_node(SimTimed)
+except SystemExit:
+    pass
+'''
+
+
+@pytest.mark.parametrize("executor,type_name", [("events", "EventsExecutor"), ("single", "SingleThreadedExecutor")])
+def test_each_executor_runs_sim_time_timers_and_subscriptions(executor, type_name):
+    p = subprocess.run([sys.executable, "-c", SIM_TIME], env=dict(os.environ, MOBI_EXECUTOR=executor),
+                       capture_output=True, text=True, timeout=60)
+    line = next((ln for ln in p.stdout.splitlines() if ln.startswith("type ")), "")
+    assert line, p.stdout + p.stderr
+    _, name, _, fired, _, got = line.split()
+    assert name == type_name
+    # 2 s of sim time in 20 ms steps: the 0.1 s timer fires on sim time (19-20 times, whatever the
+    # wall time took), and the topic's messages arrive
+    assert 18 <= int(fired) <= 21, line
+    assert int(got) >= 50, line
+
+
+def test_an_unknown_executor_is_refused_with_the_variable_and_the_choices(monkeypatch):
+    from mobi_common.node_util import make_executor
+    monkeypatch.setenv("MOBI_EXECUTOR", "fast")
+    with pytest.raises(ValueError, match=r"MOBI_EXECUTOR='fast'.*single, events"):
+        make_executor()

@@ -59,7 +59,7 @@ from std_srvs.srv import Trigger
 
 from mobi_common import authority, se2
 from mobi_common.description import load_robot
-from mobi_common.node_util import (odom_refused, LATCHED_QOS, RELIABLE_QOS, SENSOR_QOS, STREAM_PUB_QOS, Diagnostics, call_in_executor,
+from mobi_common.node_util import (odom_refused, ThreadedGoals, LATCHED_QOS, RELIABLE_QOS, SENSOR_QOS, STREAM_PUB_QOS, Diagnostics, call_in_executor,
                                    declare_settings, run_node)
 from mobi_interfaces.action import FollowPath, GoTo, Sense
 from mobi_interfaces.msg import EStop, WorldModel
@@ -200,9 +200,12 @@ class PlannerNode(Node):
         self.follow = ActionClient(self, FollowPath, "base/follow_path", callback_group=g)
         self.sense = ActionClient(self, Sense, "worldmodel/sense", callback_group=g)
         self.reset_estop = self.create_client(Trigger, "base/reset_estop", callback_group=g)
-        self._server = ActionServer(self, GoTo, "planner/go_to", self._execute, goal_callback=self._on_goal,
+        # a mission runs in a worker thread (its waits block); the node spins in one thread
+        # (rclpy's multi-threaded executor cost 40 % more CPU per tick here)
+        self._goals = ThreadedGoals(self, self._work, name="mission")
+        self._server = ActionServer(self, GoTo, "planner/go_to", self._goals.deliver, goal_callback=self._on_goal,
+                                    handle_accepted_callback=self._goals.accepted,
                                     cancel_callback=lambda _: CancelResponse.ACCEPT, callback_group=g)
-        self._wake = self.create_guard_condition(lambda: None)
         self.participant = None
         if self.s.lockstep:
             from mobi_common.participant import LockstepParticipant
@@ -507,25 +510,9 @@ class PlannerNode(Node):
             return GoalResponse.REJECT
         return GoalResponse.ACCEPT
 
-    async def _execute(self, gh):
-        """The mission runs in a worker thread (its waits block); the node itself spins in one
-        thread (rclpy's multi-threaded executor cost 40 % more CPU per tick here)."""
-        from rclpy.task import Future
-
-        fut = Future()
-
-        def work():
-            try:
-                out = self._run_mission(gh)
-            except BaseException as e:     # noqa: BLE001 - handed to the executor's side
-                out = e
-            fut.set_result(out)
-            self._wake.trigger()
-        threading.Thread(target=work, name="mission", daemon=True).start()
-        out = await fut
-        if isinstance(out, BaseException):
-            raise out
-        res, ok = out
+    def _work(self, gh):
+        """A mission, in its worker thread (ThreadedGoals): the result, and the outcome noted on ``gh``."""
+        res, ok = self._run_mission(gh)
         if ok:
             gh.succeed()
         elif gh.is_cancel_requested:

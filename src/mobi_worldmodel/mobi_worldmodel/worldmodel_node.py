@@ -222,7 +222,7 @@ from std_srvs.srv import Trigger  # noqa: E402
 from mobi_common.description import load_robot  # noqa: E402
 from mobi_common.tf_frames import Frame  # noqa: E402
 from mobi_common.tf_pub import TFPublisher, transform_msg  # noqa: E402
-from mobi_common.node_util import (odom_refused, Diagnostics, GoalRejected, call_service, declare_settings,  # noqa: E402
+from mobi_common.node_util import (odom_refused, ThreadedGoals, Diagnostics, GoalRejected, call_service, declare_settings,  # noqa: E402
                                    run_action, run_node, wait_until)
 from mobi_interfaces.action import RotationalScan, Sense  # noqa: E402
 from mobi_interfaces.msg import FrameTransform, Gaussian2, VerticalEdgeArray, WorldModel, WorldPoint  # noqa: E402
@@ -374,12 +374,15 @@ class WorldModelNode(Node):
         self._request_id = int.from_bytes(os.urandom(6), "big") << 8
         self.capture = self.create_client(Trigger, topics.CAPTURE, callback_group=g)
         self.scan = ActionClient(self, RotationalScan, topics.ROTATIONAL_SCAN, callback_group=g)
-        self._server = ActionServer(self, Sense, topics.SENSE, self._execute, goal_callback=self._on_goal,
+        # a sense runs in a worker thread (its waits block); the node spins in one thread (rclpy's
+        # multi-threaded executor costs about 40 % more CPU per callback here)
+        self._goals = ThreadedGoals(self, self._execute_blocking, name="sense")
+        self._server = ActionServer(self, Sense, topics.SENSE, self._goals.deliver, goal_callback=self._on_goal,
+                                    handle_accepted_callback=self._goals.accepted,
                                     cancel_callback=lambda _: CancelResponse.ACCEPT, callback_group=g)
         self.create_service(SaveMap, topics.SAVE, self._on_save, callback_group=g)
         self.create_service(LoadMap, topics.LOAD, self._on_load, callback_group=g)
         self.diag.set_value("frames", 0)
-        self._wake = self.create_guard_condition(lambda: None)
         self._restore_snapshot()
 
     # ------------------------------------------------------------------ inputs
@@ -565,26 +568,6 @@ class WorldModelNode(Node):
                                           f"off the commanded {pan:.3f}; again")
         raise SenseFailed(f"no pair at pan {pan:.3f} after the head settled: {attempt} captures off the pan, "
                           f"{stale} from before it settled, in {self.s.capture_timeout * self.s.capture_attempts:g} s")
-
-    async def _execute(self, handle):
-        """A sense runs in a worker thread (its waits block); the node spins in one thread
-        (rclpy's multi-threaded executor costs about 40 % more CPU per callback here)."""
-        from rclpy.task import Future
-
-        fut = Future()
-
-        def work():
-            try:
-                out = self._execute_blocking(handle)
-            except BaseException as e:     # noqa: BLE001 - re-raised on the executor's side
-                out = e
-            fut.set_result(out)
-            self._wake.trigger()
-        threading.Thread(target=work, name="sense", daemon=True).start()
-        out = await fut
-        if isinstance(out, BaseException):
-            raise out
-        return out
 
     def _execute_blocking(self, handle):
         g = handle.request
