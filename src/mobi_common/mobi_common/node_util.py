@@ -381,9 +381,10 @@ class ThreadedGoals:
     state the worker chose on its :class:`WorkerGoal` (none chosen: aborted) and returns its result.
     A worker that raised has its exception raised there: rclpy logs it and aborts the goal.
 
-    Not an ``async`` execute callback awaiting the worker: an executor polls such a coroutine, and
-    rclpy's EventsExecutor in a busy loop (a core for as long as the goal runs: a planner mission
-    took 140 CPU s in a 4-minute demo)."""
+    Not an ``async`` execute callback awaiting the worker: rclpy's single-threaded executor runs
+    such a coroutine again at every wake-up, for as long as the goal runs (the default demo, the
+    planner's mission and the world model's senses: 273 CPU s with it, 190 without, docs/demo.md),
+    and the EventsExecutor runs it in a busy loop (a core: 140 CPU s in the planner alone)."""
 
     def __init__(self, node: Node, work: Callable[[WorkerGoal], Any], name: str = "goal"):
         self._node = node
