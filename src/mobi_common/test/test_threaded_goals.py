@@ -4,7 +4,6 @@ raised), under both executors a node may spin in (MOBI_EXECUTOR). The executor i
 while a goal runs: the old ``async`` execute callback that awaited the worker had rclpy's
 EventsExecutor poll it in a busy loop."""
 import threading
-import time
 
 import pytest
 import rclpy
@@ -14,7 +13,7 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
-from mobi_common.node_util import ThreadedGoals
+from mobi_common.node_util import ThreadedGoals, call_in_executor
 from mobi_interfaces.action import Sense
 
 
@@ -27,7 +26,12 @@ def rig(request):
     server = Node("threaded_goals_server", context=ctx)
     client_node = Node("threaded_goals_client", context=ctx)
     release = threading.Event()
+    cancel_asked = threading.Event()
     threads = []
+
+    def on_cancel(_):
+        cancel_asked.set()
+        return CancelResponse.ACCEPT
 
     def work(goal):
         threads.append(threading.current_thread().name)
@@ -36,9 +40,7 @@ def rig(request):
         if name == "raise":
             raise RuntimeError("the worker failed")
         if name == "wait_cancel":
-            deadline = time.monotonic() + 20.0
-            while not goal.is_cancel_requested and time.monotonic() < deadline:
-                time.sleep(0.01)
+            cancel_asked.wait(20.0)         # deliver runs after the cancel's task: CANCELING by then
             goal.canceled()
             return Sense.Result(message="canceled as asked")
         if name == "hold":
@@ -53,7 +55,7 @@ def rig(request):
 
     goals = ThreadedGoals(server, work, name="sense_worker")
     ActionServer(server, Sense, "tg_sense", goals.deliver, handle_accepted_callback=goals.accepted,
-                 cancel_callback=lambda _: CancelResponse.ACCEPT)
+                 cancel_callback=on_cancel)
     if request.param == "events":          # as make_executor builds it, in this test's context
         from rclpy.experimental import EventsExecutor
         ex = EventsExecutor(context=ctx)
@@ -86,15 +88,19 @@ def rig(request):
 
 def _send(client, name, feedback=None):
     done = threading.Event()
-    box = {}
+    box = {"answered": threading.Event()}
 
     def on_goal(f):
         box["handle"] = h = f.result()
+        box["answered"].set()
         if not h.accepted:
             done.set()
             return
         h.get_result_async().add_done_callback(lambda r: (box.__setitem__("result", r.result()), done.set()))
-    client.send_goal_async(Sense.Goal(frame_name=name), feedback_callback=feedback).add_done_callback(on_goal)
+    # sent from the client's executor thread: rclpy's ActionClient races its own response handling
+    # when a goal is sent from another thread (node_util.call_in_executor)
+    call_in_executor(client._node, lambda: client.send_goal_async(
+        Sense.Goal(frame_name=name), feedback_callback=feedback)).add_done_callback(on_goal)
     return box, done
 
 
@@ -123,10 +129,8 @@ def test_abort_cancel_no_outcome_and_a_raising_worker_end_as_they_should(rig):
     r = _result(client, "raise")                       # rclpy logs the error and aborts
     assert r.status == GoalStatus.STATUS_ABORTED
     box, done = _send(client, "wait_cancel")
-    deadline = time.monotonic() + 20.0
-    while "handle" not in box and time.monotonic() < deadline:
-        time.sleep(0.01)
-    box["handle"].cancel_goal_async()
+    assert box["answered"].wait(20.0), "the goal was not answered"
+    call_in_executor(client._node, box["handle"].cancel_goal_async)
     assert done.wait(20.0)
     assert box["result"].status == GoalStatus.STATUS_CANCELED
     assert box["result"].result.message == "canceled as asked"
