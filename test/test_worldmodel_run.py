@@ -1,7 +1,10 @@
-"""The sim profile through the real launcher at rate 0 in lockstep (sim with the base): the robot
-drives the default hallway in Smooth Driver legs of 1.2 m (base/follow_path), and at each stop the
-worldmodel node senses (base/new_frame, the head to each pan, stereo/capture of the real rendered
-pair and the real stereo node) and merges. Only the test reads sim/ground_truth, to score.
+"""The sim profile through the real launcher at rate 0 in lockstep (sim with the base): the Fig 11
+run through real processes. The robot drives the default hallway in 8 stops, Smooth Driver legs of
+1.2 m (base/follow_path), and at each stop the worldmodel node senses at the experiment's pans
+(base/new_frame, the head to each pan, stereo/capture of the real rendered pair and the real stereo
+node) and merges. The experiment's own evaluation (mobi_worldmodel.fig11.evaluate_recorded) then
+reads the node's map file: its (a) equals the node's, and it scores (a), (b), (c) and odometry
+against the truth. Only the test reads sim/ground_truth, to score.
 
 Real processes over DDS: sim, base, stereo, sonar, bumpers, worldmodel."""
 from __future__ import annotations
@@ -26,11 +29,15 @@ pytestmark = [
 UPSTREAM_TFMESSAGE_HASH = "RIHS01_e369d0f05a23ae52508854b66f6aa0437f3449d652e8cbf22d5abe85d020f087"
 
 WAIT = 120.0          # [s] wall, per step, on a loaded 2-core machine
-STOPS = 5             # stops 1.2 m apart along corridor_1 (4 legs)
+STOPS = 8             # stops 1.2 m apart along corridor_1 (7 legs), as the Fig 11 experiment
 KILL_AFTER = 2        # kill -9 the world model after this stop (its snapshot restores every frame)
 SPACING = 1.2         # [m]
-#: both walls, ahead and behind; the order alternates between stops so the head sweeps once per stop
-PANS = [2.3, 1.5, 0.75, -0.75, -1.5, -2.3]
+
+
+def _pans() -> list:
+    """The experiment's pans (both walls, ahead and behind) as one sweep of the head."""
+    from mobi_worldmodel.fig11 import Fig11Settings
+    return sorted(Fig11Settings().pans, reverse=True)
 
 
 def _pose(msg) -> np.ndarray:
@@ -112,7 +119,7 @@ def test_stop_and_sense_along_the_hallway_beats_odometry(launched):
             assert r.outcome == FollowPath.Result.OUTCOME_SUCCEEDED, r.message
             leg_end = ns(r.end_time)
         truth.append(still_truth(leg_end))
-        pans = PANS if k % 2 == 0 else PANS[::-1]
+        pans = _pans() if k % 2 == 0 else _pans()[::-1]       # the order alternates: one sweep per stop
         r = goal(sense, Sense.Goal(use_stereo=True, use_sonar=False, pan_angles=pans), f"sense {k}")
         assert r.success, r.message
         print(f"[t={time.monotonic() - t0:5.1f} s] {r.message}")
@@ -161,11 +168,54 @@ def test_stop_and_sense_along_the_hallway_beats_odometry(launched):
                      2 * math.atan2(tf.transform.rotation.z, tf.transform.rotation.w)])
     np.testing.assert_allclose(se2.compose(T_mo, _pose(probe.last("odom")))[:2], est[:2], atol=2e-3)
     _check_tf(probe)
+    _experiment_on_the_recorded_run(stack, wm, truth)
     print(f"wall time {time.monotonic() - t0:.1f} s")
     # the launcher reports the kill: exit 1 naming the world model, restarted once
     assert stack.stop() == 1
     rec = stack.run.node("worldmodel")
     assert len(rec.get("pids") or []) == 2, rec
+
+
+def _experiment_on_the_recorded_run(stack, wm, truth) -> None:
+    """The Fig 11 experiment's evaluation on what the node recorded (its snapshot: every stop's
+    odometry link and views, with the settings that made it): the online loop re-run in process
+    gives the node's estimate of every frame, and (a), (b), (c) and odometry are scored against
+    the truth as the experiment scores its seeds (metrics written beside the run)."""
+    import json
+
+    from mobi_common import se2
+    from mobi_sim.world import load_world
+    from mobi_worldmodel.fig11 import evaluate_recorded, seed_json, summarize
+
+    snap = json.loads((stack.run_dir / "worldmodel.snapshot.json").read_text())
+    assert snap["settings"]["pans"] and len(snap["stops"]) == STOPS
+    for st in snap["stops"]:                       # every view at the experiment's pans (as the encoders read)
+        np.testing.assert_allclose(sorted(v["pan"] for v in st["views"]), sorted(_pans()), atol=0.05)
+    world = load_world()
+    r = evaluate_recorded(snap, np.array(truth), world, seed=3)
+    # the same numbers: the node's map -> F_i, as published, against the experiment's (a)
+    node_poses = np.array([[t.x, t.y, t.theta] for t in wm.transforms[STOPS - 1:]])
+    assert [t.child for t in wm.transforms[STOPS - 1:]] == r["frames"]
+    np.testing.assert_allclose(node_poses, r["estimates"]["pairwise"].poses, atol=1e-9)
+    node_links = np.array([[t.x, t.y, t.theta] for t in wm.transforms[:STOPS - 1]])
+    exp_links = np.array([se2.compose(se2.inverse(a), b) for a, b in
+                          zip(r["estimates"]["pairwise"].poses[:-1], r["estimates"]["pairwise"].poses[1:])])
+    np.testing.assert_allclose(node_links, exp_links, atol=1e-9)
+    m = summarize([r], world.name)
+    (stack.run_dir / "fig11_metrics.json").write_text(json.dumps(m, indent=2))
+    (stack.run_dir / "fig11_seed.json").write_text(json.dumps(seed_json(r)))
+    sc, cs = r["scores"], r["correspondence"]
+    print("the experiment on the recorded run: final position error " + ", ".join(
+        f"{k} {100 * sc[k]['final_pos_err_m']:.2f} cm (NEES {sc[k]['nees']:.2f})" for k in ("odometry", "pairwise", "full", "batch"))
+        + f"; merged points RMS pairwise {100 * sc['pairwise']['points_rms_m']:.2f} cm over {sc['pairwise']['n_points']}, "
+        f"odometry {100 * sc['odometry']['points_rms_m']:.2f} cm; matches {cs['true_matches']}/{cs['matches']} true, "
+        f"{cs['reobservations_matched']}/{cs['reobservations']} re-observations")
+    assert cs["matches"] >= 30 and cs["true_matches"] / cs["matches"] >= 0.95 and cs["recall"] >= 0.7, cs
+    for k in ("pairwise", "full", "batch"):
+        assert sc[k]["final_pos_err_m"] < 0.03 and sc[k]["nees"] < 30.0, (k, sc[k])   # one seed: no gross error
+        assert sc[k]["points_rms_m"] < 0.03 and sc[k]["n_points"] >= 10, (k, sc[k])
+    assert sc["pairwise"]["final_pos_err_m"] <= 1.5 * sc["batch"]["final_pos_err_m"] + 0.005
+    assert sc["pairwise"]["points_rms_m"] < sc["odometry"]["points_rms_m"] or sc["odometry"]["points_rms_m"] < 0.01
 
 
 def _kill_and_restore(stack, probe, sense, frames: int) -> None:

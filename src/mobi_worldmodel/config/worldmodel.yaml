@@ -6,7 +6,7 @@ worldmodel:
     odom_frame: odom              # frame id of odometry (child of the map->odom correction)
     base_frame: base_link         # frame the verticals must be in
     map_dir: "~/.mobi/maps"       # directory that save/load are confined to
-    default_pans: [0.0, 0.75, -0.75, 1.5, -1.5, 2.3, -2.3]   # head pans of a sense goal that gives none [rad]
+    default_pans: [0.0, 0.46, -0.46, 0.92, -0.92, 1.38, -1.38, 1.84, -1.84, 2.3, -2.3]   # head pans of a sense goal that gives none [rad] (the Fig 11 experiment's)
     tilt: 0.0                     # head tilt during the views [rad]
     max_range: 6.0                # edges farther than this are not used [m] (docs/worldmodel.md: why 6)
     view_correlation: true        # joint noise of a view from the common head pan/tilt error (off: edges independent)

@@ -22,7 +22,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Dict, List, Optional
 
@@ -36,7 +36,7 @@ from .frames import observe_point, observe_point_jacobians
 from .merge import Estimate, MergeSettings, PairwiseFilter, batch, fixed_points, full_ekf, odometry_only, pairwise
 from .problem import Problem
 
-__all__ = ["Fig11Settings", "stereo_run", "build_problem", "run_seed", "run"]
+__all__ = ["Fig11Settings", "stereo_run", "build_problem", "evaluate", "evaluate_recorded", "run_seed", "run"]
 
 
 @dataclass(frozen=True)
@@ -45,7 +45,8 @@ class Fig11Settings:
 
     n_stops: int = 8
     spacing: float = 1.2                   # [m] between stops
-    pans: tuple = (0.0, 0.75, -0.75, 1.5, -1.5, 2.3, -2.3)   # [rad] head pans per stop
+    #: [rad] head pans per stop: both walls, ahead and behind, every 0.46 rad (docs/worldmodel.md: why 11)
+    pans: tuple = (0.0, 0.46, -0.46, 0.92, -0.92, 1.38, -1.38, 1.84, -1.84, 2.3, -2.3)
     max_range: float = 6.0                 # [m] edges farther than this are not used (docs/worldmodel.md)
     jitter_xy: float = 0.05                # [m] truth path jitter (uniform half-width)
     jitter_yaw: float = 0.02               # [rad]
@@ -307,7 +308,7 @@ def build_problem(run_data: dict, links: np.ndarray, covs: np.ndarray, s: Fig11S
     return core.prob, core.filt, core.counts
 
 
-def _truth_in_f0(run_data, world):
+def _truth_in_f0(run_data):
     X0 = run_data["poses"][0]
     return np.array([se2.compose(se2.inverse(X0), p) for p in run_data["poses"]])
 
@@ -366,13 +367,12 @@ def correspondence_score(prob: Problem) -> dict:
             "recall": reobs_matched / reobs if reobs else float("nan")}
 
 
-def run_seed(world, seed: int, s: Fig11Settings = Fig11Settings(), variants: bool = True) -> dict:
-    """One seed end to end; returns a dict with the problem, estimates, scores (JSON-ready parts)."""
+def evaluate(rd: dict, links: np.ndarray, covs: np.ndarray, s: Fig11Settings, seed: int = 0) -> dict:
+    """Everything after the stereo: the online loop (correspondence + pairwise), then (b) and (c) on
+    the same decided problem, each scored against the truth. ``rd``: {"poses": (n, 3) true stop poses
+    in the world, "stops": per stop the views (with "truth" edge ids, None where unknown)}."""
     t0 = time.monotonic()
-    rd = stereo_run(world, seed, s)
-    t_stereo = time.monotonic() - t0
-    truth = _truth_in_f0(rd, world)
-    links, covs = odometry_legs(rd["poses"], seed, s)
+    truth = _truth_in_f0(rd)
     prob, filt, counts = build_problem(rd, links, covs, s)
     est = {"odometry": odometry_only(prob), "pairwise": filt.estimate()}
     t1 = time.monotonic()
@@ -393,8 +393,101 @@ def run_seed(world, seed: int, s: Fig11Settings = Fig11Settings(), variants: boo
     out = {"seed": seed, "problem": prob, "problems": probs, "estimates": est, "truth_poses": truth,
            "points_truth": pts_truth,
            "merged": merged, "scores": scores, "correspondence": correspondence_score(prob), "counts": counts,
-           "times_s": {"stereo": t_stereo, "correspond_pairwise": t1 - t0 - t_stereo, "full": t2 - t1, "batch": t3 - t2},
+           "times_s": {"stereo": 0.0, "correspond_pairwise": t1 - t0, "full": t2 - t1, "batch": t3 - t2},
            "run": rd}
+    return out
+
+
+def settings_json(s: Fig11Settings) -> dict:
+    """The settings as JSON (the map file keeps the ones that made it: :func:`evaluate_recorded`)."""
+    return asdict(s)
+
+
+def settings_from_json(d: dict) -> Fig11Settings:
+    """Inverse of :func:`settings_json`. Raises ValueError on an unknown or malformed field."""
+    try:
+        d = dict(d)
+        merge, corr = MergeSettings(**d.pop("merge")), CorrespondSettings(**d.pop("correspond"))
+        if "pans" in d:
+            d["pans"] = tuple(float(p) for p in d["pans"])
+        return Fig11Settings(**d, merge=merge, correspond=corr)
+    except (KeyError, TypeError) as e:
+        raise ValueError(f"settings: {type(e).__name__}: {e}") from None
+
+
+def label_views(views: List[dict], pose: np.ndarray, scene, p: float = 0.999,
+                silhouette_sigma: float = 0.02) -> List[dict]:
+    """Truth ids for a recorded stop's edges (scoring only), as :func:`stereo_run` names them. An
+    edge is the fixed vertical of the scene (:func:`truth_verticals_all`), or the left or right
+    silhouette of a round post (its tangent point seen from the stop, ``silhouette_sigma`` added for
+    the two cameras' rays meeting behind it), that its position, carried into the world through
+    the stop's true ``pose``, falls on within the χ²₂ ``p`` gate of its covariance, if exactly one
+    does; otherwise None (clutter, or two candidates at once)."""
+    gate = chi2.ppf(p, 2)
+    cands = [(i, v, 0.0) for i, v in truth_verticals_all(scene)]
+    for owner, (px, py, r) in zip(scene.post_owner, scene.posts):
+        dv = np.array([px, py]) - pose[:2]
+        d = float(np.hypot(*dv))
+        if d <= r:
+            continue
+        a, base, t = math.asin(r / d), math.atan2(dv[1], dv[0]), math.sqrt(d * d - r * r)
+        for name, ang in (("left", base + a), ("right", base - a)):      # ccw (viewer's left) / cw tangent
+            cands.append((f"{owner}.silhouette_{name}@silhouette",
+                          (pose[0] + t * math.cos(ang), pose[1] + t * math.sin(ang)), silhouette_sigma ** 2))
+    ids = [c[0] for c in cands]
+    V = np.array([c[1] for c in cands], float).reshape(-1, 2)
+    extra = np.array([c[2] for c in cands], float)
+    c, sn = math.cos(pose[2]), math.sin(pose[2])
+    Rot = np.array([[c, -sn], [sn, c]])
+    out = []
+    for vw in views:
+        tids = []
+        for xy, C in zip(np.asarray(vw["xy"], float).reshape(-1, 2), np.asarray(vw["cov"], float).reshape(-1, 2, 2)):
+            d = V - (pose[:2] + Rot @ xy)
+            Cw = Rot @ C @ Rot.T
+            d2 = np.array([dk @ np.linalg.solve(Cw + e * np.eye(2), dk) for dk, e in zip(d, extra)])
+            hit = np.nonzero(d2 <= gate)[0]
+            tids.append(ids[int(hit[0])] if len(hit) == 1 else None)
+        out.append(dict(vw, truth=tids))
+    return out
+
+
+def evaluate_recorded(snapshot: dict, truth_poses: np.ndarray, world, settings: Optional[Fig11Settings] = None,
+                      seed: int = 0) -> dict:
+    """The experiment's evaluation of a run through the real processes: the world model's map file
+    (``worldmodel/save`` or the node's snapshot: every stop's odometry link and views as the node
+    received them) and the true pose of each stop in the world (from ``sim/ground_truth``; scoring
+    only). The views are labelled with :func:`label_views` and :func:`evaluate` re-runs the online
+    loop, (b) and (c) on them. With the settings the map file records, (a) equals the node's."""
+    from mobi_sim.camera_model import Scene
+
+    from .online import WorldModelCore
+
+    if settings is None:
+        settings = settings_from_json(snapshot["settings"]) if "settings" in snapshot else Fig11Settings()
+    core, names, _ = WorldModelCore.from_json(snapshot, settings)
+    truth_poses = np.asarray(truth_poses, float).reshape(-1, 3)
+    if len(truth_poses) != core.n_frames:
+        raise ValueError(f"{len(truth_poses)} true poses for {core.n_frames} stops")
+    scene = Scene.from_world(world)
+    rd = {"poses": truth_poses,
+          "stops": [label_views(st["views"], truth_poses[i], scene) for i, st in enumerate(core.stops)]}
+    links = np.array([st["T"] for st in core.stops[1:]]).reshape(-1, 3)
+    covs = np.array([st["C"] for st in core.stops[1:]]).reshape(-1, 3, 3)
+    out = evaluate(rd, links, covs, settings, seed)
+    out["frames"] = names
+    return out
+
+
+def run_seed(world, seed: int, s: Fig11Settings = Fig11Settings(), variants: bool = True) -> dict:
+    """One seed end to end; returns a dict with the problem, estimates, scores (JSON-ready parts)."""
+    t0 = time.monotonic()
+    rd = stereo_run(world, seed, s)
+    t_stereo = time.monotonic() - t0
+    links, covs = odometry_legs(rd["poses"], seed, s)
+    out = evaluate(rd, links, covs, s, seed)
+    out["times_s"]["stereo"] = t_stereo
+    truth = out["truth_poses"]
     if variants:            # heading noise x4 on the same images: single-step EKF against IEKF
         s4 = replace(s, heading_scale=4.0 * s.heading_scale)
         l4, c4 = odometry_legs(rd["poses"], seed, s4)

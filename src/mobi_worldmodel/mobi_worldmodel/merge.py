@@ -52,7 +52,7 @@ from .frames import observe_point, observe_point_jacobians, transform_point, tra
 from .problem import Problem
 
 __all__ = ["MergeSettings", "iekf_update", "Estimate", "PairwiseFilter", "pairwise", "full_ekf",
-           "batch", "odometry_only", "view_blocks", "inconsistent_tracks", "split_tracks", "fixed_points"]
+           "batch", "odometry_only", "view_blocks", "track_misfit", "inconsistent_tracks", "split_tracks", "fixed_points"]
 
 
 @dataclass(frozen=True)
@@ -521,12 +521,12 @@ def batch(problem: Problem, init: Optional[Estimate] = None, max_nfev: int = 200
 # ----------------------------------------------------------------------------------------------
 # fixed points
 
-def inconsistent_tracks(problem: Problem, est: Estimate, p: float) -> List[int]:
-    """Tracks seen from two frames or more whose observations are not one fixed point: Σ rᵀ R⁻¹ r over
-    their n observations, r = z - h(X_frame, point) at the estimate, above χ²_{2n-2}(p)."""
+def track_misfit(problem: Problem, est: Estimate, p: float) -> Dict[int, float]:
+    """Per track seen from two frames or more: Σ rᵀ R⁻¹ r over its n observations, r = z - h(X_frame,
+    point) at the estimate, divided by χ²_{2n-2}(p) (above 1: not one fixed point at level p)."""
     from scipy.stats import chi2
 
-    out = []
+    out: Dict[int, float] = {}
     for t, ks in sorted(problem.tracks().items()):
         if t not in est.points or len({problem.observations[k].frame for k in ks}) < 2:
             continue
@@ -536,9 +536,14 @@ def inconsistent_tracks(problem: Problem, est: Estimate, p: float) -> List[int]:
             o = problem.observations[k]
             r = o.mean - observe_point(est.poses[o.frame], m)
             d2 += float(r @ np.linalg.solve(o.cov, r))
-        if d2 > chi2.ppf(p, 2 * len(ks) - 2):
-            out.append(t)
+        out[t] = d2 / chi2.ppf(p, 2 * len(ks) - 2)
     return out
+
+
+def inconsistent_tracks(problem: Problem, est: Estimate, p: float) -> List[int]:
+    """Tracks seen from two frames or more whose observations are not one fixed point at level p
+    (:func:`track_misfit` above 1), in track order."""
+    return [t for t, v in track_misfit(problem, est, p).items() if v > 1.0]
 
 
 def split_tracks(problem: Problem, tracks: Sequence[int]) -> Problem:
@@ -556,10 +561,12 @@ def split_tracks(problem: Problem, tracks: Sequence[int]) -> Problem:
 
 
 def fixed_points(estimator: Callable[[Problem], Estimate], problem: Problem, p: float = 0.999,
-                 passes: int = 3) -> Tuple[Estimate, Problem, List[int]]:
-    """``estimator`` ((b) or (c)) on ``problem``, then again without the tracks that are not one fixed
-    point at level ``p`` (:func:`inconsistent_tracks`; 0: off), until none is left or after
-    ``passes`` passes. Returns (estimate, the problem it was computed on, the tracks split off)."""
+                 passes: int = 8) -> Tuple[Estimate, Problem, List[int]]:
+    """``estimator`` ((b) or (c)) on ``problem``, then again without the track that fits worst, if it
+    is not one fixed point at level ``p`` (:func:`track_misfit`; 0: off), until every track fits or
+    after ``passes`` passes. One track per pass: a point that slides pulls the estimate, and its
+    neighbours then misfit too until it is gone (docs/worldmodel.md). Returns (estimate, the
+    problem it was computed on, the tracks split off)."""
     if not (0.0 <= p < 1.0 and int(passes) >= 1):
         raise ValueError(f"fixed_points: p must be in [0, 1) and passes >= 1 (p {p}, passes {passes})")
     est = estimator(problem)
@@ -567,11 +574,12 @@ def fixed_points(estimator: Callable[[Problem], Estimate], problem: Problem, p: 
     if p <= 0:
         return est, problem, flagged
     for _ in range(int(passes)):
-        bad = inconsistent_tracks(problem, est, p)
-        if not bad:
+        misfit = track_misfit(problem, est, p)
+        worst = max(misfit, key=lambda t: (misfit[t], -t), default=None)
+        if worst is None or misfit[worst] <= 1.0:
             break
-        flagged += bad
-        problem = split_tracks(problem, bad)
+        flagged.append(worst)
+        problem = split_tracks(problem, [worst])
         est = estimator(problem)
     est.info["not_fixed"] = list(flagged)
     return est, problem, flagged

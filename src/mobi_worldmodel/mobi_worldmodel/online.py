@@ -13,7 +13,7 @@ from typing import Dict, List, Optional, Tuple
 import numpy as np
 
 from .correspond import Edge, correspond_tiers
-from .fig11 import Fig11Settings, coarse_motion, prediction_tiers
+from .fig11 import Fig11Settings, coarse_motion, prediction_tiers, settings_json
 from .merge import PairwiseFilter, view_blocks
 from .problem import Observation, Problem, View
 
@@ -118,13 +118,16 @@ class WorldModelCore:
     # ---- files
     def to_json(self, names: List[str], odom_poses: List[Optional[list]]) -> dict:
         def view_json(v):
-            return {k: (np.asarray(v[k]).tolist() if k not in ("pan", "tilt", "truth") else v[k])
-                    for k in ("pan", "tilt", "xy", "cov", "R", "polarity", "grey_left", "grey_right", "contrast")}
+            d = {k: (np.asarray(v[k]).tolist() if k != "pan" else v[k])
+                 for k in ("pan", "xy", "cov", "R", "polarity", "grey_left", "grey_right", "contrast")}
+            d["tilt"] = float(v.get("tilt", 0.0))     # the experiment's views have no measured tilt
+            return d
         stops = [{"name": names[i], "odometry": None if st["T"] is None else
                   {"mean": np.asarray(st["T"]).tolist(), "cov": np.asarray(st["C"]).tolist()},
                   "odom_pose": odom_poses[i], "views": [view_json(v) for v in st["views"]]}
                  for i, st in enumerate(self.stops)]
-        return {"format": MAP_FORMAT, "frames": list(names), "stops": stops, "problem": self.prob.to_json()}
+        return {"format": MAP_FORMAT, "frames": list(names), "stops": stops, "problem": self.prob.to_json(),
+                "settings": settings_json(self.s)}
 
     @classmethod
     def from_json(cls, d: dict, settings: Fig11Settings = Fig11Settings()):

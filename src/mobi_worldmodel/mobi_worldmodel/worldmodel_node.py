@@ -245,7 +245,7 @@ class WorldModelNodeSettings:
                           "(atomically) and restored from it at start when it exists ('' = off; the launcher's "
                           "{run_dir} is substituted)"})
     map_dir: str = field(default="~/.mobi/maps", metadata={"description": "directory that save/load are confined to"})
-    default_pans: tuple = field(default=(0.0, 0.75, -0.75, 1.5, -1.5, 2.3, -2.3), metadata={
+    default_pans: tuple = field(default=(0.0, 0.46, -0.46, 0.92, -0.92, 1.38, -1.38, 1.84, -1.84, 2.3, -2.3), metadata={
         "description": "head pans of a sense goal that gives none [rad]"})
     tilt: float = field(default=0.0, metadata={"description": "head tilt during the views [rad]"})
     max_range: float = field(default=6.0, metadata={"description": "edges farther than this are not used [m]"})

@@ -135,7 +135,7 @@ def test_a_point_that_slides_is_split_off_and_the_estimate_recovers():
     plain = batch(prob)
     assert track in inconsistent_tracks(prob, plain, 0.999)
     est, cleaned, flagged = fixed_points(batch, prob)
-    assert track in flagged and len(flagged) <= 2
+    assert flagged[0] == track and len(flagged) <= 2          # the slider first: it fits worst
     assert all(cleaned.observations[k].status == "moving" for k in prob.tracks()[track])
     assert track not in cleaned.tracks()
     err = lambda e: float(np.hypot(*(e.poses[-1][:2] - poses[-1][:2])))

@@ -49,6 +49,31 @@ def test_online_core_makes_the_offline_experiments_decisions_and_estimates(rende
     assert sum(c["matched"] for c in counts[1:]) > 10
 
 
+def test_a_map_file_evaluated_by_the_experiment_gives_the_nodes_estimate_and_the_experiments_scores(rendered):
+    """fig11.evaluate_recorded on the core's map file (the node's snapshot format): (a) equals the
+    core's estimate, and the labels it gives the edges from the true poses alone equal the
+    renderer's truth ids, so every score equals the in-process experiment's."""
+    import json
+    from mobi_sim.world import load_world
+    from mobi_worldmodel.fig11 import evaluate, evaluate_recorded, odometry_legs
+    rd, s = rendered
+    links, covs = odometry_legs(rd["poses"], 3, s)
+    core = WorldModelCore(s)
+    for i, views in enumerate(rd["stops"]):
+        core.add_stop(None if i == 0 else links[i - 1], None if i == 0 else covs[i - 1], views)
+    snap = json.loads(json.dumps(core.to_json([f"F_{i}" for i in range(core.n_frames)], [None] * core.n_frames)))
+    rec = evaluate_recorded(snap, rd["poses"], load_world())          # the settings from the file
+    direct = evaluate(rd, links, covs, s, 3)
+    np.testing.assert_allclose(rec["estimates"]["pairwise"].poses, core.estimate().poses, atol=1e-12)
+    labels = [o.truth for o in rec["problem"].observations]
+    assert labels == [o.truth for o in direct["problem"].observations] and sum(x is not None for x in labels) > 10
+    for k in ("odometry", "pairwise", "full", "batch"):
+        for m in ("final_pos_err_m", "nees", "points_rms_m"):
+            assert rec["scores"][k][m] == pytest.approx(direct["scores"][k][m], rel=1e-9), (k, m)
+    with pytest.raises(ValueError, match="true poses"):
+        evaluate_recorded(snap, rd["poses"][:2], load_world())
+
+
 def test_view_covariance_from_published_edges_equals_the_experiments():
     """The joint covariance rebuilt from a VerticalEdgeArray's fields (columns, rows) is the one
     fig11 computes from the pipeline's internals (depth, level rows)."""
