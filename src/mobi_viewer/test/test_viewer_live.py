@@ -91,16 +91,28 @@ def test_foxglove_client_and_status_page_on_the_sim_profile(stack, tmp_path):
     probe.wait_for(sense.server_is_ready, WAIT, "worldmodel/sense")
     # a sense fails without adding a frame when the best-effort image pair is lost on an overloaded
     # machine ("no pair at pan ... in 3 captures", seen at a load average of 120): it is sent again
+    def mapped() -> bool:
+        m = probe.last("worldmodel/map")
+        return m is not None and len(m.frames) >= 1
+
     for attempt in range(3):
-        h = probe.wait_for_future(probe.in_spin(lambda: sense.send_goal_async(
-            Sense.Goal(use_stereo=True, use_sonar=False, pan_angles=[2.3, 1.5, 0.75, -0.75, -1.5, -2.3]))), WAIT,
-            "sense accepted")
+        fut = probe.in_spin(lambda: sense.send_goal_async(
+            Sense.Goal(use_stereo=True, use_sonar=False, pan_angles=[2.3, 1.5, 0.75, -0.75, -1.5, -2.3])))
+        # the goal's answer can be lost: on a busy machine the server answers before it has matched
+        # our reader ("failed to send response (timeout)" in its log, seen in a stress run) and then
+        # runs the goal all the same. Its latched map with the frame is then the answer.
+        probe.wait_for(lambda: fut.done() or mapped(), WAIT, "sense accepted (or its map)")
+        if not fut.done():
+            print("sense: the goal's answer was lost; the map has its frame")
+            break
+        h = fut.result()
         assert h.accepted
         res = probe.wait_for_future(probe.in_spin(h.get_result_async), WAIT, "sense result").result
         if res.success:
             break
         print(f"sense attempt {attempt + 1} failed: {res.message}")
-    assert res.success, res.message
+    else:
+        assert res.success, res.message
     wm = probe.wait_for_messages("worldmodel/map", 1, WAIT)[-1]
     markers = probe.wait_for_messages("worldmodel/markers", 1, WAIT)[-1]
     probe.wait_for_messages("worldmodel/pose", 1, WAIT)
