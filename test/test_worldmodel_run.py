@@ -1,7 +1,7 @@
 """The sim profile through the real launcher at rate 0 in lockstep (sim with the base): the Fig 11
 run through real processes. The robot drives the default hallway in 8 stops, Smooth Driver legs of
-1.2 m (base/follow_path), and at each stop the worldmodel node senses at the experiment's pans
-(base/new_frame, the head to each pan, stereo/capture of the real rendered pair and the real stereo
+1.2 m (base/follow_path) planned along the hallway in map through the world model's estimate, and
+at each stop the worldmodel node senses at the experiment's pans (base/new_frame, the head to each pan, stereo/capture of the real rendered pair and the real stereo
 node) and merges. The experiment's own evaluation (mobi_worldmodel.fig11.evaluate_recorded) then
 reads the node's map file: its (a) equals the node's, and it scores (a), (b), (c) and odometry
 against the truth. Only the test reads sim/ground_truth, to score.
@@ -104,17 +104,22 @@ def test_stop_and_sense_along_the_hallway_beats_odometry(launched):
     truth, priors, posts, results = [], [], [], []
     leg_end = -1
     for k in range(STOPS):
-        if k > 0:                              # drive the next leg on odometry, as the robot knows it
+        if k > 0:                              # drive the next leg to the next stop on the hallway's axis
             # odometry of the robot at rest (after the last leg ended: the probe's newest may be older)
             here = _pose(probe.wait_for(lambda: probe.last("odom") if ns(probe.last("odom").header.stamp) >= leg_end
                                         else None, WAIT, "odom after the last leg"))
-            c, s = math.cos(here[2]), math.sin(here[2])
-            target = here + np.array([SPACING * c, SPACING * s, 0.0])
+            # planned in map (F_0, facing along the hallway) and sent in odom through the world model's
+            # estimate of the last stop, as a mission plans its legs: legs planned on odometry alone
+            # drift with it (seen in CI: 30 cm south by stop 7, where the pillar stopped the leg)
+            at = np.zeros(3)
+            for P in posts:
+                at = se2.compose(at, P)
+            target = se2.compose(here, se2.compose(se2.inverse(at), np.array([SPACING * k, 0.0, 0.0])))
             g = FollowPath.Goal(frame_id="odom", mode=FollowPath.Goal.MODE_SMOOTH_DRIVER,
-                                heading_mode=FollowPath.Goal.HEADING_FIXED, max_speed=0.4, max_accel=0.4,
+                                heading_mode=FollowPath.Goal.HEADING_INTERPOLATE, max_speed=0.4, max_accel=0.4,
                                 max_lat_accel=0.4, max_lat_jerk=1.0, max_yaw_rate=0.5)
             g.points = [Pose2D(x=float(here[0]), y=float(here[1]), theta=float(here[2])),
-                        Pose2D(x=float(target[0]), y=float(target[1]), theta=float(here[2]))]
+                        Pose2D(x=float(target[0]), y=float(target[1]), theta=float(target[2]))]
             r = goal(follow, authority.sign_goal(signer, g), f"leg {k}")
             assert r.outcome == FollowPath.Result.OUTCOME_SUCCEEDED, r.message
             leg_end = ns(r.end_time)
@@ -131,6 +136,7 @@ def test_stop_and_sense_along_the_hallway_beats_odometry(launched):
             _kill_and_restore(stack, probe, sense, k + 1)   # snapshot gives back every frame
     # truth relative to the first stop (= map)
     X0 = truth[0]
+    print("true stops in the world: " + ", ".join(f"({t[0]:.2f}, {t[1]:.2f}, {math.degrees(t[2]):.1f} deg)" for t in truth))
     true_f0 = [se2.compose(se2.inverse(X0), t) for t in truth]
     odo, est = [np.zeros(3)], [np.zeros(3)]
     for T, P in zip(priors, posts):
