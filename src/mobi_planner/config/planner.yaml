@@ -14,6 +14,7 @@ planner:
     sense_sigma: 0.05                 # sense where the predicted position 1-sigma (odometry model) would pass this [m]
     min_spacing: 0.8                  # legs between stops at least [m]
     max_spacing: 2.5                  # legs between stops at most [m]
+    map_spacing: 1.2                  # ... and at most this, split evenly, in a hall not found yet [m]
     approach: 0.45                    # point in front of a doorway on its axis [m]
     door_realign: 0.08                # move in front of the found door and sense again when the stop is off by more [m]
     pan_angles: [2.3, 1.5, 0.75, -0.75, -1.5, -2.3]  # head pans of each sense [rad]; swept in order, the other way at the next stop (4 pans left 0-2 points merged per stop)

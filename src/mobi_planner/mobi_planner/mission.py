@@ -10,9 +10,11 @@ replace the sketch's predicted ones (``doors_from_objects``).
 Path level: the robot drives along a hall's centreline in legs; the length of each leg is where
 the odometry's predicted position uncertainty would pass ``sense_sigma`` (the base's own
 odometry covariance model, compounded along the leg), within [``min_spacing``, ``max_spacing``];
-there it stops and senses. Every leg keeps the robot's radius plus ``margin`` from the walls and
-points the world model has found: when the centreline does not, the leg's end moves across the
-hall to the clearest lateral offset that does (``clear_lateral``).
+there it stops and senses. In a hall the world model has not found yet, the legs are at most
+``map_spacing``, split evenly (``leg_spacing``), so that its walls are seen from places apart.
+Every leg keeps the robot's radius plus ``margin`` from the walls and points the world model has
+found: when the centreline does not, the leg's end moves across the hall to the clearest lateral
+offset that does (``clear_lateral``).
 """
 from __future__ import annotations
 
@@ -36,6 +38,7 @@ class PathSettings:
     sense_sigma: float = 0.03         # [m] sense where the predicted position 1-sigma would pass this
     min_spacing: float = 0.8          # [m] legs between stops at least ...
     max_spacing: float = 2.5          # ... and at most this long
+    map_spacing: float = 1.2          # [m] ... and at most this in a hall not found yet (evenly split)
     merge_tail: float = 0.6           # [m] a stop this close to the station is merged with it
     approach: float = 0.45            # [m] the point in front of a doorway, on its axis
     step: float = 0.1                 # [m] prediction step of the odometry model
@@ -178,13 +181,29 @@ def sense_spacing(cov: np.ndarray, heading: float, odo_settings, s: PathSettings
     return lo
 
 
-def next_stop(at_now: float, at_goal: float, spacing: float, s: PathSettings = PathSettings()) -> float:
+def next_stop(at_now: float, at_goal: float, spacing: float, s: PathSettings = PathSettings(),
+              even: bool = False) -> float:
     """The along-hall position of the next stop toward ``at_goal``; the goal itself when it is
-    within ``spacing + merge_tail``."""
+    within ``spacing + merge_tail``. ``even``: the legs to the goal split evenly (as many as
+    ``spacing`` needs, ``merge_tail`` allowed on the whole), so that no two stops are close."""
     rem = at_goal - at_now
     if abs(rem) <= spacing + s.merge_tail:
         return at_goal
+    if even:
+        n = math.ceil((abs(rem) - s.merge_tail) / spacing)
+        return at_now + rem / n
     return at_now + math.copysign(spacing, rem)
+
+
+def leg_spacing(spacing: float, hall_found: bool, s: PathSettings = PathSettings()) -> tuple:
+    """(spacing, even) of the next leg along a hall: the uncertainty's ``spacing``, or in a hall
+    the world model has not found yet at most ``map_spacing``, split evenly. A hall is two walls,
+    and a smooth (specular) wall echoes only at the foot of each stop's normal: its walls become
+    walls (``min_wall_length``) only from stops along it far enough apart, and a leg of the
+    uncertainty's length can pass the whole of a short hall (a branch to its door) with one stop."""
+    if hall_found or spacing <= s.map_spacing:
+        return spacing, False
+    return s.map_spacing, True
 
 
 # --------------------------------------------------------------------------- clearance

@@ -85,6 +85,8 @@ class PlannerSettings:
         "description": "sense where the predicted position 1-sigma (odometry model) would pass this [m]"})
     min_spacing: float = field(default=0.8, metadata={"description": "legs between stops at least [m]"})
     max_spacing: float = field(default=2.5, metadata={"description": "legs between stops at most [m]"})
+    map_spacing: float = field(default=1.2, metadata={
+        "description": "legs at most this long, split evenly, in a hall the world model has not found yet [m]"})
     approach: float = field(default=0.45, metadata={"description": "point in front of a doorway on its axis [m]"})
     door_realign: float = field(default=0.08, metadata={
         "description": "move in front of the found door and sense again when the stop is off by more [m]"})
@@ -114,7 +116,7 @@ class PlannerSettings:
 
     def __post_init__(self):
         for n in ("speed", "accel", "yaw_rate", "creep_speed", "sense_sigma", "min_spacing", "max_spacing",
-                  "heartbeat_period", "leg_timeout", "sense_timeout", "accept_timeout"):
+                  "map_spacing", "heartbeat_period", "leg_timeout", "sense_timeout", "accept_timeout"):
             if not (getattr(self, n) > 0 and math.isfinite(getattr(self, n))):
                 raise ValueError(f"{n} must be a finite number > 0")
         if not (self.lockstep_lookahead >= 0 and math.isfinite(self.lockstep_lookahead)):
@@ -163,7 +165,8 @@ class PlannerNode(Node):
         robot = load_robot(self.s.robot_description or None)
         self.path_s = M.PathSettings(radius=float(robot["body"]["radius"]), margin=self.s.margin,
                                      sense_sigma=self.s.sense_sigma, min_spacing=self.s.min_spacing,
-                                     max_spacing=self.s.max_spacing, approach=self.s.approach)
+                                     max_spacing=self.s.max_spacing, map_spacing=self.s.map_spacing,
+                                     approach=self.s.approach)
         from mobi_base.odometry import OdometrySettings
         self.odo_settings = OdometrySettings()
         self.pan_limits = tuple(float(v) for v in robot["pan_tilt"]["pan_limits"])
@@ -700,8 +703,9 @@ class PlannerNode(Node):
             heading = f.heading if sgn > 0 else se2.wrap(f.heading + math.pi)
             with self._cond:
                 cov = self._pose_cov.copy()
-            spacing = M.sense_spacing(cov, heading, self.odo_settings, self.path_s)
-            nxt = M.next_stop(at, target, spacing, self.path_s)
+            spacing, even = M.leg_spacing(M.sense_spacing(cov, heading, self.odo_settings, self.path_s),
+                                          f.found or not self.s.use_worldmodel, self.path_s)
+            nxt = M.next_stop(at, target, spacing, self.path_s, even=even)
             walls, pts = M.walls_and_points(self._objects(), self._points())
             lateral, clr = M.clear_lateral(f, X, nxt, walls, pts + list(self._obstacles), self.path_s)
             leg += 1

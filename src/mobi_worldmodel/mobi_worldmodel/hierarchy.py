@@ -251,10 +251,21 @@ def _se2_apply(X, p) -> np.ndarray:
     return np.array([X[0] + c * p[0] - s * p[1], X[1] + s * p[0] + c * p[1]])
 
 
+def model_error(alpha: float, mid: np.ndarray, s: HierarchySettings) -> np.ndarray:
+    """The per-line model error as a (rho, alpha) covariance in map: ``line_sigma_rho`` across the
+    line and ``line_sigma_alpha`` of a turn, both at ``mid``, the middle of what was seen. A turn
+    about mid by d_alpha moves rho (in map, measured from the origin) by u d_alpha, u = mid's
+    coordinate along the line: the model error of a piece seen far from the origin keeps its
+    position there as well known as near it (an error added as diag() in map would turn the line
+    about the map origin, and make every piece's position as loose as u sigma_alpha)."""
+    u = float(np.array([-math.sin(alpha), math.cos(alpha)]) @ np.asarray(mid, float))
+    J = np.array([[1.0, u], [0.0, 1.0]])
+    return J @ np.diag([s.line_sigma_rho ** 2, s.line_sigma_alpha ** 2]) @ J.T
+
+
 def _scan_pieces(stops: Sequence[Stop], s: HierarchySettings) -> List[dict]:
     """Every scan line within ``max_line_range`` carried into map, oriented away from its robot;
     ``key`` = (stop index, line index), ``mid`` = the middle of what it saw, in map."""
-    Q = np.diag([s.line_sigma_rho ** 2, s.line_sigma_alpha ** 2])
     pieces: List[dict] = []
     for k, st in enumerate(stops):
         viewer = np.asarray(st.pose[:2], float)
@@ -267,7 +278,7 @@ def _scan_pieces(stops: Sequence[Stop], s: HierarchySettings) -> List[dict]:
             t = np.array([-n[1], n[0]])
             e0, e1 = _se2_apply(st.pose, ln.p0), _se2_apply(st.pose, ln.p1)
             u = sorted((float(e0 @ t), float(e1 @ t)))
-            Cq = C + Q
+            Cq = C + model_error(a, 0.5 * (e0 + e1), s)
             pieces.append({"rho": r, "alpha": a, "cov": Cq, "info": np.linalg.inv(Cq), "u": u, "stops": {k}, "n": 1,
                            "corner": ln.may_be_corner, "door": False, "key": (k, li), "mid": 0.5 * (e0 + e1)})
     return pieces
@@ -303,7 +314,7 @@ def door_face_piece(door: "Door", s: HierarchySettings = HierarchySettings()) ->
         J[:, k] = d / h
     Cx = np.zeros((4, 4))
     Cx[:2, :2], Cx[2:, 2:] = Ca, Cb
-    C = J @ Cx @ J.T + np.diag([s.line_sigma_rho ** 2, s.line_sigma_alpha ** 2])
+    C = J @ Cx @ J.T + model_error(float(z[1]), 0.5 * (x0[:2] + x0[2:]), s)
     C = 0.5 * (C + C.T)
     t = np.array([-math.sin(z[1]), math.cos(z[1])])
     u = sorted((float(x0[:2] @ t), float(x0[2:] @ t)))
