@@ -84,6 +84,33 @@ def test_next_stop_merges_a_short_tail():
     assert M.next_stop(10.0, 3.0, 2.0, s) == 8.0
 
 
+def test_a_hall_not_found_yet_is_crossed_in_even_legs_of_at_most_map_spacing():
+    """A 2.25 m branch from its junction to its door: with the uncertainty's 2.5 m it is one leg
+    (both stops at its ends); not found yet, two legs of 1.125 m, the middle stop between them."""
+    s = M.PathSettings(map_spacing=1.2, merge_tail=0.6)
+    assert M.leg_spacing(2.5, True, s) == (2.5, False)
+    assert M.leg_spacing(1.0, False, s) == (1.0, False)     # the uncertainty asks for less anyway
+    sp, even = M.leg_spacing(2.5, False, s)
+    assert (sp, even) == (1.2, True)
+    assert M.next_stop(0.0, 2.25, 2.5, s) == 2.25
+    first = M.next_stop(0.0, 2.25, sp, s, even=even)
+    assert first == pytest.approx(1.125)
+    assert M.next_stop(first, 2.25, sp, s, even=even) == 2.25
+    # evenly split: no leg longer than map_spacing + merge_tail, none shorter than the others
+    at, legs = 0.0, []
+    while at != 7.0:
+        nxt = M.next_stop(at, 7.0, sp, s, even=True)
+        legs.append(nxt - at)
+        at = nxt
+    assert len(legs) == 6 and max(legs) - min(legs) < 1e-9
+    at, legs = 5.0, []                     # backwards along the hall
+    while at != 1.0:
+        nxt = M.next_stop(at, 1.0, sp, s, even=True)
+        legs.append(nxt - at)
+        at = nxt
+    assert len(legs) == 3 and all(leg == pytest.approx(-4.0 / 3) for leg in legs)
+
+
 def test_clear_lateral_steps_around_a_post():
     f = M.HallFrame("h", np.array([0.0, 0.0]), np.array([1.0, 0.0]), 2.0, 20.0)
     walls = [(np.array([0.0, 1.0]), np.array([20.0, 1.0])), (np.array([0.0, -1.0]), np.array([20.0, -1.0]))]

@@ -263,3 +263,35 @@ def test_a_door_alone_makes_its_wall_and_with_the_opposite_wall_a_hall():
     assert abs(hall.width - 2.0) < 0.02
     assert abs(abs(math.degrees(hall.direction)) - 90.0) < 1.5
     assert len(h.doors) == 1 and abs(h.doors[0].width - 0.9) < 0.03
+
+
+def test_a_wall_seen_from_stops_far_from_map_takes_its_direction_from_where_they_saw_it():
+    """A smooth wall y = 1 seen from two stops 1.5 m apart, 6 m from map's origin: each scan's line
+    is at the foot of its normal, its offset good to 3 mm and its direction to 1.5 deg only (the
+    bearing prior). The wall's direction must come from where the two pieces lie, as well far from
+    the origin as near it (the per-line model error turns a line about what was seen of it, not
+    about map's origin): its mean error is the pieces' offsets over their spacing, well under a
+    single scan's, and its stated covariance is not overconfident."""
+    rng = np.random.default_rng(5)
+    C_pose = np.diag([1e-6, 1e-6, 1e-8])
+    s = H.HierarchySettings()
+    errs, nees = [], []
+    for _ in range(200):
+        stops = []
+        for x in (6.0, 7.5):
+            a = math.pi / 2 + rng.normal(0.0, math.radians(1.5))
+            rho = 1.0 + rng.normal(0.0, 0.003)
+            C = np.diag([0.003 ** 2, math.radians(1.5) ** 2])
+            p0, p1 = np.array([-0.07, 1.0]), np.array([0.07, 1.0])
+            stops.append(H.Stop(pose=np.array([x, 0.0, 0.0]), cov=C_pose, lines=[H.ScanLine(rho, a, C, p0, p1, False)]))
+        walls = H.fuse_walls(stops, s)
+        assert len(walls) == 1 and walls[0].stops == {0, 1}
+        w = walls[0]
+        e = np.array([w.rho - 1.0, H.wrap(w.alpha - math.pi / 2)])
+        errs.append(abs(e[1]))
+        nees.append(float(e @ np.linalg.solve(w.cov, e)))
+    mean_err = math.degrees(float(np.mean(errs)))
+    print(f"direction error mean {mean_err:.3f} deg (one scan: {math.degrees(math.radians(1.5) * math.sqrt(2 / math.pi)):.2f}), "
+          f"NEES mean {np.mean(nees):.2f}")
+    assert mean_err < 0.4
+    assert np.mean(nees) < 2.5              # 2 dof; the model error makes it conservative
