@@ -1,8 +1,8 @@
 """The sim profile through the real launcher at rate 0 in lockstep (sim with the base): the Fig 11
 run through real processes. The robot drives the default hallway in 8 stops, Smooth Driver legs of
 1.2 m (base/follow_path) planned along the hallway in map through the world model's estimate, and
-at each stop the worldmodel node senses at the experiment's pans (base/new_frame, the head to each pan, stereo/capture of the real rendered pair and the real stereo
-node) and merges. The experiment's own evaluation (mobi_worldmodel.fig11.evaluate_recorded) then
+at each stop the worldmodel node senses at the experiment's pans (base/new_frame, the head to each
+pan, stereo/capture of the real rendered pair and the real stereo node) and merges. The experiment's own evaluation (mobi_worldmodel.fig11.evaluate_recorded) then
 reads the node's map file: its (a) equals the node's, and it scores (a), (b), (c) and odometry
 against the truth. Only the test reads sim/ground_truth, to score.
 
@@ -110,7 +110,7 @@ def test_stop_and_sense_along_the_hallway_beats_odometry(launched):
                                         else None, WAIT, "odom after the last leg"))
             # planned in map (F_0, facing along the hallway) and sent in odom through the world model's
             # estimate of the last stop, as a mission plans its legs: legs planned on odometry alone
-            # drift with it (seen in CI: 30 cm south by stop 7, where the pillar stopped the leg)
+            # drift with it (seen in CI: about 30 cm south by stop 7, where the pillar stopped the leg)
             at = np.zeros(3)
             for P in posts:
                 at = se2.compose(at, P)
