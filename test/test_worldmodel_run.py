@@ -4,7 +4,8 @@ run through real processes. The robot drives the default hallway in 8 stops, Smo
 at each stop the worldmodel node senses at the experiment's pans (base/new_frame, the head to each
 pan, stereo/capture of the real rendered pair and the real stereo node) and merges. The
 experiment's own evaluation (mobi_worldmodel.fig11.evaluate_recorded) then reads the node's map
-file: its (a) equals the node's, and it scores (a), (b), (c) and odometry against the truth. Only the test reads sim/ground_truth, to score.
+file: its (a) equals the node's, and it scores (a), (b), (c) and odometry against the truth. Only
+the test reads sim/ground_truth, to score.
 
 Real processes over DDS: sim, base, stereo, sonar, bumpers, worldmodel."""
 from __future__ import annotations
