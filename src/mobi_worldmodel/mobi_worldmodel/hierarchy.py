@@ -22,7 +22,9 @@ free space between them, with the 3x3 covariance by first order from the two wal
 Doors: on a wall, the stereo points from ``front`` in front of its face to ``behind`` behind it
 (the recess) are grouped along the wall into jambs (points within ``jamb_merge``); two neighbouring
 jambs ``door_width`` apart make a door. Its centre is on the wall face, midway between the jambs,
-with the covariance of the jambs along the wall and of the wall's offset across it.
+with the covariance of the jambs along the wall and of the wall's offset across it. Two doors at
+one place along a wall (a door's front edges on the wall, its recess edges on a line the sonar
+drew through its panel) are one door, the front one (``one_door_per_place``).
 
 Doors in their walls (``door_faces``): the walls, halls and doors are found again, until nothing
 changes (three times at most), with each door's jamb faces as a piece of its wall (the line through
@@ -584,7 +586,39 @@ def find_doors(walls: Sequence[Wall], points: Dict[int, Tuple[np.ndarray, np.nda
                               width_var=a["var"] + b["var"], along_width_cov=0.5 * (b["var"] - a["var"]),
                               tangent=w.tangent, faces=tuple(faces) if len(faces) == 2 else None))
             claimed.update(a["pids"] + b["pids"])
-    return doors
+    return one_door_per_place(doors, s)
+
+
+def one_door_per_place(doors: Sequence[Door], s: HierarchySettings = HierarchySettings()) -> List[Door]:
+    """Two doors at one place along a wall are one door: a door's front edges and its recess edges
+    can be found as two doors on two lines (the wall, and a line through the recessed panel that
+    the sonar fused with the wall further on, or the plan's sketch). Doors facing the same way
+    (normals within ``max_dalpha``) whose centres are within half the narrower width along the
+    wall and within ``front + behind`` across it are one; the front-most (nearest the robots,
+    along the first one's normal: its face is the wall's) is kept, with the others' edges added
+    to its points."""
+    groups: List[List[Door]] = []
+    for d in doors:
+        for g in groups:
+            k = g[0]
+            if float(np.asarray(k.normal) @ np.asarray(d.normal)) < math.cos(s.max_dalpha):
+                continue
+            rel = d.centre - k.centre
+            if (abs(float(np.asarray(k.tangent) @ rel)) <= 0.5 * min(k.width, d.width)
+                    and abs(float(np.asarray(k.normal) @ rel)) <= s.front + s.behind):
+                g.append(d)
+                break
+        else:
+            groups.append([d])
+    kept = []
+    for g in groups:
+        n = np.asarray(g[0].normal, float)
+        front = min(g, key=lambda d: float(n @ d.centre))
+        for d in g:
+            if d is not front:
+                front.points = list(front.points) + [p for p in d.points if p not in front.points]
+        kept.append(front)
+    return [d for d in doors if any(d is k for k in kept)]
 
 
 def door_line(door: Door) -> Wall:

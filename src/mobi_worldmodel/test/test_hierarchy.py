@@ -295,3 +295,66 @@ def test_a_wall_seen_from_stops_far_from_map_takes_its_direction_from_where_they
           f"NEES mean {np.mean(nees):.2f}")
     assert mean_err < 0.4
     assert np.mean(nees) < 2.5              # 2 dof; the model error makes it conservative
+
+
+def _door(x, y_face, normal_y, width=0.9, points=()):
+    n = np.array([0.0, normal_y])
+    return H.Door(id=0, wall=1, centre=np.array([x, y_face]), cov=np.eye(2) * 1e-4, width=width,
+                  jambs=(np.array([x - width / 2, y_face]), np.array([x + width / 2, y_face])), points=list(points),
+                  normal=n, tangent=np.array([-n[1], n[0]]))
+
+
+def test_two_doors_at_one_place_along_a_wall_are_one_door_with_the_front_edges_as_its_face():
+    """A door's recess edges found as a door of their own (on a line through the recessed panel)
+    beside the door its front edges make: one door, the front one, with all four edges."""
+    front = _door(1.5, 1.0, 1.0, points=[0, 1])
+    recess = _door(1.502, 1.075, 1.0, width=0.88, points=[2, 3])
+    beside = _door(2.6, 1.0, 1.0, points=[4, 5])           # the next door along: another door
+    across = _door(1.5, -1.0, -1.0, points=[6, 7])         # the hall's other side: another door
+    out = H.one_door_per_place([recess, front, beside, across])
+    assert [d.points for d in out] == [[0, 1, 2, 3], [4, 5], [6, 7]]
+    assert out[0] is front
+    # the robot is south of a south wall's doors too: front-most is along the door's own normal
+    a, b = _door(4.0, -1.09, -1.0, points=[0]), _door(4.0, -1.26, -1.0, points=[1])
+    assert H.one_door_per_place([b, a]) == [a]
+
+
+def test_a_closed_door_found_twice_in_a_mission_is_one_and_the_hall_keeps_its_width():
+    """The snapshot the world model wrote in a two_doors office_s mission (seed 5; test/data): the
+    closed door_lab_hall's front edges were found as a door on the north wall (face y = 1.003 of
+    map), and its recess edges as a second door on a line 7.5 cm behind, which the sonar had fused
+    from the door's panel and the north wall 5 m further east (tilted 0.65 deg). The hall came out
+    3.37 cm too wide and the door was counted twice. As one door with its front edges as the
+    face, its panel leaves the wall and the hall is 2 m wide."""
+    import json
+    from pathlib import Path
+    from mobi_planner.plan import load_plan
+    from mobi_worldmodel.fig11 import Fig11Settings
+    from mobi_worldmodel.hierarchy_eval import truth_hierarchy
+    from mobi_worldmodel.online import WorldModelCore
+    from mobi_worldmodel.worldmodel_node import plan_in_map
+    d = json.loads((Path(__file__).parent / "data" / "office_s_closed_door_twice.json").read_text())
+    core, names, _ = WorldModelCore.from_json(d, Fig11Settings(max_range=6.0, coarse_gate_scale=25.0))
+    est = core.estimate()
+    stops = []
+    for k, name in enumerate(names):
+        st = d["sonar_stops"].get(name)
+        if st is not None:
+            stops.append(H.Stop(pose=est.poses[k], cov=est.pose_covs[k],
+                                lines=[H.ScanLine(float(r), float(a), np.asarray(c), np.asarray(p0), np.asarray(p1), bool(mc))
+                                       for r, a, c, p0, p1, mc in st["lines"]],
+                                readings=[H.Reading(np.asarray(o), float(b), float(rg)) for o, b, rg in st["readings"]]))
+    points = {int(t): (np.asarray(p), np.asarray(C)) for t, (p, C) in est.points.items()}
+    here = Path(__file__).resolve().parents[2]
+    ph, pd = plan_in_map(load_plan(here / "mobi_planner" / "plans" / "two_doors.yaml"))
+    world = load_world(world_path("two_doors"))
+    truth = truth_hierarchy(world, np.asarray(world.robot_start, float))
+    true_hall = next(t for t in truth["halls"] if t["id"] == "main_hall")
+    true_door = next(t for t in truth["doors"] if t["id"] == "door_lab_hall")
+    h = H.build(stops, points, H.HierarchySettings(), ph, pd)
+    near = [x for x in h.doors if np.linalg.norm(x.centre - true_door["centre"]) < 0.3]
+    assert len(near) == 1, [x.centre for x in near]
+    assert near[0].name == "door_lab_hall" and near[0].state == H.CLOSED
+    assert np.linalg.norm(near[0].centre - true_door["centre"]) < 0.02, near[0].centre
+    hall = next(x for x in h.halls if x.name == "main_hall")
+    assert abs(hall.width - true_hall["width"]) < 0.01, hall.width
