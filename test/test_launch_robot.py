@@ -236,7 +236,19 @@ def test_killed_base_is_reported_and_restarted(robot):
     probe = robot.probe
     probe.wait_for(lambda: len(probe.node.get_publishers_info_by_topic("odom")) > 0, WAIT, "odom publisher")
     n = len(probe.messages["odom"])
-    probe.wait_for_messages("odom", n + 5, WAIT)
+    n_gt = len(probe.messages["sim/ground_truth"])
+    try:
+        probe.wait_for_messages("odom", n + 5, WAIT)
+    except TimeoutError as e:
+        # once in about a thousand loaded runs (free running) the new base's odom never came: say
+        # whether the sim was still running and whether the new base's wheels/state reader and
+        # odom writer were in the graph, so the next failure tells which side was silent
+        subs = probe.node.get_subscriptions_info_by_topic("wheels/state")
+        pubs = probe.node.get_publishers_info_by_topic("odom")
+        raise AssertionError(
+            f"{e}; after the restart the probe got {len(probe.messages['sim/ground_truth']) - n_gt} "
+            f"ground-truth messages; wheels/state readers in the graph: {[x.node_name for x in subs]}; "
+            f"odom writers: {[x.node_name for x in pubs]}; run directory {robot.run_dir}") from e
     assert robot.stop() == 1                 # a node failed during the run
     final = robot.run_yaml()
     assert final["failed"] == ["base"]
