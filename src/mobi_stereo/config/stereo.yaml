@@ -7,6 +7,7 @@ stereo:
     stamp_tolerance: 0.000001             # left/right stamps within this are one pair [s]
     head_state_tolerance: 0.2             # largest gap between the pair's stamp and a pan_tilt/state [s]
     capture_timeout: 5.0                  # how long stereo/capture waits for the next pair [s, wall]
+    head_state_wait: 2.0                  # then how long it waits for a pan_tilt/state at or after the pair [s, wall]
     reliable_images: false                # subscribe to the images reliably (a lossy link: docs/two_hosts.md)
     base_frame: "base_link"               # frame of the published verticals
     robot_description: ""                 # robot.yaml path ('' = the shipped one)

@@ -9,7 +9,9 @@ Publishes ``stereo/verticals`` (mobi_interfaces/VerticalEdgeArray, header = the 
 ``base_frame``; pan/tilt used) for the newest pair at most ``rate`` times a second (rate 0: every
 pair), and serves ``stereo/capture`` (std_srvs/Trigger): the next pair to complete after the
 request is processed at once and published; the response says how many edges and the stamp
-("<n> edges, stamp <sec>.<nanosec>"), or why not (timeout after ``capture_timeout`` s).
+("<n> edges, stamp <sec>.<nanosec>"), or why not (timeout after ``capture_timeout`` s). The head
+at the pair is taken once a ``pan_tilt/state`` stamped at or after the pair has come (at most
+``head_state_wait`` s later).
 
 Rejected with a counted diagnostic (mobi_common Diagnostics on /diagnostics): images whose
 encoding is not mono8/rgb8 (``bad_encoding``), whose data does not match height x step
@@ -52,6 +54,8 @@ class StereoNodeSettings:
     stamp_tolerance: float = field(default=1e-6, metadata={"description": "left/right stamps within this are one pair [s]"})
     head_state_tolerance: float = field(default=0.2, metadata={"description": "largest gap between the pair's stamp and a pan_tilt/state [s]"})
     capture_timeout: float = field(default=5.0, metadata={"description": "how long stereo/capture waits for the next pair [s, wall]"})
+    head_state_wait: float = field(default=2.0, metadata={
+        "description": "how long stereo/capture then waits for a pan_tilt/state stamped at or after the pair [s, wall]"})
     base_frame: str = field(default="base_link", metadata={"description": "frame of the published verticals"})
     reliable_images: bool = field(default=False, metadata={
         "description": "subscribe to the images reliably: across a lossy link a best-effort image (hundreds of "
@@ -59,8 +63,10 @@ class StereoNodeSettings:
     robot_description: str = field(default="", metadata={"description": "robot.yaml path ('' = the shipped one)"})
 
     def __post_init__(self):
-        if self.rate < 0 or self.stamp_tolerance < 0 or self.head_state_tolerance < 0 or self.capture_timeout <= 0:
-            raise ValueError("rate, stamp_tolerance, head_state_tolerance must be >= 0, capture_timeout > 0")
+        if (self.rate < 0 or self.stamp_tolerance < 0 or self.head_state_tolerance < 0 or self.capture_timeout <= 0
+                or self.head_state_wait < 0):
+            raise ValueError("rate, stamp_tolerance, head_state_tolerance, head_state_wait must be >= 0, "
+                             "capture_timeout > 0")
         if not self.base_frame:
             raise ValueError("base_frame must not be empty")
 
@@ -90,6 +96,7 @@ class StereoNode(Node):
         self._last_processed = -1
         self._states: list[tuple[int, float, float]] = []
         self.processed = 0
+        self.captures = 0                        # stereo/capture requests taken (waiting or answered)
         g_in = MutuallyExclusiveCallbackGroup()
         g_srv = ReentrantCallbackGroup()
         self.pub = self.create_publisher(VerticalEdgeArray, topics.VERTICALS, topics.VERTICALS_QOS)
@@ -131,10 +138,11 @@ class StereoNode(Node):
         if not (np.isfinite(pan) and np.isfinite(tilt)):
             self.diag.reject("bad_head_state", "non-finite angle")
             return
-        with self._lock:
+        with self._cond:
             self._states.append((_ns(msg.header.stamp), float(pan), float(tilt)))
             self._states.sort(key=lambda s: s[0])
             del self._states[:-KEEP]
+            self._cond.notify_all()            # a capture may be waiting for the head at its pair
 
     def _to_grey(self, msg: Image) -> np.ndarray | None:
         ch = {"mono8": 1, "rgb8": 3}.get(msg.encoding)
@@ -232,6 +240,7 @@ class StereoNode(Node):
     def _on_capture(self, request, response):
         with self._cond:
             start = self._pairs_completed
+            self.captures += 1
             ok = self._cond.wait_for(lambda: self._pairs_completed > start, timeout=self.s.capture_timeout)
             if not ok:
                 response.success = False
@@ -239,7 +248,14 @@ class StereoNode(Node):
                 return response
             pair = self._pair
             self._last_processed = self._pairs_completed
-            head = self._head_at(pair[0])
+            # the images and the head states are separate subscriptions, and the pair can be taken
+            # before the states around its stamp (seen at rate 0 beside two busy loops: three captures
+            # in a row found none, and the sense failed): the head at the pair is known once a state
+            # stamped at or after it has come, or the wait is over
+            t = pair[0]
+            self._cond.wait_for(lambda: bool(self._states) and self._states[-1][0] >= t,
+                                timeout=self.s.head_state_wait)
+            head = self._head_at(t)
         if head is None:
             self.diag.reject("no_head_state", "capture: no pan_tilt/state near the pair")
             response.success = False

@@ -170,3 +170,68 @@ def test_every_pair_at_rate_zero_and_no_head_state_is_counted(stereo_node):
         first = list(dict.fromkeys(m.header.stamp.sec for m in msgs))   # stamps in order, a resent pair once
         assert first == [4, 5, 6], first
         assert all(len(m.edges) >= 8 for m in msgs)
+
+
+def test_capture_waits_for_the_head_state_at_its_pair(stereo_node):
+    """The pair can be taken before the head states around its stamp (separate subscriptions; at
+    rate 0 beside two busy loops three captures in a row once found none, and the demo's sense
+    failed). stereo/capture waits for a state stamped at or after the pair (``head_state_wait``)
+    and uses it; with none coming it fails, counted, once the wait is over."""
+    rig = Rig.from_description(load_robot())
+    world = load_world(default_world_path())
+    left, right = render_pair(Scene.from_world(world), np.array(world.robot_start, dtype=float), 0.3, 0.0, rig,
+                              RenderSettings(), np.random.default_rng(5))
+    with Probe("stereo_probe_wait") as probe:
+        probe.subscribe("stereo/verticals", VerticalEdgeArray)
+        pl = probe.node.create_publisher(Image, "stereo/left/image_raw", SENSOR_PUB_QOS)
+        pr = probe.node.create_publisher(Image, "stereo/right/image_raw", SENSOR_PUB_QOS)
+        ps = probe.node.create_publisher(JointState, "pan_tilt/state", SENSOR_PUB_QOS)
+        cli = probe.node.create_client(Trigger, "stereo/capture")
+        probe.wait_for(lambda: pl.get_subscription_count() and pr.get_subscription_count() and ps.get_subscription_count()
+                       and probe.node.count_publishers("stereo/verticals") and cli.service_is_ready(), 10.0, "discovery")
+
+        def state(sec: float, pan: float) -> None:
+            n = len(stereo_node._states)
+            t = rclpy.time.Time(nanoseconds=int(sec * 1e9)).to_msg()
+            for _ in range(5):                 # best effort: sent again until the node has it
+                ps.publish(JointState(header=Header(stamp=t), name=["pan", "tilt"], position=[pan, 0.0]))
+                try:
+                    probe.wait_for(lambda: len(stereo_node._states) > n, 3.0, f"the state at {sec} s")
+                    return
+                except TimeoutError:
+                    continue
+            raise AssertionError(f"the state at {sec} s was never taken")
+
+        def pair(sec: int) -> None:
+            n = stereo_node._pairs_completed
+            t = rclpy.time.Time(seconds=sec).to_msg()
+            for _ in range(5):
+                pl.publish(image_msg(left, t))
+                pr.publish(image_msg(right, t))
+                try:
+                    probe.wait_for(lambda: stereo_node._pairs_completed > n, 3.0, f"the pair at {sec} s")
+                    return
+                except TimeoutError:
+                    continue
+            raise AssertionError(f"the pair at {sec} s was never taken")
+
+        state(19.0, 0.0)                       # 1 s before the pair: outside head_state_tolerance
+        fut = cli.call_async(Trigger.Request())
+        probe.wait_for(lambda: stereo_node.captures == 1, 10.0, "the capture request taken")
+        pair(20)                               # taken: the capture now waits for the head at 20 s
+        state(20.05, 0.3)
+        resp = probe.wait_for_future(fut, 10.0, "capture response")
+        assert resp.success and resp.message.endswith("stamp 20.000000000"), resp.message
+        probe.wait_for(lambda: any(m.header.stamp.sec == 20 for m in probe.messages["stereo/verticals"]), 10.0,
+                       "the captured verticals")
+        got = [m for m in probe.messages["stereo/verticals"] if m.header.stamp.sec == 20][0]
+        assert got.pan == pytest.approx(0.3) and len(got.edges) >= 8
+
+        # no state after the pair: the capture fails once head_state_wait is over, counted
+        before = stereo_node.diag.counts.get("no_head_state", 0)
+        fut = cli.call_async(Trigger.Request())
+        probe.wait_for(lambda: stereo_node.captures == 2, 10.0, "the second capture request taken")
+        pair(40)                               # 20 s after the last state
+        resp = probe.wait_for_future(fut, 10.0 + stereo_node.s.head_state_wait, "capture response")
+        assert not resp.success and "no pan_tilt/state" in resp.message
+        assert stereo_node.diag.counts.get("no_head_state", 0) > before

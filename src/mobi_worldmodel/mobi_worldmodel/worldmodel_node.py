@@ -528,7 +528,7 @@ class WorldModelNode(Node):
                 self.cmd_pub.publish(cmd)
         # a pair from before the head settled (a backlog of queued images on a loaded machine) is
         # retaken without counting as an attempt, until the attempts' wall-clock budget is spent
-        attempt, stale = 0, 0
+        attempt, stale, failed = 0, 0, 0
         budget = time.monotonic() + self.s.capture_timeout * self.s.capture_attempts
         while attempt < self.s.capture_attempts and time.monotonic() < budget:
             with self._cond:
@@ -537,10 +537,12 @@ class WorldModelNode(Node):
                 resp = self._call(self.capture, Trigger.Request(), self.s.capture_timeout, "stereo/capture")
             except SenseFailed as e:         # the stereo node died with the request (restarted: ask it again)
                 attempt += 1
+                failed += 1
                 self.get_logger().warning(f"capture {attempt} at pan {pan:.3f}: {e}")
                 continue
             if not resp.success:             # e.g. the pair's head state was lost (best effort): take the next
                 attempt += 1
+                failed += 1
                 self.get_logger().warning(f"capture {attempt} at pan {pan:.3f}: stereo/capture: {resp.message}")
                 continue
             m = re.search(r"stamp (\d+)\.(\d{9})", resp.message)
@@ -566,8 +568,9 @@ class WorldModelNode(Node):
                 attempt += 1
                 self.get_logger().warning(f"capture {attempt} at pan {pan:.3f}: pair stamped {t} with pan {p:.3f} "
                                           f"off the commanded {pan:.3f}; again")
-        raise SenseFailed(f"no pair at pan {pan:.3f} after the head settled: {attempt} captures off the pan, "
-                          f"{stale} from before it settled, in {self.s.capture_timeout * self.s.capture_attempts:g} s")
+        raise SenseFailed(f"no pair at pan {pan:.3f} after the head settled: {attempt - failed} captures off the pan, "
+                          f"{failed} failed, {stale} from before it settled, "
+                          f"in {self.s.capture_timeout * self.s.capture_attempts:g} s")
 
     def _execute_blocking(self, handle):
         g = handle.request
