@@ -39,6 +39,26 @@ def info_msg(rig, right: bool):
     return m
 
 
+def hallway_pair(pan: float, seed: int):
+    """A rendered pair from the default hallway's start, the head at ``pan``."""
+    rig = Rig.from_description(load_robot())
+    world = load_world(default_world_path())
+    return render_pair(Scene.from_world(world), np.array(world.robot_start, dtype=float), pan, 0.0, rig,
+                       RenderSettings(), np.random.default_rng(seed))
+
+
+def input_publishers(probe, client=None):
+    """(left, right, pan_tilt/state) publishers of the probe, once the node has matched them (and
+    ``client``'s service is up)."""
+    pl = probe.node.create_publisher(Image, "stereo/left/image_raw", SENSOR_PUB_QOS)
+    pr = probe.node.create_publisher(Image, "stereo/right/image_raw", SENSOR_PUB_QOS)
+    ps = probe.node.create_publisher(JointState, "pan_tilt/state", SENSOR_PUB_QOS)
+    probe.wait_for(lambda: pl.get_subscription_count() and pr.get_subscription_count() and ps.get_subscription_count()
+                   and probe.node.count_publishers("stereo/verticals") and (client is None or client.service_is_ready()),
+                   10.0, "discovery")
+    return pl, pr, ps
+
+
 @pytest.fixture
 def stereo_node(request):
     rate = getattr(request, "param", 20.0)
@@ -134,17 +154,10 @@ def test_stereo_node_publishes_verticals_of_a_rendered_pair(stereo_node):
 
 @pytest.mark.parametrize("stereo_node", [0.0], indirect=True)
 def test_every_pair_at_rate_zero_and_no_head_state_is_counted(stereo_node):
-    rig = Rig.from_description(load_robot())
-    world = load_world(default_world_path())
-    left, right = render_pair(Scene.from_world(world), np.array(world.robot_start, dtype=float), 0.0, 0.0, rig,
-                              RenderSettings(), np.random.default_rng(8))
+    left, right = hallway_pair(0.0, 8)
     with Probe("stereo_probe0") as probe:
         probe.subscribe("stereo/verticals", VerticalEdgeArray)
-        pl = probe.node.create_publisher(Image, "stereo/left/image_raw", SENSOR_PUB_QOS)
-        pr = probe.node.create_publisher(Image, "stereo/right/image_raw", SENSOR_PUB_QOS)
-        ps = probe.node.create_publisher(JointState, "pan_tilt/state", SENSOR_PUB_QOS)
-        probe.wait_for(lambda: pl.get_subscription_count() and pr.get_subscription_count() and ps.get_subscription_count()
-                       and probe.node.count_publishers("stereo/verticals"), 10.0, "discovery")
+        pl, pr, ps = input_publishers(probe)
         # The images travel best effort (the node's sensor QoS): a loaded machine can drop one (a
         # fresh-clone run once lost the first pair), so a pair is sent again, with the same stamp,
         # until the node has taken it; at most 5 times, 3 s each
@@ -177,18 +190,11 @@ def test_capture_waits_for_the_head_state_at_its_pair(stereo_node):
     rate 0 beside two busy loops three captures in a row once found none, and the demo's sense
     failed). stereo/capture waits for a state stamped at or after the pair (``head_state_wait``)
     and uses it; with none coming it fails, counted, once the wait is over."""
-    rig = Rig.from_description(load_robot())
-    world = load_world(default_world_path())
-    left, right = render_pair(Scene.from_world(world), np.array(world.robot_start, dtype=float), 0.3, 0.0, rig,
-                              RenderSettings(), np.random.default_rng(5))
+    left, right = hallway_pair(0.3, 5)
     with Probe("stereo_probe_wait") as probe:
         probe.subscribe("stereo/verticals", VerticalEdgeArray)
-        pl = probe.node.create_publisher(Image, "stereo/left/image_raw", SENSOR_PUB_QOS)
-        pr = probe.node.create_publisher(Image, "stereo/right/image_raw", SENSOR_PUB_QOS)
-        ps = probe.node.create_publisher(JointState, "pan_tilt/state", SENSOR_PUB_QOS)
         cli = probe.node.create_client(Trigger, "stereo/capture")
-        probe.wait_for(lambda: pl.get_subscription_count() and pr.get_subscription_count() and ps.get_subscription_count()
-                       and probe.node.count_publishers("stereo/verticals") and cli.service_is_ready(), 10.0, "discovery")
+        pl, pr, ps = input_publishers(probe, cli)
 
         def state(sec: float, pan: float) -> None:
             n = len(stereo_node._states)
