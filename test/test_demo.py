@@ -28,6 +28,7 @@ def test_demo_as_the_readme_gives_it(tmp_path):
     legs = re.findall(r"\[demo\] \[\s*\d+ s\] leg (\d+): ", out)
     assert len(legs) >= 4, out[-4000:]
     assert "through door_105 (open) into office_105" in out       # the door was sensed open
+    assert "to the doorstep of door_105" in out                    # and viewed from its doorstep
     # the report: the goal pose against the truth (the issue's bound: 10 cm), the filtered pose
     # better than odometry alone, stops merged
     goal = re.search(r"final pose to office_105's goal pose \(1\.2 m in through door_105\): ([\d.]+) cm", out)

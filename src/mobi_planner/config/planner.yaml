@@ -21,6 +21,7 @@ planner:
     door_pans: [-0.5, 0.0, 0.5]       # extra pans about the door's bearing at a door stop [rad]
     door_look_aside: 1.0              # a door not found from in front is looked for from this far past it along the hall (before it where the hall ends), then back [m] (0 = off)
     use_sonar: true                   # a sonar scan at every stop
+    sense_at_approach: true           # creep to `approach` in front of a door and view from there (no scan) before passing it
     resense_before_door: true         # views again (no scan) before passing a door when the last stop's scan turned the base
     max_replans: 3                    # replans after obstructions before giving up
     heartbeat_period: 0.1             # base/heartbeat every this much sim time [s]

@@ -100,6 +100,9 @@ class PlannerSettings:
     use_sonar: bool = field(default=True, metadata={"description": "a sonar scan at every stop"})
     resense_before_door: bool = field(default=True, metadata={
         "description": "views again (no scan) before passing a door when the last stop's scan turned the base"})
+    sense_at_approach: bool = field(default=True, metadata={
+        "description": "creep to the point `approach` in front of a door and view from there (no scan) before "
+                       "passing it: what is left on odometry alone is the doorway and `goal_depth`"})
     max_replans: int = field(default=3, metadata={"description": "replans after obstructions before giving up"})
     heartbeat_period: float = field(default=0.1, metadata={"description": "base/heartbeat every this much sim time [s]"})
     lockstep: bool = field(default=False, metadata={
@@ -750,14 +753,30 @@ class PlannerNode(Node):
             raise e
         room = self.plan.doors[door_id].leads_to
         depth = self.plan.rooms[room].goal_depth if room in self.plan.rooms else 1.0
-        if self.s.use_worldmodel and self._last_sense_turned and self.s.resense_before_door:
+        pts = M.door_path(door, depth, self.path_s)
+        if self.s.use_worldmodel and self.s.sense_at_approach:
+            # the last views before the room from its doorstep: from the hall's centreline the
+            # lateral move to the door and the room's depth were one stretch on odometry alone
+            # (t_junction seed 10: 2.35 m, a 3.1 deg slip, 10.3 cm at the goal)
+            leg += 1
+            self._feedback(gh, "path", route.halls, leg, f"to the doorstep of {door_id}")
+            r = self.do_leg(gh, pts[:1], None, f"{leg} (doorstep of {door_id})", creep=True)
+            self._check_leg(r, f"doorstep of {door_id}", hall)
+            self.do_sense(gh, what=f"doorstep of {door_id}", sonar=False)
+            door = self._door(self._frames(), door_id)
+            if door.state == M.STATE_CLOSED:
+                e = Replan(f"{door_id} is closed (sensed from its doorstep)", closed_door=door_id)
+                e.hall = hall
+                raise e
+            pts = M.door_path(door, depth, self.path_s)[1:]
+        elif self.s.use_worldmodel and self._last_sense_turned and self.s.resense_before_door:
             # the door stop's sonar scan turned the base after its views: that turn's slip is in
             # odometry only; views again (no scan) tie the pose to the door's edges before passing
             self.do_sense(gh, pans=self._door_pans(door), what=f"before {door_id}", sonar=False)
             door = self._door(self._frames(), door_id)
+            pts = M.door_path(door, depth, self.path_s)
         leg += 1
         self._feedback(gh, "path", route.halls, leg, f"through {door_id} ({M.STATE_NAMES[door.state]}) into {room}")
-        pts = M.door_path(door, depth, self.path_s)
         # the heading is kept through the doorway (a turn in place slips; the base is omnidirectional)
         r = self.do_leg(gh, pts, None, f"{leg} (through {door_id})", creep=True)
         if r is not None and r.outcome != FollowPath.Result.OUTCOME_SUCCEEDED:
