@@ -89,6 +89,11 @@ class HierarchySettings:
     state_beyond: float = 0.35          # [m] echo this far beyond the door plane: open
     min_votes: int = 2
     recess: float = 0.07                # [m] nominal door recess (the panel's distance behind the face)
+    wall_points: bool = True            # stereo points on a wall's face (corners, edges) refine its line
+    point_tol: float = 0.03             # [m] ... when this close to the face, beyond 1 sigma of the line
+    #                                     where it is (and inside the 99 % gate) ...
+    point_reach: float = 5.0            # [m] ... and at most this far beyond what the sonar saw of it
+    point_sigma: float = 0.005          # [m] model error of a point on a face (an edge a little off it)
     door_faces: bool = True             # a found door's jamb faces are a piece of its wall, and sonar
     #                                     pieces behind that face within its span (a closed door's
     #                                     panel) are left out of the wall (``build``'s later passes)
@@ -402,21 +407,143 @@ def fuse_walls(stops: Sequence[Stop], s: HierarchySettings = HierarchySettings()
     return out
 
 
+def points_on_walls(walls: Sequence[Wall], points: Dict[int, Tuple[np.ndarray, np.ndarray]],
+                    s: HierarchySettings = HierarchySettings(), exclude: frozenset = frozenset()) -> List[Wall]:
+    """Each wall's line refined by the stereo points on its face (module docstring).
+
+    A point p (2x2 covariance C_p) is on wall (rho, alpha) when it lies within ``point_tol`` of
+    the face beyond the line's sigma across itself where p is (a recess edge is 7 cm or more
+    behind), passes the 99 % gate of the one-dof residual n.p - rho (the wall's offset variance
+    where p is, n' C_p n and ``point_sigma``^2), and lies at most ``point_reach`` beyond the ends
+    the sonar saw. The points and the sonar lines went through the same stop poses, so their
+    errors are correlated by an unknown amount: the line is their covariance intersection, the
+    minimum of w times the sonar prior's information form plus (1 - w) times the points' squared
+    residuals (Gauss-Newton, three steps), w in [0.05, 1] the one of the least determinant of the
+    fused covariance. A point off the face of the line the other points and the sonar give is left
+    out, the worst first, one at a time: a recess edge that the sonar's line alone could not tell
+    from the face pulls the line towards itself when it is fitted with it, and falls off the face
+    of the others'. Points on the face of the refined line are then added, and the same again
+    (three rounds at most). A point is measured once per wall
+    (a corner refines both of its walls); ``exclude``: ids of points already in a wall as a door's
+    jamb face (``door_face_piece``), not counted twice."""
+    if not s.wall_points or not points:
+        return list(walls)
+    ids = [k for k in sorted(points) if k not in exclude]
+    if not ids:
+        return list(walls)
+    P = np.array([np.asarray(points[k][0], float)[:2] for k in ids])
+    C = np.array([np.asarray(points[k][1], float)[:2, :2] for k in ids])
+    out = []
+    for w in walls:
+        I0 = np.linalg.inv(w.cov)
+        x0 = np.array([w.rho, w.alpha])
+        x, cov = x0, w.cov
+        sel = _on_face(x0, w.cov, w.u, P, C, s)
+        dropped = np.zeros(len(ids), bool)
+        for _ in range(3):
+            # the worst point that is off the face of the line the others give is dropped, one
+            # at a time (a recess edge pulls the line towards itself when it is fitted with it)
+            while np.any(sel):
+                x, cov = _refine_line(x0, I0, P[sel], C[sel], s)
+                worst, score = -1, 1.0
+                for i in np.flatnonzero(sel):
+                    m = sel.copy()
+                    m[i] = False
+                    xi, ci = _refine_line(x0, I0, P[m], C[m], s) if np.any(m) else (x0, w.cov)
+                    sc = _face_score(xi, ci, P[i], C[i], s)
+                    if sc > score:
+                        worst, score = i, sc
+                if worst < 0:
+                    break
+                sel[worst], dropped[worst] = False, True
+            if not np.any(sel):
+                x, cov = x0, w.cov
+                break
+            # points on the face of the refined line that were not on the sonar's alone
+            more = _on_face(x, cov, w.u, P, C, s) & ~sel & ~dropped
+            if not np.any(more):
+                break
+            sel |= more
+        if np.any(sel):
+            x, cov = _refine_line(x0, I0, P[sel], C[sel], s)
+            w = Wall(id=w.id, rho=float(x[0]), alpha=wrap(float(x[1])), cov=0.5 * (cov + cov.T), u=w.u,
+                     stops=w.stops, lines=w.lines, name=w.name)
+        out.append(w)
+    return out
+
+
+def _on_face(x: np.ndarray, cov: np.ndarray, u_seen, P: np.ndarray, C: np.ndarray, s: HierarchySettings
+             ) -> np.ndarray:
+    """Which of the points P (covariances C) are on the face of line x = (rho, alpha), cov."""
+    n = np.array([math.cos(x[1]), math.sin(x[1])])
+    t = np.array([-math.sin(x[1]), math.cos(x[1])])
+    u = P @ t
+    y = P @ n - x[0]
+    var = np.einsum("i,kij,j->k", n, C, n) + s.point_sigma ** 2
+    off = cov[0, 0] - 2.0 * u * cov[0, 1] + u * u * cov[1, 1]     # the line's variance across itself at u
+    return ((np.abs(y) <= s.point_tol + np.sqrt(off)) & (y * y <= 6.635 * (var + off))
+            & (u >= u_seen[0] - s.point_reach) & (u <= u_seen[1] + s.point_reach))
+
+
+def _face_score(x: np.ndarray, cov: np.ndarray, p: np.ndarray, Cp: np.ndarray, s: HierarchySettings) -> float:
+    """How far point p is off the face of line x (cov): above 1 it is not on it (``_on_face``'s
+    distance tests, along-wall reach left out)."""
+    n = np.array([math.cos(x[1]), math.sin(x[1])])
+    u = float(p @ np.array([-math.sin(x[1]), math.cos(x[1])]))
+    y = float(p @ n) - x[0]
+    off = cov[0, 0] - 2.0 * u * cov[0, 1] + u * u * cov[1, 1]
+    var = float(n @ Cp @ n) + s.point_sigma ** 2
+    return max(abs(y) / (s.point_tol + math.sqrt(off)), y * y / (6.635 * (var + off)))
+
+
+def _refine_line(x0: np.ndarray, I0: np.ndarray, Ps: np.ndarray, Cs: np.ndarray, s: HierarchySettings
+                 ) -> Tuple[np.ndarray, np.ndarray]:
+    """The covariance intersection of a line's prior (x0, information I0) with points on it."""
+    def normal_eq(x):
+        nn = np.array([math.cos(x[1]), math.sin(x[1])])
+        tt = np.array([-math.sin(x[1]), math.cos(x[1])])
+        r = Ps @ nn - x[0]
+        R = np.einsum("i,kij,j->k", nn, Cs, nn) + s.point_sigma ** 2
+        H = np.column_stack([-np.ones(len(r)), Ps @ tt])
+        return H.T @ (H / R[:, None]), H.T @ (r / R)
+
+    # the points and the sonar lines went through the same stop poses, so their errors are
+    # correlated by an unknown amount; the weight w of the prior against the points' information
+    # is the one of the least determinant of the result
+    Ip, _ = normal_eq(x0)
+    omegas = np.linspace(0.05, 1.0, 20)
+    dets = [np.linalg.det(om * I0 + (1.0 - om) * Ip) for om in omegas]
+    om = float(omegas[int(np.argmax(dets))])
+    x = x0.copy()
+    I = I0
+    for _ in range(3):
+        Ip, gp = normal_eq(x)
+        I = om * I0 + (1.0 - om) * Ip
+        x = x - np.linalg.solve(I, om * (I0 @ (x - x0)) + (1.0 - om) * gp)
+    return x, np.linalg.inv(I)
+
+
 # --------------------------------------------------------------------------- halls
-def _hall_params(wi: Wall, wj: Wall, x0: np.ndarray) -> np.ndarray:
-    """(width at x0, direction mod pi, centreline offset) of the space between two walls."""
+def _hall_params(wi: Wall, wj: Wall, x0: np.ndarray, wt: float = 0.5) -> np.ndarray:
+    """(width at x0, direction mod pi, centreline offset) of the space between two walls.
+
+    The direction is the walls' (a hall's walls are parallel), weighted ``wt`` for wi and
+    1 - wt for wj; the centreline runs that way through the point of the walls' bisector nearest
+    x0."""
     ni, nj = wi.normal, wj.normal
     m = ni - nj
     mn = float(np.linalg.norm(m))
     m = m / mn
     c = (wi.rho - wj.rho) / mn
     width = -((ni @ x0 - wi.rho) + (nj @ x0 - wj.rho))
-    d = math.atan2(m[1], m[0]) - math.pi / 2
+    # wi's normal and wj's turned by pi agree up to the walls' disagreement: their weighted mean
+    a = wi.alpha + (1.0 - wt) * wrap(wj.alpha + math.pi - wi.alpha)
+    d = a - math.pi / 2
     d = (d + math.pi / 2) % math.pi - math.pi / 2    # (-pi/2, pi/2]
     # offset of the centreline in the normal form of direction d: n_d = (cos(d + pi/2), sin(d + pi/2))
     nd = np.array([math.cos(d + math.pi / 2), math.sin(d + math.pi / 2)])
-    off = c * float(nd @ m)
-    return np.array([width, d, off])
+    pc = x0 + (c - float(m @ x0)) * m
+    return np.array([width, d, float(nd @ pc)])
 
 
 def find_halls(walls: Sequence[Wall], viewers: Sequence[np.ndarray],
@@ -443,14 +570,16 @@ def find_halls(walls: Sequence[Wall], viewers: Sequence[np.ndarray],
             mid = 0.5 * (lo + hi)
             pm = wi.point(mid)
             x0 = pm - 0.5 * wi.normal * max(0.0, -wj.signed(pm))
-            p = _hall_params(wi, wj, x0)
+            # the direction weighted by the walls' information (1 / var alpha)
+            wt = float(wj.cov[1, 1] / (wi.cov[1, 1] + wj.cov[1, 1]))
+            p = _hall_params(wi, wj, x0, wt)
             if not (s.min_width <= p[0] <= s.max_width):
                 continue
-            pairs.append((hi - lo, a, b, lo, hi, x0, p))
+            pairs.append((hi - lo, a, b, lo, hi, x0, p, wt))
     pairs.sort(key=lambda q: -q[0])
     halls: List[Hall] = []
     used = set()
-    for ov, a, b, lo, hi, x0, p in pairs:
+    for ov, a, b, lo, hi, x0, p, wt in pairs:
         if a in used or b in used:
             # a wall already in a hall: the other wall is a part of the same hall when it agrees
             for h in halls:
@@ -473,7 +602,7 @@ def find_halls(walls: Sequence[Wall], viewers: Sequence[np.ndarray],
             q[k] += h
             wi2 = Wall(0, q[0], q[1], wi.cov, wi.u, set())
             wj2 = Wall(0, q[2], q[3], wj.cov, wj.u, set())
-            d = _hall_params(wi2, wj2, x0) - p
+            d = _hall_params(wi2, wj2, x0, wt) - p
             d[1] = wrap(2 * d[1]) / 2
             J[:, k] = d / h
         C = J @ Cw @ J.T
@@ -764,8 +893,8 @@ def build(stops: Sequence[Stop], points: Dict[int, Tuple[np.ndarray, np.ndarray]
     """The whole hierarchy from the stops' sonar and the map's points, named from the plan."""
     viewers = [np.asarray(st.pose[:2], float) for st in stops]
 
-    def layers(extra=(), exclude=frozenset()) -> Tuple[Hierarchy, list]:
-        walls = fuse_walls(stops, s, extra, exclude)
+    def layers(extra=(), exclude=frozenset(), in_doors=frozenset()) -> Tuple[Hierarchy, list]:
+        walls = points_on_walls(fuse_walls(stops, s, extra, exclude), points, s, in_doors)
         h = Hierarchy(walls=walls, halls=find_halls(walls, viewers, s), doors=[], building=building)
         aligned = name_halls(h, plan_halls) if plan_halls else []
         sketch = [sketch_support(ph, side, s) for ph in aligned for side in (1.0, -1.0)]
@@ -786,7 +915,8 @@ def build(stops: Sequence[Stop], points: Dict[int, Tuple[np.ndarray, np.ndarray]
         if key in seen:
             break
         seen.add(key)
-        h, aligned = layers(extra, panels)
+        in_doors = frozenset(k for d in h.doors if door_face_piece(d, s) is not None for k in d.points)
+        h, aligned = layers(extra, panels, in_doors)
     walls, halls = h.walls, h.halls
     for d in h.doors:
         d.state, o, c = door_state(d, door_line(d), stops, s)

@@ -118,6 +118,73 @@ def test_hall_estimate_is_consistent_over_seeds(seed):
     assert np.mean(nees) < 7.8          # chi2_3 95 % of a single draw: never overconfident on average
 
 
+def _wall(rho, alpha, sr, sa, u=(0.0, 1.5), wid=1):
+    return H.Wall(id=wid, rho=rho, alpha=alpha, cov=np.diag([sr ** 2, sa ** 2]), u=u, stops={0, 1})
+
+
+def test_points_on_a_wall_refine_its_line_consistently_and_a_recess_edge_is_left_out():
+    """A wall the sonar saw over 1.5 m (y = 1 in map, normal +y), two corners on its face 5 m
+    apart and a door's recess edge 7 cm behind it: the corners tighten the line (covariance
+    intersection with the sonar's, as both went through the same poses), the recess edge is
+    left out. Over 300 seeded draws the refined (rho, alpha) is better and not overconfident."""
+    rng = np.random.default_rng(11)
+    sr, sa, sp = 0.01, math.radians(0.6), 0.01
+    truth = np.array([1.0, math.pi / 2])
+    corners = [np.array([-1.0, 1.0]), np.array([4.0, 1.0])]
+    recess = np.array([2.0, 1.07])
+    e0, e1, nees, tight, recess_used = [], [], [], 0, 0
+    for _ in range(300):
+        prior = truth + rng.normal(0.0, [sr, sa])
+        w = _wall(prior[0], prior[1], sr, sa)
+        pts = {k: (p + rng.normal(0.0, sp, 2), np.eye(2) * sp ** 2) for k, p in enumerate(corners)}
+        pts[7] = (recess + rng.normal(0.0, sp, 2), np.eye(2) * sp ** 2)
+        (r,) = H.points_on_walls([w], pts)
+        # was the recess edge used? (the line differs from the one without it)
+        (r2,) = H.points_on_walls([w], {k: v for k, v in pts.items() if k != 7})
+        used = (r.rho, r.alpha) != (r2.rho, r2.alpha)
+        recess_used += used
+        assert r.cov[1, 1] <= w.cov[1, 1] and r.u == w.u and r.id == w.id
+        tight += r.cov[1, 1] < 0.5 * w.cov[1, 1]
+        e = np.array([r.rho - truth[0], H.wrap(r.alpha - truth[1])])
+        e0.append(abs(prior[1] - truth[1]))
+        e1.append(abs(e[1]))
+        nees.append((float(e @ np.linalg.solve(r.cov, e)), used))
+    # the far corner is 4 m beyond what the sonar saw: a sonar line 2.5 sigma off in direction
+    # misses it by more than the face's tolerance, and one corner alone adds nothing to the
+    # intersection (4 % of the draws)
+    assert tight >= 0.9 * 300, tight
+    # a sonar line 1-1.5 sigma off in direction that passes within the tolerance of the recess
+    # edge and the near corner, and misses the far corner, is as the points say: 2 % of the draws
+    assert recess_used <= 0.05 * 300, recess_used
+    assert np.sqrt(np.mean(np.square(e1))) < 0.75 * np.sqrt(np.mean(np.square(e0)))   # 0.66 measured
+    print(f"wall refined by two corners ({tight} of 300 with both, the recess edge in {recess_used}): alpha rms {math.degrees(np.sqrt(np.mean(np.square(e0)))):.3f} -> "
+          f"{math.degrees(np.sqrt(np.mean(np.square(e1)))):.3f} deg; NEES mean {np.mean([n for n, _ in nees]):.2f}, "
+          f"{np.mean([n for n, u in nees if not u]):.2f} without the recess edge (2 dof)")
+    # chi2_2 mean 2: not overconfident where the points were the face's (the intersection is
+    # conservative); a recess edge taken for the face is (NEES 13-50 in those 2 %)
+    assert np.mean([n for n, u in nees if not u]) < 2.0 * 1.15
+    # points that are excluded (a door's jamb faces, already a piece of the wall) are not used
+    (r3,) = H.points_on_walls([w], pts, exclude=frozenset({0, 1, 7}))
+    assert (r3.rho, r3.alpha) == (w.rho, w.alpha)
+    # off: the wall as the sonar gave it
+    (r4,) = H.points_on_walls([w], pts, H.HierarchySettings(wall_points=False))
+    assert (r4.rho, r4.alpha) == (w.rho, w.alpha)
+
+
+def test_a_halls_direction_leans_on_its_better_known_wall():
+    """Two walls 2 m apart, the south one well known and true, the north one 1 deg off with a
+    5x larger sigma: the hall's direction is their information-weighted mean, not the bisector."""
+    south = _wall(1.0, -math.pi / 2, 0.005, math.radians(0.2), u=(-3.0, 3.0), wid=1)
+    north = _wall(1.0, math.pi / 2 + math.radians(1.0), 0.005, math.radians(1.0), u=(-3.0, 3.0), wid=2)
+    (h,) = H.find_halls([south, north], [np.zeros(2)])
+    w_n = 0.2 ** 2 / (0.2 ** 2 + 1.0 ** 2)
+    assert math.degrees(h.direction) == pytest.approx(w_n * 1.0, abs=1e-6)
+    assert abs(h.width - 2.0) < 0.01 and abs(h.offset) < 0.01
+    # its stated direction sigma is about that of the weighted mean
+    sd = math.degrees(math.sqrt(h.cov[1, 1]))
+    assert sd == pytest.approx(math.sqrt(1.0 / (1 / 0.2 ** 2 + 1 / 1.0 ** 2)), rel=0.05)
+
+
 def _door_points(world, ids, rng, sigma=0.008):
     """Map points of the doors' vertical edges (jamb corners) as stereo would give them."""
     pts = {}
@@ -220,9 +287,12 @@ def test_a_closed_doors_recessed_panel_is_not_its_wall_and_the_door_face_is():
     pts = {k: (np.array(p) + rng.normal(0.0, sig, 2), np.eye(2) * sig ** 2) for k, p in enumerate(edges)}
     stops = [s0, s1, s2]
     import dataclasses
-    before = H.build(stops, pts, dataclasses.replace(H.HierarchySettings(), door_faces=False))
+    before = H.build(stops, pts, dataclasses.replace(H.HierarchySettings(), door_faces=False, wall_points=False))
     after = H.build(stops, pts)
     assert len(before.halls) == 1 and before.halls[0].width - 2.0 > 0.02, [h.width for h in before.halls]
+    # the jamb faces as points on the wall do the same without the door's face piece
+    points_only = H.build(stops, pts, dataclasses.replace(H.HierarchySettings(), door_faces=False))
+    assert len(points_only.halls) == 1 and abs(points_only.halls[0].width - 2.0) < 0.015, points_only.halls[0].width
     assert len(after.halls) == 1
     h = after.halls[0]
     assert abs(h.width - 2.0) < 0.015, h.width
