@@ -389,13 +389,9 @@ def test_two_doors_at_one_place_along_a_wall_are_one_door_with_the_front_edges_a
     assert H.one_door_per_place([b, a]) == [a]
 
 
-def test_a_closed_door_found_twice_in_a_mission_is_one_and_the_hall_keeps_its_width():
-    """The snapshot the world model wrote in a two_doors office_s mission (seed 5; test/data): the
-    closed door_lab_hall's front edges were found as a door on the north wall (face y = 1.003 of
-    map), and its recess edges as a second door on a line 7.5 cm behind, which the sonar had fused
-    from the door's panel and the north wall 5 m further east (tilted 0.65 deg). The hall came out
-    3.37 cm too wide and the door was counted twice. As one door with its front edges as the
-    face, its panel leaves the wall and the hall is 2 m wide."""
+def _mission_snapshot(name: str, world_name: str):
+    """The stops (sonar at their merged poses), the map's points, the plan's halls and doors in
+    map and the truth of a world model snapshot in test/data written by a mission."""
     import json
     from pathlib import Path
     from mobi_planner.plan import load_plan
@@ -403,12 +399,12 @@ def test_a_closed_door_found_twice_in_a_mission_is_one_and_the_hall_keeps_its_wi
     from mobi_worldmodel.hierarchy_eval import truth_hierarchy
     from mobi_worldmodel.online import WorldModelCore
     from mobi_worldmodel.worldmodel_node import plan_in_map
-    d = json.loads((Path(__file__).parent / "data" / "office_s_closed_door_twice.json").read_text())
+    d = json.loads((Path(__file__).parent / "data" / name).read_text())
     core, names, _ = WorldModelCore.from_json(d, Fig11Settings(max_range=6.0, coarse_gate_scale=25.0))
     est = core.estimate()
     stops = []
-    for k, name in enumerate(names):
-        st = d["sonar_stops"].get(name)
+    for k, frame in enumerate(names):
+        st = d["sonar_stops"].get(frame)
         if st is not None:
             stops.append(H.Stop(pose=est.poses[k], cov=est.pose_covs[k],
                                 lines=[H.ScanLine(float(r), float(a), np.asarray(c), np.asarray(p0), np.asarray(p1), bool(mc))
@@ -416,9 +412,19 @@ def test_a_closed_door_found_twice_in_a_mission_is_one_and_the_hall_keeps_its_wi
                                 readings=[H.Reading(np.asarray(o), float(b), float(rg)) for o, b, rg in st["readings"]]))
     points = {int(t): (np.asarray(p), np.asarray(C)) for t, (p, C) in est.points.items()}
     here = Path(__file__).resolve().parents[2]
-    ph, pd = plan_in_map(load_plan(here / "mobi_planner" / "plans" / "two_doors.yaml"))
-    world = load_world(world_path("two_doors"))
-    truth = truth_hierarchy(world, np.asarray(world.robot_start, float))
+    ph, pd = plan_in_map(load_plan(here / "mobi_planner" / "plans" / f"{world_name}.yaml"))
+    world = load_world(world_path(world_name))
+    return stops, points, ph, pd, truth_hierarchy(world, np.asarray(world.robot_start, float))
+
+
+def test_a_closed_door_found_twice_in_a_mission_is_one_and_the_hall_keeps_its_width():
+    """The snapshot the world model wrote in a two_doors office_s mission (seed 5; test/data): the
+    closed door_lab_hall's front edges were found as a door on the north wall (face y = 1.003 of
+    map), and its recess edges as a second door on a line 7.5 cm behind, which the sonar had fused
+    from the door's panel and the north wall 5 m further east (tilted 0.65 deg). The hall came out
+    3.37 cm too wide and the door was counted twice. As one door with its front edges as the
+    face, its panel leaves the wall and the hall is 2 m wide."""
+    stops, points, ph, pd, truth = _mission_snapshot("office_s_closed_door_twice.json", "two_doors")
     true_hall = next(t for t in truth["halls"] if t["id"] == "main_hall")
     true_door = next(t for t in truth["doors"] if t["id"] == "door_lab_hall")
     h = H.build(stops, points, H.HierarchySettings(), ph, pd)
@@ -428,3 +434,34 @@ def test_a_closed_door_found_twice_in_a_mission_is_one_and_the_hall_keeps_its_wi
     assert np.linalg.norm(near[0].centre - true_door["centre"]) < 0.02, near[0].centre
     hall = next(x for x in h.halls if x.name == "main_hall")
     assert abs(hall.width - true_hall["width"]) < 0.01, hall.width
+
+
+def test_a_short_branch_takes_its_direction_from_the_corners_on_its_walls():
+    """The snapshot of a two_doors lab mission (seed 8 of the seventeenth session; test/data): the
+    sonar saw the branch's walls at normal incidence from two stops 1.15 m apart, so each wall's
+    direction was known to 0.7-0.8 deg, and the branch came out 0.51 deg off (the issue's bound is
+    0.5 deg). The corners at the branch's mouth and at its far end, 6 m apart, were in the map to
+    1-4 cm: on the walls' faces, with the direction weighted by what each wall knows, the branch
+    is 0.26 deg off; its stated sigma still covers the error."""
+    import dataclasses
+    stops, points, ph, pd, truth = _mission_snapshot("lab_branch_tilted.json", "two_doors")
+    true_branch = next(t for t in truth["halls"] if t["id"] == "branch")
+
+    def branch(settings):
+        h = H.build(stops, points, settings, ph, pd)
+        b = next(x for x in h.halls if x.name == "branch")
+        err = math.degrees(H.wrap(2 * (b.direction - true_branch["direction"])) / 2)
+        return b, err, h
+    b0, e0, _ = branch(dataclasses.replace(H.HierarchySettings(), wall_points=False))
+    b1, e1, h = branch(H.HierarchySettings())
+    print(f"branch direction error {e0:+.3f} -> {e1:+.3f} deg (sigma {math.degrees(math.sqrt(b0.cov[1, 1])):.3f} -> "
+          f"{math.degrees(math.sqrt(b1.cov[1, 1])):.3f})")
+    assert abs(e0) > 0.5                     # the sonar's walls alone (and the weighted direction)
+    assert abs(e1) < 0.35
+    assert abs(e1) < 2.0 * math.degrees(math.sqrt(b1.cov[1, 1]))
+    assert abs(b1.width - true_branch["width"]) < 0.01
+    # every door as before: the points on walls do not move them
+    assert sorted(d.name for d in h.doors) == ["door_lab_branch", "door_lab_hall", "door_office_s"]
+    for d in h.doors:
+        t = next(x for x in truth["doors"] if x["id"] == d.name)
+        assert np.linalg.norm(d.centre - t["centre"]) < 0.05, (d.name, d.centre)
