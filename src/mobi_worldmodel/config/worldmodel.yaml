@@ -61,5 +61,9 @@ worldmodel:
       state_beyond: 0.35          # ... echo this far beyond the door plane: open [m]
       min_votes: 2                # ... votes needed, with a 2:1 majority
       recess: 0.07                # nominal door recess: the panel's distance behind the face [m]
+      wall_points: true           # the map's points on a wall's face (corners, edges) refine its line (covariance intersection)
+      point_tol: 0.03             # ... when this close to the face beyond 1 sigma of the line where the point is [m] ...
+      point_reach: 5.0            # ... and at most this far beyond what the sonar saw of it [m]
+      point_sigma: 0.005          # model error of a point on a face [m]
       door_faces: true            # a found door's jamb faces are a piece of its wall, and sonar lines behind that face
       #                             within its span (a closed door's panel) are left out of the wall (a second pass)

@@ -15,9 +15,15 @@ overlapping or with a gap of at most ``max_gap`` along the line) are fused in in
 poses of the stops are correlated through the merged chain; the fusion treats the lines as
 independent (a stated approximation: over a few stops the wall's covariance is somewhat optimistic).
 
+Points on walls (``points_on_walls``): the map's points on a wall's face (a corner at a branch's
+mouth, a far end) refine its line, by covariance intersection with the sonar's (both went through
+the same stop poses); a point off the face of the line the others give is left out, the worst
+first (a door's recess edge); points already in a door's face piece are not counted again.
+
 Halls: two walls with opposite normals (the robot between them), ``min_width``..``max_width`` apart
 and overlapping along at least ``min_overlap``: the width, direction and centreline offset of the
-free space between them, with the 3x3 covariance by first order from the two walls'.
+free space between them, with the 3x3 covariance by first order from the two walls'. The
+direction is the walls' information-weighted mean (a hall's walls are parallel).
 
 Doors: on a wall, the stereo points from ``front`` in front of its face to ``behind`` behind it
 (the recess) are grouped along the wall into jambs (points within ``jamb_merge``); two neighbouring
