@@ -126,7 +126,8 @@ def test_points_on_a_wall_refine_its_line_consistently_and_a_recess_edge_is_left
     """A wall the sonar saw over 1.5 m (y = 1 in map, normal +y), two corners on its face 5 m
     apart and a door's recess edge 7 cm behind it: the corners tighten the line (covariance
     intersection with the sonar's, as both went through the same poses), the recess edge is
-    left out. Over 300 seeded draws the refined (rho, alpha) is better and not overconfident."""
+    left out (in all but 2 % of the draws). Over 300 seeded draws the refined (rho, alpha) is
+    better, and not overconfident where the recess edge was left out."""
     rng = np.random.default_rng(11)
     sr, sa, sp = 0.01, math.radians(0.6), 0.01
     truth = np.array([1.0, math.pi / 2])
