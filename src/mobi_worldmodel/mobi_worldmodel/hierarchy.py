@@ -456,7 +456,7 @@ def points_on_walls(walls: Sequence[Wall], points: Dict[int, Tuple[np.ndarray, n
                     m = sel.copy()
                     m[i] = False
                     xi, ci = _refine_line(x0, I0, P[m], C[m], s) if np.any(m) else (x0, w.cov)
-                    sc = _face_score(xi, ci, P[i], C[i], s)
+                    sc = float(_face_scores(xi, ci, P[i:i + 1], C[i:i + 1], s)[0][0])
                     if sc > score:
                         worst, score = i, sc
                 if worst < 0:
@@ -478,28 +478,25 @@ def points_on_walls(walls: Sequence[Wall], points: Dict[int, Tuple[np.ndarray, n
     return out
 
 
-def _on_face(x: np.ndarray, cov: np.ndarray, u_seen, P: np.ndarray, C: np.ndarray, s: HierarchySettings
-             ) -> np.ndarray:
-    """Which of the points P (covariances C) are on the face of line x = (rho, alpha), cov."""
+def _face_scores(x: np.ndarray, cov: np.ndarray, P: np.ndarray, C: np.ndarray, s: HierarchySettings
+                 ) -> Tuple[np.ndarray, np.ndarray]:
+    """(score, u) of points P (covariances C) against the face of line x = (rho, alpha), cov: a
+    point is on the face when its score is at most 1 (within ``point_tol`` plus the line's sigma
+    across itself there, and inside the 99 % gate); u its coordinate along the line."""
     n = np.array([math.cos(x[1]), math.sin(x[1])])
-    t = np.array([-math.sin(x[1]), math.cos(x[1])])
-    u = P @ t
+    u = P @ np.array([-math.sin(x[1]), math.cos(x[1])])
     y = P @ n - x[0]
     var = np.einsum("i,kij,j->k", n, C, n) + s.point_sigma ** 2
     off = cov[0, 0] - 2.0 * u * cov[0, 1] + u * u * cov[1, 1]     # the line's variance across itself at u
-    return ((np.abs(y) <= s.point_tol + np.sqrt(off)) & (y * y <= 6.635 * (var + off))
-            & (u >= u_seen[0] - s.point_reach) & (u <= u_seen[1] + s.point_reach))
+    return np.maximum(np.abs(y) / (s.point_tol + np.sqrt(off)), y * y / (6.635 * (var + off))), u
 
 
-def _face_score(x: np.ndarray, cov: np.ndarray, p: np.ndarray, Cp: np.ndarray, s: HierarchySettings) -> float:
-    """How far point p is off the face of line x (cov): above 1 it is not on it (``_on_face``'s
-    distance tests, along-wall reach left out)."""
-    n = np.array([math.cos(x[1]), math.sin(x[1])])
-    u = float(p @ np.array([-math.sin(x[1]), math.cos(x[1])]))
-    y = float(p @ n) - x[0]
-    off = cov[0, 0] - 2.0 * u * cov[0, 1] + u * u * cov[1, 1]
-    var = float(n @ Cp @ n) + s.point_sigma ** 2
-    return max(abs(y) / (s.point_tol + math.sqrt(off)), y * y / (6.635 * (var + off)))
+def _on_face(x: np.ndarray, cov: np.ndarray, u_seen, P: np.ndarray, C: np.ndarray, s: HierarchySettings
+             ) -> np.ndarray:
+    """Which of the points P (covariances C) are on the face of line x = (rho, alpha), cov, and
+    at most ``point_reach`` beyond what the sonar saw (``u_seen``)."""
+    score, u = _face_scores(x, cov, P, C, s)
+    return (score <= 1.0) & (u >= u_seen[0] - s.point_reach) & (u <= u_seen[1] + s.point_reach)
 
 
 def _refine_line(x0: np.ndarray, I0: np.ndarray, Ps: np.ndarray, Cs: np.ndarray, s: HierarchySettings
