@@ -333,7 +333,11 @@ def _compose_unit_rows(vt, vb, wall, cg: float, fg: float, S: int, W: int, row0:
     idx = np.concatenate([pa * W + cc, pb * W + cc])
     wts = np.concatenate([coef * frac, coef * (1.0 - frac)])
     acc = np.bincount(idx, weights=wts, minlength=(H + 2) * W).reshape(H + 2, W)
-    np.cumsum(acc, axis=0, out=acc)
+    # the running sum down the rows, one row of W at a time: the same additions in the same order as
+    # np.cumsum(acc, axis=0) (bit for bit), about 8x faster (cumsum strides down each column)
+    add = np.add
+    for i in range(1, H + 2):
+        add(acc[i - 1], acc[i], out=acc[i])
     img = acc[1:H + 1]
     img *= 1.0 / S
     img += cg
