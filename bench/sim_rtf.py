@@ -13,7 +13,10 @@ Runs, each in its own ROS domain (localhost only):
      base at the start and in the middle of the hall.
   4. issue 10's target, the base closing the loop: the `robot` profile through the launcher, every
      sensor on, the base following a 30 m Smooth Driver loop (a FollowPath goal) at rate 0, once
-     free running (``--no-lockstep``) and once in lockstep, in the same invocation: the lockstep
+     free running (``--no-lockstep``) and once in lockstep, in the same invocation, and the same pair
+     with the base turning in place (``--paths``; free running at rate 0 the base misses control
+     periods and loses the loop, which ends the run before the window, while a turn in place goes
+     on, so the ratio is measured on the turn): the lockstep
      real-time factor, its ratio to the free-running one, and the wall time the sim spent waiting
      on each participant (its /diagnostics ``lockstep.wait_s.<name>``). ``--repeat N`` measures the
      pair N times; ``--baseline-tree DIR`` (another checkout, e.g. ``git worktree add /tmp/old
@@ -26,7 +29,7 @@ Figures are printed as ratios against real time (1x) and against the baseline ru
 with the CPU seconds each process spends per sim second (what bounds the RTF when a core is free).
 
     python bench/sim_rtf.py [--seconds 6] [--steps-per-spin 40] [--physics-rate 200] [--only-loop] [--tick-rate 50]
-                            [--repeat N] [--baseline-tree DIR]
+                            [--repeat N] [--paths loop,turn] [--baseline-tree DIR]
 """
 from __future__ import annotations
 
@@ -138,9 +141,13 @@ def measure(rate: float, with_base: bool, seconds: float, domain: int, sps: int,
     return (s1 - s0) / (w1 - w0), cpu_per_sim
 
 
-def measure_loop(lockstep: bool, seconds: float, domain: int, outdir: Path, tick_rate: float = 50.0):
-    """The robot profile (all sensors) with the base following a loop (two laps of 7 m x 0.3 m, 29 m),
-    at rate 0: (RTF, waited on the base per wall second or None, [CPU s per sim s of sim, base])."""
+def measure_loop(lockstep: bool, seconds: float, domain: int, outdir: Path, tick_rate: float = 50.0,
+                 path: str = "loop"):
+    """The robot profile (all sensors) with the base following ``path`` at rate 0: ``loop``, two laps
+    of 7 m x 0.3 m (29 m) of Smooth Driver; ``turn``, a rotation in place of 100 rad at 0.5 rad/s (the
+    follower closes the loop on the heading; free running, the base that misses control periods
+    cannot run into a wall, so the free-running RTF can be measured too).
+    Returns (RTF, waited on the base per wall second or None, [CPU s per sim s of sim, base])."""
     from geometry_msgs.msg import Pose2D
     from rclpy.action import ActionClient
 
@@ -149,7 +156,7 @@ def measure_loop(lockstep: bool, seconds: float, domain: int, outdir: Path, tick
 
     env = isolated_ros_env(domain)
     os.environ.update(env)
-    tag = "loop_lockstep" if lockstep else "loop_free"
+    tag = f"{path}_lockstep" if lockstep else f"{path}_free"
     # link_timeout 0: no heartbeat sender here (a non-participant's heartbeat lags a rate-0 sim);
     # low slip: 30 m on odometry stays inside the 2 m hall
     args = ["--domain", str(domain), "--rate", "0", "--set", "base.safety.link_timeout=0.0",
@@ -184,8 +191,11 @@ def measure_loop(lockstep: bool, seconds: float, domain: int, outdir: Path, tick
         goal = FollowPath.Goal(frame_id="odom", mode=FollowPath.Goal.MODE_SMOOTH_DRIVER,
                                heading_mode=FollowPath.Goal.HEADING_FIXED, max_speed=0.4, max_accel=0.4,
                                max_lat_accel=0.4, max_lat_jerk=1.0, max_yaw_rate=0.5)
-        lap = ((7.0, 0.0), (7.0, 0.3), (0.0, 0.3), (0.0, 0.0))    # twice, west of the pillar at x = 10
-        goal.points = [Pose2D(x=x, y=y, theta=0.0) for x, y in ((0.0, 0.0),) + lap + lap]
+        if path == "turn":
+            goal.mode, goal.rotate_angle = FollowPath.Goal.MODE_ROTATE, 100.0
+        else:
+            lap = ((7.0, 0.0), (7.0, 0.3), (0.0, 0.3), (0.0, 0.0))    # twice, west of the pillar at x = 10
+            goal.points = [Pose2D(x=x, y=y, theta=0.0) for x, y in ((0.0, 0.0),) + lap + lap]
         feedback = []
         handle = probe.wait_for_future(
             probe.in_spin(lambda: client.send_goal_async(goal, feedback_callback=feedback.append)), 60.0,
@@ -218,60 +228,65 @@ def measure_loop(lockstep: bool, seconds: float, domain: int, outdir: Path, tick
     return (s1 - s0) / (w1 - w0), waited, [(b - a) / (s1 - s0) for a, b in zip(c0, c1)]
 
 
-def loop_pair(seconds: float, domain: int, outdir: Path, tick_rate: float = 50.0):
+def loop_pair(seconds: float, domain: int, outdir: Path, tick_rate: float = 50.0, path: str = "loop"):
     """Free running then lockstep, back to back: (free RTF, lockstep RTF, waited, CPU free, CPU lockstep)."""
     try:
-        free, _, cf = measure_loop(False, seconds, domain, outdir, tick_rate)
+        free, _, cf = measure_loop(False, seconds, domain, outdir, tick_rate, path)
     except RuntimeError as e:             # free running, the base may lose the loop at once
         print(f"  free running: not measured ({e})", flush=True)
         free, cf = float("nan"), [float("nan")] * 2
-    lock, waited, cl = measure_loop(True, seconds, domain, outdir, tick_rate)
+    lock, waited, cl = measure_loop(True, seconds, domain, outdir, tick_rate, path)
     return free, lock, waited, cf, cl
 
 
 def loop_runs(seconds: float, domain: int, outdir: Path, tick_rate: float = 50.0, repeat: int = 1,
-              baseline_tree: Path | None = None) -> None:
-    """Issue 10's figures, ``repeat`` times. With ``baseline_tree`` (the root of another checkout,
-    e.g. a ``git worktree`` of an older commit) each repetition measures that tree's sim and base
-    first and then this tree's, in the same minute: the load of a shared machine changes faster
-    than a bench runs, so a before/after is only fair side by side."""
+              baseline_tree: Path | None = None, paths: tuple = ("loop", "turn")) -> None:
+    """Issue 10's figures, ``repeat`` times, for each of ``paths`` (see :func:`measure_loop`). With
+    ``baseline_tree`` (the root of another checkout, e.g. a ``git worktree`` of an older commit) each
+    repetition measures that tree's sim and base first and then this tree's, in the same minute: the
+    load of a shared machine changes faster than a bench runs, so a before/after is only fair side
+    by side."""
     print(f"base closing the loop (robot profile, all sensors, FollowPath, rate 0, wheels/state and "
-          f"lockstep ticks at {tick_rate:g} Hz; {seconds:g} s windows):", flush=True)
+          f"lockstep ticks at {tick_rate:g} Hz; {seconds:g} s windows; paths: {', '.join(paths)}):", flush=True)
     trees = [("baseline", baseline_tree), ("this tree", None)] if baseline_tree is not None else [("", None)]
     rows = []
     for k in range(repeat):
-        for label, tree in trees:
-            saved = os.environ.get("PYTHONPATH")
-            if tree is not None:          # the other tree's nodes shadow this tree's (the launcher passes the env on)
-                os.environ["PYTHONPATH"] = os.pathsep.join(
-                    [str(tree / "src" / p) for p in ("mobi_sim", "mobi_base", "mobi_common")]
-                    + ([saved] if saved else []))
-            try:
-                load = os.getloadavg()[0]
-                free, lock, waited, cf, cl = loop_pair(seconds, domain, outdir, tick_rate)
-            finally:
-                if saved is None:
-                    os.environ.pop("PYTHONPATH", None)
-                else:
-                    os.environ["PYTHONPATH"] = saved
-            rows.append((label, k, load, free, lock, waited, cf, cl))
-            wait_txt = ", ".join(f"{n} {100 * w:.0f} %" for n, w in (waited or {}).items())
-            print(f"  {(label + ' ') if label else ''}run {k + 1}: free running {free:.2f}x, lockstep {lock:.2f}x, "
-                  f"ratio {lock / free:.2f}; waited on {wait_txt or '-'} of the wall time; "
-                  f"load {load:.1f}", flush=True)
-    print(f"\n{'tree':10s} {'run':>3s} {'load':>5s} {'free':>7s} {'lockstep':>8s} {'ratio':>6s} "
+        for path in paths:
+            for label, tree in trees:
+                saved = os.environ.get("PYTHONPATH")
+                if tree is not None:      # the other tree's nodes shadow this tree's (the launcher passes the env on)
+                    os.environ["PYTHONPATH"] = os.pathsep.join(
+                        [str(tree / "src" / p) for p in ("mobi_sim", "mobi_base", "mobi_common")]
+                        + ([saved] if saved else []))
+                try:
+                    load = os.getloadavg()[0]
+                    free, lock, waited, cf, cl = loop_pair(seconds, domain, outdir, tick_rate, path)
+                finally:
+                    if saved is None:
+                        os.environ.pop("PYTHONPATH", None)
+                    else:
+                        os.environ["PYTHONPATH"] = saved
+                rows.append((label, k, path, load, free, lock, waited, cf, cl))
+                wait_txt = ", ".join(f"{n} {100 * w:.0f} %" for n, w in (waited or {}).items())
+                print(f"  {(label + ' ') if label else ''}run {k + 1}, {path}: free running {free:.2f}x, "
+                      f"lockstep {lock:.2f}x, ratio {lock / free:.2f}; waited on {wait_txt or '-'} of the wall "
+                      f"time; load {load:.1f}", flush=True)
+    print(f"\n{'tree':10s} {'run':>3s} {'path':>5s} {'load':>5s} {'free':>7s} {'lockstep':>8s} {'ratio':>6s} "
           f"{'waited':>12s} {'CPU s/sim s free (sim+base)':>28s} {'lockstep (sim+base)':>20s}")
-    for label, k, load, free, lock, waited, cf, cl in rows:
+    for label, k, path, load, free, lock, waited, cf, cl in rows:
         wait_txt = ",".join(f"{100 * w:.0f}%" for w in (waited or {}).values())
-        print(f"{label or '-':10s} {k + 1:3d} {load:5.1f} {free:6.2f}x {lock:7.2f}x {lock / free:6.2f} {wait_txt:>12s} "
-              f"{cf[0]:>14.4f} + {cf[1]:.4f} {cl[0]:>11.4f} + {cl[1]:.4f}")
-    mine = [r for r in rows if r[0] != "baseline"]
-    ratios = [r[4] / r[3] for r in mine if r[3] == r[3]]     # a free run that failed has no ratio
-    locks = [r[4] for r in mine]
-    ratio_txt = (f"{min(ratios):.2f}-{max(ratios):.2f} (target >= 0.7: {'met' if min(ratios) >= 0.7 else 'NOT met'})"
-                 if ratios else "not measured (no free run completed)")
-    print(f"lockstep: {min(locks):.2f}-{max(locks):.2f}x (target >= 10x: {'met' if min(locks) >= 10.0 else 'NOT met'}); "
-          f"lockstep / free running: {ratio_txt}; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+        print(f"{label or '-':10s} {k + 1:3d} {path:>5s} {load:5.1f} {free:6.2f}x {lock:7.2f}x {lock / free:6.2f} "
+              f"{wait_txt:>12s} {cf[0]:>14.4f} + {cf[1]:.4f} {cl[0]:>11.4f} + {cl[1]:.4f}")
+    for path in paths:
+        mine = [r for r in rows if r[0] != "baseline" and r[2] == path]
+        ratios = [r[5] / r[4] for r in mine if r[4] == r[4]]     # a free run that failed has no ratio
+        locks = [r[5] for r in mine]
+        ratio_txt = (f"{min(ratios):.2f}-{max(ratios):.2f} (target >= 0.7: "
+                     f"{'met' if min(ratios) >= 0.7 else 'NOT met'})"
+                     if ratios else "not measured (no free run completed)")
+        print(f"{path}: lockstep {min(locks):.2f}-{max(locks):.2f}x (target >= 10x: "
+              f"{'met' if min(locks) >= 10.0 else 'NOT met'}); lockstep / free running: {ratio_txt}")
+    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     print("waited: wall time the sim spent waiting on each participant's answer, per wall second; CPU s per "
           "sim s: per process, what bounds the RTF when each process has a core")
 
@@ -297,6 +312,8 @@ def main() -> int:
                     "[Hz]: the lockstep control period (the trade of control rate against speed)")
     ap.add_argument("--repeat", type=int, default=1, help="loop runs: measure the free-running/lockstep pair "
                     "this many times")
+    ap.add_argument("--paths", default="loop,turn", help="loop runs: the paths followed, of loop (Smooth Driver, "
+                    "29 m) and turn (in place, 100 rad)")
     ap.add_argument("--baseline-tree", type=Path, default=None, help="loop runs: the root of another checkout "
                     "(e.g. `git worktree add /tmp/old HEAD~3`): its sim, base and mobi_common are measured "
                     "alternately with this tree's, in the same minute")
@@ -304,7 +321,8 @@ def main() -> int:
     outdir = ROOT / "bench" / "out" / "sim_rtf"
     outdir.mkdir(parents=True, exist_ok=True)
     if args.only_loop:
-        loop_runs(args.seconds, args.domain, outdir, args.tick_rate, args.repeat, args.baseline_tree)
+        loop_runs(args.seconds, args.domain, outdir, args.tick_rate, args.repeat, args.baseline_tree,
+                  tuple(p for p in args.paths.split(",") if p))
         return 0
     has_base = (ROOT / "src/mobi_base/mobi_base/base_node.py").is_file()
     rows = []
@@ -355,7 +373,8 @@ def main() -> int:
     print("target >= 20x for sim + base at rate 0 without sensors (issue 2)")
     if has_base:
         print()
-        loop_runs(args.seconds, args.domain, outdir, args.tick_rate, args.repeat, args.baseline_tree)
+        loop_runs(args.seconds, args.domain, outdir, args.tick_rate, args.repeat, args.baseline_tree,
+                  tuple(p for p in args.paths.split(",") if p))
     print(f"node logs: {outdir}")
     return 0
 
