@@ -37,7 +37,9 @@ The steps, each a function below:
    (:func:`curvature_test`; < -``curvature_chi2`` certifies a wall). A region wider than a beam by
    ``beam_width_slack`` is a rough wall unless its ranges look like a point's (a small rough
    object); narrower, a convex edge or a post (left to chord patches); a fit whose direction the
-   ranges pull more than ``prior_gate`` sigma off the bearings is a mixture. Context: a one-beam
+   ranges pull more than ``prior_gate`` sigma off the bearings is a mixture, and so is one whose
+   readings fit it with a reduced chi2 above ``misfit_chi2r`` (two faces at nearly one range: no
+   wall, no corner). Context: a one-beam
    region antiparallel to a certified wall is the hall's other side; a vertex ``recess_min`` ..
    ``recess_max`` behind a certified (or known) wall, seen more than a half beam off its normal, is a
    door's recess corner and is refitted with that prior; two one-beam lines meeting at a third
@@ -100,6 +102,7 @@ class InterpretSettings:
     max_iterations: int = field(default=10, metadata={"description": "Gauss-Newton iterations of a fit"})
     curvature_chi2: float = field(default=6.0, metadata={"description": "|chi2(plane) - chi2(corner)| that decides a one-beam region by its ranges alone"})
     prior_gate: float = field(default=3.0, metadata={"description": "a fit whose direction the ranges pull more than this many sigma from the region's bearings is a mixture [sigma]"})
+    misfit_chi2r: float = field(default=1.7, metadata={"description": "a plane fit whose readings' reduced chi2 exceeds this is a mixture of faces (a jamb and the wall beside it), never a wall: above every single face of the experiment's seeds 1-100 (at most 1.6, docs/sonar.md)"})
     corner_cov_inflation: float = field(default=1.25, metadata={"description": "a vertex fit's covariance from the ranges and the direction prior, times this: the linearised uniform prior is overconfident by about a quarter (measured, docs/sonar.md)"})
     mutual_support: bool = field(default=False, metadata={"description": "a one-beam line hosting another region's vertex as a recess makes both (wall, corner); off: measured worse (corner precision 0.78 vs 0.92 over 16 seeds)"})
     lean_chi2: float = field(default=1.0, metadata={"description": "a region whose ranges favour a point by more than this is never made a wall by context"})
@@ -380,6 +383,7 @@ class Line:
     may_be_corner: bool = False
     region: int = -1
     prior_z: float = 0.0             # how far the ranges pulled alpha from the region's bearings [sigma]
+    chi2r: float = 0.0               # the fitted readings' reduced chi2 (their residuals over their range noise)
 
 
 @dataclass
@@ -507,7 +511,7 @@ def _fit_plane(scan: ScanData, region: Region, ring: Ring, s: InterpretSettings,
     z = float(_wrap(a - a0)) / math.sqrt(var_a) if rho_sign > 0 else float(_wrap(a - math.pi - a0)) / math.sqrt(var_a)
     return Line(rho=float(rho), alpha=float(_wrap(a)), cov=0.5 * (cov + cov.T), start=start, end=end,
                 readings=scan.index[idx], rms=float(np.sqrt(np.mean(res ** 2))), residuals=res, used=idx,
-                prior_z=z)
+                prior_z=z, chi2r=float(np.sum((res / scan.sigma[idx]) ** 2) / max(1, len(idx) - 2)))
 
 
 def _fit_corner(scan: ScanData, region: Region, ring: Ring, s: InterpretSettings, idx, host=None) -> Corner | None:
@@ -682,6 +686,8 @@ def _classify(scan, regs, planes, corners, ring, s, map_lines):
             kinds.append("point")
         elif abs(pl.prior_z) > s.prior_gate and abs(co.prior_z) > s.prior_gate:
             kinds.append("point")          # the ranges disagree with the bearings: a mixture of echoes
+        elif pl.chi2r > s.misfit_chi2r:
+            kinds.append("point")          # the ranges fit no one plane: a mixture of faces
         elif abs(pl.prior_z) > s.prior_gate:
             kinds.append("?")              # not a plane (its normal would leave the bearings): a corner at most
             no_plane.add(len(kinds) - 1)

@@ -118,3 +118,23 @@ def test_a_second_viewpoint_keeps_corners_real_and_finds_more_mirrors(metrics):
     assert c2["position_err_m_median"] <= 0.06
     assert two["specular"]["recall"] > two["alone"]["specular"]["recall"]      # the same scans alone
     assert two["specular"]["precision"] >= 0.75
+
+
+@pytest.mark.parametrize("world_name, seed", [("default_hallway", 42), ("default_hallway", 84), ("room_posts", 91)])
+def test_a_mixture_of_faces_is_never_a_wall(world_name, seed):
+    """Scans of the experiment where one region's echoes come from two faces at nearly one range:
+    a jamb and the wall beside it (diffuse, seeds 42 and 84), a jamb's edge diffracting beside a
+    wall's echo (seed 91). Fitted as one plane, its readings' reduced chi2 is 1.8-2.7 where every
+    single face of seeds 1-100 stays at or below 1.6, and the line is off its wall by many sigma.
+    With the misfit gate it is no wall; every wall left matches its face within its covariance."""
+    from mobi_sonar.evaluation import CASES, random_stop, run_scan, world_path
+
+    world = load_world(world_path(world_name))
+    stop = random_stop(world, CASES[world_name], np.random.default_rng(10_000 + seed))
+    gate = InterpretSettings().misfit_chi2r
+    _, f_off, sc_off = run_scan(world, stop, ROBOT, seed, settings=InterpretSettings(misfit_chi2r=1e9))
+    assert any(ln.chi2r > gate for ln in f_off.lines if not ln.may_be_corner)
+    _, f_on, sc_on = run_scan(world, stop, ROBOT, seed)
+    assert not any(ln.chi2r > gate for ln in f_on.lines if not ln.may_be_corner)
+    assert max((e[2] for e in sc_on.line_err), default=0.0) < max((e[2] for e in sc_off.line_err), default=0.0)
+    assert max((e[2] for e in sc_on.line_err), default=0.0) < 20.0
