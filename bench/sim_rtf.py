@@ -12,7 +12,7 @@ Runs, each in its own ROS domain (localhost only):
      turning in place (the probe sends wheels/command; every sonar sweeps the walls), and sim +
      base at the start and in the middle of the hall.
   4. issue 10's target, the base closing the loop: the `robot` profile through the launcher, every
-     sensor on, the base following a 30 m Smooth Driver loop (a FollowPath goal) at rate 0, once
+     sensor on, the base following a 44 m Smooth Driver loop (a FollowPath goal) at rate 0, once
      free running (``--no-lockstep``) and once in lockstep, in the same invocation, and the same pair
      with the base turning in place (``--paths``; free running at rate 0 the base misses control
      periods and loses the loop, which ends the run before the window, while a turn in place goes
@@ -143,8 +143,8 @@ def measure(rate: float, with_base: bool, seconds: float, domain: int, sps: int,
 
 def measure_loop(lockstep: bool, seconds: float, domain: int, outdir: Path, tick_rate: float = 50.0,
                  path: str = "loop"):
-    """The robot profile (all sensors) with the base following ``path`` at rate 0: ``loop``, two laps
-    of 7 m x 0.3 m (29 m) of Smooth Driver; ``turn``, a rotation in place of 100 rad at 0.5 rad/s (the
+    """The robot profile (all sensors) with the base following ``path`` at rate 0: ``loop``, three laps
+    of 7 m x 0.3 m (44 m, 120 s of sim time) of Smooth Driver; ``turn``, a rotation in place of 100 rad at 0.5 rad/s (the
     follower closes the loop on the heading; free running, the base that misses control periods
     cannot run into a wall, so the free-running RTF can be measured too).
     Returns (RTF, waited on the base per wall second or None, [CPU s per sim s of sim, base])."""
@@ -158,7 +158,7 @@ def measure_loop(lockstep: bool, seconds: float, domain: int, outdir: Path, tick
     os.environ.update(env)
     tag = f"{path}_lockstep" if lockstep else f"{path}_free"
     # link_timeout 0: no heartbeat sender here (a non-participant's heartbeat lags a rate-0 sim);
-    # low slip: 30 m on odometry stays inside the 2 m hall
+    # low slip: 44 m on odometry stays inside the 2 m hall
     args = ["--domain", str(domain), "--rate", "0", "--set", "base.safety.link_timeout=0.0",
             "--set", "sim.slip_sigma=0.0045", "--set", "sim.radius_sigma=0.0001",
             "--set", f"sim.wheel_state_rate={float(tick_rate)}"]
@@ -194,8 +194,8 @@ def measure_loop(lockstep: bool, seconds: float, domain: int, outdir: Path, tick
         if path == "turn":
             goal.mode, goal.rotate_angle = FollowPath.Goal.MODE_ROTATE, 100.0
         else:
-            lap = ((7.0, 0.0), (7.0, 0.3), (0.0, 0.3), (0.0, 0.0))    # twice, west of the pillar at x = 10
-            goal.points = [Pose2D(x=x, y=y, theta=0.0) for x, y in ((0.0, 0.0),) + lap + lap]
+            lap = ((7.0, 0.0), (7.0, 0.3), (0.0, 0.3), (0.0, 0.0))    # 3 times (44 m; the base takes at most 50), west of the pillar at x = 10
+            goal.points = [Pose2D(x=x, y=y, theta=0.0) for x, y in ((0.0, 0.0),) + 3 * lap]
         feedback = []
         handle = probe.wait_for_future(
             probe.in_spin(lambda: client.send_goal_async(goal, feedback_callback=feedback.append)), 60.0,
@@ -313,7 +313,7 @@ def main() -> int:
     ap.add_argument("--repeat", type=int, default=1, help="loop runs: measure the free-running/lockstep pair "
                     "this many times")
     ap.add_argument("--paths", default="loop,turn", help="loop runs: the paths followed, of loop (Smooth Driver, "
-                    "29 m) and turn (in place, 100 rad)")
+                    "44 m) and turn (in place, 100 rad)")
     ap.add_argument("--baseline-tree", type=Path, default=None, help="loop runs: the root of another checkout "
                     "(e.g. `git worktree add /tmp/old HEAD~3`): its sim, base and mobi_common are measured "
                     "alternately with this tree's, in the same minute")

@@ -20,8 +20,6 @@ Parameters (prefix ``cameras.``): see :class:`CameraDeviceSettings`.
 from __future__ import annotations
 
 import math
-import queue
-import threading
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -108,9 +106,6 @@ class CameraDevice:
         self.render = self.s.render_settings()
         self.scene = Scene.from_world(world)
         self.rng = rng
-        #: the images' pixel noise: a stream of its own (spawned from the device's), so the renders
-        #: can run in a worker thread while the head state's noise is drawn in the simulator's thread
-        self.image_rng = np.random.default_rng(rng.bit_generator.seed_seq.spawn(1)[0])
         self.noise = self.rig.pixel_noise if self.s.pixel_noise < 0 else float(self.s.pixel_noise)
         self.head = PanTilt(self.rig, self.s.initial_pan, self.s.initial_tilt)
         self.diag = Diagnostics(node, title="cameras")
@@ -129,11 +124,6 @@ class CameraDevice:
         #: set by the simulator in lockstep: pairs due in a period are rendered by ``after_tick``
         self.defer = False
         self._deferred: list = []
-        #: lockstep: the render worker (started by the first ``after_tick``), its queue and the first
-        #: error it met (raised by the next ``after_tick``, so the simulator disables the device)
-        self._worker: threading.Thread | None = None
-        self._queue: queue.Queue | None = None
-        self._worker_error: BaseException | None = None
 
     # --- messages in
     def _on_command(self, msg: JointState) -> None:
@@ -177,16 +167,17 @@ class CameraDevice:
         m.data = img.tobytes()
         return m
 
-    def _state(self, stamp: Time, q: np.ndarray | None = None, rate: np.ndarray | None = None) -> JointState:
+    def _state(self, stamp: Time, q: np.ndarray | None = None) -> JointState:
         m = JointState()
         m.header.stamp = stamp
         m.name = ["pan", "tilt"]
         noise = self.rng.normal(0.0, self.rig.angle_sigma, 2) if self.rig.angle_sigma > 0 else np.zeros(2)
         m.position = [float(v) for v in (self.head.q if q is None else q) + noise]
-        m.velocity = [float(v) for v in (self.head.rate if rate is None else rate)]
+        m.velocity = [float(v) for v in self.head.rate]
         return m
 
     def _truth(self, pose, stamp: Time, q: np.ndarray | None = None) -> VerticalEdgeArray:
+        """The vertical edges both cameras see at ``pose`` with the head at ``q`` (None: now)."""
         q = self.head.q if q is None else q
         pan, tilt = float(q[0]), float(q[1])
         m = VerticalEdgeArray()
@@ -216,69 +207,31 @@ class CameraDevice:
         if t + 1e-9 >= self._next_pair:
             self._next_pair = max(self._next_pair + 1.0 / self.s.rate, t)
             if self.defer:                       # lockstep: rendered while the participants think
-                q = self.head.q.copy()           # the head's state (and its noise) drawn here, in step order
-                self._deferred.append((t, np.array(body.pose, dtype=float), q, self._state(_stamp(t), q)))
+                self._deferred.append((t, np.array(body.pose, dtype=float), self.head.q.copy()))
             else:
                 self.publish_pair(t, np.asarray(body.pose, dtype=float))
         if t + 1e-9 >= self._next_state:
             self._next_state = max(self._next_state + 1.0 / self.s.state_rate, t)
             self.pub_state.publish(self._state(_stamp(t)))
 
-    #: lockstep: pairs handed to the render worker and not yet published, at most (then the
-    #: simulator waits for the worker: a render never falls more than this far behind)
-    QUEUE_PAIRS = 4
-
     def after_tick(self) -> None:
-        """Lockstep: hand the pairs that fell due in the period just ended, each with the pose, head
-        angles and head state of its own step, to the render worker, which renders and publishes
-        them in order while the simulator goes on (no participant reads images: a stereo node is
-        not one). The pixel noise comes from the images' own generator, drawn in the schedule's
-        order by the one worker, so the images are the same at any load."""
-        if self._worker_error is not None:
-            e, self._worker_error = self._worker_error, None
-            raise RuntimeError(f"render worker: {e}") from e
+        """Lockstep: render and publish the pairs that fell due in the period just ended, each at
+        the pose and head angles of its own step. The simulator calls this right after it sent
+        the period's tick, so the rendering overlaps the participants' work (no participant reads
+        images: a stereo node is not one); the order of the random draws is fixed by the schedule."""
         pending, self._deferred = self._deferred, []
-        if not pending:
-            return
-        if self._worker is None:
-            self._queue = queue.Queue(maxsize=self.QUEUE_PAIRS)
-            self._worker = threading.Thread(target=self._render_loop, name="camera_render", daemon=True)
-            self._worker.start()
-        for item in pending:
-            self._queue.put(item)
+        for t, pose, q in pending:
+            self.publish_pair(t, pose, q)
 
-    def _render_loop(self) -> None:
-        q = self._queue
-        while True:
-            item = q.get()
-            if item is None:
-                return
-            try:
-                if self._worker_error is None:
-                    t, pose, angles, state = item
-                    self.publish_pair(t, pose, angles, state)
-            except Exception as e:  # noqa: BLE001 - handed to the simulator's thread by after_tick
-                self._worker_error = e
-
-    def close(self) -> None:
-        """Stop the render worker (the pairs already queued are published first)."""
-        if self._worker is not None and self._worker.is_alive():
-            self._queue.put(None)
-            self._worker.join(timeout=5.0)
-
-    def publish_pair(self, t: float, pose: np.ndarray, q: np.ndarray | None = None,
-                     state: JointState | None = None) -> None:
+    def publish_pair(self, t: float, pose: np.ndarray, q: np.ndarray | None = None) -> None:
         """Render and publish one pair (+ infos, head state and truth) stamped ``t``; ``q`` (pan,
-        tilt) [rad]: the head's angles then (None: now); ``state``: the head state to publish with
-        it (None: drawn now)."""
+        tilt) [rad]: the head's angles then (None: now)."""
         stamp = _stamp(t)
         q = self.head.q if q is None else q
         pan, tilt = float(q[0]), float(q[1])
-        left = add_noise(render_camera(self.scene, pose, pan, tilt, "left", self.rig, self.render),
-                         self.noise, self.image_rng)
-        right = add_noise(render_camera(self.scene, pose, pan, tilt, "right", self.rig, self.render),
-                          self.noise, self.image_rng)
-        self.pub_state.publish(self._state(stamp, q) if state is None else state)
+        left = add_noise(render_camera(self.scene, pose, pan, tilt, "left", self.rig, self.render), self.noise, self.rng)
+        right = add_noise(render_camera(self.scene, pose, pan, tilt, "right", self.rig, self.render), self.noise, self.rng)
+        self.pub_state.publish(self._state(stamp, q))
         self.pub_info_l.publish(self.camera_info("left", stamp))
         self.pub_info_r.publish(self.camera_info("right", stamp))
         self.pub_left.publish(self._image(left, stamp, self.s.left_frame))

@@ -75,8 +75,9 @@ def test_camera_device_publishes_pairs_infos_truth_and_moves_the_head(world):
         host.close()
 
 
+
 class _Recorder:
-    """Stands in for a publisher: keeps what the device sends (from any thread)."""
+    """Stands in for a publisher: keeps what the device sends."""
 
     def __init__(self):
         self.sent = []
@@ -88,47 +89,25 @@ class _Recorder:
         return 1
 
 
-def _stamp_ns(m):
-    return m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
-
-
-def test_the_render_worker_publishes_what_rendering_inline_does(world):
-    """Lockstep hands the pairs to a render worker (after_tick); free running renders them in the
-    step. The same seed and motion give the same images, head states and truth, bit for bit, and
-    the worker keeps the pairs in order."""
+def test_a_deferred_pair_carries_the_head_angles_of_its_own_step(world):
+    """Lockstep renders a pair after the tick (after_tick), when the head has moved on within the
+    period: its head state and its truth are those of the pair's step."""
     robot = load_robot()
-    hosts = [Probe("sim_host_inline"), Probe("sim_host_worker")]      # a device declares its parameters
+    host = Probe("sim_host_defer")
     try:
-        sent = []
-        for host, defer in zip(hosts, (False, True)):
-            dev = CameraDevice(host.node, world, robot, np.random.default_rng(7))
-            rec = {k: _Recorder() for k in ("left", "right", "state", "truth")}
-            dev.pub_left, dev.pub_right, dev.pub_state, dev.pub_truth = (rec["left"], rec["right"], rec["state"],
-                                                                         rec["truth"])
-            dev.defer = defer
-            dev.head.command(0, 0.5)                      # the head pans through the first pairs
-            x0, y0, th0 = world.robot_start
-            for k in range(int(3.2 / 0.005) + 1):
-                t = k * 0.005
-                body = SimpleNamespace(pose=np.array([x0 + 0.3 * t, y0, th0 + 0.1 * t]))
-                dev.step(t, body)
-                if defer and k % 4 == 0:                  # a 20 ms period: the tick, then after_tick
-                    dev.after_tick()
-            dev.after_tick()
-            dev.close()
-            assert dev._worker is None if not defer else not dev._worker.is_alive()
-            sent.append(rec)
-        inline, worker = sent
-        assert len(inline["left"].sent) == len(worker["left"].sent) == 4           # t = 0, 1, 2, 3
-        assert [_stamp_ns(m) for m in worker["left"].sent] == [_stamp_ns(m) for m in inline["left"].sent]
-        for which in ("left", "right"):
-            assert [bytes(m.data) for m in worker[which].sent] == [bytes(m.data) for m in inline[which].sent]
-        # the pair's head state goes out with the pair (later, from the worker): the same messages
-        key = lambda m: (_stamp_ns(m), tuple(m.position), tuple(m.velocity))           # noqa: E731
-        assert sorted(map(key, worker["state"].sent)) == sorted(map(key, inline["state"].sent))
-        assert [(m.pan, m.tilt, len(m.edges)) for m in worker["truth"].sent] == \
-               [(m.pan, m.tilt, len(m.edges)) for m in inline["truth"].sent]
-        assert worker["truth"].sent[1].pan == pytest.approx(0.5)   # the pair's own head angles, not later ones
+        dev = CameraDevice(host.node, world, robot, np.random.default_rng(7))
+        rec = {k: _Recorder() for k in ("left", "state", "truth")}
+        dev.pub_left, dev.pub_state, dev.pub_truth = rec["left"], rec["state"], rec["truth"]
+        dev.defer = True
+        dev.head.command(0, 0.5)                          # panning at 1.5 rad/s from 0
+        body = SimpleNamespace(pose=np.array(world.robot_start, dtype=float))
+        for k in range(4):                                # one 20 ms period: the pair falls due at t = 0
+            dev.step(k * 0.005, body)
+        assert dev.head.q[0] > 0.01 and not rec["left"].sent
+        dev.after_tick()
+        assert len(rec["left"].sent) == len(rec["truth"].sent) == 1
+        assert rec["truth"].sent[0].pan == 0.0            # the pair's own angle, not the head's now
+        pair_states = [m for m in rec["state"].sent if m.header.stamp == rec["left"].sent[0].header.stamp]
+        assert pair_states and all(abs(m.position[0]) < 0.01 for m in pair_states)
     finally:
-        for host in hosts:
-            host.close()
+        host.close()
