@@ -939,7 +939,8 @@ def _free_space(scan, groups, regs, kinds, lines, corners, ring, free_reach: flo
     region between the robot and the segment it saw); for a corner, or a one-beam region that may
     be one, its vertex (an undecided one only within ``free_reach``: farther it may be a multipath
     image behind a wall); everywhere else the robot's body. Each vertex is pulled in by 3 sigma +
-    3 cm. A reading's axis point certifies nothing (a rough face echoes from the cone's edge, past
+    3 cm: a corner by its own, a wall's foot by the larger of the line's rho sigma and its
+    reading's range noise. A reading's axis point certifies nothing (a rough face echoes from the cone's edge, past
     walls nearer along the axis)."""
     if not len(scan):
         return np.zeros((0, 2))
@@ -966,7 +967,11 @@ def _free_space(scan, groups, regs, kinds, lines, corners, ring, free_reach: flo
         t = feet @ np.array([-n[1], n[0]])
         order = np.argsort(t)
         pick = order[np.linspace(0, len(order) - 1, min(len(order), 7)).astype(int)]
-        bs = [add(feet[k], 3.0 * sig + 0.03) for k in pick]
+        # each foot pulled in by its own reading's range noise: a far wall and a panel recessed
+        # behind it lie within one reading's noise and can make one line, whose rho is known far
+        # better than where either face is
+        sg = scan.sigma[ps]
+        bs = [add(feet[k], 3.0 * max(sig, float(sg[k])) + 0.03) for k in pick]
         rel = [float(_wrap(b - bs[0])) for b in bs]          # around the first foot (no +-pi jump)
         spans.append((bs[0] + 0.5 * (min(rel) + max(rel)), 0.5 * (max(rel) - min(rel))))
     for c in corners:

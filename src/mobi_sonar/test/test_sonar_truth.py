@@ -138,3 +138,18 @@ def test_a_mixture_of_faces_is_never_a_wall(world_name, seed):
     assert not any(ln.chi2r > gate for ln in f_on.lines if not ln.may_be_corner)
     assert max((e[2] for e in sc_on.line_err), default=0.0) < max((e[2] for e in sc_off.line_err), default=0.0)
     assert max((e[2] for e in sc_on.line_err), default=0.0) < 20.0
+
+
+def test_free_space_stops_short_of_a_wall_merged_with_the_panel_behind_it():
+    """t_junction seed 73: at 7 m a wall's face and the door panel recessed 20 cm behind it echo
+    within one reading's range noise (7 cm) and make one line at the panel's depth, with a rho
+    sigma of 4 mm. Pulling the line's feet in by that sigma left the wall beside the door 8.2 cm
+    inside the free-space polygon; pulled in by their readings' own noise they stop short of it."""
+    from mobi_sonar.evaluation import CASES, random_stop, run_scan, world_path
+
+    world = load_world(world_path("t_junction"))
+    stop = random_stop(world, CASES["t_junction"], np.random.default_rng(10_000 + 73))
+    _, feats, sc = run_scan(world, stop, ROBOT, 73)
+    far = [ln for ln in feats.lines if not ln.may_be_corner and ln.rho > 6.5]
+    assert far and math.sqrt(far[0].cov[0, 0]) < 0.01        # the merged line, known to < 1 cm in rho
+    assert sc.free_intrusion <= 0.05
