@@ -143,10 +143,10 @@ def measure(rate: float, with_base: bool, seconds: float, domain: int, sps: int,
 
 def measure_loop(lockstep: bool, seconds: float, domain: int, outdir: Path, tick_rate: float = 50.0,
                  path: str = "loop"):
-    """The robot profile (all sensors) with the base following ``path`` at rate 0: ``loop``, three laps
-    of 7 m x 0.3 m (44 m, 120 s of sim time) of Smooth Driver; ``turn``, a rotation in place of 100 rad at 0.5 rad/s (the
-    follower closes the loop on the heading; free running, the base that misses control periods
-    cannot run into a wall, so the free-running RTF can be measured too).
+    """The robot profile (all sensors) with the base following ``path`` at rate 0: ``loop``, three
+    laps of 7 m x 0.3 m (44 m, 120 s of sim time) of Smooth Driver; ``turn``, a rotation in place
+    of 100 rad at 0.5 rad/s (the follower closes the loop on the heading; free running, the base
+    that misses control periods cannot run into a wall, so the free-running RTF can be measured).
     Returns (RTF, waited on the base per wall second or None, [CPU s per sim s of sim, base])."""
     from geometry_msgs.msg import Pose2D
     from rclpy.action import ActionClient
@@ -194,7 +194,8 @@ def measure_loop(lockstep: bool, seconds: float, domain: int, outdir: Path, tick
         if path == "turn":
             goal.mode, goal.rotate_angle = FollowPath.Goal.MODE_ROTATE, 100.0
         else:
-            lap = ((7.0, 0.0), (7.0, 0.3), (0.0, 0.3), (0.0, 0.0))    # 3 times (44 m; the base takes at most 50), west of the pillar at x = 10
+            # 3 times (44 m; the base takes at most 50 m), west of the pillar at x = 10
+            lap = ((7.0, 0.0), (7.0, 0.3), (0.0, 0.3), (0.0, 0.0))
             goal.points = [Pose2D(x=x, y=y, theta=0.0) for x, y in ((0.0, 0.0),) + 3 * lap]
         feedback = []
         handle = probe.wait_for_future(

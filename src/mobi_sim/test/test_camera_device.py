@@ -75,7 +75,6 @@ def test_camera_device_publishes_pairs_infos_truth_and_moves_the_head(world):
         host.close()
 
 
-
 class _Recorder:
     """Stands in for a publisher: keeps what the device sends."""
 

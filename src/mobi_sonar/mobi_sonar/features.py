@@ -102,7 +102,10 @@ class InterpretSettings:
     max_iterations: int = field(default=10, metadata={"description": "Gauss-Newton iterations of a fit"})
     curvature_chi2: float = field(default=6.0, metadata={"description": "|chi2(plane) - chi2(corner)| that decides a one-beam region by its ranges alone"})
     prior_gate: float = field(default=3.0, metadata={"description": "a fit whose direction the ranges pull more than this many sigma from the region's bearings is a mixture [sigma]"})
-    misfit_chi2r: float = field(default=1.7, metadata={"description": "a plane fit whose readings' reduced chi2 exceeds this is a mixture of faces (a jamb and the wall beside it), never a wall: above every single face of the experiment's seeds 1-100 (at most 1.6, docs/sonar.md)"})
+    misfit_chi2r: float = field(default=1.7, metadata={
+        "description": "a plane fit whose readings' reduced chi2 exceeds this is a mixture of faces (a jamb and the "
+                       "wall beside it), never a wall: above every single face of the experiment's seeds 1-100 "
+                       "(at most 1.6, docs/sonar.md)"})
     corner_cov_inflation: float = field(default=1.25, metadata={"description": "a vertex fit's covariance from the ranges and the direction prior, times this: the linearised uniform prior is overconfident by about a quarter (measured, docs/sonar.md)"})
     mutual_support: bool = field(default=False, metadata={"description": "a one-beam line hosting another region's vertex as a recess makes both (wall, corner); off: measured worse (corner precision 0.78 vs 0.92 over 16 seeds)"})
     lean_chi2: float = field(default=1.0, metadata={"description": "a region whose ranges favour a point by more than this is never made a wall by context"})
@@ -940,8 +943,8 @@ def _free_space(scan, groups, regs, kinds, lines, corners, ring, free_reach: flo
     be one, its vertex (an undecided one only within ``free_reach``: farther it may be a multipath
     image behind a wall); everywhere else the robot's body. Each vertex is pulled in by 3 sigma +
     3 cm: a corner by its own, a wall's foot by the larger of the line's rho sigma and its
-    reading's range noise. A reading's axis point certifies nothing (a rough face echoes from the cone's edge, past
-    walls nearer along the axis)."""
+    reading's range noise. A reading's axis point certifies nothing (a rough face echoes from the
+    cone's edge, past walls nearer along the axis)."""
     if not len(scan):
         return np.zeros((0, 2))
     C = np.mean(scan.pose[:, :2], axis=0)
