@@ -38,8 +38,8 @@ The steps, each a function below:
    ``beam_width_slack`` is a rough wall unless its ranges look like a point's (a small rough
    object); narrower, a convex edge or a post (left to chord patches); a fit whose direction the
    ranges pull more than ``prior_gate`` sigma off the bearings is a mixture, and so is one whose
-   readings fit it with a reduced chi2 above ``misfit_chi2r`` (two faces at nearly one range: no
-   wall, no corner). Context: a one-beam
+   readings fit it with a reduced chi2 above ``misfit_chi2r`` and above the 99.9 % point of
+   chi2/dof for their number (two faces at nearly one range: no wall, no corner). Context: a one-beam
    region antiparallel to a certified wall is the hall's other side; a vertex ``recess_min`` ..
    ``recess_max`` behind a certified (or known) wall, seen more than a half beam off its normal, is a
    door's recess corner and is refitted with that prior; two one-beam lines meeting at a third
@@ -103,9 +103,10 @@ class InterpretSettings:
     curvature_chi2: float = field(default=6.0, metadata={"description": "|chi2(plane) - chi2(corner)| that decides a one-beam region by its ranges alone"})
     prior_gate: float = field(default=3.0, metadata={"description": "a fit whose direction the ranges pull more than this many sigma from the region's bearings is a mixture [sigma]"})
     misfit_chi2r: float = field(default=1.7, metadata={
-        "description": "a plane fit whose readings' reduced chi2 exceeds this is a mixture of faces (a jamb and the "
-                       "wall beside it), never a wall: above every single face of the experiment's seeds 1-100 "
-                       "(at most 1.6, docs/sonar.md)"})
+        "description": "a plane fit whose readings' reduced chi2 exceeds this (or, for a small region, the 99.9 % "
+                       "point of chi2/dof for its readings) is a mixture of faces (a jamb and the wall beside it), "
+                       "never a wall: above every single face of the experiment's seeds 1-100 (at most 1.6, "
+                       "docs/sonar.md)"})
     corner_cov_inflation: float = field(default=1.25, metadata={"description": "a vertex fit's covariance from the ranges and the direction prior, times this: the linearised uniform prior is overconfident by about a quarter (measured, docs/sonar.md)"})
     mutual_support: bool = field(default=False, metadata={"description": "a one-beam line hosting another region's vertex as a recess makes both (wall, corner); off: measured worse (corner precision 0.78 vs 0.92 over 16 seeds)"})
     lean_chi2: float = field(default=1.0, metadata={"description": "a region whose ranges favour a point by more than this is never made a wall by context"})
@@ -668,6 +669,15 @@ def rough_test(scan: ScanData, outer: Region, plane: Line, ring: Ring, s: Interp
     return float(np.sum(np.minimum(ep ** 2, 16)) - np.sum(np.minimum(ec ** 2, 16)))
 
 
+def chi2r_bound(dof: int, z: float = 3.09) -> float:
+    """The reduced chi2 that a fit of ``dof`` degrees of freedom exceeds with probability 0.001
+    (``z`` = 3.09 standard normal deviates; Wilson-Hilferty, within 0.5 % of the exact quantile
+    from 14 dof up): 2.58 at 14, 1.95 at 32, 1.31 at 234. A region of 20 readings (a stop's scan
+    in a mission) spreads far wider than one of 400 (the experiment's)."""
+    k = max(int(dof), 1)
+    return float((1.0 - 2.0 / (9.0 * k) + z * math.sqrt(2.0 / (9.0 * k))) ** 3)
+
+
 def _intersection(l1: Line, l2: Line):
     """Where two lines meet, or None when they are within 30 deg of parallel."""
     A = np.array([[math.cos(l1.alpha), math.sin(l1.alpha)], [math.cos(l2.alpha), math.sin(l2.alpha)]])
@@ -689,7 +699,7 @@ def _classify(scan, regs, planes, corners, ring, s, map_lines):
             kinds.append("point")
         elif abs(pl.prior_z) > s.prior_gate and abs(co.prior_z) > s.prior_gate:
             kinds.append("point")          # the ranges disagree with the bearings: a mixture of echoes
-        elif pl.chi2r > s.misfit_chi2r:
+        elif pl.chi2r > max(s.misfit_chi2r, chi2r_bound(len(pl.used) - 2)):
             kinds.append("point")          # the ranges fit no one plane: a mixture of faces
         elif abs(pl.prior_z) > s.prior_gate:
             kinds.append("?")              # not a plane (its normal would leave the bearings): a corner at most

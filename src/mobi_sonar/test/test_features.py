@@ -197,3 +197,15 @@ def test_settings_refuse_nonsense():
         InterpretSettings(sigma_rel=float("nan"))
     with pytest.raises(ValueError, match="min_region_groups"):
         InterpretSettings(min_region_groups=1)
+
+
+def test_the_misfit_bound_follows_the_spread_of_a_small_region():
+    """The misfit gate's bound is the larger of misfit_chi2r and the 99.9 % point of chi2/dof: a
+    mission's stop scans regions of 15-35 readings, whose reduced chi2 spreads far wider than that
+    of the experiment's 200-400 (a wall of 35 readings at 1.84 is no mixture)."""
+    from scipy.stats import chi2
+
+    from mobi_sonar.features import chi2r_bound
+    for k in (14, 20, 33, 100, 234, 400):
+        assert chi2r_bound(k) == pytest.approx(chi2.ppf(0.999, k) / k, rel=0.005)
+    assert chi2r_bound(33) > 1.84 > S.misfit_chi2r > chi2r_bound(234)
