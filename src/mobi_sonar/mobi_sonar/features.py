@@ -699,8 +699,6 @@ def _classify(scan, regs, planes, corners, ring, s, map_lines):
             kinds.append("point")
         elif abs(pl.prior_z) > s.prior_gate and abs(co.prior_z) > s.prior_gate:
             kinds.append("point")          # the ranges disagree with the bearings: a mixture of echoes
-        elif pl.chi2r > max(s.misfit_chi2r, chi2r_bound(len(pl.used) - 2)):
-            kinds.append("point")          # the ranges fit no one plane: a mixture of faces
         elif abs(pl.prior_z) > s.prior_gate:
             kinds.append("?")              # not a plane (its normal would leave the bearings): a corner at most
             no_plane.add(len(kinds) - 1)
@@ -806,6 +804,11 @@ def _classify(scan, regs, planes, corners, ring, s, map_lines):
     for q in no_plane:                     # a one-beam region that cannot be a wall stays a corner candidate
         if kinds[q] == "?":
             kinds[q] = "?corner"
+    for q in range(n):                     # a wall whose ranges fit no one plane: a mixture of faces
+        pl = planes[q]
+        if kinds[q] == "plane" and pl.used is not None and \
+                pl.chi2r > max(s.misfit_chi2r, chi2r_bound(len(pl.used) - 2)):
+            kinds[q] = "point"
     return kinds, hosts
 
 
