@@ -37,9 +37,7 @@ The steps, each a function below:
    (:func:`curvature_test`; < -``curvature_chi2`` certifies a wall). A region wider than a beam by
    ``beam_width_slack`` is a rough wall unless its ranges look like a point's (a small rough
    object); narrower, a convex edge or a post (left to chord patches); a fit whose direction the
-   ranges pull more than ``prior_gate`` sigma off the bearings is a mixture, and so is one whose
-   readings fit it with a reduced chi2 above ``misfit_chi2r`` and above the 99.9 % point of
-   chi2/dof for their number (two faces at nearly one range: no wall, no corner). Context: a one-beam
+   ranges pull more than ``prior_gate`` sigma off the bearings is a mixture. Context: a one-beam
    region antiparallel to a certified wall is the hall's other side; a vertex ``recess_min`` ..
    ``recess_max`` behind a certified (or known) wall, seen more than a half beam off its normal, is a
    door's recess corner and is refitted with that prior; two one-beam lines meeting at a third
@@ -48,6 +46,9 @@ The steps, each a function below:
    wall is an image (a ghost). Everything else stays *ambiguous*: a line with ``may_be_corner`` and
    a corner candidate, until a second viewpoint decides (:func:`resolve_two_views`,
    :func:`combine_views`).
+   Last, a region made a wall is none when its readings fit the wall with a reduced chi2 above
+   ``misfit_chi2r`` and above the 99.9 % point of chi2/dof for their number (:func:`chi2r_bound`):
+   two faces at nearly one range (a jamb and the wall beside it).
 5. **Specular and multipath readings.** A reading whose whole cone arc at its range lies more than
    ``recess_max`` behind a certified or known wall, where either its mirror image lands on something
    seen directly (the image-source test) or the axis meets the wall within ``mirror_reach`` of where
@@ -55,7 +56,8 @@ The steps, each a function below:
    one-beam region behind a wall whose vertex passes that test is specular as a whole.
 6. **Free space.** A star polygon around the turning centre through only what echo paths certify:
    the feet of a wall's readings, a corner's vertex (an undecided one within 3 m), each pulled in by
-   3 sigma + 3 cm; elsewhere the robot's body.
+   3 sigma + 3 cm (a foot by its own reading's range noise when that is larger than the line's);
+   elsewhere the robot's body.
 7. **Chord patches.** Every remaining finite reading becomes a Gaussian on its axis at its range:
    sigma along the axis = the range noise, along the chord ``r sin(h) / sqrt(3)`` (SCIENCE.md §5).
 """
