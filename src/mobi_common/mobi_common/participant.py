@@ -79,7 +79,10 @@ class LockstepParticipant:
                 return
             newest, self._pending = self._pending[-1], []
             ns = newest.sec * 1_000_000_000 + newest.nanosec + self.lookahead_ns
-            if ns <= self._acked_ns:
+            # the same tick again is the sim re-sending it while participants join: the answer
+            # sent before the sim's reader had matched this writer was lost (volatile), so send it
+            # again; an older tick arriving late needs no answer
+            if ns < self._acked_ns:
                 return
             self._acked_ns = ns
         self._pub.publish(Header(stamp=Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000),

@@ -1,0 +1,43 @@
+"""LockstepParticipant on a node: answers, and the answer again for a tick the sim re-sends."""
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Header
+
+from mobi_common.participant import ACK_TOPIC, TICK_QOS, TICK_TOPIC, LockstepParticipant
+from mobi_common.testing import Probe
+
+
+def _tick(sec: int, nanosec: int = 0) -> JointState:
+    m = JointState()
+    m.header.stamp.sec, m.header.stamp.nanosec = sec, nanosec
+    return m
+
+
+def test_a_re_sent_tick_is_answered_again_and_an_old_one_not():
+    """While participants join, the sim sends the t = 0 tick again every half second: an answer
+    sent before the sim's reader had matched the participant's writer is lost (volatile), so the
+    participant answers the same tick again (the two-host run at 30 % loss waited 120 s for a
+    planner that had answered once). A tick older than the last answered is not answered."""
+    part_probe = Probe("participant_host")
+    sim = Probe("participant_sim")
+    try:
+        part = LockstepParticipant(part_probe.node, "planner", lookahead=0.2)
+        ticks = sim.node.create_publisher(JointState, TICK_TOPIC, TICK_QOS)
+        sim.subscribe(ACK_TOPIC, Header, qos=TICK_QOS)
+        sim.wait_for(lambda: ticks.get_subscription_count() >= 1 and part._pub.get_subscription_count() >= 1,
+                     10.0, "matched")
+        ticks.publish(_tick(0))
+        first = sim.wait_for_messages(ACK_TOPIC, 1)[0]
+        assert (first.frame_id, first.stamp.sec, first.stamp.nanosec) == ("planner", 0, 200_000_000)
+        ticks.publish(_tick(0))                           # the same tick again
+        again = sim.wait_for_messages(ACK_TOPIC, 2)[1]
+        assert (again.stamp.sec, again.stamp.nanosec) == (0, 200_000_000)
+        ticks.publish(_tick(1))
+        sim.wait_for_messages(ACK_TOPIC, 3)
+        ticks.publish(_tick(0, 20_000_000))               # older than the last answer: no answer
+        ticks.publish(_tick(1, 20_000_000))
+        last = sim.wait_for_messages(ACK_TOPIC, 4)[3]
+        assert (last.stamp.sec, last.stamp.nanosec) == (1, 220_000_000)
+        assert len(sim.messages[ACK_TOPIC]) == 4
+    finally:
+        sim.close()
+        part_probe.close()
