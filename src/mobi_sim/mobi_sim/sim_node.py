@@ -453,15 +453,18 @@ class SimNode(Node):
                 self.step_once(wheel_state=False)
             self._truth_at_tick = None
             block = self.clock.steps // s.steps_per_spin
-            if block > self._flushed_block:          # batching devices every steps_per_spin steps, as free running
+            flush = block > self._flushed_block      # batching devices every steps_per_spin steps, as free running
+            if flush:
                 self._flushed_block = block
-                self.flush_devices()
-            self._send_tick(time.monotonic())
+            self._send_tick(time.monotonic(), flush)
             ticks += 1
 
-    def _send_tick(self, wall: float) -> None:
-        """End of a period: /clock and the wheels/state tick (the period's last messages); the
-        deferred devices' work; then wait for answers."""
+    def _send_tick(self, wall: float, flush: bool = False) -> None:
+        """End of a period: /clock and the wheels/state tick (the period's last messages); then,
+        while the participants work on their answers, the deferred devices' work: the period's
+        ground truth, the cameras' pairs and (``flush``) the batching devices' readings (the sonar:
+        a participant takes them with the next tick, as it takes every input published between two
+        ticks); then wait for answers."""
         t_ns = self.clock.t_ns
         self._publish_clock()
         self._publish_wheel_state(t_ns)
@@ -483,6 +486,8 @@ class SimNode(Node):
                 if not self.context.ok():
                     raise
                 self._disable_device(entry, self.clock.t, e, "after_tick")
+        if flush:
+            self.flush_devices()
 
     def _close_tick(self, wall: float) -> None:
         """Everyone answered (or was dropped): the base's answer drives the next period."""
