@@ -112,6 +112,14 @@ class InterpretSettings:
     corner_cov_inflation: float = field(default=1.25, metadata={"description": "a vertex fit's covariance from the ranges and the direction prior, times this: the linearised uniform prior is overconfident by about a quarter (measured, docs/sonar.md)"})
     mutual_support: bool = field(default=False, metadata={"description": "a one-beam line hosting another region's vertex as a recess makes both (wall, corner); off: measured worse (corner precision 0.78 vs 0.92 over 16 seeds)"})
     lean_chi2: float = field(default=1.0, metadata={"description": "a region whose ranges favour a point by more than this is never made a wall by context"})
+    edge_reach: float = field(default=1.5, metadata={
+        "description": "beyond this range a convex edge's diffraction is too weak to fill a beam, so a one-beam region "
+                       "whose vertex lies on a certain wall's line is where another face meets it (a concave corner) [m]; "
+                       "0: never (recess corners only)"})
+    meet_sigma: float = field(default=0.10, metadata={
+        "description": "such a vertex is taken as on the wall's line only when the scan places it across the line within "
+                       "this sigma [m]: seen along the wall (at grazing incidence) it could as well lie behind it (a mirror "
+                       "image, a far wall's foot)"})
 
     def __post_init__(self):
         for f in fields(self):
@@ -640,6 +648,25 @@ def _hosts(line: Line, corner: Corner, reg: Region, h: float, s: InterpretSettin
     return s.recess_min <= off <= s.recess_max and _angle_between_dirs(reg.mid, line.alpha) > h
 
 
+def _meets(line: Line, corner: Corner, reg: Region, C, h: float, s: InterpretSettings) -> bool:
+    """Is the vertex of the one-beam region ``reg`` where another face meets the wall ``line``:
+    on the line (within ``recess_front`` and 3 sigma of the vertex across it, that sigma at most
+    ``meet_sigma``), seen more than a half
+    beam off the line's normal, and farther from the robot than ``edge_reach``. There a convex
+    edge (a jamb, the end of a wall at an opening) diffracts too weakly to fill a beam, and a
+    plane whose foot lay on another wall's line would end there: the region is a concave corner."""
+    if s.edge_reach <= 0 or float(np.hypot(*(corner.point - C))) < s.edge_reach:
+        return False
+    if _angle_between_dirs(reg.mid, line.alpha) <= h:
+        return False
+    n = np.array([math.cos(line.alpha), math.sin(line.alpha)])
+    var = float(n @ corner.cov @ n)
+    if var > s.meet_sigma ** 2:
+        return False
+    off = _line_point_offset(line.rho, line.alpha, corner.point)
+    return off * off <= 9.0 * (var + s.recess_front ** 2)
+
+
 def curvature_test(scan: ScanData, region: Region, plane: Line, corner: Corner) -> float:
     """Delta chi^2 = chi^2(plane) - chi^2(corner) of a region's readings (data only, each term
     capped at 16): the ring's offset from the turning centre makes a plane's ranges and a
@@ -758,6 +785,11 @@ def _classify(scan, regs, planes, corners, ring, s, map_lines):
                 if _hosts(w, corners[q], regs[q], h, s):
                     kinds[q] = "corner"
                     hosts[q] = [(w, s.recess_min, s.recess_max)]
+                    changed = True
+                    break
+                if _meets(w, corners[q], regs[q], C, h, s):
+                    kinds[q] = "corner"
+                    hosts[q] = [(w, -s.recess_front, s.recess_front)]
                     changed = True
                     break
         # mutual support: a one-beam region whose line would host another's vertex as a door's

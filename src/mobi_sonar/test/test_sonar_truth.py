@@ -153,3 +153,29 @@ def test_free_space_stops_short_of_a_wall_merged_with_the_panel_behind_it():
     far = [ln for ln in feats.lines if not ln.may_be_corner and ln.rho > 6.5]
     assert far and math.sqrt(far[0].cov[0, 0]) < 0.01        # the merged line, known to < 1 cm in rho
     assert sc.free_intrusion <= 0.05
+
+
+@pytest.mark.parametrize("world_name,seed", [("default_hallway", 9), ("room_posts", 21)])
+def test_a_corner_where_another_face_meets_a_certain_wall_is_certain(world_name, seed):
+    """A one-beam region 2-4 m away whose vertex the scan places on a certain wall's line (to a
+    few cm across it): a convex edge diffracts too weakly to fill a beam there, so the vertex is a
+    concave corner of that wall. Without the rule (``edge_reach`` 0) it stays an ambiguous
+    candidate; with it, it is a certain corner at the true vertex."""
+    import dataclasses
+
+    from mobi_sonar.evaluation import CASES, _to_frame, random_stop, run_scan, world_path
+
+    world = load_world(world_path(world_name))
+    stop = random_stop(world, CASES[world_name], np.random.default_rng(10_000 + seed))
+    V = _to_frame(stop, world.concave)
+
+    def certain_near(feats):
+        """The true vertices 2-4 m away that a certain corner lies within 5 cm of."""
+        return {int(np.argmin(np.hypot(*(V - c.point).T))) for c in feats.corners
+                if not c.ambiguous and 2.0 < np.hypot(*c.point) < 4.0 and np.min(np.hypot(*(V - c.point).T)) < 0.05}
+
+    s = InterpretSettings()
+    _, f_on, sc_on = run_scan(world, stop, ROBOT, seed, settings=s)
+    _, f_off, sc_off = run_scan(world, stop, ROBOT, seed, settings=dataclasses.replace(s, edge_reach=0.0))
+    assert certain_near(f_on) > certain_near(f_off)
+    assert sc_on.corners_found > sc_off.corners_found and sc_on.corners_false == sc_off.corners_false
