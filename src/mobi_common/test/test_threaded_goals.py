@@ -73,7 +73,7 @@ def rig(request):
     for t in spinners:
         t.start()
     client = ActionClient(client_node, Sense, "tg_sense")
-    assert client.wait_for_server(timeout_sec=20.0)
+    assert client.wait_for_server(timeout_sec=60.0)   # discovery, bounded: slow only on a loaded machine
     try:
         yield client, release, threads
     finally:

@@ -46,6 +46,12 @@ def odom_msg(t_ns, x, yaw):
     return m
 
 
+def _readers_matched(node, topics) -> bool:
+    """Every subscription of ``node`` on ``topics`` has matched a publisher."""
+    subs = [s for s in node.subscriptions if s.topic_name in topics]
+    return {s.topic_name for s in subs} == set(topics) and all(s.get_publisher_count() > 0 for s in subs)
+
+
 def test_bad_readings_are_counted_and_a_passive_scan_is_interpreted(sonar_node):
     with Probe("sonar_probe") as probe:
         probe.subscribe("/diagnostics", DiagnosticArray, RELIABLE_QOS)
@@ -54,8 +60,10 @@ def test_bad_readings_are_counted_and_a_passive_scan_is_interpreted(sonar_node):
         pr = probe.node.create_publisher(Range, "sonar/range", SENSOR_PUB_QOS)
         po = probe.node.create_publisher(Odometry, "odom", SENSOR_PUB_QOS)
         cli = probe.node.create_client(Trigger, "sonar/passive_scan")
-        probe.wait_for(lambda: pr.get_subscription_count() and po.get_subscription_count() and cli.service_is_ready(),
-                       10.0, "discovery")
+        # both sides matched: the node's best-effort readers drop what comes before they match the
+        # writers, which on a loaded machine can be well after the writers matched them
+        probe.wait_for(lambda: pr.get_subscription_count() and po.get_subscription_count() and cli.service_is_ready()
+                       and _readers_matched(sonar_node, ("/odom", "/sonar/range")), 30.0, "discovery")
         for t in range(0, 11):                      # 1 s of odometry at 10 Hz, moving along x
             po.publish(odom_msg(t * 100_000_000, 0.1 * t, 0.0))
         probe.wait_for(lambda: len(sonar_node._odom_t) == 11, 10.0, "odometry")
