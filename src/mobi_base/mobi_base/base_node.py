@@ -252,6 +252,8 @@ class BaseNode(Node):
         self._tick_now: Optional[float] = None  # lockstep: the time of the tick handled [s] (= the clock)
         self._odom_later = False
         self._odom_pending = None
+        self._after_answer: list = []          # lockstep: publishes no answer depends on (after_answer)
+        self._in_tick = False
         self._last_tick_ns = None              # lockstep: stamp [ns] of the tick last answered
         self.ticks_answered = 0
         if self.settings.lockstep:
@@ -482,13 +484,32 @@ class BaseNode(Node):
         finally:
             self._odom_later = False
         self._last_tick_ns = t_ns
-        self.tick_inputs.handle()
-        self._control(msg.header.stamp)
+        self._in_tick = True
+        try:
+            self.tick_inputs.handle()
+            self._control(msg.header.stamp)
+        finally:
+            self._in_tick = False
         self.ticks_answered += 1
         pending, self._odom_pending = self._odom_pending, None
         if pending is not None:
             self._publish_odom(*pending)
+        self.flush_after_answer()
         self.after_answer_inputs.handle()
+
+    def after_answer(self, fn: Callable[[], None]) -> None:
+        """Run ``fn`` (a publish no answer depends on: a goal's feedback) once this tick's answer
+        is out, off the lockstep's critical path; at once outside a tick."""
+        if self._in_tick:
+            self._after_answer.append(fn)
+        else:
+            fn()
+
+    def flush_after_answer(self) -> None:
+        """Run what ``after_answer`` holds, now."""
+        later, self._after_answer = self._after_answer, []
+        for fn in later:
+            fn()
 
     def _odometry_step(self, msg: JointState, angles: np.ndarray, stamp: float) -> None:
         if self._last_wheel_stamp is not None and stamp <= self._last_wheel_stamp:

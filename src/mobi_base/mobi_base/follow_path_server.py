@@ -398,8 +398,13 @@ class FollowPathServer:
         r.n += 1
         if now - r.last_feedback >= 1.0 / self.settings.feedback_rate - 1e-9:
             r.last_feedback = now
-            r.goal_handle.publish_feedback(FollowPath.Feedback(
-                progress=r.progress(), pose=pose2d(pose), tracking_error=float(out.position_error)))
+            fb = FollowPath.Feedback(progress=r.progress(), pose=pose2d(pose), tracking_error=float(out.position_error))
+            handle = r.goal_handle
+            later = getattr(self.node, "after_answer", None)     # lockstep: after the wheel command
+            if later is None:
+                handle.publish_feedback(fb)
+            else:
+                later(lambda: handle.publish_feedback(fb))
         if out.done:
             if r.stop is not None:              # reached the end while stopping: report the stop
                 self._finish(r.stop[0], r.stop[1], pose)
@@ -435,6 +440,9 @@ class FollowPathServer:
         self._deliver_now(r.goal_handle, outcome, message, pose, r.rms)
 
     def _deliver_now(self, gh, outcome, message, pose, rms) -> None:
+        flush = getattr(self.node, "flush_after_answer", None)
+        if flush is not None:                   # a feedback held for after the answer goes before the result
+            flush()
         self._results[bytes(gh.goal_id.uuid)] = FollowPath.Result(
             outcome=outcome, message=message, final_pose=pose2d(pose), rms_tracking_error=float(rms),
             end_time=self.node.get_clock().now().to_msg())

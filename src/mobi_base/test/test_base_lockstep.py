@@ -134,3 +134,31 @@ def test_a_sonar_batch_between_ticks_is_handled_whole(stack):
     sim.tick()
     # each sensor's newest reading is the second of its two (i = 12..23)
     np.testing.assert_allclose(base.autonomy.guard.range, [1.0 + 0.01 * (12 + k) for k in range(12)])
+
+
+def test_what_no_answer_depends_on_goes_out_after_the_answer(stack):
+    """``after_answer`` (a goal's feedback): held while the tick is handled, run once the wheel
+    command is out; outside a tick it runs at once."""
+    sim, base, probe = stack
+    order = []
+    publish = base.cmd_pub.publish
+
+    def recording(msg):
+        order.append(("answer", ns(msg.header.stamp)))
+        publish(msg)
+
+    base.cmd_pub.publish = recording
+
+    def hold(twist, now):
+        base.after_answer(lambda t=now: order.append(("later", round(t * 1e9))))
+        return twist
+
+    base.add_twist_filter(hold)
+    sim.tick()
+    sim.tick()
+    t1, t2 = (sim.k - 1) * PERIOD_NS, sim.k * PERIOD_NS
+    assert order == [("answer", t1), ("later", t1), ("answer", t2), ("later", t2)]
+    base._filters.remove(hold)
+    seen = []
+    base.after_answer(lambda: seen.append(1))  # not inside a tick: at once
+    assert seen == [1]

@@ -3,7 +3,8 @@
 After every physics step the bumper state is computed from the body pose (bumper_model). It is
 published on ``bumpers`` (mobi_interfaces/BumperState, frame ``bumpers.frame_id`` = base_link,
 SENSOR_PUB_QOS) at ``bumpers.rate`` Hz of sim time (>= 50 Hz) and at once whenever any switch
-changes. With every BumperState the truth goes out on ``sim/truth/contacts`` (std_msgs/String,
+changes (in lockstep a periodic state of an unchanged ring goes out after the period's tick, a
+change at once, before it). With every BumperState the truth goes out on ``sim/truth/contacts`` (std_msgs/String,
 compact JSON, same stamp): ``{"stamp": t, "frame_id": "map", "pose": [x, y, yaw],
 "pressed": [k, ...], "contacts": [{"bumper": k, "point": [x, y], "penetration": d, "owner": id},
 ...]}`` with one entry per pressed bumper, its deepest obstacle point in ``map`` [m], how far that
@@ -67,6 +68,9 @@ class BumperDevice:
         self._free = BumperResult(pressed=np.zeros(n, bool), penetration=np.full(n, -np.inf),
                                   point=np.full((n, 2), np.nan), owner=[""] * n)
         self.published = 0
+        #: set by the simulator in lockstep: an unchanged state due at the period is held for ``after_tick``
+        self.defer = False
+        self._held: list = []
         self._msg = BumperState()
         self._msg.header.frame_id = self.settings.frame_id
         self._diag = getattr(node, "diag", None)      # the sim node's Diagnostics, when it has one
@@ -97,6 +101,21 @@ class BumperDevice:
         if changed and self._diag is not None:
             self._diag.set_value("bumpers.pressed", ",".join(str(int(k)) for k in np.nonzero(res.pressed)[0]) or "-")
         self._last = res.pressed.copy()
+        if changed:
+            self._held.clear()                           # superseded: a change goes out at once
+        elif self.defer:                                 # lockstep: the periodic states of an unchanged ring
+            self._held.append((t, res, pose.copy()))     # go out after the tick (no answer depends on them)
+            return
+        self._publish(t, res, pose)
+
+    def after_tick(self) -> None:
+        """Lockstep (``defer``): the held periodic states, now that the tick is out. They reach the
+        base with the next tick, before any change published then (a change drops them)."""
+        held, self._held = self._held, []
+        for item in held:
+            self._publish(*item)
+
+    def _publish(self, t: float, res, pose) -> None:
         stamp = sim_time_msg(t)
         msg = self._msg                                   # refilled: stamp and switches change
         msg.header.stamp = stamp

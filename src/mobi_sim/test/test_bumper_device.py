@@ -122,6 +122,34 @@ def test_bumper_device_publishes_at_rate_and_on_change(probe):
     assert centre["point"][0] == pytest.approx(5.0, abs=1e-6)
 
 
+def test_in_lockstep_a_periodic_state_waits_for_the_tick_and_a_change_does_not(probe):
+    """``defer`` (the sim in lockstep): the 50 Hz state of an unchanged ring is held until
+    ``after_tick`` (no answer depends on it: it goes out while the base works); a change goes out
+    at once, before the tick, and drops the held state it supersedes."""
+    probe.subscribe("bumpers", BumperState, qos=DEEP)
+    dev = BumperDevice(probe.node, WORLD, ROBOT, np.random.default_rng(0))
+    dev.defer = True
+    _matched(probe, dev._pub)
+    ring = BumperRing.from_robot(ROBOT)
+    apo3 = ring.edges((0, 0, 0))[4][3]
+    body = SimpleNamespace(pose=np.array([5.0, 0.0, 0.0]))
+    dev.step(0.0, body)                              # the first state is a change: out at once
+    for k in range(1, 5):                            # one 20 ms period of 5 ms steps: due at 0.02
+        dev.step(k * 0.005, body)
+    assert dev.published == 1
+    dev.after_tick()                                 # the tick is out: the held state follows
+    assert dev.published == 2
+    dev.step(0.04, body)                             # due and held ...
+    body.pose = np.array([5.0, 1.0 - apo3 + 0.015, 0.0])
+    dev.step(0.045, body)                            # ... then a press in the same period: at once
+    assert dev.published == 3
+    dev.after_tick()                                 # the held unpressed state was dropped
+    assert dev.published == 3
+    msgs = probe.wait_for_messages("bumpers", 3, timeout=10.0)
+    assert [stamp_s(m.header) for m in msgs] == pytest.approx([0.0, 0.02, 0.045], abs=1e-9)
+    assert not any(msgs[1].pressed) and [k for k, p in enumerate(msgs[2].pressed) if p] == [2, 3, 4]
+
+
 def test_device_settings_are_checked():
     with pytest.raises(ValueError, match="crosstalk_guard"):
         SonarDeviceSettings(firing_order=tuple(range(12)), sensors_per_slot=4, crosstalk_guard=3).slots(12)
