@@ -8,6 +8,7 @@ Each joint moves toward its target at ``pan_tilt.max_speed`` [rad/s] of sim time
 Publishes (stamps are sim time):
 * ``pan_tilt/state`` (JointState pan, tilt: position = true angle + N(0, angle_sigma^2) encoder
   noise, velocity) at ``cameras.state_rate`` and with every image pair (same stamp as the pair);
+  in lockstep both go out after the period's tick, in the order they fell due;
 * ``stereo/left/image_raw``, ``stereo/right/image_raw`` (mono8, one stamp per pair) at
   ``cameras.rate``; ``stereo/{left,right}/camera_info`` (true K; right P[0, 3] = -f * baseline);
 * ``sim/truth/verticals`` (mobi_interfaces/VerticalEdgeArray, frame ``base_frame``, the pair's
@@ -121,7 +122,7 @@ class CameraDevice:
         self._next_pair = 0.0
         self._next_state = 0.0
         self.pairs = 0
-        #: set by the simulator in lockstep: pairs due in a period are rendered by ``after_tick``
+        #: set by the simulator in lockstep: pairs and head states due in a period go out in ``after_tick``
         self.defer = False
         self._deferred: list = []
 
@@ -167,13 +168,13 @@ class CameraDevice:
         m.data = img.tobytes()
         return m
 
-    def _state(self, stamp: Time, q: np.ndarray | None = None) -> JointState:
+    def _state(self, stamp: Time, q: np.ndarray | None = None, rate: np.ndarray | None = None) -> JointState:
         m = JointState()
         m.header.stamp = stamp
         m.name = ["pan", "tilt"]
         noise = self.rng.normal(0.0, self.rig.angle_sigma, 2) if self.rig.angle_sigma > 0 else np.zeros(2)
         m.position = [float(v) for v in (self.head.q if q is None else q) + noise]
-        m.velocity = [float(v) for v in self.head.rate]
+        m.velocity = [float(v) for v in (self.head.rate if rate is None else rate)]
         return m
 
     def _truth(self, pose, stamp: Time, q: np.ndarray | None = None) -> VerticalEdgeArray:
@@ -207,21 +208,27 @@ class CameraDevice:
         if t + 1e-9 >= self._next_pair:
             self._next_pair = max(self._next_pair + 1.0 / self.s.rate, t)
             if self.defer:                       # lockstep: rendered while the participants think
-                self._deferred.append((t, np.array(body.pose, dtype=float), self.head.q.copy()))
+                self._deferred.append((self.publish_pair, (t, np.array(body.pose, dtype=float), self.head.q.copy())))
             else:
                 self.publish_pair(t, np.asarray(body.pose, dtype=float))
         if t + 1e-9 >= self._next_state:
             self._next_state = max(self._next_state + 1.0 / self.s.state_rate, t)
-            self.pub_state.publish(self._state(_stamp(t)))
+            if self.defer:                       # lockstep: no answer depends on it (the base puts it on /tf after its answer)
+                self._deferred.append((self._publish_state, (t, self.head.q.copy(), self.head.rate.copy())))
+            else:
+                self.pub_state.publish(self._state(_stamp(t)))
+
+    def _publish_state(self, t: float, q: np.ndarray, rate: np.ndarray) -> None:
+        self.pub_state.publish(self._state(_stamp(t), q, rate))
 
     def after_tick(self) -> None:
-        """Lockstep: render and publish the pairs that fell due in the period just ended, each at
-        the pose and head angles of its own step. The simulator calls this right after it sent
+        """Lockstep: render and publish the pairs and head states that fell due in the period just
+        ended, each at the pose and head angles of its own step. The simulator calls this right after it sent
         the period's tick, so the rendering overlaps the participants' work (no participant reads
         images: a stereo node is not one); the order of the random draws is fixed by the schedule."""
         pending, self._deferred = self._deferred, []
-        for t, pose, q in pending:
-            self.publish_pair(t, pose, q)
+        for publish, args in pending:          # in the order they fell due (their noise draws too)
+            publish(*args)
 
     def publish_pair(self, t: float, pose: np.ndarray, q: np.ndarray | None = None) -> None:
         """Render and publish one pair (+ infos, head state and truth) stamped ``t``; ``q`` (pan,

@@ -110,3 +110,34 @@ def test_a_deferred_pair_carries_the_head_angles_of_its_own_step(world):
         assert pair_states and all(abs(m.position[0]) < 0.01 for m in pair_states)
     finally:
         host.close()
+
+
+def test_in_lockstep_head_states_wait_for_the_tick_and_carry_their_own_step(world):
+    """Lockstep (``defer``): the periodic pan_tilt/state goes out after the tick with the pairs, in
+    the order they fell due, each with the angles and rates of its own step (no participant's
+    answer depends on it: the base puts it on /tf after its answer)."""
+    robot = load_robot()
+    host = Probe("sim_host_defer_state")
+    try:
+        dev = CameraDevice(host.node, world, robot, np.random.default_rng(7))
+        rec = {k: _Recorder() for k in ("left", "state", "truth")}
+        dev.pub_left, dev.pub_state, dev.pub_truth = rec["left"], rec["state"], rec["truth"]
+        dev.defer = True
+        body = SimpleNamespace(pose=np.array(world.robot_start, dtype=float))
+        dev.step(0.0, body)                               # a pair and a state fall due at t = 0
+        dev.after_tick()
+        n0 = len(rec["state"].sent)
+        dev.head.command(0, 0.5)                          # panning from here on
+        for k in range(1, 12):                            # to t = 0.055 s: the next state falls due at 0.05
+            dev.step(k * 0.005, body)
+            if k == 10:
+                q10, rate10 = dev.head.q.copy(), dev.head.rate.copy()
+        assert len(rec["state"].sent) == n0               # held for the tick
+        dev.after_tick()
+        new = rec["state"].sent[n0:]
+        assert [m.header.stamp.nanosec for m in new] == [50_000_000]
+        assert new[0].velocity == pytest.approx(rate10.tolist())      # its own step's rate, not the head's now
+        assert new[0].position[0] == pytest.approx(q10[0], abs=5 * dev.rig.angle_sigma + 1e-9)
+        assert dev.head.q[0] > q10[0]
+    finally:
+        host.close()
