@@ -144,7 +144,7 @@ def measure(rate: float, with_base: bool, seconds: float, domain: int, sps: int,
 def measure_loop(lockstep: bool, seconds: float, domain: int, outdir: Path, tick_rate: float = 50.0,
                  path: str = "loop"):
     """The robot profile (all sensors) with the base following ``path`` at rate 0: ``loop``, three
-    laps of 7 m x 0.3 m (44 m, 120 s of sim time) of Smooth Driver; ``turn``, a rotation in place
+    laps of 7 m x 0.3 m (44 m at 0.25 m/s, about 190 s of sim time) of Smooth Driver; ``turn``, a rotation in place
     of 100 rad at 0.5 rad/s (the follower closes the loop on the heading; free running, the base
     that misses control periods cannot run into a wall, so the free-running RTF can be measured).
     Returns (RTF, waited on the base per wall second or None, [CPU s per sim s of sim, base])."""
@@ -188,8 +188,10 @@ def measure_loop(lockstep: bool, seconds: float, domain: int, outdir: Path, tick
         probe.node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 10)
         client = ActionClient(probe.node, FollowPath, "base/follow_path")
         probe.wait_for(client.server_is_ready, 60.0, f"{tag}: base/follow_path")
+        # 0.25 m/s: the loop lasts about 190 s of sim time, 8 s of wall time at 24x (at 0.4 m/s,
+        # 120 s, it ended before the window on a fast machine)
         goal = FollowPath.Goal(frame_id="odom", mode=FollowPath.Goal.MODE_SMOOTH_DRIVER,
-                               heading_mode=FollowPath.Goal.HEADING_FIXED, max_speed=0.4, max_accel=0.4,
+                               heading_mode=FollowPath.Goal.HEADING_FIXED, max_speed=0.25, max_accel=0.4,
                                max_lat_accel=0.4, max_lat_jerk=1.0, max_yaw_rate=0.5)
         if path == "turn":
             goal.mode, goal.rotate_angle = FollowPath.Goal.MODE_ROTATE, 100.0
@@ -236,7 +238,11 @@ def loop_pair(seconds: float, domain: int, outdir: Path, tick_rate: float = 50.0
     except RuntimeError as e:             # free running, the base may lose the loop at once
         print(f"  free running: not measured ({e})", flush=True)
         free, cf = float("nan"), [float("nan")] * 2
-    lock, waited, cl = measure_loop(True, seconds, domain, outdir, tick_rate, path)
+    try:
+        lock, waited, cl = measure_loop(True, seconds, domain, outdir, tick_rate, path)
+    except RuntimeError as e:             # the path ended before the window (a machine faster than planned)
+        print(f"  lockstep: not measured ({e})", flush=True)
+        lock, waited, cl = float("nan"), None, [float("nan")] * 2
     return free, lock, waited, cf, cl
 
 
@@ -281,7 +287,7 @@ def loop_runs(seconds: float, domain: int, outdir: Path, tick_rate: float = 50.0
     for path in paths:
         mine = [r for r in rows if r[0] != "baseline" and r[2] == path]
         ratios = [r[5] / r[4] for r in mine if r[4] == r[4]]     # a free run that failed has no ratio
-        locks = [r[5] for r in mine]
+        locks = [r[5] for r in mine if r[5] == r[5]] or [float("nan")]
         ratio_txt = (f"{min(ratios):.2f}-{max(ratios):.2f} (target >= 0.7: "
                      f"{'met' if min(ratios) >= 0.7 else 'NOT met'})"
                      if ratios else "not measured (no free run completed)")
