@@ -40,7 +40,10 @@ The steps, each a function below:
    ranges pull more than ``prior_gate`` sigma off the bearings is a mixture. Context: a one-beam
    region antiparallel to a certified wall is the hall's other side; a vertex ``recess_min`` ..
    ``recess_max`` behind a certified (or known) wall, seen more than a half beam off its normal, is a
-   door's recess corner and is refitted with that prior; two one-beam lines meeting at a third
+   door's recess corner and is refitted with that prior; beyond ``edge_reach`` (where a convex edge
+   is too weak to fill a beam) a vertex on such a wall's line, placed across it within
+   ``meet_sigma``, is a corner of that wall (another face meeting it, or a recess: refitted with
+   ``-recess_front`` .. ``recess_max``); two one-beam lines meeting at a third
    region's vertex, between their normals, are two walls and their corner. A region whose ranges
    lean to a point (> ``lean_chi2``) is never made a wall by context, and a vertex behind a certified
    wall is an image (a ghost). Everything else stays *ambiguous*: a line with ``may_be_corner`` and
@@ -114,8 +117,8 @@ class InterpretSettings:
     lean_chi2: float = field(default=1.0, metadata={"description": "a region whose ranges favour a point by more than this is never made a wall by context"})
     edge_reach: float = field(default=1.5, metadata={
         "description": "beyond this range a convex edge's diffraction is too weak to fill a beam, so a one-beam region "
-                       "whose vertex lies on a certain wall's line is where another face meets it (a concave corner) [m]; "
-                       "0: never (recess corners only)"})
+                       "whose vertex lies on a certain wall's line is a concave corner of it (another face meeting it, or a "
+                       "recess behind it) [m]; 0: never (recess corners only)"})
     meet_sigma: float = field(default=0.10, metadata={
         "description": "such a vertex is taken as on the wall's line only when the scan places it across the line within "
                        "this sigma [m]: seen along the wall (at grazing incidence) it could as well lie behind it (a mirror "
@@ -476,8 +479,9 @@ def fit_plane(scan: ScanData, region: Region, ring: Ring, s: InterpretSettings) 
 def fit_corner(scan: ScanData, region: Region, ring: Ring, s: InterpretSettings, host=None) -> Corner | None:
     """The corner hypothesis of a region, robustly (outliers dropped). ``host``: the walls the
     vertex belongs to, [(Line, lo, hi)]: the vertex lies between lo and hi behind each (a door's
-    recess: recess_min..recess_max; where two walls meet: -+recess_front), uniform, used as a
-    Gaussian together with the line's own covariance."""
+    recess: recess_min..recess_max; where two walls meet: -+recess_front; on a certain wall's line
+    beyond edge_reach, either: -recess_front..recess_max), uniform, used as a Gaussian together
+    with the line's own covariance."""
     return _robust(_fit_corner, scan, region, ring, s, host=host)
 
 
@@ -649,12 +653,13 @@ def _hosts(line: Line, corner: Corner, reg: Region, h: float, s: InterpretSettin
 
 
 def _meets(line: Line, corner: Corner, reg: Region, C, h: float, s: InterpretSettings) -> bool:
-    """Is the vertex of the one-beam region ``reg`` where another face meets the wall ``line``:
-    on the line (within ``recess_front`` and 3 sigma of the vertex across it, that sigma at most
-    ``meet_sigma``), seen more than a half
-    beam off the line's normal, and farther from the robot than ``edge_reach``. There a convex
-    edge (a jamb, the end of a wall at an opening) diffracts too weakly to fill a beam, and a
-    plane whose foot lay on another wall's line would end there: the region is a concave corner."""
+    """Is the vertex of the one-beam region ``reg`` a corner of the wall ``line``: on the line
+    (within ``recess_front`` and 3 sigma of the vertex across it, that sigma at most
+    ``meet_sigma``), seen more than a half beam off the line's normal, and farther from the robot
+    than ``edge_reach``. There a convex edge (a jamb, the end of a wall at an opening) diffracts
+    too weakly to fill a beam, and a plane whose foot lay on another wall's line would end there:
+    the region is a concave corner, where another face meets the wall or a door's recess behind it
+    (7 cm in the default hallway, which the scan cannot resolve across the line at this range)."""
     if s.edge_reach <= 0 or float(np.hypot(*(corner.point - C))) < s.edge_reach:
         return False
     if _angle_between_dirs(reg.mid, line.alpha) <= h:
@@ -788,8 +793,10 @@ def _classify(scan, regs, planes, corners, ring, s, map_lines):
                     changed = True
                     break
                 if _meets(w, corners[q], regs[q], C, h, s):
+                    # where another face meets the wall, or a door's recess behind it: at this range
+                    # the scan cannot tell the two apart (recess_front in front to recess_max behind)
                     kinds[q] = "corner"
-                    hosts[q] = [(w, -s.recess_front, s.recess_front)]
+                    hosts[q] = [(w, -s.recess_front, s.recess_max)]
                     changed = True
                     break
         # mutual support: a one-beam region whose line would host another's vertex as a door's
