@@ -1,5 +1,6 @@
 """CameraDevice on a node: pair stamps, camera_info, truth, pan/tilt commands (device stepped by the test)."""
 import math
+from contextlib import contextmanager
 from types import SimpleNamespace
 
 import numpy as np
@@ -88,16 +89,25 @@ class _Recorder:
         return 1
 
 
-def test_a_deferred_pair_carries_the_head_angles_of_its_own_step(world):
-    """Lockstep renders a pair after the tick (after_tick), when the head has moved on within the
-    period: its head state and its truth are those of the pair's step."""
-    robot = load_robot()
-    host = Probe("sim_host_defer")
+@contextmanager
+def _deferred_device(world, name):
+    """A CameraDevice in lockstep mode (``defer``) whose left image, head state and truth
+    publishers record what they are given: (device, {"left", "state", "truth": _Recorder})."""
+    host = Probe(name)
     try:
-        dev = CameraDevice(host.node, world, robot, np.random.default_rng(7))
+        dev = CameraDevice(host.node, world, load_robot(), np.random.default_rng(7))
         rec = {k: _Recorder() for k in ("left", "state", "truth")}
         dev.pub_left, dev.pub_state, dev.pub_truth = rec["left"], rec["state"], rec["truth"]
         dev.defer = True
+        yield dev, rec
+    finally:
+        host.close()
+
+
+def test_a_deferred_pair_carries_the_head_angles_of_its_own_step(world):
+    """Lockstep renders a pair after the tick (after_tick), when the head has moved on within the
+    period: its head state and its truth are those of the pair's step."""
+    with _deferred_device(world, "sim_host_defer") as (dev, rec):
         dev.head.command(0, 0.5)                          # panning at 1.5 rad/s from 0
         body = SimpleNamespace(pose=np.array(world.robot_start, dtype=float))
         for k in range(4):                                # one 20 ms period: the pair falls due at t = 0
@@ -108,21 +118,13 @@ def test_a_deferred_pair_carries_the_head_angles_of_its_own_step(world):
         assert rec["truth"].sent[0].pan == 0.0            # the pair's own angle, not the head's now
         pair_states = [m for m in rec["state"].sent if m.header.stamp == rec["left"].sent[0].header.stamp]
         assert pair_states and all(abs(m.position[0]) < 0.01 for m in pair_states)
-    finally:
-        host.close()
 
 
 def test_in_lockstep_head_states_wait_for_the_tick_and_carry_their_own_step(world):
     """Lockstep (``defer``): the periodic pan_tilt/state goes out after the tick with the pairs, in
     the order they fell due, each with the angles and rates of its own step (no participant's
     answer depends on it: the base puts it on /tf after its answer)."""
-    robot = load_robot()
-    host = Probe("sim_host_defer_state")
-    try:
-        dev = CameraDevice(host.node, world, robot, np.random.default_rng(7))
-        rec = {k: _Recorder() for k in ("left", "state", "truth")}
-        dev.pub_left, dev.pub_state, dev.pub_truth = rec["left"], rec["state"], rec["truth"]
-        dev.defer = True
+    with _deferred_device(world, "sim_host_defer_state") as (dev, rec):
         body = SimpleNamespace(pose=np.array(world.robot_start, dtype=float))
         dev.step(0.0, body)                               # a pair and a state fall due at t = 0
         dev.after_tick()
@@ -139,5 +141,3 @@ def test_in_lockstep_head_states_wait_for_the_tick_and_carry_their_own_step(worl
         assert new[0].velocity == pytest.approx(rate10.tolist())      # its own step's rate, not the head's now
         assert new[0].position[0] == pytest.approx(q10[0], abs=5 * dev.rig.angle_sigma + 1e-9)
         assert dev.head.q[0] > q10[0]
-    finally:
-        host.close()
