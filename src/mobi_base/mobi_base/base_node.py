@@ -43,6 +43,9 @@ Extension points (for the trajectory follower, e-stop, guarded moves, link watch
   * ``add_twist_filter(fn)``: ``fn(twist (3,), now) -> twist (3,)`` applied after the source, in order
     (an e-stop gate returns zeros); wheel saturation comes last.
   * ``on_odometry(fn)``: ``fn(pose (3,), cov (3, 3), twist (3,), stamp_s)`` after each accepted encoder step.
+  * ``after_answer(fn)``: in lockstep, ``fn()`` once this tick's wheel command is out (a publish no
+    answer depends on, as a goal's feedback); at once outside a tick. ``flush_after_answer()`` runs
+    what is held now.
 """
 from __future__ import annotations
 
