@@ -207,7 +207,8 @@ class SimNode(Node):
         self._batching = [(n, d) for n, d in self.devices if callable(getattr(d, "flush", None))]
         for _, d in self._batching:
             d.batch = True
-        # lockstep: devices whose output no participant reads (cameras) work after the tick is out
+        # lockstep: devices with work no answer depends on (cameras, the bumpers' periodic state) do it
+        # after the tick is out
         self._after_tick = [(n, d) for n, d in self.devices if callable(getattr(d, "after_tick", None))]
         if self._barrier is not None:
             for _, d in self._after_tick:
@@ -461,10 +462,11 @@ class SimNode(Node):
 
     def _send_tick(self, wall: float, flush: bool = False) -> None:
         """End of a period: /clock and the wheels/state tick (the period's last messages); then,
-        while the participants work on their answers, the deferred devices' work: the period's
-        ground truth, the cameras' pairs and (``flush``) the batching devices' readings (the sonar:
-        a participant takes them with the next tick, as it takes every input published between two
-        ticks); then wait for answers."""
+        while the participants work on their answers, what no answer depends on: the period's
+        ground truth, the ``after_tick`` devices' held work (the cameras' pairs and head states, the
+        bumpers' unchanged periodic states) and (``flush``) the batching devices' readings (the
+        sonar). A participant takes these with the next tick, as it takes every input published
+        between two ticks. Then wait for answers."""
         t_ns = self.clock.t_ns
         self._publish_clock()
         self._publish_wheel_state(t_ns)
