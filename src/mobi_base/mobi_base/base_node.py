@@ -53,6 +53,7 @@ if __name__ == "__main__":               # started as a node process: a SIGINT w
     from mobi_common.signals import note_sigint
     note_sigint()
 
+import functools
 import math
 import sys
 import time
@@ -253,8 +254,6 @@ class BaseNode(Node):
         self._wheel_names_seen = None          # joint names of the last wheels/state and their indices
         self._wheel_idx = None
         self._tick_now: Optional[float] = None  # lockstep: the time of the tick handled [s] (= the clock)
-        self._odom_later = False
-        self._odom_pending = None
         self._after_answer: list = []          # lockstep: publishes no answer depends on (after_answer)
         self._in_tick = False
         self._last_tick_ns = None              # lockstep: stamp [ns] of the tick last answered
@@ -481,22 +480,15 @@ class BaseNode(Node):
                 return
         self.get_clock().set_ros_time_override(Time(nanoseconds=t_ns, clock_type=ClockType.ROS_TIME))
         self._tick_now = t_ns * 1e-9           # what the clock now reads, without a Time object per call
-        self._odom_later = True                # odom goes out after the answer (off the critical path)
+        self._in_tick = True                   # odom, feedback: out after the answer (after_answer)
         try:
             self._odometry_step(msg, angles, stamp)
-        finally:
-            self._odom_later = False
-        self._last_tick_ns = t_ns
-        self._in_tick = True
-        try:
+            self._last_tick_ns = t_ns
             self.tick_inputs.handle()
             self._control(msg.header.stamp)
         finally:
             self._in_tick = False
         self.ticks_answered += 1
-        pending, self._odom_pending = self._odom_pending, None
-        if pending is not None:
-            self._publish_odom(*pending)
         self.flush_after_answer()
         self.after_answer_inputs.handle()
 
@@ -537,10 +529,7 @@ class BaseNode(Node):
         rate = self.settings.odom_rate
         if rate == 0 or self._last_odom_pub is None or stamp - self._last_odom_pub >= 1.0 / rate - 1e-9:
             self._last_odom_pub = stamp
-            if self._odom_later:
-                self._odom_pending = (msg.header.stamp, twist, twist_cov)
-            else:
-                self._publish_odom(msg.header.stamp, twist, twist_cov)
+            self.after_answer(functools.partial(self._publish_odom, msg.header.stamp, twist, twist_cov))
 
     def _publish_odom(self, stamp, twist: np.ndarray, twist_cov: np.ndarray) -> None:
         s = self.settings
