@@ -72,6 +72,7 @@ from sensor_msgs.msg import JointState
 from mobi_common import authority, tf_frames
 from mobi_common.description import DescriptionError, RobotGeometry, load_robot
 from mobi_common.tf_pub import TFPublisher, transform_msg
+from mobi_common.participant import drive_clock_by_ticks
 from mobi_common.node_util import (Diagnostics, SubscriptionWaiter, create_draining_subscription,
                                    declare_settings, run_node, take_one)
 from mobi_interfaces.msg import AuthorizedTwist, FrameTransform
@@ -177,19 +178,6 @@ class TickInputs:
                 callback(m)
                 n += 1
         return n
-
-
-def drive_clock_by_ticks(node: Node) -> None:
-    """Detach ``node``'s clock from /clock: the node sets it itself (``set_ros_time_override``) to
-    the time of the tick it handles, so its time is the same at any load and ordering."""
-    ts = getattr(node, "_time_source", None)
-    clock = node.get_clock()
-    if ts is not None:
-        ts._associated_clocks.discard(clock)          # rclpy's TimeSource keeps its clocks in this set
-        if getattr(ts, "_clock_sub", None) is not None:
-            node.destroy_subscription(ts._clock_sub)
-            ts._clock_sub = None
-    clock._set_ros_time_is_active(True)
 
 
 class BaseNode(Node):

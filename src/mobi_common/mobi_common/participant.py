@@ -10,6 +10,9 @@ everything that reached the node before the tick (an action result, a service re
 handled by then; and not at all while the node's own logic is busy deciding (``hold``/``release``,
 or a ``gate`` predicate). That makes what the node sends (goals, heartbeats) reach the robot at the
 same sim time in every run, however loaded the machine is.
+
+With ``drive_clock`` the node's clock is the tick's time (:func:`drive_clock_by_ticks`): the node
+takes no /clock, one executor turn less per tick, and what it stamps or times is the tick it saw.
 """
 from __future__ import annotations
 
@@ -17,18 +20,34 @@ import threading
 from typing import Callable, Optional
 
 from builtin_interfaces.msg import Time
+from rclpy.clock import ClockType
+from rclpy.time import Time as RclTime
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Header
 
 from mobi_common.node_util import ExecutorCall
 
-__all__ = ["LockstepParticipant", "TICK_TOPIC", "ACK_TOPIC", "TICK_QOS"]
+__all__ = ["LockstepParticipant", "drive_clock_by_ticks", "TICK_TOPIC", "ACK_TOPIC", "TICK_QOS"]
 
 TICK_TOPIC = "wheels/state"
 ACK_TOPIC = "lockstep/ack"
 TICK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2000, reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
+
+
+def drive_clock_by_ticks(node) -> None:
+    """Detach ``node``'s clock from /clock: the node sets it itself (``set_ros_time_override``) to
+    the time of the tick it handles, so its time is the same at any load and ordering, and it takes
+    no /clock message (each costs an executor turn: 0.3 ms of CPU in a small node)."""
+    ts = getattr(node, "_time_source", None)
+    clock = node.get_clock()
+    if ts is not None:
+        ts._associated_clocks.discard(clock)          # rclpy's TimeSource keeps its clocks in this set
+        if getattr(ts, "_clock_sub", None) is not None:
+            node.destroy_subscription(ts._clock_sub)
+            ts._clock_sub = None
+    clock._set_ros_time_is_active(True)
 
 
 class LockstepParticipant:
@@ -41,11 +60,20 @@ class LockstepParticipant:
 
     ``lookahead`` [s]: each answer lets the simulation run this much sim time past the tick without
     waiting for this participant. Only safe for a participant whose messages take effect at least
-    that much later (the demo: its next goal starts ``pause`` after the previous one ended)."""
+    that much later (the demo: its next goal starts ``pause`` after the previous one ended).
+
+    ``drive_clock``: the node's clock reads the newest tick's time, set before ``on_tick`` runs
+    (:func:`drive_clock_by_ticks`); a tick older than the newest leaves it alone."""
 
     def __init__(self, node, name: str, on_tick: Optional[Callable] = None,
-                 gate: Optional[Callable[[], bool]] = None, lookahead: float = 0.0):
+                 gate: Optional[Callable[[], bool]] = None, lookahead: float = 0.0,
+                 drive_clock: bool = False):
         self.node = node
+        self._clock = None
+        self._clock_ns = -1
+        if drive_clock:
+            drive_clock_by_ticks(node)
+            self._clock = node.get_clock()
         self.lookahead_ns = int(round(lookahead * 1e9))
         self._acked_ns = -1
         self.name = str(name)
@@ -63,6 +91,11 @@ class LockstepParticipant:
 
     def _on_tick(self, msg: JointState) -> None:
         st = msg.header.stamp
+        if self._clock is not None:
+            ns = st.sec * 1_000_000_000 + st.nanosec
+            if ns > self._clock_ns:
+                self._clock_ns = ns
+                self._clock.set_ros_time_override(RclTime(nanoseconds=ns, clock_type=ClockType.ROS_TIME))
         if self._on_tick_cb is not None:
             self._on_tick_cb(st)
         with self._lock:

@@ -41,3 +41,39 @@ def test_a_re_sent_tick_is_answered_again_and_an_old_one_not():
     finally:
         sim.close()
         part_probe.close()
+
+
+def test_a_participant_driving_the_clock_reads_the_tick_and_takes_no_clock():
+    """``drive_clock``: the node's clock is the newest tick's time, set before ``on_tick`` runs;
+    /clock no longer moves it (the node has no /clock subscription), and an older tick leaves it."""
+    from builtin_interfaces.msg import Time
+    from rosgraph_msgs.msg import Clock
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    part_probe = Probe("participant_clocked", use_sim_time=True)
+    sim = Probe("participant_sim_clock")
+    try:
+        node = part_probe.node
+        seen = []
+        part = part_probe.in_spin(lambda: LockstepParticipant(
+            node, "planner", on_tick=lambda st: seen.append((st.sec, node.get_clock().now().nanoseconds)),
+            drive_clock=True))
+        assert not any(s.topic_name == "/clock" for s in node.subscriptions)
+        ticks = sim.node.create_publisher(JointState, TICK_TOPIC, TICK_QOS)
+        clock = sim.node.create_publisher(Clock, "/clock", QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
+        sim.subscribe(ACK_TOPIC, Header, qos=TICK_QOS)
+        sim.wait_for(lambda: ticks.get_subscription_count() >= 1 and part._pub.get_subscription_count() >= 1,
+                     10.0, "matched")
+        ticks.publish(_tick(3, 20_000_000))
+        sim.wait_for_messages(ACK_TOPIC, 1)
+        assert seen == [(3, 3_020_000_000)]              # the clock was the tick's when on_tick ran
+        clock.publish(Clock(clock=Time(sec=100)))         # /clock does not move it
+        ticks.publish(_tick(2))                           # nor does an older tick
+        sim.wait_for(lambda: len(seen) == 2, 10.0, "the older tick")
+        assert node.get_clock().now().nanoseconds == 3_020_000_000
+        ticks.publish(_tick(4))
+        sim.wait_for_messages(ACK_TOPIC, 2)
+        assert node.get_clock().now().nanoseconds == 4_000_000_000
+    finally:
+        sim.close()
+        part_probe.close()

@@ -29,6 +29,7 @@ The node is a lockstep participant (``lockstep``, set when the sim's profile nam
 every tick at once, except while it decides (from a leg's end until the base accepted the next
 one), so what it sends starts at the same sim time however loaded the machine is. It publishes the
 link heartbeat (``base/heartbeat``) stamped with the tick, every ``heartbeat_period`` of sim time.
+Its clock is then the newest tick's time, as the base's: it takes no ``/clock``.
 
 Publishes ``planner/route`` (nav_msgs/Path in map, latched: the stations of the route) and
 ``/diagnostics`` (missions, replans; rejected goals: ``unknown_place``, ``bad_pose``, ``busy``).
@@ -216,8 +217,9 @@ class PlannerNode(Node):
         if self.s.lockstep:
             from mobi_common.participant import LockstepParticipant
             self._beat_ns = int(round(self.s.heartbeat_period * 1e9))
+            # the node's clock is the tick's time (no /clock: one executor turn less per tick)
             self.participant = LockstepParticipant(self, self.get_name(), on_tick=self._on_tick,
-                                                   lookahead=self.s.lockstep_lookahead)
+                                                   lookahead=self.s.lockstep_lookahead, drive_clock=True)
         else:
             self.create_timer(self.s.heartbeat_period, lambda: self.heartbeat.publish(
                 Header(stamp=self.get_clock().now().to_msg())))
