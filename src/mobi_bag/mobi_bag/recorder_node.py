@@ -81,7 +81,9 @@ class RecorderNode(Node):
         self.last_message_time = time.monotonic()
         self.started = time.monotonic()
         self.closed = False
-        self.diag = Diagnostics(self, "recording", period=s.status_period)
+        # reports on wall time: a lockstep run held at t = 0 until the bag records (`mobi loop`) waits
+        # for these (mobi_bag.matching), and on sim time none would go out before the run starts
+        self.diag = Diagnostics(self, "recording", period=s.status_period, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.diag.set_value("bag", str(self.bag_path))
         # sim-time stamps: a /clock subscription of our own, taken first in every poll
         self._timeline = SimTimeline()

@@ -184,11 +184,16 @@ def test_recorder_matches_publisher_qos_and_counts_losses(tmp_path, probe, ns):
     assert b["lost"] >= b["sequence_gaps"] > 0
 
 
-def test_the_recorder_is_matched_both_ways_before_the_first_message(tmp_path, probe, ns):
+@pytest.mark.parametrize("sim_time", [False, True], ids=["wall", "sim time standing still"])
+def test_the_recorder_is_matched_both_ways_before_the_first_message(tmp_path, probe, ns, sim_time):
     """watch_recording: before the recorder runs it names the topic as not subscribed; once it is
     empty the recorder's reader and the probe's writer have matched (each reported on /diagnostics
     by its own process, the writer's count equal to the publisher's own), and the first message
-    published then is in the bag."""
+    published then is in the bag.
+
+    On sim time with no /clock (a lockstep run held at t = 0 until the bag records: `mobi loop`)
+    the recorder reports all the same: its /diagnostics go out on wall time. On sim time they
+    never went out, and `mobi loop` waited out its 60 s for the recorder in every run."""
     from mobi_bag.matching import WRITER_KEY, watch_recording
     from mobi_common.node_util import Diagnostics
 
@@ -198,14 +203,19 @@ def test_the_recorder_is_matched_both_ways_before_the_first_message(tmp_path, pr
     missing = watch_recording(probe, "bag_recorder", [topic])
     assert missing() == [f"{topic}: the recorder does not subscribe"]
     bag_dir = tmp_path / "match"
-    rec = start_recorder(bag_dir, "-e", f"^{ns}/match/", "--chunk-interval", "0.2")
+    rec = start_recorder(bag_dir, "-e", f"^{ns}/match/", "--chunk-interval", "0.2",
+                         *(["--use-sim-time"] if sim_time else []))
     try:
         probe.wait_for(lambda: not missing(), 30.0, "the recorder matched both ways")
         fq = probe.node.get_fully_qualified_name()
         got = missing.watch.reports[fq][WRITER_KEY + topic]
         assert got >= 1 and got <= pub.get_subscription_count()
         pub.publish(String(data="the first one"))
-        probe.wait_for(lambda: _has_payload(bag_dir / "match_0.mcap", b"the first one"), 30.0, "the message recorded")
+        if sim_time:        # it waits for a stamp (/clock), and is written at the latest when the bag closes
+            assert pub.wait_for_all_acked(rclpy.duration.Duration(seconds=10))
+        else:
+            probe.wait_for(lambda: _has_payload(bag_dir / "match_0.mcap", b"the first one"), 30.0,
+                           "the message recorded")
     finally:
         out, err = stop_recorder(rec)
     assert rec.returncode == 0, err[-2000:]

@@ -11,10 +11,12 @@ import dataclasses
 import os
 import sys
 import threading
+import time
 from typing import Any, Callable, Type, TypeVar
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
 from rclpy.node import Node
 from rcl_interfaces.msg import ParameterDescriptor
@@ -233,9 +235,14 @@ class Diagnostics:
     publishers, the number of readers the middleware has matched it with (the writer's side of
     discovery, which no other process can see; :mod:`mobi_bag.matching` reads it to know that a
     recorder gets what is published).
+
+    ``clock``: the clock of the report timer (default the node's: sim time for a node on sim
+    time). On the node's clock a steady timer reports too whenever the node's own has not for 1.5
+    ``period`` wall seconds: while sim time stands still (a lockstep run held at t = 0 until a
+    recorder has matched every writer, as `mobi loop` holds it) the matched counts still go out.
     """
 
-    def __init__(self, node: Node, title: str = "inputs", period: float = 1.0):
+    def __init__(self, node: Node, title: str = "inputs", period: float = 1.0, clock=None):
         self._node = node
         self._title = title
         self.counts: dict[str, int] = {}
@@ -246,7 +253,16 @@ class Diagnostics:
         self._level = DiagnosticStatus.OK
         self._message = "ok"
         self._pub = node.create_publisher(DiagnosticArray, "/diagnostics", RELIABLE_QOS)
-        self._timer = node.create_timer(period, self.publish)
+        self._timer = node.create_timer(period, self.publish, clock=clock)
+        self._period = float(period)
+        self._last_wall = time.monotonic()
+        if clock is None:
+            self._standstill = node.create_timer(period, self._publish_if_quiet,
+                                                 clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def _publish_if_quiet(self) -> None:
+        if time.monotonic() - self._last_wall >= 1.5 * self._period:
+            self.publish()
 
     def reject(self, reason: str, detail: str = "", count: int = 1) -> None:
         """Count ``count`` rejected inputs under ``reason`` and log it (throttled)."""
@@ -279,6 +295,7 @@ class Diagnostics:
         return st
 
     def publish(self) -> None:
+        self._last_wall = time.monotonic()
         msg = DiagnosticArray()
         msg.header.stamp = self._node.get_clock().now().to_msg()
         msg.status = [self.status()]

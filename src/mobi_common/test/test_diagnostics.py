@@ -37,3 +37,27 @@ def test_the_first_diagnostics_of_a_node_reports_its_publishers_matched_readers(
         r.in_spin(lambda: r.node.create_subscription(String, topic, lambda m: None, RELIABLE_QOS))
         w.wait_for(lambda: pub.get_subscription_count() == 1, 30.0, "the reader matched")
         assert _values(first.status())[f"matched.{topic}"] == "1"
+
+
+def test_reports_go_out_while_sim_time_stands_still():
+    """A node on sim time with no /clock (a lockstep run held at t = 0) still reports, on the
+    steady fallback, about once per period of wall time; a node whose clock runs reports on it
+    alone, not twice per period."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    import time
+
+    with Probe("diag_simtime", use_sim_time=True) as s, Probe("diag_wall") as w, Probe("diag_listener") as r:
+        s.in_spin(lambda: Diagnostics(s.node, "standing", period=0.2))
+        w.in_spin(lambda: Diagnostics(w.node, "running", period=0.2))
+        got = []
+        r.in_spin(lambda: r.node.create_subscription(DiagnosticArray, "/diagnostics", got.append, RELIABLE_QOS))
+
+        def names():
+            return [st.name for m in got for st in m.status]
+        r.wait_for(lambda: names().count("diag_simtime: standing") >= 3, 30.0, "reports on sim time standing still")
+        assert all(m.header.stamp.sec == 0 and m.header.stamp.nanosec == 0
+                   for m in got if m.status[0].name == "diag_simtime: standing")
+        n0, t0 = names().count("diag_wall: running"), time.monotonic()
+        r.wait_for(lambda: time.monotonic() - t0 >= 2.0, 10.0, "2 s of reports")
+        n = names().count("diag_wall: running") - n0
+        assert 4 <= n <= 14, n             # 10 expected at 5 Hz; twice per period would be 20
