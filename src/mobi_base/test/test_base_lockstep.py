@@ -157,7 +157,13 @@ def test_what_no_answer_depends_on_goes_out_after_the_answer(stack):
     sim.tick()
     sim.tick()
     t1, t2 = (sim.k - 1) * PERIOD_NS, sim.k * PERIOD_NS
-    assert order == [("answer", t1), ("later", t1), ("answer", t2), ("later", t2)]
+    # a tick the helper sent again (no answer within its 1 s on a loaded machine: seen in a CI run)
+    # is answered again with the same command and no control period: each answer counts once
+    once = []
+    for e in order:
+        if not (e[0] == "answer" and e in once):
+            once.append(e)
+    assert once == [("answer", t1), ("later", t1), ("answer", t2), ("later", t2)]
     base._filters.remove(hold)
     seen = []
     base.after_answer(lambda: seen.append(1))  # not inside a tick: at once
