@@ -303,8 +303,10 @@ class Diagnostics:
 
 
 #: the executor of single-threaded nodes: "single" (rclpy's SingleThreadedExecutor, the default) or
-#: "events" (rclpy's experimental EventsExecutor: half the CPU per message on a 50 Hz topic, but in
-#: the demo the world model's sense views took 3-4 s of sim time each instead of 1 s; docs/lockstep.md)
+#: "events" (rclpy's experimental EventsExecutor: half the CPU per message on a 50 Hz topic). The sim
+#: keeps "single" whatever this says: under the EventsExecutor its device subscriptions (the head's
+#: pan command) waited, and the demo's sense views took 3-4 s of sim time instead of 1 s
+#: (docs/lockstep.md)
 EXECUTOR_ENV = "MOBI_EXECUTOR"
 EXECUTORS = ("single", "events")
 
@@ -456,8 +458,11 @@ def spin(executor, context) -> None:
         executor.spin_once(timeout_sec=EVENTS_WAKE_S)
 
 
-def run_node(factory: Callable[[], Node], args: list[str] | None = None, multithreaded: bool = False) -> int:
+def run_node(factory: Callable[[], Node], args: list[str] | None = None, multithreaded: bool = False,
+             executor: str | None = None) -> int:
     """The Jazzy main shape: init, build, spin, and always destroy + try_shutdown.
+
+    ``executor``: the kind of :func:`make_executor` (default: MOBI_EXECUTOR, else "single").
 
     Returns a process exit code: 0 on a clean stop (SIGINT/SIGTERM), 1 when the node raised,
     2 when its parameters were rejected at construction.
@@ -476,9 +481,9 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None, multith
         if received():          # stopped while still importing: rclpy's handler was not there yet
             return 0
         node = factory()
-        executor = make_executor(multithreaded)
-        executor.add_node(node)
-        spin(executor, node.context)
+        ex = make_executor(multithreaded, executor)
+        ex.add_node(node)
+        spin(ex, node.context)
     except (KeyboardInterrupt, ExternalShutdownException):
         code = 0
     except ValueError as e:  # bad parameters / description: a clear message, no traceback

@@ -122,7 +122,7 @@ class SimTimed(Node):
 
 
 try:
-    run_node(SimTimed)
+    run_node(SimTimed, executor=sys.argv[1] if len(sys.argv) > 1 else None)
 except SystemExit:
     pass
 '''
@@ -140,6 +140,15 @@ def test_each_executor_runs_sim_time_timers_and_subscriptions(executor, type_nam
     # wall time took), and the topic's messages arrive
     assert 18 <= int(fired) <= 21, line
     assert int(got) >= 50, line
+
+
+def test_run_node_s_own_executor_kind_wins_over_the_environment():
+    """``run_node(..., executor="single")`` (the sim's) spins in rclpy's single-threaded executor
+    under MOBI_EXECUTOR=events too."""
+    p = subprocess.run([sys.executable, "-c", SIM_TIME, "single"], env=dict(os.environ, MOBI_EXECUTOR="events"),
+                       capture_output=True, text=True, timeout=60)
+    line = next((ln for ln in p.stdout.splitlines() if ln.startswith("type ")), "")
+    assert line.split()[1:2] == ["SingleThreadedExecutor"], p.stdout + p.stderr
 
 
 def test_an_unknown_executor_is_refused_with_the_variable_and_the_choices(monkeypatch):

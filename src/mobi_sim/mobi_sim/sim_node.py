@@ -669,7 +669,10 @@ class SimNode(Node):
 
 
 def main(args=None) -> None:
-    sys.exit(run_node(SimNode, args))
+    # rclpy's single-threaded executor whatever MOBI_EXECUTOR says: under the EventsExecutor the
+    # sim's device subscriptions (the head's pan command) waited behind its stepping timer, which
+    # runs back to back at rate 0 (docs/lockstep.md)
+    sys.exit(run_node(SimNode, args, executor="single"))
 
 
 if __name__ == "__main__":
