@@ -1034,8 +1034,8 @@ class Replayer:
             self._wheels(data)
         else:
             self.pubs[topic].publish(data)
-            if topic == CLOCK:
-                self.clock_ns = stamp
+            if topic in (ODOM, STATE):
+                self.clock_ns = max(self.clock_ns, stamp)
         self.played_to = t
 
     # -------------------------------------------------------------- the run
@@ -1049,7 +1049,9 @@ class Replayer:
         self.odo = Odometry(self.geom, odometry_settings(self.run))
         self.last_wheel = None
         self.k, self.played_to = 0, self.rec.start
-        self.clock_ns = 0                          # the latest /clock published
+        # the world model's clock: on sim time it reads the newest odometry or head state it took
+        # (mobi_common.participant.StampClock), not /clock
+        self.clock_ns = 0
         self.since_flow = 0
         self.early: set = set()
         self.fed: set = set()
@@ -1180,11 +1182,13 @@ class Replayer:
             if s[i][1] == STATE and i not in self.early:
                 self.early.add(i)
                 self.pubs[STATE].publish(s[i][2])
+                self.clock_ns = max(self.clock_ns, s[i][3])
         i = self.k
         while i < len(s) and s[i][0] <= S + LOG_LAG:   # ahead of the rest (odometry, clock): a scan
             if s[i][1] == STATE and s[i][3] <= S and i not in self.early:   # may start at the pair
                 self.early.add(i)
                 self.pubs[STATE].publish(s[i][2])
+                self.clock_ns = max(self.clock_ns, s[i][3])
             i += 1
 
     def wait_ready(self) -> None:
@@ -1192,7 +1196,7 @@ class Replayer:
             p = self.pubs
             return (p[LEFT].get_subscription_count() >= 1 and p[RIGHT].get_subscription_count() >= 1
                     and p[STATE].get_subscription_count() >= 1 and p[STEREO_STATE].get_subscription_count() >= 1 and p[ODOM].get_subscription_count() >= 1
-                    and p[CLOCK].get_subscription_count() >= 2 and self.vert_pub.get_subscription_count() >= 1
+                    and self.vert_pub.get_subscription_count() >= 1
                     and self.node.count_publishers("pan_tilt/command") >= 1 and self.sense.server_is_ready()
                     and self.own_capture.service_is_ready()
                     and (not self.fresh_sonar or (p[RANGE].get_subscription_count() >= 1

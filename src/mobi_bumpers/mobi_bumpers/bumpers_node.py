@@ -25,6 +25,7 @@ from rclpy.node import Node
 
 from mobi_common.description import load_robot
 from mobi_common.node_util import Diagnostics, declare_settings, run_node
+from mobi_common.participant import StampClock
 from mobi_interfaces.msg import BumperState, Contact, ContactArray, Gaussian2
 
 from . import topics
@@ -69,6 +70,7 @@ class BumpersNode(Node):
         if self.geom.count != 12:
             raise ValueError(f"robot description has {self.geom.count} bumpers; BumperState carries 12")
         self.diag = Diagnostics(self, title="bumper inputs")
+        self._stamp_clock = StampClock(self)        # on sim time: the newest state's stamp, not /clock
         self.pub = self.create_publisher(ContactArray, topics.CONTACTS, topics.CONTACTS_QOS)
         self.create_subscription(BumperState, topics.BUMPERS, self._on_state, topics.BUMPERS_QOS)
         self._last_ns = -1
@@ -92,6 +94,7 @@ class BumpersNode(Node):
             self.diag.reject("stamp_backwards", f"stamp {t} ns before the last accepted {self._last_ns} ns")
             return False
         self._last_ns = t
+        self._stamp_clock.advance(msg.header.stamp)
         return True
 
     def _on_state(self, msg: BumperState) -> None:

@@ -28,7 +28,7 @@ from std_msgs.msg import Header
 
 from mobi_common.node_util import ExecutorCall
 
-__all__ = ["LockstepParticipant", "drive_clock_by_ticks", "TICK_TOPIC", "ACK_TOPIC", "TICK_QOS"]
+__all__ = ["LockstepParticipant", "StampClock", "drive_clock_by_ticks", "TICK_TOPIC", "ACK_TOPIC", "TICK_QOS"]
 
 TICK_TOPIC = "wheels/state"
 ACK_TOPIC = "lockstep/ack"
@@ -48,6 +48,41 @@ def drive_clock_by_ticks(node) -> None:
             node.destroy_subscription(ts._clock_sub)
             ts._clock_sub = None
     clock._set_ros_time_is_active(True)
+
+
+#: a stamp this much older than the newest one is a new run (the simulator restarted), not a late one
+NEW_RUN_NS = 1_000_000_000
+
+
+class StampClock:
+    """The clock of a node on sim time, read from the stamps of a stream the node takes anyway
+    (odometry, bumper states, head states) instead of from /clock: each /clock message costs the
+    node an executor turn (0.3 ms of CPU in a small node, at 50 Hz of sim time), and the node's
+    clock only stamps its diagnostics and times its goals.
+
+    ``advance(stamp)`` with each message's stamp, after the message was accepted; the clock keeps
+    the newest stamp, and goes back only by more than :data:`NEW_RUN_NS` (a new run). Before the
+    first stamp it reads 0. With ``use_sim_time`` false it does nothing: the node keeps the wall
+    clock (a real robot)."""
+
+    def __init__(self, node):
+        self._clock = None
+        self._ns = -1
+        if node.get_parameter("use_sim_time").value:
+            drive_clock_by_ticks(node)
+            self._clock = node.get_clock()
+
+    @property
+    def active(self) -> bool:
+        return self._clock is not None
+
+    def advance(self, stamp) -> None:
+        if self._clock is None:
+            return
+        ns = int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+        if ns > self._ns or ns < self._ns - NEW_RUN_NS:
+            self._ns = ns
+            self._clock.set_ros_time_override(RclTime(nanoseconds=ns, clock_type=ClockType.ROS_TIME))
 
 
 class LockstepParticipant:

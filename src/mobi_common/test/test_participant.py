@@ -77,3 +77,45 @@ def test_a_participant_driving_the_clock_reads_the_tick_and_takes_no_clock():
     finally:
         sim.close()
         part_probe.close()
+
+
+def _stamp(sec: int, nanosec: int = 0):
+    from builtin_interfaces.msg import Time
+    return Time(sec=sec, nanosec=nanosec)
+
+
+def test_a_stamp_clock_follows_the_newest_stamp_and_takes_no_clock():
+    """``StampClock`` on a sim-time node: no /clock subscription; the clock reads the newest stamp
+    given, a late (older) stamp leaves it, one more than a second older is a new run and sets it."""
+    from mobi_common.participant import StampClock
+
+    p = Probe("stamp_clocked", use_sim_time=True)
+    try:
+        node = p.node
+        c = p.in_spin(lambda: StampClock(node))
+        assert c.active
+        assert not any(s.topic_name == "/clock" for s in node.subscriptions)
+        assert node.get_clock().now().nanoseconds == 0
+        c.advance(_stamp(5, 500))
+        assert node.get_clock().now().nanoseconds == 5_000_000_500
+        c.advance(_stamp(4, 600_000_000))                # late by 0.4 s: kept
+        assert node.get_clock().now().nanoseconds == 5_000_000_500
+        c.advance(_stamp(6))
+        assert node.get_clock().now().nanoseconds == 6_000_000_000
+        c.advance(_stamp(0, 20_000_000))                 # a new run
+        assert node.get_clock().now().nanoseconds == 20_000_000
+    finally:
+        p.close()
+
+
+def test_a_stamp_clock_on_wall_time_leaves_the_clock_alone():
+    from mobi_common.participant import StampClock
+
+    p = Probe("stamp_wall")
+    try:
+        c = p.in_spin(lambda: StampClock(p.node))
+        assert not c.active
+        c.advance(_stamp(5))
+        assert p.node.get_clock().now().nanoseconds > 1_000_000_000 * 1_000_000_000  # wall time (after 2001)
+    finally:
+        p.close()

@@ -149,7 +149,7 @@ def main(argv: list[str] | None = None) -> int:
                                     preexec_fn=lambda p=os.getpid(): child_preexec(p))
         try:
             try:
-                probe = Probe("demo", use_sim_time=True)
+                probe = Probe("demo")
                 code = _mission(probe, args, launcher, record, t0)
             except TimeoutError as e:
                 print(f"[demo] gave up: {e}")
@@ -195,7 +195,7 @@ def _attached(args) -> int:
         Path(args.run_dir).mkdir(parents=True, exist_ok=True)
     print(f"[demo] attached to the running stack (ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')})", flush=True)
     t0 = time.monotonic()
-    probe = Probe("demo", use_sim_time=True)
+    probe = Probe("demo")
     try:
         return _mission(probe, args, _NoLauncher(), not args.no_record, t0)
     except TimeoutError as e:

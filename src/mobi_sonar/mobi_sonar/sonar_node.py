@@ -46,7 +46,8 @@ from std_srvs.srv import Trigger
 from mobi_common import authority, se2
 from mobi_common.description import load_robot
 from mobi_common.node_util import (odom_refused, create_draining_subscription, LATCHED_QOS, Diagnostics, GoalRejected,
-                                   declare_settings, run_action, run_node, wait_until)
+                                   ThreadedGoals, declare_settings, run_action, run_node, wait_until)
+from mobi_common.participant import StampClock
 from mobi_interfaces.action import FollowPath, RotationalScan
 from mobi_interfaces.msg import SonarFeatures, SonarReading, SonarScan
 
@@ -116,6 +117,7 @@ class SonarNode(Node):
             raise ValueError(f"authority.key_file: {e}") from None
         self.ring = Ring.from_robot(load_robot(self.s.robot_description or None))
         self.diag = Diagnostics(self, title="sonar inputs")
+        self._stamp_clock = StampClock(self)        # on sim time: the newest odometry's stamp, not /clock
         self._cond = threading.Condition()
         self._reads: list = []                # (t_ns, sensor, range), sorted by time
         self._reads_t: list[int] = []         # their t_ns (for bisect)
@@ -132,14 +134,17 @@ class SonarNode(Node):
         self.feat_pub = self.create_publisher(SonarFeatures,
                                               topics.FEATURES, LATCHED_QOS)
         # the ring's readings come in bursts (the sim's sonar batch): one executor turn per burst, not
-        # per reading (a turn of this multithreaded executor costs more than handling the message)
+        # per reading (an executor turn costs more than handling the message)
         create_draining_subscription(self, Range, topics.SONAR_RANGE, self._on_range, topics.INPUT_QOS,
                                      callback_group=g_in)
         create_draining_subscription(self, Odometry, topics.ODOM, self._on_odom, topics.INPUT_QOS, callback_group=g_in)
         self.follow = ActionClient(self, FollowPath, topics.FOLLOW_PATH, callback_group=g_act)
-        self._server = ActionServer(self, RotationalScan, topics.ROTATIONAL_SCAN, self._execute,
-                                    goal_callback=self._on_goal, cancel_callback=lambda _: CancelResponse.ACCEPT,
-                                    callback_group=g_act)
+        # a scan runs in a worker thread (its waits block); the node spins in one thread (rclpy's
+        # multi-threaded executor cost this node 30 CPU s in the default demo, most of its whole)
+        self._goals = ThreadedGoals(self, self._execute, name="rotational_scan")
+        self._server = ActionServer(self, RotationalScan, topics.ROTATIONAL_SCAN, self._goals.deliver,
+                                    goal_callback=self._on_goal, handle_accepted_callback=self._goals.accepted,
+                                    cancel_callback=lambda _: CancelResponse.ACCEPT, callback_group=g_act)
         self.create_service(Trigger, topics.PASSIVE_SCAN, self._on_passive, callback_group=g_act)
         if self.s.passive_period > 0:
             self.create_timer(self.s.passive_period, lambda: self.passive_scan(), callback_group=g_act)
@@ -196,6 +201,7 @@ class SonarNode(Node):
                     return
             self._odom_t.append(t)
             self._odom.append((pose, cov))
+            self._stamp_clock.advance(msg.header.stamp)
             horizon = t - int(self.s.buffer_seconds * 1e9)
             cut = bisect.bisect_left(self._odom_t, horizon)
             if cut > 0:
@@ -409,7 +415,7 @@ class SonarNode(Node):
 
 
 def main(args=None) -> None:
-    sys.exit(run_node(SonarNode, args=args, multithreaded=True))
+    sys.exit(run_node(SonarNode, args=args))
 
 
 if __name__ == "__main__":

@@ -18,7 +18,7 @@ from mobi_sonar.sonar_node import SonarNode
 
 @pytest.fixture
 def sonar_node():
-    runner = NodeRunner(lambda ctx: SonarNode(context=ctx), threads=3)
+    runner = NodeRunner(lambda ctx: SonarNode(context=ctx))   # spun as `mobi_sonar.sonar_node` is: one thread
     try:
         yield runner.node
     finally:
@@ -109,3 +109,24 @@ def test_bad_readings_are_counted_and_a_passive_scan_is_interpreted(sonar_node):
         probe.wait_for(lambda: sonar_node._reads_t[-1:] == [5_000_000_000], 10.0, "a reading at 5 s")
         pr.publish(rng_msg(4, 1.5, 500_000_000))
         probe.wait_for(lambda: sonar_node._reads_t == [500_000_000], 10.0, "the old readings dropped")
+
+
+def test_on_sim_time_the_clock_is_the_newest_odometry_and_no_clock_is_taken():
+    """On sim time the node's clock (its diagnostics, its goals) reads the newest odometry's stamp:
+    it takes no /clock (an executor turn per message at 50 Hz of sim time)."""
+    from rclpy.parameter import Parameter
+
+    runner = NodeRunner(lambda ctx: SonarNode(context=ctx, parameter_overrides=[
+        Parameter("use_sim_time", Parameter.Type.BOOL, True)]))
+    try:
+        node = runner.node
+        assert not any(s.topic_name == "/clock" for s in node.subscriptions)
+        with Probe("sonar_clock_probe") as probe:
+            po = probe.node.create_publisher(Odometry, "odom", SENSOR_PUB_QOS)
+            probe.wait_for(lambda: po.get_subscription_count() and _readers_matched(node, ("/odom",)), 30.0, "discovery")
+            for t in (1, 2, 3):
+                po.publish(odom_msg(t * 1_000_000_000 + 20_000_000, 0.0, 0.0))
+            probe.wait_for(lambda: len(node._odom_t) == 3, 10.0, "odometry")
+            assert node.get_clock().now().nanoseconds == 3_020_000_000
+    finally:
+        runner.close()

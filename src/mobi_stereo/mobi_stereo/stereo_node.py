@@ -39,6 +39,7 @@ from std_srvs.srv import Trigger
 
 from mobi_common.description import load_robot
 from mobi_common.node_util import Diagnostics, declare_settings, run_node
+from mobi_common.participant import StampClock
 from mobi_interfaces.msg import VerticalEdge, VerticalEdgeArray
 
 from . import topics
@@ -88,6 +89,7 @@ class StereoNode(Node):
         self.angle_sigma = float(robot["pan_tilt"].get("angle_sigma", 0.0))
         self.info: dict[str, CameraInfo] = {}
         self.diag = Diagnostics(self, title="stereo inputs")
+        self._stamp_clock = StampClock(self)        # on sim time: the newest head state's stamp, not /clock
         self._lock = threading.Lock()
         self._cond = threading.Condition(self._lock)
         self._latest: dict[str, tuple[int, np.ndarray, object]] = {}
@@ -138,6 +140,7 @@ class StereoNode(Node):
         if not (np.isfinite(pan) and np.isfinite(tilt)):
             self.diag.reject("bad_head_state", "non-finite angle")
             return
+        self._stamp_clock.advance(msg.header.stamp)
         with self._cond:
             self._states.append((_ns(msg.header.stamp), float(pan), float(tilt)))
             self._states.sort(key=lambda s: s[0])

@@ -224,6 +224,7 @@ from mobi_common.tf_frames import Frame  # noqa: E402
 from mobi_common.tf_pub import TFPublisher, transform_msg  # noqa: E402
 from mobi_common.node_util import (odom_refused, ThreadedGoals, Diagnostics, GoalRejected, call_service, declare_settings,  # noqa: E402
                                    run_action, run_node, wait_until)
+from mobi_common.participant import StampClock  # noqa: E402
 from mobi_interfaces.action import RotationalScan, Sense  # noqa: E402
 from mobi_interfaces.msg import FrameTransform, Gaussian2, VerticalEdgeArray, WorldModel, WorldPoint  # noqa: E402
 from mobi_interfaces.srv import LoadMap, NewFrame, SaveMap  # noqa: E402
@@ -363,6 +364,8 @@ class WorldModelNode(Node):
         self.tf = TFPublisher(self) if self.s.publish_tf else None
         self.marker_pub = (self.create_publisher(MarkerArray, topics.MARKERS, topics.MARKERS_QOS)
                            if MarkerArray is not None else None)
+        # on sim time the clock is the newest odometry's or head state's stamp, not /clock (a turn per message)
+        self._stamp_clock = StampClock(self)
         self.cmd_pub = self.create_publisher(JointState, topics.PAN_TILT_COMMAND, topics.COMMAND_QOS)
         self.create_subscription(JointState, topics.PAN_TILT_STATE, self._on_state, topics.STATE_QOS, callback_group=g_in)
         self.create_subscription(VerticalEdgeArray, topics.VERTICALS, self._on_verticals, topics.VERTICALS_QOS,
@@ -398,6 +401,7 @@ class WorldModelNode(Node):
         if not (math.isfinite(pan) and math.isfinite(tilt) and math.isfinite(v)):
             self.diag.reject("bad_head_state", "non-finite angle or velocity")
             return
+        self._stamp_clock.advance(msg.header.stamp)
         with self._cond:
             self._states.append((_ns(msg.header.stamp), pan, tilt, v))
             del self._states[:-200]
@@ -448,6 +452,7 @@ class WorldModelNode(Node):
             self.diag.reject("bad_odom", "odom with a non-finite pose or covariance")
             return
         t = _ns(msg.header.stamp)
+        self._stamp_clock.advance(msg.header.stamp)
         with self._cond:
             self._odom = (t, pose, cov)
             self._cond.notify_all()
