@@ -53,6 +53,7 @@ class Fig11Settings:
     heading_scale: float = 1.0             # scales the odometry heading sigma (q by its square)
     coarse_gate_scale: float = 9.0         # pass-1 motion covariance inflation (<= 1: one pass only)
     lone_match: bool = True                # pass 1: a stop whose only candidate pair is one edge and one point takes it
+    pair_hypotheses: bool = True           # pass 1: two-point hypotheses when no one-point one found a second match
     fixed_point_p: float = 0.999           # (b), (c): χ² level of merge.fixed_points (0: off)
     merge: MergeSettings = MergeSettings()
     correspond: CorrespondSettings = CorrespondSettings()
@@ -259,6 +260,7 @@ def coarse_motion(filt: PairwiseFilter, pred, last_obs, views, T, C, s: "Fig11Se
     best = None
     tried = set()
     cand_keys, cand_per_view = set(), []
+    cands = []                                   # (view, edge, Edge, track, point, its covariance)
     for vw in views:
         cand_per_view.append(0)
         obs_e = _view_edges(vw)
@@ -273,6 +275,7 @@ def coarse_motion(filt: PairwiseFilter, pred, last_obs, views, T, C, s: "Fig11Se
                 j = keys[k]
                 p = prior_y[2 * j:2 * j + 2]
                 Pp = prior_Py[2 * j:2 * j + 2, 2 * j:2 * j + 2]
+                cands.append((len(cand_per_view) - 1, a, o, k, p, Pp))
                 T_h, C_h = one_point_motion(T, C, p, Pp, o.mean, o.cov)
                 sig = tuple(np.round(T_h / np.array([1e-3, 1e-3, 1e-4])).astype(int))
                 if sig in tried:
@@ -282,6 +285,8 @@ def coarse_motion(filt: PairwiseFilter, pred, last_obs, views, T, C, s: "Fig11Se
                 score = (len(tracks), -d2)
                 if best is None or score > best[0]:
                     best = (score, tracks, z, sels)
+    if s.pair_hypotheses and (best is None or len(best[1]) < 2):
+        best = _pair_hypotheses(filt, last_obs, views, T, C, s, cands, best)
     # two matches make a hypothesis; one does only when the stop has one candidate point at all, and
     # one candidate edge in each view (lone_match): a frame tied to the map by one point, not by none
     lone = s.lone_match and len(cand_keys) == 1 and max(cand_per_view, default=0) == 1
@@ -295,6 +300,44 @@ def coarse_motion(filt: PairwiseFilter, pred, last_obs, views, T, C, s: "Fig11Se
     f = copy.deepcopy(filt)
     info = f.step(T, C, tracks, np.concatenate(z), block_diag(*blocks))
     return info["posterior"]
+
+
+#: χ²₂ 99.9 %: a two-point hypothesis's second candidate around the prediction through its first
+PAIR_GATE = 13.815510557964274
+
+
+def _pair_hypotheses(filt: PairwiseFilter, last_obs, views, T, C, s: "Fig11Settings", cands, best):
+    """Pass 1's two-point hypotheses, tried when no one-point hypothesis found a second match: on
+    a plane two points fix the motion (the minimal set of SE(2)); one fixes two of its three states,
+    the odometry the third. After a leg whose heading is 3σ off, each candidate alone moves the
+    motion only part of the way, and the other re-observations stay outside the χ²₂ gate around
+    it (a default demo's stop F_4: points 1.3 m and 3.1 m away, each hypothesis supported by
+    itself alone; docs/worldmodel.md). A pair of candidates on two different edges and two
+    different points: the first updates the motion, the second must then fall inside the χ²₂
+    99.9 % gate (:data:`PAIR_GATE`) around the prediction through it -- that prediction rests on
+    an odometry prior several σ off, so its covariance is too small -- and updates it again; the
+    support is counted around the result as for one point (χ²₂ 95 %). In F_4 of that demo the true
+    pair scored 8.4 and 11.7 (both orders) and the pairs with a false candidate (a round pillar's
+    edge seen from its other side) 25–105. Returns the best of ``best`` and the pairs."""
+    n = len(cands)
+    for i in range(n):
+        vi, ai, oi, ki, pi, Pi = cands[i]
+        T1, C1 = one_point_motion(T, C, pi, Pi, oi.mean, oi.cov)
+        pred1 = {k: (m, c) for k, m, c in filt.predict(T1, C1)}
+        for j in range(i + 1, n):
+            vj, aj, oj, kj, pj, Pj = cands[j]
+            if kj == ki or (vj, aj) == (vi, ai) or kj not in pred1:
+                continue
+            m, c = pred1[kj]
+            lo = last_obs[kj]
+            if mahalanobis2(oj, Edge(m, c, lo.polarity, lo.grey_left, lo.grey_right, lo.contrast, kj)) > PAIR_GATE:
+                continue
+            T2, C2 = one_point_motion(T1, C1, pj, Pj, oj.mean, oj.cov)
+            tracks, z, sels, d2 = _supported(filt, last_obs, views, T2, C2, s)
+            score = (len(tracks), -d2)
+            if best is None or score > best[0]:
+                best = (score, tracks, z, sels)
+    return best
 
 
 def build_problem(run_data: dict, links: np.ndarray, covs: np.ndarray, s: Fig11Settings):

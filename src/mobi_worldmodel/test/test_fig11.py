@@ -182,3 +182,41 @@ def test_a_stop_whose_one_candidate_is_one_point_links_through_it():
     for n in ("F_6", "F_7"):
         cm, deg, nees = err[n]
         assert cm < 3.0 and abs(deg) < 1.0 and nees < 16.27, (n, err[n])   # chi2_3 99.9 %
+
+
+def test_a_stop_whose_one_point_hypotheses_support_only_themselves_links_through_a_pair():
+    """A default demo's snapshot from a stress run (test/data, truth from the bag's
+    sim/ground_truth): the leg F_3 -> F_4 came out 18.9 cm and 5.3 deg (3.1 sigma) off. F_4 had
+    three candidates: a point F_3 saw 1.3 m away, one F_1 saw 3.1 m away, and a round pillar's edge
+    seen from its other side. Each one-point hypothesis was supported by itself alone, so F_4
+    merged nothing and the demo ended 29.7 cm from its goal (the same happened on the idle machine:
+    24 cm). Two points fix a planar motion: the true pair links F_4 on the truth, and no pair with
+    the pillar's edge passes."""
+    import dataclasses
+    import math
+    from pathlib import Path
+    from mobi_common import se2
+    from mobi_worldmodel.online import WorldModelCore
+    d = json.loads((Path(__file__).parent / "data" / "demo_f4_two_points.json").read_text())
+    truth = {k: np.array(v) for k, v in d["_truth"].items()}
+    s = fig11.settings_from_json(d["settings"])
+
+    def errors(core, names):
+        est = core.estimate()
+        out = {}
+        for n, X, C in zip(names, est.poses, est.pose_covs):
+            e = se2.difference(X, truth[n])
+            out[n] = (100 * math.hypot(e[0], e[1]), math.degrees(e[2]),
+                      float(e @ np.linalg.solve(C, e)) if n != "F_0" else 0.0)
+        return out
+
+    old, names, _ = WorldModelCore.from_json(d, dataclasses.replace(s, pair_hypotheses=False))
+    assert old.counts[4]["matched"] == 0 and errors(old, names)["F_6"][0] > 15.0      # the failure, kept
+    core, names, _ = WorldModelCore.from_json(d, s)
+    merged = [c["matched"] for c in core.counts]
+    err = errors(core, names)
+    print(f"matched per stop {merged}; errors (cm, deg, NEES) {err}")
+    assert merged[4] >= 2 and min(merged[1:]) >= 2
+    for n in names[1:]:
+        cm, deg, nees = err[n]
+        assert cm < 3.0 and abs(deg) < 1.0 and nees < 16.27, (n, err[n])   # chi2_3 99.9 %
