@@ -149,6 +149,20 @@ def test_a_stop_that_sees_one_point_of_the_last_links_through_older_ones():
     assert d2 < 16.27, d2                                # chi2_3 99.9 %: the link's covariance owns its error
 
 
+def _pose_errors(core, names, truth) -> dict:
+    """name -> (position error [cm], heading error [deg], NEES) of each stop's estimate against
+    ``truth`` (name -> pose in F_0)."""
+    import math
+    from mobi_common import se2
+    est = core.estimate()
+    out = {}
+    for n, X, C in zip(names, est.poses, est.pose_covs):
+        e = se2.difference(X, truth[n])
+        out[n] = (100 * math.hypot(e[0], e[1]), math.degrees(e[2]),
+                  float(e @ np.linalg.solve(C, e)) if n != "F_0" else 0.0)
+    return out
+
+
 def test_a_stop_whose_one_candidate_is_one_point_links_through_it():
     """A two_doors lab mission's snapshot (seed 13, test/data, truth from the bag's
     sim/ground_truth): in the branch, F_6 saw two edges, and one of them was the junction corner
@@ -156,21 +170,13 @@ def test_a_stop_whose_one_candidate_is_one_point_links_through_it():
     outside the gate; one candidate makes no two-match hypothesis, so F_6 merged nothing, and the
     pose stayed 9 cm off through the branch (the mission ended 26 cm from its goal). The stop's only
     candidate pair, one point and one edge, is taken (``lone_match``): F_6 lands on the truth."""
-    import math
     from pathlib import Path
-    from mobi_common import se2
     from mobi_worldmodel.online import WorldModelCore
     d = json.loads((Path(__file__).parent / "data" / "lab_branch_one_point.json").read_text())
     truth = {k: np.array(v) for k, v in d["_truth"].items()}
 
     def errors(core, names):
-        est = core.estimate()
-        out = {}
-        for n, X, C in zip(names, est.poses, est.pose_covs):
-            e = se2.difference(X, truth[n])
-            out[n] = (100 * math.hypot(e[0], e[1]), math.degrees(e[2]),
-                      float(e @ np.linalg.solve(C, e)) if n != "F_0" else 0.0)
-        return out
+        return _pose_errors(core, names, truth)
 
     old, names, _ = WorldModelCore.from_json(d, fig11.Fig11Settings(coarse_gate_scale=25.0, lone_match=False))
     assert old.counts[6]["matched"] == 0 and errors(old, names)["F_6"][0] > 8.0     # the failure, kept
@@ -193,22 +199,14 @@ def test_a_stop_whose_one_point_hypotheses_support_only_themselves_links_through
     24 cm). Two points fix a planar motion: the true pair links F_4 on the truth, and no pair with
     the pillar's edge passes."""
     import dataclasses
-    import math
     from pathlib import Path
-    from mobi_common import se2
     from mobi_worldmodel.online import WorldModelCore
     d = json.loads((Path(__file__).parent / "data" / "demo_f4_two_points.json").read_text())
     truth = {k: np.array(v) for k, v in d["_truth"].items()}
     s = fig11.settings_from_json(d["settings"])
 
     def errors(core, names):
-        est = core.estimate()
-        out = {}
-        for n, X, C in zip(names, est.poses, est.pose_covs):
-            e = se2.difference(X, truth[n])
-            out[n] = (100 * math.hypot(e[0], e[1]), math.degrees(e[2]),
-                      float(e @ np.linalg.solve(C, e)) if n != "F_0" else 0.0)
-        return out
+        return _pose_errors(core, names, truth)
 
     old, names, _ = WorldModelCore.from_json(d, dataclasses.replace(s, pair_hypotheses=False))
     assert old.counts[4]["matched"] == 0 and errors(old, names)["F_6"][0] > 15.0      # the failure, kept
