@@ -139,8 +139,8 @@ class SonarNode(Node):
                                      callback_group=g_in)
         create_draining_subscription(self, Odometry, topics.ODOM, self._on_odom, topics.INPUT_QOS, callback_group=g_in)
         self.follow = ActionClient(self, FollowPath, topics.FOLLOW_PATH, callback_group=g_act)
-        # a scan runs in a worker thread (its waits block); the node spins in one thread (rclpy's
-        # multi-threaded executor cost this node 30 CPU s in the default demo, most of its whole)
+        # a scan runs in a worker thread (its waits block); the node spins in one thread (on rclpy's
+        # multi-threaded executor, and taking /clock, the node used 26-30 CPU s in the default demo)
         self._goals = ThreadedGoals(self, self._execute, name="rotational_scan")
         self._server = ActionServer(self, RotationalScan, topics.ROTATIONAL_SCAN, self._goals.deliver,
                                     goal_callback=self._on_goal, handle_accepted_callback=self._goals.accepted,
