@@ -73,8 +73,8 @@ from mobi_common import authority, tf_frames
 from mobi_common.description import DescriptionError, RobotGeometry, load_robot
 from mobi_common.tf_pub import TFPublisher, transform_msg
 from mobi_common.participant import drive_clock_by_ticks
-from mobi_common.node_util import (Diagnostics, SubscriptionWaiter, create_draining_subscription,
-                                   declare_settings, run_node, take_one)
+from mobi_common.node_util import (Diagnostics, SubscriptionWaiter, TickInputs, create_draining_subscription,
+                                   declare_settings, helper_node, run_node, take_one)
 from mobi_interfaces.msg import AuthorizedTwist, FrameTransform
 from mobi_interfaces.srv import NewFrame
 
@@ -149,35 +149,6 @@ def pose_cov_6x6(c3: np.ndarray, planar_variance: float) -> np.ndarray:
 
 def _stamp_s(stamp) -> float:
     return stamp.sec + 1e-9 * stamp.nanosec
-
-
-class TickInputs:
-    """Lockstep: inputs taken at the tick, then handled in a fixed order (one topic after the
-    other, in registration order; each topic's messages in arrival order), every message once.
-
-    Their subscriptions live on a helper node that no executor spins, so a sonar reading or a
-    bumper state never wakes the base between ticks: they wait in their queues (keep-last
-    ``depth``) until the tick takes them (``take_one``)."""
-
-    #: at most this many messages per topic and tick (as ``take_queued``)
-    LIMIT = 1000
-
-    def __init__(self):
-        self.entries: list = []
-
-    def add(self, sub, callback: Callable) -> None:
-        self.entries.append((sub, callback))
-
-    def handle(self) -> int:
-        n = 0
-        for sub, callback in self.entries:
-            for _ in range(self.LIMIT):        # (an empty take costs less than asking which queues hold one)
-                m = take_one(sub)
-                if m is None:
-                    break
-                callback(m)
-                n += 1
-        return n
 
 
 class BaseNode(Node):
@@ -319,11 +290,7 @@ class BaseNode(Node):
     def _tick_helper(self) -> Node:
         """Lockstep: the node that holds the tick and input subscriptions; no executor spins it."""
         if self._tick_node is None:
-            # the process's --ros-args (node name, remaps) are the base's: the helper takes none and
-            # subscribes to the names as the base resolves them
-            self._tick_node = Node(f"{self.get_name()}_lockstep", namespace=self.get_namespace(),
-                                   context=self.context, use_global_arguments=False,
-                                   start_parameter_services=False, enable_rosout=False)
+            self._tick_node = helper_node(self, "lockstep")
         return self._tick_node
 
     #: lockstep: the tick loop gives the executor a turn (goals, services) after TICK_SLICE_S of wall

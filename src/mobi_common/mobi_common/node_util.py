@@ -142,6 +142,44 @@ def take_one(sub):
     return None if taken is None else taken[0]
 
 
+def helper_node(node: Node, suffix: str) -> Node:
+    """A node ``<name>_<suffix>`` beside ``node`` (its namespace and context) that no executor
+    spins: subscriptions on it hold their messages until taken (:class:`TickInputs`). The process's
+    --ros-args (node name, remaps) are ``node``'s: the helper takes none, so subscribe it to names
+    as ``node`` resolves them (``node.resolve_topic_name``)."""
+    return Node(f"{node.get_name()}_{suffix}", namespace=node.get_namespace(), context=node.context,
+                use_global_arguments=False, start_parameter_services=False, enable_rosout=False)
+
+
+class TickInputs:
+    """Lockstep: inputs taken at a tick, then handled in a fixed order (one topic after the
+    other, in registration order; each topic's messages in arrival order), every message once.
+
+    Their subscriptions live on a :func:`helper_node` that no executor spins, so a message never
+    wakes the node between ticks: it waits in its queue (keep-last ``depth``) until the tick takes
+    it (``take_one``)."""
+
+    #: at most this many messages per topic and tick (as ``take_queued``)
+    LIMIT = 1000
+
+    def __init__(self):
+        self.entries: list = []
+
+    def add(self, sub, callback: Callable) -> None:
+        self.entries.append((sub, callback))
+
+    def handle(self) -> int:
+        n = 0
+        for sub, callback in self.entries:
+            for _ in range(self.LIMIT):        # (an empty take costs less than asking which queues hold one)
+                m = take_one(sub)
+                if m is None:
+                    break
+                callback(m)
+                n += 1
+        return n
+
+
 def create_draining_subscription(node: Node, msg_type, topic: str, callback: Callable[[Any], None],
                                  qos, limit: int = 100, callback_group=None):
     """A subscription whose callback, after the message the executor hands it, also handles (in

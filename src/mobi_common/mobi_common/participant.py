@@ -95,7 +95,10 @@ class LockstepParticipant:
 
     ``lookahead`` [s]: each answer lets the simulation run this much sim time past the tick without
     waiting for this participant. Only safe for a participant whose messages take effect at least
-    that much later (the demo: its next goal starts ``pause`` after the previous one ended).
+    that much later (the demo: its next goal starts ``pause`` after the previous one ended). With a
+    lookahead a tick is answered only once less than half of it is left (or when re-sent, or on a
+    release or poke): one answer, and one executor turn, per half lookahead of sim time instead of
+    one per tick, and the simulation still never waits for an answer while the participant keeps up.
 
     ``drive_clock``: the node's clock reads the newest tick's time, set before ``on_tick`` runs
     (:func:`drive_clock_by_ticks`); a tick older than the newest leaves it alone."""
@@ -137,6 +140,10 @@ class LockstepParticipant:
             self.last_tick = st
             self.ticks += 1
             self._pending.append(st)
+            if self.lookahead_ns:
+                left = self._acked_ns - (st.sec * 1_000_000_000 + st.nanosec)   # sim time the sim may still run
+                if self.lookahead_ns // 2 < left < self.lookahead_ns:
+                    return                     # answered later (a re-sent tick has left == lookahead)
         self._gc.trigger()                     # answered in the next executor cycle
 
     def _flush(self) -> None:

@@ -34,13 +34,45 @@ def test_a_re_sent_tick_is_answered_again_and_an_old_one_not():
         ticks.publish(_tick(1))
         sim.wait_for_messages(ACK_TOPIC, 3)
         ticks.publish(_tick(0, 20_000_000))               # older than the last answer: no answer
-        ticks.publish(_tick(1, 20_000_000))
+        ticks.publish(_tick(1, 20_000_000))               # more than half the lookahead left: later
+        ticks.publish(_tick(1, 100_000_000))              # half of it left: answered
         last = sim.wait_for_messages(ACK_TOPIC, 4)[3]
-        assert (last.stamp.sec, last.stamp.nanosec) == (1, 220_000_000)
+        assert (last.stamp.sec, last.stamp.nanosec) == (1, 300_000_000)
         assert len(sim.messages[ACK_TOPIC]) == 4
     finally:
         sim.close()
         part_probe.close()
+
+
+def test_with_a_lookahead_a_participant_answers_once_per_half_lookahead():
+    """A lookahead L lets the sim run L past the tick answered; the participant answers again once
+    L/2 or less is left, so 1 s of 20 ms ticks, each sent as the sim sends them (once an answer
+    covers it), gets an answer per L/2 of sim time (11; at most twice that when a tick comes
+    before the last answer went out), not one per tick (51), and the sim always goes on."""
+    part_probe = Probe("participant_sparse")
+    sim = Probe("participant_sparse_sim")
+    try:
+        LockstepParticipant(part_probe.node, "planner", lookahead=0.2)
+        ticks = sim.node.create_publisher(JointState, TICK_TOPIC, TICK_QOS)
+        sim.subscribe(ACK_TOPIC, Header, qos=TICK_QOS)
+        sim.wait_for(lambda: ticks.get_subscription_count() >= 1 and sim.node.count_publishers(ACK_TOPIC) >= 1,
+                     10.0, "matched")
+        for k in range(51):                               # 0 .. 1.0 s
+            t = 20_000_000 * k
+            if k:
+                sim.wait_for(lambda: horizon_of(sim) >= t, 10.0, f"the answer covering tick {k}")
+            ticks.publish(_tick(t // 1_000_000_000, t % 1_000_000_000))
+        sim.wait_for(lambda: horizon_of(sim) >= 1_200_000_000, 10.0, "the answer to the last tick")
+        acks = sim.messages[ACK_TOPIC]
+        assert 11 <= len(acks) <= 22, [(a.stamp.sec, a.stamp.nanosec) for a in acks]
+    finally:
+        sim.close()
+        part_probe.close()
+
+
+def horizon_of(probe) -> int:
+    acks = probe.messages.get(ACK_TOPIC, [])
+    return max((a.stamp.sec * 1_000_000_000 + a.stamp.nanosec for a in acks), default=-1)
 
 
 def test_a_participant_driving_the_clock_reads_the_tick_and_takes_no_clock():

@@ -26,7 +26,7 @@ planner:
     max_replans: 3                    # replans after obstructions before giving up
     heartbeat_period: 0.1             # base/heartbeat every this much sim time [s]
     lockstep: false                   # answer the sim's ticks as lockstep participant 'planner' (set by the launcher from the profile)
-    lockstep_lookahead: 0.0           # let the sim run this much sim time past each tick answered [s] (two hosts: docs/two_hosts.md)
+    lockstep_lookahead: 0.2           # let the sim run this much sim time past each tick answered [s]; answers once per half of it (docs/lockstep.md)
     leg_timeout: 300.0                # wait for a leg's result [s, wall]
     sense_timeout: 300.0              # wait for a sense's result [s, wall]
     server_lost_after: 5.0            # a sense whose server left the graph this long is lost (its node died) [s, wall]

@@ -55,13 +55,14 @@ from nav_msgs.msg import Odometry, Path
 from rclpy.action import ActionClient, ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.node import Node
+from rclpy.qos import QoSProfile
 from std_msgs.msg import Header
 from std_srvs.srv import Trigger
 
 from mobi_common import authority, se2
 from mobi_common.description import load_robot
 from mobi_common.node_util import (odom_refused, ThreadedGoals, LATCHED_QOS, RELIABLE_QOS, SENSOR_QOS, STREAM_PUB_QOS, Diagnostics, call_in_executor,
-                                   declare_settings, run_node)
+                                   TickInputs, declare_settings, helper_node, run_node)
 from mobi_interfaces.action import FollowPath, GoTo, Sense
 from mobi_interfaces.msg import EStop, WorldModel
 
@@ -108,9 +109,9 @@ class PlannerSettings:
     heartbeat_period: float = field(default=0.1, metadata={"description": "base/heartbeat every this much sim time [s]"})
     lockstep: bool = field(default=False, metadata={
         "description": "answer the sim's ticks as lockstep participant 'planner' (set by the launcher from the profile)"})
-    lockstep_lookahead: float = field(default=0.0, metadata={
-        "description": "let the sim run this much sim time past each tick answered [s] (0 = none; the two-host "
-                       "profile's lossy link: docs/two_hosts.md)"})
+    lockstep_lookahead: float = field(default=0.2, metadata={
+        "description": "let the sim run this much sim time past each tick answered [s]: its goals start up to "
+                       "this much later, and it answers once per half of it (0 = every tick; docs/lockstep.md)"})
     leg_timeout: float = field(default=300.0, metadata={"description": "wait for a leg's result [s, wall]"})
     sense_timeout: float = field(default=300.0, metadata={"description": "wait for a sense's result [s, wall]"})
     server_lost_after: float = field(default=5.0, metadata={"description": "a sense whose server has left the graph this long is lost (its node died) [s, wall]"})
@@ -196,7 +197,18 @@ class PlannerNode(Node):
         self._last_sense_turned = False
         g_in = MutuallyExclusiveCallbackGroup()
         g = ReentrantCallbackGroup()
-        self.create_subscription(Odometry, "odom", self._on_odom, SENSOR_QOS, callback_group=g_in)
+        self._held_node = None
+        self._held = TickInputs()
+        if self.s.lockstep:
+            # odometry (a message per tick) is taken with the tick, in the tick's executor turn,
+            # not in a turn of its own: on a helper node no executor spins, queued until then
+            self._held_node = helper_node(self, "inputs")
+            self._held.add(self._held_node.create_subscription(
+                Odometry, self.resolve_topic_name("odom"), lambda _: None,
+                QoSProfile(history=SENSOR_QOS.history, depth=self.HELD_DEPTH, reliability=SENSOR_QOS.reliability,
+                           durability=SENSOR_QOS.durability)), self._on_odom)
+        else:
+            self.create_subscription(Odometry, "odom", self._on_odom, SENSOR_QOS, callback_group=g_in)
         self.create_subscription(WorldModel, "worldmodel/map", self._on_map, LATCHED_QOS, callback_group=g_in)
         self.create_subscription(PoseWithCovarianceStamped, "worldmodel/pose", self._on_pose, RELIABLE_QOS,
                                  callback_group=g_in)
@@ -228,7 +240,11 @@ class PlannerNode(Node):
                                f"{len(self.plan.doors)} doors, {len(self.plan.rooms)} rooms")
 
     # ------------------------------------------------------------------ inputs
+    #: lockstep: queue depth of the odometry held until the next tick (one message per tick)
+    HELD_DEPTH = 50
+
     def _on_tick(self, stamp) -> None:
+        self._held.handle()                    # the odometry published since the last tick
         if _ns(stamp) % self._beat_ns == 0:
             self.heartbeat.publish(Header(stamp=stamp))
 
@@ -869,6 +885,12 @@ class PlannerNode(Node):
         base = list(self.s.pan_angles)
         extra = [min(max(b + d, lo), hi) for d in self.s.door_pans]
         return base + [p for p in extra if all(abs(p - q) > 0.2 for q in base)]
+
+    def destroy_node(self):
+        if self._held_node is not None:
+            self._held_node.destroy_node()
+            self._held_node = None
+        return super().destroy_node()
 
 
 def main(args=None) -> None:
