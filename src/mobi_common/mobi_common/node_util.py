@@ -340,22 +340,23 @@ class Diagnostics:
         self._pub.publish(msg)
 
 
-#: the executor of single-threaded nodes: "single" (rclpy's SingleThreadedExecutor, the default) or
-#: "events" (rclpy's experimental EventsExecutor: half the CPU per message on a 50 Hz topic). The sim
-#: keeps "single" whatever this says: under the EventsExecutor its device subscriptions (the head's
-#: pan command) waited, and the demo's sense views took 3-4 s of sim time instead of 1 s
-#: (docs/lockstep.md)
+#: the executor of single-threaded nodes: "events" (rclpy's experimental EventsExecutor, the
+#: default: about half the CPU per message on a 50 Hz topic; the default demo 22 % less CPU in all)
+#: or "single" (rclpy's SingleThreadedExecutor). The sim keeps "single" whatever this says: under
+#: the EventsExecutor its device subscriptions (the head's pan command) waited behind its stepping
+#: timer, and the demo's sense views took 3-4 s of sim time instead of 1 s (docs/lockstep.md)
 EXECUTOR_ENV = "MOBI_EXECUTOR"
 EXECUTORS = ("single", "events")
+DEFAULT_EXECUTOR = "events"
 
 
 def make_executor(multithreaded: bool = False, kind: str | None = None):
     """The executor a node spins in: a MultiThreadedExecutor when ``multithreaded``, else the kind
-    named by ``kind`` or the environment's MOBI_EXECUTOR (default "single"). An unknown name is a
+    named by ``kind`` or the environment's MOBI_EXECUTOR (default ``DEFAULT_EXECUTOR``). An unknown name is a
     ValueError that names the variable and the choices."""
     if multithreaded:
         return MultiThreadedExecutor()
-    kind = (kind if kind is not None else os.environ.get(EXECUTOR_ENV, "")).strip().lower() or "single"
+    kind = (kind if kind is not None else os.environ.get(EXECUTOR_ENV, "")).strip().lower() or DEFAULT_EXECUTOR
     if kind == "single":
         return SingleThreadedExecutor()
     if kind == "events":
@@ -500,7 +501,7 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None, multith
              executor: str | None = None) -> int:
     """The Jazzy main shape: init, build, spin, and always destroy + try_shutdown.
 
-    ``executor``: the kind of :func:`make_executor` (default: MOBI_EXECUTOR, else "single").
+    ``executor``: the kind of :func:`make_executor` (default: MOBI_EXECUTOR, else ``DEFAULT_EXECUTOR``).
 
     Returns a process exit code: 0 on a clean stop (SIGINT/SIGTERM), 1 when the node raised,
     2 when its parameters were rejected at construction.
