@@ -193,7 +193,8 @@ def test_fuzz_the_stack_over_dds(launched, data):
     def matched():
         for topic, pub, _, who in pubs:
             names = {i.node_name for i in p.node.get_subscriptions_info_by_topic(p.node.resolve_topic_name(topic))}
-            names |= {"base"} if "base_lockstep" in names else set()     # the base's inputs held for its tick
+            # inputs held for the tick on a helper node: the base's (base_lockstep), the planner's (planner_inputs)
+            names |= {n.rsplit("_", 1)[0] for n in names if n in ("base_lockstep", "planner_inputs")}
             want = set(who.split("+"))
             if not want <= names or pub.get_subscription_count() < p.node.count_subscribers(topic):
                 return False
