@@ -260,7 +260,7 @@ def coarse_motion(filt: PairwiseFilter, pred, last_obs, views, T, C, s: "Fig11Se
     best = None
     tried = set()
     cand_keys, cand_per_view = set(), []
-    cands = []                                   # (view, edge, Edge, track, point, its covariance)
+    cands = []                                   # (view, edge, Edge, track, point, its covariance, T_h, C_h)
     for vw in views:
         cand_per_view.append(0)
         obs_e = _view_edges(vw)
@@ -275,8 +275,8 @@ def coarse_motion(filt: PairwiseFilter, pred, last_obs, views, T, C, s: "Fig11Se
                 j = keys[k]
                 p = prior_y[2 * j:2 * j + 2]
                 Pp = prior_Py[2 * j:2 * j + 2, 2 * j:2 * j + 2]
-                cands.append((len(cand_per_view) - 1, a, o, k, p, Pp))
                 T_h, C_h = one_point_motion(T, C, p, Pp, o.mean, o.cov)
+                cands.append((len(cand_per_view) - 1, a, o, k, p, Pp, T_h, C_h))
                 sig = tuple(np.round(T_h / np.array([1e-3, 1e-3, 1e-4])).astype(int))
                 if sig in tried:
                     continue
@@ -286,7 +286,7 @@ def coarse_motion(filt: PairwiseFilter, pred, last_obs, views, T, C, s: "Fig11Se
                 if best is None or score > best[0]:
                     best = (score, tracks, z, sels)
     if s.pair_hypotheses and (best is None or len(best[1]) < 2):
-        best = _pair_hypotheses(filt, last_obs, views, T, C, s, cands, best)
+        best = _pair_hypotheses(filt, last_obs, views, s, cands, best)
     # two matches make a hypothesis; one does only when the stop has one candidate point at all, and
     # one candidate edge in each view (lone_match): a frame tied to the map by one point, not by none
     lone = s.lone_match and len(cand_keys) == 1 and max(cand_per_view, default=0) == 1
@@ -306,7 +306,7 @@ def coarse_motion(filt: PairwiseFilter, pred, last_obs, views, T, C, s: "Fig11Se
 PAIR_GATE = 13.815510557964274
 
 
-def _pair_hypotheses(filt: PairwiseFilter, last_obs, views, T, C, s: "Fig11Settings", cands, best):
+def _pair_hypotheses(filt: PairwiseFilter, last_obs, views, s: "Fig11Settings", cands, best):
     """Pass 1's two-point hypotheses, tried when no one-point hypothesis found a second match: on
     a plane two points fix the motion (the minimal set of SE(2)); one fixes two of its three states,
     the odometry the third. After a leg whose heading is 3σ off, each candidate alone moves the
@@ -321,11 +321,10 @@ def _pair_hypotheses(filt: PairwiseFilter, last_obs, views, T, C, s: "Fig11Setti
     edge seen from its other side) 25–105. Returns the best of ``best`` and the pairs."""
     n = len(cands)
     for i in range(n):
-        vi, ai, oi, ki, pi, Pi = cands[i]
-        T1, C1 = one_point_motion(T, C, pi, Pi, oi.mean, oi.cov)
+        vi, ai, oi, ki, _, _, T1, C1 = cands[i]      # the first candidate's one-point motion
         pred1 = {k: (m, c) for k, m, c in filt.predict(T1, C1)}
         for j in range(i + 1, n):
-            vj, aj, oj, kj, pj, Pj = cands[j]
+            vj, aj, oj, kj, pj, Pj, _, _ = cands[j]
             if kj == ki or (vj, aj) == (vi, ai) or kj not in pred1:
                 continue
             m, c = pred1[kj]

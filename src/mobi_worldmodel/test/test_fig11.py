@@ -175,14 +175,11 @@ def test_a_stop_whose_one_candidate_is_one_point_links_through_it():
     d = json.loads((Path(__file__).parent / "data" / "lab_branch_one_point.json").read_text())
     truth = {k: np.array(v) for k, v in d["_truth"].items()}
 
-    def errors(core, names):
-        return _pose_errors(core, names, truth)
-
     old, names, _ = WorldModelCore.from_json(d, fig11.Fig11Settings(coarse_gate_scale=25.0, lone_match=False))
-    assert old.counts[6]["matched"] == 0 and errors(old, names)["F_6"][0] > 8.0     # the failure, kept
+    assert old.counts[6]["matched"] == 0 and _pose_errors(old, names, truth)["F_6"][0] > 8.0     # the failure, kept
     core, names, _ = WorldModelCore.from_json(d, fig11.Fig11Settings(coarse_gate_scale=25.0))
     merged = [c["matched"] for c in core.counts]
-    err = errors(core, names)
+    err = _pose_errors(core, names, truth)
     print(f"matched per stop {merged}; errors (cm, deg, NEES) {err}")
     assert merged[6] == 1 and merged[7] >= 1
     for n in ("F_6", "F_7"):
@@ -205,14 +202,11 @@ def test_a_stop_whose_one_point_hypotheses_support_only_themselves_links_through
     truth = {k: np.array(v) for k, v in d["_truth"].items()}
     s = fig11.settings_from_json(d["settings"])
 
-    def errors(core, names):
-        return _pose_errors(core, names, truth)
-
     old, names, _ = WorldModelCore.from_json(d, dataclasses.replace(s, pair_hypotheses=False))
-    assert old.counts[4]["matched"] == 0 and errors(old, names)["F_6"][0] > 15.0      # the failure, kept
+    assert old.counts[4]["matched"] == 0 and _pose_errors(old, names, truth)["F_6"][0] > 15.0      # the failure, kept
     core, names, _ = WorldModelCore.from_json(d, s)
     merged = [c["matched"] for c in core.counts]
-    err = errors(core, names)
+    err = _pose_errors(core, names, truth)
     print(f"matched per stop {merged}; errors (cm, deg, NEES) {err}")
     assert merged[4] >= 2 and min(merged[1:]) >= 2
     for n in names[1:]:
