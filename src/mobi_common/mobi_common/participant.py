@@ -96,7 +96,7 @@ class LockstepParticipant:
     ``lookahead`` [s]: each answer lets the simulation run this much sim time past the tick without
     waiting for this participant. Only safe for a participant whose messages take effect at least
     that much later (the demo: its next goal starts ``pause`` after the previous one ended). With a
-    lookahead a tick is answered only once less than half of it is left (or when re-sent, or on a
+    lookahead a tick is answered only once half of it or less is left (or when re-sent, or on a
     release or poke): one answer, and one executor turn, per half lookahead of sim time instead of
     one per tick, and the simulation still never waits for an answer while the participant keeps up.
 
