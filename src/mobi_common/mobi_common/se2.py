@@ -33,7 +33,7 @@ import numpy as np
 __all__ = [
     "wrap", "compose", "compose_jacobians", "inverse", "inverse_jacobian",
     "compose_cov", "inverse_cov", "tail_to_tail", "tail_to_tail_jacobians", "merge",
-    "difference", "symmetrize",
+    "difference", "symmetrize", "relative_cov",
 ]
 
 TWO_PI = 2.0 * math.pi
@@ -148,6 +148,17 @@ def tail_to_tail(x_ij, c_ij, x_ik, c_ik, c_ij_ik: Optional[np.ndarray] = None
         cross = jij @ _cov(c_ij_ik, "c_ij_ik") @ jik.T
         c = c + cross + cross.T
     return compose(inverse(x_ij), x_ik), symmetrize(c)
+
+
+def relative_cov(x_i, c_i, c_now, floor: float = 0.0) -> np.ndarray:
+    """Covariance (3, 3) of the motion since pose ``x_i`` of one growing estimate (odometry:
+    covariance ``c_i`` there, ``c_now`` now), in the frame of ``x_i``: (c_now - c_i) rotated into
+    it, its eigenvalues clipped to at least ``floor`` (positive semi-definite)."""
+    c, s = math.cos(float(x_i[2])), math.sin(float(x_i[2]))
+    r = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+    d = r @ (_cov(c_now, "c_now") - _cov(c_i, "c_i")) @ r.T
+    w, v = np.linalg.eigh(symmetrize(d))
+    return (v * np.maximum(w, floor)) @ v.T
 
 
 def difference(x2, x1) -> np.ndarray:

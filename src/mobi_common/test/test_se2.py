@@ -161,3 +161,15 @@ def test_bad_shapes():
         se2.compose([1, 2], [1, 2, 3])
     with pytest.raises(ValueError):
         se2.compose_cov([0, 0, 0], np.eye(2), [0, 0, 0], np.eye(3))
+
+
+def test_relative_cov_is_the_odometrys_growth_in_the_frame_it_started_from():
+    phi = 0.7
+    c, s = math.cos(phi), math.sin(phi)
+    R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])   # that frame's axes in odom
+    grown = np.diag([4e-4, 1e-4, 2e-5])                             # growth along / across its heading
+    C_i = np.diag([1e-4, 3e-4, 1e-5])
+    np.testing.assert_allclose(se2.relative_cov([2.0, -1.0, phi], C_i, C_i + R @ grown @ R.T), grown, atol=1e-15)
+    # a covariance that shrank (a reset) is clipped: never negative, at least the floor
+    shrunk = se2.relative_cov([0.0, 0.0, 0.0], C_i, C_i - np.diag([1e-5, 0.0, 0.0]), floor=1e-12)
+    assert np.min(np.linalg.eigvalsh(shrunk)) >= 1e-12 - 1e-18

@@ -6,3 +6,4 @@ sonar:
     readings_per_step: 5       # ... five readings at each
     yaw_rate: 0.5
     passive_period: 0.0        # passive scans on request (sonar/passive_scan)
+    use_map: true              # the world model's walls (worldmodel/map) are known walls of every scan

@@ -2,7 +2,8 @@
 
 ``scan_arrays(SonarScan)`` gives the arrays :func:`mobi_sonar.features.prepare` takes;
 ``features_message(Features, header)`` builds ``mobi_interfaces/SonarFeatures`` (every covariance
-in the frame of the scan's header).
+in the frame of the scan's header); ``map_walls(WorldModel, map_frame)`` reads the world model's
+walls and its last stop.
 """
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ from mobi_interfaces.msg import Gaussian2, LineSegment, SonarFeatures
 
 from .features import Features
 
-__all__ = ["scan_arrays", "features_message", "gaussian2", "odom_pose"]
+__all__ = ["scan_arrays", "features_message", "gaussian2", "odom_pose", "map_walls"]
 
 
 def scan_arrays(scan):
@@ -68,3 +69,89 @@ def odom_pose(msg):
     idx = [0, 1, 5]
     t = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
     return t, np.array([p.position.x, p.position.y, yaw]), c[np.ix_(idx, idx)]
+
+
+def _cov_ok(c: np.ndarray) -> bool:
+    return bool(np.all(np.isfinite(c)) and np.allclose(c, c.T, atol=1e-12 + 1e-9 * float(np.max(np.abs(c))))
+                and np.min(np.linalg.eigvalsh(0.5 * (c + c.T))) >= -1e-12)
+
+
+#: a door's jambs within this of a wall's line are in that wall [m]
+DOOR_ON_WALL = 0.15
+
+
+def _split_at_doors(start, end, rho, alpha, doors):
+    """The pieces of the wall segment start-end that no door's jamb-to-jamb span covers."""
+    n = np.array([math.cos(alpha), math.sin(alpha)])
+    t_dir = np.array([-n[1], n[0]])
+    a, b = sorted((float(start @ t_dir), float(end @ t_dir)))
+    cuts = []
+    for j0, j1 in doors:
+        if abs(float(j0 @ n) - rho) <= DOOR_ON_WALL and abs(float(j1 @ n) - rho) <= DOOR_ON_WALL:
+            lo, hi = sorted((float(j0 @ t_dir), float(j1 @ t_dir)))
+            if hi > a and lo < b:
+                cuts.append((lo, hi))
+    pieces, at = [], a
+    for lo, hi in sorted(cuts):
+        if lo > at:
+            pieces.append((at, lo))
+        at = max(at, hi)
+    if b > at:
+        pieces.append((at, b))
+    foot = rho * n
+    return [(foot + u * t_dir, foot + v * t_dir) for u, v in pieces if v - u > 1e-3]
+
+
+def map_walls(msg, map_frame: str):
+    """The walls of a ``mobi_interfaces/WorldModel`` and its newest stop.
+
+    Returns ``(walls, stop, refused)``: ``walls`` a list of ``(rho, alpha, start (2,), end (2,),
+    cov (2, 2), 0.0)`` in ``map_frame``, each wall split where the map has a door in it (between its
+    jambs: an opening, or a panel set back), each piece a mirror only where it is (mirror reach 0:
+    beyond the seen extent the map does not say); ``stop`` the newest frame's pose in map and its covariance
+    ``(X (3,), C (3, 3))`` (None when the message has none); ``refused`` a list of
+    ``(reason, text)``: ``wrong_map_frame`` (the message or a wall in another frame) and
+    ``bad_map_wall`` (geometry, values or covariance of the wrong size, not finite, or a covariance
+    that is not symmetric positive semi-definite). Refused walls are left out."""
+    from mobi_interfaces.msg import WorldObject
+
+    refused = []
+    if msg.header.frame_id != map_frame:
+        return [], None, [("wrong_map_frame", f"worldmodel/map in frame {msg.header.frame_id[:80]!r}, not {map_frame!r}")]
+    walls = []
+    doors = []
+    for o in msg.objects:
+        if o.kind == WorldObject.KIND_DOOR and o.frame == map_frame and len(o.geometry) >= 6:
+            g = np.asarray(o.geometry[2:6], float)
+            if np.all(np.isfinite(g)):
+                doors.append((g[:2], g[2:]))
+    for o in msg.objects:
+        if o.kind != WorldObject.KIND_WALL:
+            continue
+        if o.frame != map_frame:
+            refused.append(("wrong_map_frame", f"wall {o.id} in frame {o.frame[:80]!r}, not {map_frame!r}"))
+            continue
+        g, v, c = np.asarray(o.geometry, float), np.asarray(o.values, float), np.asarray(o.covariance, float)
+        if g.size != 4 or v.size != 2 or c.size != 4:
+            refused.append(("bad_map_wall", f"wall {o.id}: {g.size} geometry, {v.size} values, {c.size} covariance "
+                                            f"numbers (want 4, 2, 4)"))
+            continue
+        c = c.reshape(2, 2)
+        if not (np.all(np.isfinite(g)) and np.all(np.isfinite(v)) and _cov_ok(c)):
+            refused.append(("bad_map_wall", f"wall {o.id}: not finite, or a covariance that is not symmetric "
+                                            f"positive semi-definite"))
+            continue
+        for a, b in _split_at_doors(g[:2], g[2:], float(v[0]), float(v[1]), doors):
+            walls.append((float(v[0]), float(v[1]), a, b, c, 0.0))
+    stop = None
+    if msg.frames:
+        for t in msg.transforms:
+            if t.parent == map_frame and t.child == msg.frames[-1]:
+                X = np.array([t.x, t.y, t.theta], float)
+                C = np.asarray(t.covariance, float).reshape(3, 3)
+                if np.all(np.isfinite(X)) and _cov_ok(C):
+                    stop = (X, C)
+                else:
+                    refused.append(("bad_map_wall", f"map -> {t.child[:80]}: not finite, or a covariance that is "
+                                                    f"not symmetric positive semi-definite"))
+    return walls, stop, refused

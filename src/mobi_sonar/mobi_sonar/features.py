@@ -56,7 +56,11 @@ The steps, each a function below:
    ``recess_max`` behind a certified or known wall, where either its mirror image lands on something
    seen directly (the image-source test) or the axis meets the wall within ``mirror_reach`` of where
    it was seen (``map_mirror_reach`` for a known wall), came back by a mirror: a double bounce. A
-   one-beam region behind a wall whose vertex passes that test is specular as a whole.
+   one-beam region behind a wall whose vertex passes that test, more than ``recess_max`` behind the
+   wall across it (not only along the axis: a vertex seen nearly along the wall lies far past it
+   along the axis), is specular as a whole. A map's wall (split at its doors, its extent known)
+   mirrors only when every path of the cone meets it: an edge of the cone past its end or through
+   a door could bring a direct echo back.
 6. **Free space.** A star polygon around the turning centre through only what echo paths certify:
    the feet of a wall's readings, a corner's vertex (an undecided one within 3 m), each pulled in by
    3 sigma + 3 cm (a foot by its own reading's range noise when that is larger than the line's);
@@ -74,8 +78,8 @@ import numpy as np
 
 __all__ = ["InterpretSettings", "Ring", "ScanData", "Region", "Line", "Corner", "Features",
            "interpret", "prepare", "bearing_groups", "regions", "fit_plane", "fit_corner",
-           "chord_patch", "resolve_two_views", "combine_views", "walls_in_frame", "line_to_frame", "point_to_frame",
-           "Rejected"]
+           "chord_patch", "resolve_two_views", "combine_views", "walls_in_frame", "lines_to_frame",
+           "map_walls_in_scan", "line_to_frame", "point_to_frame", "Rejected"]
 
 _TWO_PI = 2.0 * math.pi
 
@@ -401,6 +405,7 @@ class Line:
     region: int = -1
     prior_z: float = 0.0             # how far the ranges pulled alpha from the region's bearings [sigma]
     chi2r: float = 0.0               # the fitted readings' reduced chi2 (their residuals over their range noise)
+    mirror_reach: float | None = None   # a known wall whose extent is all it can mirror beyond (plus this) [m]
 
 
 @dataclass
@@ -854,12 +859,16 @@ def _classify(scan, regs, planes, corners, ring, s, map_lines):
 
 
 def _as_line(m) -> Line:
-    """A known wall (rho, alpha[, start, end[, cov (2, 2)]]) as a Line."""
+    """A known wall (rho, alpha[, start, end[, cov (2, 2)[, mirror_reach]]]) as a Line. With a
+    ``mirror_reach`` (a map's wall, split at its doors) it mirrors a reading only when every path of
+    the reading's cone meets it within its extent plus that reach: no image-source test beyond."""
     rho, alpha = float(m[0]), float(m[1])
     st = np.asarray(m[2], float) if len(m) > 2 and m[2] is not None else None
     en = np.asarray(m[3], float) if len(m) > 3 and m[3] is not None else None
     cov = np.asarray(m[4], float) if len(m) > 4 else np.diag([0.01 ** 2, math.radians(0.5) ** 2])
-    return Line(rho=rho, alpha=alpha, cov=cov, start=st, end=en, readings=np.zeros(0, int), rms=0.0)
+    reach = float(m[5]) if len(m) > 5 and m[5] is not None else None
+    return Line(rho=rho, alpha=alpha, cov=cov, start=st, end=en, readings=np.zeros(0, int), rms=0.0,
+                mirror_reach=reach)
 
 
 def _image_supported(P, rho, alpha, corner_pts, target_lines, gate_pt, gate_line) -> bool:
@@ -916,6 +925,8 @@ def interpret(scan: ScanData, ring: Ring, s: InterpretSettings | None = None,
             t = _axis_crossing(S, u, w.rho, w.alpha)
             if not (t + margin < r):
                 continue
+            if not cone and _line_point_offset(w.rho, w.alpha, P) <= margin:
+                continue        # a vertex up to a recess behind the wall (seen at grazing incidence: far along the axis)
             if cone:
                 # could any point of the cone's arc at range r be a direct echo, in front of the
                 # wall or in a recess of it? (the arc's nearest point to the robot's side)
@@ -924,13 +935,22 @@ def interpret(scan: ScanData, ring: Ring, s: InterpretSettings | None = None,
                     continue
             near = True
             if w.start is not None and w.end is not None:
-                X = S + t * u
                 tt = np.array([-math.sin(w.alpha), math.cos(w.alpha)])
                 lo, hi = sorted((float(w.start @ tt), float(w.end @ tt)))
-                reach = s.map_mirror_reach if any(w is k for k in known) else s.mirror_reach
-                near = lo - reach <= float(X @ tt) <= hi + reach
-            if near or _image_supported(P, w.rho, w.alpha, corner_pts, target_lines,
-                                        s.multipath_gate + r * math.sin(h), s.multipath_gate):
+                reach = w.mirror_reach if w.mirror_reach is not None else \
+                    s.map_mirror_reach if any(w is k for k in known) else s.mirror_reach
+                # a map's wall (its whole extent known): only when every path of the cone meets it
+                # there (an edge of the cone past its end or through a door could echo directly)
+                rays = (0.0,) if w.mirror_reach is None else (-h, 0.0, h)
+                for da in rays:
+                    ue = u if da == 0.0 else np.array([math.cos(b + da), math.sin(b + da)])
+                    te = t if da == 0.0 else _axis_crossing(S, ue, w.rho, w.alpha)
+                    if not (te < r and lo - reach <= float((S + te * ue) @ tt) <= hi + reach):
+                        near = False
+                        break
+            if near or (w.mirror_reach is None and _image_supported(P, w.rho, w.alpha, corner_pts, target_lines,
+                                                                    s.multipath_gate + r * math.sin(h),
+                                                                    s.multipath_gate)):
                 return w
         return None
 
@@ -1202,16 +1222,44 @@ def combine_views(prev: Features, cur: Features, T_prev_cur, T_cov=None, gate: f
     return counts
 
 
-def walls_in_frame(feats: Features, T, T_cov=None) -> list:
-    """The certain walls of ``feats`` (frame A) as known walls of frame B, for ``interpret``'s
-    ``map_lines``: ``(rho, alpha, start, end, cov)`` in B, given T = pose of A in B (and its
-    covariance)."""
+def lines_to_frame(walls, T, T_cov=None) -> list:
+    """Known walls ``(rho, alpha, start, end, cov[, mirror_reach])`` of frame A as known walls of frame B, for
+    ``interpret``'s ``map_lines``, given T = pose of A in B (and its covariance): each line's
+    covariance is its own carried over plus T's."""
     out = []
-    for ln in feats.lines:
-        if ln.may_be_corner:
-            continue
-        rho, alpha, cov = line_to_frame(ln.rho, ln.alpha, ln.cov, T, T_cov)
-        st, _ = point_to_frame(ln.start, np.zeros((2, 2)), T)
-        en, _ = point_to_frame(ln.end, np.zeros((2, 2)), T)
-        out.append((rho, alpha, st, en, cov))
+    for rho, alpha, start, end, cov, *rest in walls:      # (rest: a mirror reach, carried as it is)
+        rho, alpha, cov = line_to_frame(rho, alpha, cov, T, T_cov)
+        st, _ = point_to_frame(start, np.zeros((2, 2)), T)
+        en, _ = point_to_frame(end, np.zeros((2, 2)), T)
+        out.append((rho, alpha, st, en, cov, *rest))
     return out
+
+
+def map_walls_in_scan(walls, T_map_odom, stop_cov, odom_then, origin) -> list:
+    """A map's walls ``(rho, alpha, start, end, cov[, mirror_reach])`` in map as known walls of a scan.
+
+    ``T_map_odom`` (3,): the pose of odom in map; ``stop_cov`` (3, 3): the covariance of the
+    robot's pose in map at the map's newest stop; ``odom_then``: the odometry pose and covariance
+    when map -> odom was published (None: unknown, all of the odometry's covariance counts);
+    ``origin``: the odometry pose and covariance at a rotational scan's start, whose frame the scan
+    is in (None: a passive scan, in odom). The scan's frame in map is map -> odom composed with the
+    odometry then, and the odometry motion since (its covariance: the growth of the odometry's)."""
+    from mobi_common import se2
+
+    T_mo = np.asarray(T_map_odom, float)
+    C_stop = np.asarray(stop_cov, float)
+    if origin is None:
+        T_map_scan, C = T_mo, C_stop
+    else:
+        pose0, cov0 = (np.asarray(v, float) for v in origin)
+        O_m, C_m = odom_then if odom_then is not None else (pose0, np.zeros((3, 3)))
+        rel = se2.compose(se2.inverse(O_m), pose0)
+        T_map_scan, C = se2.compose_cov(se2.compose(T_mo, O_m), C_stop, rel, se2.relative_cov(O_m, C_m, cov0))
+    T_scan_map, C_sm = se2.inverse_cov(T_map_scan, C)
+    return lines_to_frame(walls, T_scan_map, C_sm)
+
+
+def walls_in_frame(feats: Features, T, T_cov=None) -> list:
+    """The certain walls of ``feats`` (frame A) as known walls of frame B (:func:`lines_to_frame`)."""
+    return lines_to_frame([(ln.rho, ln.alpha, ln.start, ln.end, ln.cov) for ln in feats.lines if not ln.may_be_corner],
+                          T, T_cov)

@@ -15,10 +15,18 @@ Serves ``sonar/passive_scan`` (std_srvs/Trigger): the readings since the previou
 stretch of travel), each with its odometry pose in ``odom``, published and interpreted the same
 way; with ``passive_period`` > 0 one is made every that many seconds of sim time.
 
+Known walls (mirrors for the specular test, hosts of corners) of a scan are the previous rotational
+scan's certain walls (``combine_previous``) and, once a map exists (``use_map``), the world model's:
+the walls of ``worldmodel/map`` (mobi_interfaces/WorldModel, latched), carried into the scan's frame
+through ``worldmodel/map_to_odom`` (TransformStamped, latched) and the odometry since that was
+published, with the covariance of the map's newest stop and of that odometry.
+
 Rejected with a counted diagnostic (/diagnostics): a Range whose frame is not a sonar of the ring
 (``wrong_frame``), NaN (``nan_range``), a finite range outside [min_range, max_range]
-(``range_out_of_limits``), readings with no odometry around their stamp (``missing_pose``), and
-what the interpreter refuses.
+(``range_out_of_limits``), readings with no odometry around their stamp (``missing_pose``), a map
+or map -> odom in another frame (``wrong_map_frame``), a map wall or stop or a map -> odom that is
+not finite or whose covariance is not positive semi-definite (``bad_map_wall``, ``bad_map_to_odom``),
+and what the interpreter refuses.
 """
 from __future__ import annotations
 
@@ -35,7 +43,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from builtin_interfaces.msg import Time
-from geometry_msgs.msg import Pose2D
+from geometry_msgs.msg import Pose2D, TransformStamped
 from nav_msgs.msg import Odometry
 from rclpy.action import ActionClient, ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
@@ -49,11 +57,12 @@ from mobi_common.node_util import (odom_refused, create_draining_subscription, L
                                    ThreadedGoals, declare_settings, run_action, run_node, wait_until)
 from mobi_common.participant import StampClock
 from mobi_interfaces.action import FollowPath, RotationalScan
-from mobi_interfaces.msg import SonarFeatures, SonarReading, SonarScan
+from mobi_interfaces.msg import SonarFeatures, SonarReading, SonarScan, WorldModel
 
 from . import topics
-from .convert import features_message, odom_pose, scan_arrays
-from .features import InterpretSettings, Rejected, Ring, combine_views, interpret, prepare, walls_in_frame
+from .convert import features_message, map_walls, odom_pose, scan_arrays
+from .features import (InterpretSettings, Rejected, Ring, combine_views, interpret, map_walls_in_scan, prepare,
+                       walls_in_frame)
 
 
 @dataclass(frozen=True)
@@ -70,6 +79,8 @@ class SonarNodeSettings:
     passive_period: float = field(default=0.0, metadata={"description": "make a passive scan every this many seconds [s, sim] (0: on request)"})
     combine_previous: bool = field(default=True, metadata={"description": "decide one-beam segments with the previous rotational scan (a second viewpoint)"})
     combine_max_distance: float = field(default=4.0, metadata={"description": "... when the two scans are at most this far apart by odometry [m]"})
+    use_map: bool = field(default=True, metadata={"description": "take the world model's walls (worldmodel/map) as known walls of every scan: mirrors and corner hosts"})
+    map_frame: str = field(default="map", metadata={"description": "frame of worldmodel/map and parent of worldmodel/map_to_odom"})
     buffer_seconds: float = field(default=120.0, metadata={"description": "readings and odometry kept [s, sim]"})
     robot_description: str = field(default="", metadata={"description": "robot.yaml path ('' = the shipped one)"})
 
@@ -127,6 +138,8 @@ class SonarNode(Node):
         self._scans = 0
         self._busy = threading.Lock()
         self._previous = None                 # ((odom pose, cov) at its start, Features) of the last rotational scan
+        self._map = None                      # (walls in map, (X, C) of its newest stop or None) of worldmodel/map
+        self._map_to_odom = None              # (T_map,odom (3,), its stamp [ns])
         self._scan_origin = None
         g_in = MutuallyExclusiveCallbackGroup()
         g_act = ReentrantCallbackGroup()
@@ -138,6 +151,10 @@ class SonarNode(Node):
         create_draining_subscription(self, Range, topics.SONAR_RANGE, self._on_range, topics.INPUT_QOS,
                                      callback_group=g_in)
         create_draining_subscription(self, Odometry, topics.ODOM, self._on_odom, topics.INPUT_QOS, callback_group=g_in)
+        if self.s.use_map:
+            self.create_subscription(WorldModel, topics.WORLD_MAP, self._on_map, LATCHED_QOS, callback_group=g_in)
+            self.create_subscription(TransformStamped, topics.MAP_TO_ODOM, self._on_map_to_odom, LATCHED_QOS,
+                                     callback_group=g_in)
         self.follow = ActionClient(self, FollowPath, topics.FOLLOW_PATH, callback_group=g_act)
         # a scan runs in a worker thread (its waits block); the node spins in one thread (on rclpy's
         # multi-threaded executor, and taking /clock, the node used 26-30 CPU s in the default demo)
@@ -208,6 +225,41 @@ class SonarNode(Node):
                 del self._odom_t[:cut]
                 del self._odom[:cut]
             self._cond.notify_all()
+
+    def _on_map(self, msg: WorldModel) -> None:
+        walls, stop, refused = map_walls(msg, self.s.map_frame)
+        for reason, text in refused:
+            self.diag.reject(reason, text)
+        if msg.header.frame_id != self.s.map_frame:
+            return
+        with self._cond:
+            self._map = (walls, stop)
+        self.diag.set_value("map_walls", len(walls))
+
+    def _on_map_to_odom(self, msg: TransformStamped) -> None:
+        if msg.header.frame_id != self.s.map_frame or msg.child_frame_id != self.s.odom_frame:
+            self.diag.reject("wrong_map_frame", f"worldmodel/map_to_odom {msg.header.frame_id[:80]!r} -> "
+                                                f"{msg.child_frame_id[:80]!r}, not {self.s.map_frame!r} -> "
+                                                f"{self.s.odom_frame!r}")
+            return
+        tr, q = msg.transform.translation, msg.transform.rotation
+        T = np.array([tr.x, tr.y, math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))])
+        if not np.all(np.isfinite(T)):
+            self.diag.reject("bad_map_to_odom", "worldmodel/map_to_odom is not finite")
+            return
+        with self._cond:
+            self._map_to_odom = (T, _ns(msg.header.stamp))
+
+    def _map_walls_in_scan(self, origin) -> list:
+        """The world model's walls as known walls of a scan (:func:`map_walls_in_scan`; ``origin``
+        as there): [] before a map with walls and its map -> odom."""
+        with self._cond:
+            m, m2o = self._map, self._map_to_odom
+            then = None if m2o is None else self._pose_at(m2o[1])
+        if m is None or m2o is None or not m[0]:
+            return []
+        walls, stop = m
+        return map_walls_in_scan(walls, m2o[0], stop[1] if stop is not None else np.zeros((3, 3)), then, origin)
 
     def _pose_at(self, t: int):
         """Odometry pose and covariance at ``t`` (interpolated), None when not bracketed."""
@@ -324,8 +376,6 @@ class SonarNode(Node):
         msg.header.frame_id = frame
         msg.header.stamp = _time(rows[0][0] if rows else 0)
         inv0 = se2.inverse(pose0) if relative else None
-        c0, s0 = math.cos(pose0[2]), math.sin(pose0[2])
-        R0 = np.array([[c0, s0, 0.0], [-s0, c0, 0.0], [0.0, 0.0, 1.0]])   # map -> frame 0, for covariances
         missing = 0
         with self._cond:
             for t, k, r in rows:
@@ -339,9 +389,7 @@ class SonarNode(Node):
                     p, c = pc
                     if relative:
                         p = se2.compose(inv0, p)
-                        c = R0 @ (c - cov0) @ R0.T
-                        w, v = np.linalg.eigh(0.5 * (c + c.T))
-                        c = (v * np.maximum(w, 0.0)) @ v.T
+                        c = se2.relative_cov(pose0, cov0, c)
                     rd.robot_pose = Pose2D(x=float(p[0]), y=float(p[1]), theta=float(p[2]))
                     rd.robot_pose_covariance = [float(x) for x in np.asarray(c).reshape(-1)]
                     rd.bearing = float(se2.wrap(p[2] + self.ring.angles[k]))
@@ -366,15 +414,15 @@ class SonarNode(Node):
             p_cur, c_cur = origin
             T = se2.compose(se2.inverse(p_prev), p_cur)
             if float(np.hypot(T[0], T[1])) <= self.s.combine_max_distance:
-                c0, s0 = math.cos(p_prev[2]), math.sin(p_prev[2])
-                R = np.array([[c0, s0, 0.0], [-s0, c0, 0.0], [0.0, 0.0, 1.0]])
-                Tc = R @ (c_cur - c_prev) @ R.T
-                w, v = np.linalg.eigh(0.5 * (Tc + Tc.T))
-                before = (T, (v * np.maximum(w, 1e-12)) @ v.T, f_prev)
+                before = (T, se2.relative_cov(p_prev, c_prev, c_cur, floor=1e-12), f_prev)
         known = []
         if before is not None:              # the previous scan's walls: mirrors and corner hosts here
             T_ba, T_ba_cov = se2.inverse_cov(before[0], before[1])
             known = walls_in_frame(before[2], T_ba, T_ba_cov)
+        if self.s.use_map:                  # and the world model's, once it has a map
+            from_map = self._map_walls_in_scan(origin)
+            known += from_map
+            self.diag.set_value("sonar.known_walls_from_map", len(from_map))
         feats = interpret(data, self.ring, self.core, map_lines=known)
         if before is not None:
             T, Tc, f_prev = before

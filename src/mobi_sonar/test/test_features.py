@@ -10,7 +10,8 @@ import pytest
 
 from mobi_common.description import load_robot
 from mobi_sonar.features import (Corner, InterpretSettings, Line, Region, Ring, chord_patch, fit_corner, fit_plane,
-                                 interpret, line_to_frame, point_to_frame, prepare, resolve_two_views)
+                                 interpret, line_to_frame, map_walls_in_scan, point_to_frame, prepare,
+                                 resolve_two_views)
 
 ROBOT = load_robot()
 RING = Ring.from_robot(ROBOT)
@@ -138,6 +139,36 @@ def test_frame_changes_match_finite_differences():
                                rtol=1e-5, atol=1e-12)
 
 
+def test_map_walls_land_where_the_scan_sees_them():
+    """A wall of the map (x = 3 in map) in a rotational scan's frame: through map -> odom and the
+    odometry at the scan's start; its covariance grows with the stop's and with the odometry's
+    since map -> odom was published; a passive scan (frame odom) takes map -> odom alone."""
+    from mobi_common import se2
+
+    wall = (3.0, 0.0, np.array([3.0, -2.0]), np.array([3.0, 2.0]), np.diag([1e-6, 1e-8]))
+    T_mo = np.array([1.0, 2.0, 0.3])
+    pose0 = np.array([0.6, -1.5, 0.4])                     # the scan's start in odom
+    C_stop = np.diag([4e-4, 4e-4, 1e-4])
+    then = (np.array([0.5, -1.4, 0.35]), np.diag([1e-4, 1e-4, 1e-5]))
+    cov0 = np.diag([3e-4, 2e-4, 4e-5])
+    (rho, alpha, st, en, c), = map_walls_in_scan([wall], T_mo, C_stop, then, (pose0, cov0))
+    T_map_scan = se2.compose(T_mo, pose0)
+    for p_map in (np.array([3.0, -1.0]), np.array([3.0, 1.5])):      # points of the wall, in the scan's frame
+        q, _ = point_to_frame(p_map, np.zeros((2, 2)), se2.inverse(T_map_scan))
+        assert q @ [math.cos(alpha), math.sin(alpha)] == pytest.approx(rho, abs=1e-12)
+    q, _ = point_to_frame(wall[2], np.zeros((2, 2)), se2.inverse(T_map_scan))
+    np.testing.assert_allclose(st, q, atol=1e-12)
+    # uncertainty: the wall's own, then the stop's, then the odometry's growth since
+    (_, _, _, _, c_none), = map_walls_in_scan([wall], T_mo, np.zeros((3, 3)), (pose0, cov0), (pose0, cov0))
+    (_, _, _, _, c_stop), = map_walls_in_scan([wall], T_mo, C_stop, (pose0, cov0), (pose0, cov0))
+    np.testing.assert_allclose(c_none, line_to_frame(3.0, 0.0, wall[4], se2.inverse(T_map_scan))[2], rtol=1e-9)
+    assert c_stop[0, 0] > c_none[0, 0] + 1e-4 and c[0, 0] > c_stop[0, 0] and c[1, 1] > c_stop[1, 1]
+    # a passive scan is in odom
+    (rho_o, alpha_o, *_), = map_walls_in_scan([wall], T_mo, C_stop, None, None)
+    q, _ = point_to_frame(np.array([3.0, 0.0]), np.zeros((2, 2)), se2.inverse(T_mo))
+    assert q @ [math.cos(alpha_o), math.sin(alpha_o)] == pytest.approx(rho_o, abs=1e-12)
+
+
 def _view(world_pose, rho=None, alpha=None, vertex=None, seed=0):
     """Both hypotheses of the one region a plane / vertex (given in map) makes from ``world_pose``,
     expressed in that view's frame."""
@@ -209,3 +240,17 @@ def test_the_misfit_bound_follows_the_spread_of_a_small_region():
     for k in (14, 20, 33, 100, 234, 400):
         assert chi2r_bound(k) == pytest.approx(chi2.ppf(0.999, k) / k, rel=0.005)
     assert chi2r_bound(33) > 1.84 > S.misfit_chi2r > chi2r_bound(234)
+
+
+def test_a_vertex_just_behind_a_known_wall_is_its_corner_far_behind_an_image():
+    """A vertex seen 12 deg off a known wall's direction from 5 m: 7 cm behind the wall it is a
+    door's recess corner of that wall (33 cm past the wall along the axis, 7 cm across it); 50 cm
+    behind, more than ``recess_max``, it is a mirror image and its readings are specular."""
+    wall = [(1.0, math.pi / 2, np.array([-5.0, 1.0]), np.array([10.0, 1.0]), np.diag([1e-6, 1e-8]))]
+    for depth, image in ((0.07, False), (0.5, True)):
+        V = np.array([5.0, 1.0 + depth])
+        scan = synthetic(vertex=V, seed=3)
+        feats = interpret(scan, RING, S, map_lines=wall)
+        near = [c for c in feats.corners if np.hypot(*(c.point - V)) < 0.5]
+        assert (len(feats.specular) > 0.8 * np.isfinite(scan.range).sum()) == image
+        assert bool(near) != image

@@ -130,3 +130,107 @@ def test_on_sim_time_the_clock_is_the_newest_odometry_and_no_clock_is_taken():
             assert node.get_clock().now().nanoseconds == 3_020_000_000
     finally:
         runner.close()
+
+
+def _wall(oid, rho, alpha, a, b, cov=(1e-4, 0.0, 0.0, 1e-6), frame="map"):
+    from mobi_interfaces.msg import WorldObject
+    return WorldObject(id=oid, kind=WorldObject.KIND_WALL, frame=frame, geometry=[*a, *b], values=[rho, alpha],
+                       covariance=list(cov))
+
+
+def _passive_scan_of_one_echo(probe, node, pr, po, cli, t0_ns, x):
+    """1 s of odometry standing at (x, 0, 0) from t0, then one firing of the ring: sensor 0 (axis
+    +x) 2.5 m, the others nothing; a passive scan of it. Returns its features."""
+    for t in range(11):
+        po.publish(odom_msg(t0_ns + t * 100_000_000, x, 0.0))
+    probe.wait_for(lambda: node._odom_t[-1:] == [t0_ns + 1_000_000_000], 10.0, "odometry")
+    for k in range(12):
+        pr.publish(rng_msg(k, 2.5 if k == 0 else math.inf, t0_ns + 200_000_000 + k * 10_000_000))
+    probe.wait_for(lambda: node._reads_t[-1:] == [t0_ns + 310_000_000], 10.0, "the ring's firing")
+    res = probe.wait_for_future(cli.call_async(Trigger.Request()), 10.0, "passive scan")
+    assert res.success, res.message
+    return probe.wait_for(lambda: (lambda m: m if m is not None and m.header.stamp.sec * 1_000_000_000 +
+                                   m.header.stamp.nanosec == t0_ns + 200_000_000 else None)(probe.last("sonar/features")),
+                          10.0, "the scan's features")
+
+
+def test_the_world_models_walls_explain_a_double_bounce(sonar_node):
+    """Once the world model has a map, its walls are known walls of every scan: a reading from
+    far behind one of them (here 2.5 m along the axis of a sensor facing a wall 1 m away, whose
+    whole cone at that range lies behind it) came back by a mirror. Before the map the same reading
+    is a chord patch; a map wall that is not finite, in another frame or with a covariance that is
+    not positive semi-definite is refused and counted."""
+    from geometry_msgs.msg import TransformStamped
+    from mobi_interfaces.msg import FrameTransform, WorldModel
+
+    with Probe("sonar_map_probe") as probe:
+        probe.subscribe("sonar/features", SonarFeatures, LATCHED_QOS)
+        pr = probe.node.create_publisher(Range, "sonar/range", SENSOR_PUB_QOS)
+        po = probe.node.create_publisher(Odometry, "odom", SENSOR_PUB_QOS)
+        pm = probe.node.create_publisher(WorldModel, "worldmodel/map", LATCHED_QOS)
+        pt = probe.node.create_publisher(TransformStamped, "worldmodel/map_to_odom", LATCHED_QOS)
+        cli = probe.node.create_client(Trigger, "sonar/passive_scan")
+        probe.wait_for(lambda: pr.get_subscription_count() and po.get_subscription_count() and cli.service_is_ready()
+                       and pm.get_subscription_count() and pt.get_subscription_count()
+                       and _readers_matched(sonar_node, ("/odom", "/sonar/range")), 30.0, "discovery")
+        before = _passive_scan_of_one_echo(probe, sonar_node, pr, po, cli, 0, 0.0)
+        assert list(before.specular) == [] and len(before.patches) == 1
+        # the map: a wall at x = 2 in map, where odom is map shifted by 0.5 m along x; the robot now
+        # stands at x = 0.5 in odom, x = 1 in map: the wall is 1 m ahead of it
+        wm = WorldModel()
+        wm.header.frame_id = "map"
+        wm.frames = ["F_0"]
+        wm.transforms = [FrameTransform(parent="map", child="F_0", covariance=[1e-4, 0, 0, 0, 1e-4, 0, 0, 0, 1e-5])]
+        wm.objects = [_wall(1, 2.0, 0.0, (2.0, -2.0), (2.0, 2.0)),
+                      _wall(2, math.nan, 0.0, (0.0, 0.0), (1.0, 0.0)),
+                      _wall(3, 1.0, 0.0, (1.0, 0.0), (1.0, 1.0), cov=(1e-4, 0.0, 0.0, -1e-6)),
+                      _wall(4, 1.0, 0.0, (1.0, 0.0), (1.0, 1.0), frame="F_0")]
+        pm.publish(wm)
+        m2o = TransformStamped()
+        m2o.header.frame_id, m2o.child_frame_id = "map", "odom"
+        m2o.header.stamp.sec = 2
+        m2o.transform.translation.x = 0.5
+        m2o.transform.rotation.w = 1.0
+        pt.publish(m2o)
+        probe.wait_for(lambda: sonar_node._map is not None and sonar_node._map_to_odom is not None, 10.0, "the map")
+        assert len(sonar_node._map[0]) == 1
+        assert sonar_node.diag.counts == {"bad_map_wall": 2, "wrong_map_frame": 1}
+        after = _passive_scan_of_one_echo(probe, sonar_node, pr, po, cli, 2_000_000_000, 0.5)
+        assert len(after.specular) == 1 and len(after.patches) == 0
+        assert sonar_node.diag.values["sonar.known_walls_from_map"] == "1"
+
+
+def test_a_map_wall_is_split_at_its_doors_and_mirrors_only_where_it_is():
+    """The world model's wall with a door in it: two pieces, jamb to jamb left out. A reading from
+    far behind the wall is a double bounce where the whole cone meets a piece, and may be a direct
+    echo where any of it passes through the door (the room beyond) or past the wall's end: the
+    map's walls mirror nowhere beyond their extent (no image-source test for them)."""
+    import numpy as np
+
+    from mobi_interfaces.msg import WorldModel, WorldObject
+    from mobi_sonar.convert import map_walls
+    from mobi_sonar.features import InterpretSettings, Ring, interpret, prepare
+    from mobi_common.description import load_robot
+
+    wm = WorldModel()
+    wm.header.frame_id = "map"
+    wm.objects = [_wall(1, 1.0, 0.0, (1.0, -3.0), (1.0, 3.0)),
+                  WorldObject(id=2, kind=WorldObject.KIND_DOOR, frame="map",
+                              geometry=[1.0, 0.0, 1.02, -0.45, 1.02, 0.45, 2.0, 0.0], values=[1.0, 0.0, 0.9])]
+    walls, stop, refused = map_walls(wm, "map")
+    assert refused == [] and stop is None
+    ends = sorted((round(float(a[1]), 3), round(float(b[1]), 3)) for _, _, a, b, _, _ in walls)
+    assert ends == [(-3.0, -0.45), (0.45, 3.0)] and all(w[5] == 0.0 for w in walls)
+    ring, s = Ring.from_robot(load_robot()), InterpretSettings()
+
+    def flagged(y):                    # sensor 0 (axis +x) of a robot at (0, y): 2.5 m, the others nothing
+        rng = np.full(12, np.inf)
+        rng[0] = 2.5
+        pose = np.tile([0.0, y, 0.0], (12, 1))
+        scan = prepare(np.arange(12), np.asarray(ring.angles), rng, pose, None, ring, s)
+        return len(interpret(scan, ring, s, map_lines=walls).specular) == 1
+
+    assert flagged(-1.0) and flagged(1.5)      # the whole cone meets a piece
+    assert not flagged(0.0)                    # through the door
+    assert not flagged(-0.6)                   # the axis meets a piece, the cone's edge passes the jamb
+    assert not flagged(3.6)                    # past the wall's end

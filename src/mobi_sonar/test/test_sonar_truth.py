@@ -179,3 +179,22 @@ def test_a_corner_where_another_face_meets_a_certain_wall_is_certain(world_name,
     _, f_off, sc_off = run_scan(world, stop, ROBOT, seed, settings=dataclasses.replace(s, edge_reach=0.0))
     assert certain_near(f_on) > certain_near(f_off)
     assert sc_on.corners_found > sc_off.corners_found and sc_on.corners_false == sc_off.corners_false
+
+
+@pytest.mark.parametrize("world_name, seed", [("default_hallway", 14), ("t_junction", 37)])
+def test_a_vertex_on_a_known_walls_line_is_no_mirror_image(world_name, seed):
+    """Second stops of the two-view experiment, interpreted with the first stop's walls: a one-beam
+    region whose vertex lies on or just behind a known wall's line, seen nearly along it (a far
+    corner of the hall, a door's recess), lies far past the wall along its axis but not across it.
+    Only a vertex more than ``recess_max`` behind the wall across it is taken for a mirror image;
+    the along-axis test alone had taken the whole region as specular (208 and 356 dihedral first
+    echoes flagged), and no true double bounce is lost."""
+    from mobi_sonar.evaluation import CASES, random_stop, run_pair, second_stop, world_path
+
+    world = load_world(world_path(world_name))
+    rng = np.random.default_rng(10_000 + seed)
+    stop = random_stop(world, CASES[world_name], rng)
+    stop_b = second_stop(world, CASES[world_name], stop, rng)
+    sim, feats, score, *_ = run_pair(world, stop, stop_b, ROBOT, seed)
+    mech = [sim.truth[i].mechanism for i in feats.specular]
+    assert mech.count("multipath") > 500 and mech.count("dihedral") == 0

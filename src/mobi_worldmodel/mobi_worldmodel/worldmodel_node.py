@@ -137,16 +137,6 @@ def map_to_odom(X, O) -> np.ndarray:
     return se2.compose(np.asarray(X, float), se2.inverse(np.asarray(O, float)))
 
 
-def relative_odometry_cov(O_i, C_i, C_now) -> np.ndarray:
-    """Covariance (3, 3) of the odometry motion since pose O_i (covariance C_i in odom) to now
-    (C_now): (C_now - C_i) rotated into the frame of O_i, clipped positive semi-definite."""
-    c, s = math.cos(O_i[2]), math.sin(O_i[2])
-    R = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
-    D = R @ (np.asarray(C_now) - np.asarray(C_i)) @ R.T
-    w, v = np.linalg.eigh(0.5 * (D + D.T))
-    return (v * np.maximum(w, 0.0)) @ v.T
-
-
 def sonar_stop_data(lines, readings, mount_radius: float):
     """A stop's sonar for the hierarchy: ``lines`` (LineSegment-like: rho, alpha, covariance[4],
     start, end, may_be_corner) and ``readings`` (SonarReading-like: bearing, range, robot_pose) in
@@ -760,7 +750,7 @@ class WorldModelNode(Node):
             est_pose, est_cov, (O_i, C_i) = self._stop_pose
             T = np.array(self.T_map_odom)
         rel = se2.compose(se2.inverse(O_i), pose)
-        Crel = relative_odometry_cov(O_i, C_i, cov)
+        Crel = se2.relative_cov(O_i, C_i, cov)
         X, C = se2.compose_cov(est_pose, est_cov, rel, Crel)
         return X, C, T
 
@@ -913,7 +903,7 @@ class WorldModelNode(Node):
                               f"no odometry to bridge the gap")
         O_i, C_i = np.asarray(last[0], float), np.asarray(last[1], float)
         T = se2.compose(se2.inverse(O_i), now[0])
-        C = relative_odometry_cov(O_i, C_i, now[1]) + np.diag([1e-8, 1e-8, 1e-10])
+        C = se2.relative_cov(O_i, C_i, now[1]) + np.diag([1e-8, 1e-8, 1e-10])
         self.get_logger().warning(f"base/new_frame links {base_parent}, not our last frame {self.names[-1]} "
                                   f"(a frame lost in a restart): the motion from odometry instead")
         self.diag.set_value("frames_bridged_by_odometry", int(self.diag.values.get("frames_bridged_by_odometry", 0)) + 1)
