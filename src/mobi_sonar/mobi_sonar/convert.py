@@ -110,9 +110,10 @@ def map_walls(msg, map_frame: str):
     jambs: an opening, or a panel set back), each piece a mirror only where it is (mirror reach 0:
     beyond the seen extent the map does not say); ``stop`` the newest frame's pose in map and its covariance
     ``(X (3,), C (3, 3))`` (None when the message has none); ``refused`` a list of
-    ``(reason, text)``: ``wrong_map_frame`` (the message or a wall in another frame) and
+    ``(reason, text)``: ``wrong_map_frame`` (the message, a wall or a door in another frame),
     ``bad_map_wall`` (geometry, values or covariance of the wrong size, not finite, or a covariance
-    that is not symmetric positive semi-definite). Refused walls are left out."""
+    that is not symmetric positive semi-definite; also the newest stop's) and ``bad_map_door``
+    (jambs missing or not finite). Refused walls and doors are left out."""
     from mobi_interfaces.msg import WorldObject
 
     refused = []
@@ -121,10 +122,15 @@ def map_walls(msg, map_frame: str):
     walls = []
     doors = []
     for o in msg.objects:
-        if o.kind == WorldObject.KIND_DOOR and o.frame == map_frame and len(o.geometry) >= 6:
-            g = np.asarray(o.geometry[2:6], float)
-            if np.all(np.isfinite(g)):
-                doors.append((g[:2], g[2:]))
+        if o.kind != WorldObject.KIND_DOOR:
+            continue
+        g = np.asarray(o.geometry[2:6], float)
+        if o.frame != map_frame:
+            refused.append(("wrong_map_frame", f"door {o.id} in frame {o.frame[:80]!r}, not {map_frame!r}"))
+        elif g.size != 4 or not np.all(np.isfinite(g)):
+            refused.append(("bad_map_door", f"door {o.id}: its jambs are not 4 finite numbers"))
+        else:
+            doors.append((g[:2], g[2:]))
     for o in msg.objects:
         if o.kind != WorldObject.KIND_WALL:
             continue

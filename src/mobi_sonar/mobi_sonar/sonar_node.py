@@ -26,7 +26,7 @@ Rejected with a counted diagnostic (/diagnostics): a Range whose frame is not a 
 (``range_out_of_limits``), readings with no odometry around their stamp (``missing_pose``), a map
 or map -> odom in another frame (``wrong_map_frame``), a map wall or stop or a map -> odom that is
 not finite or whose covariance is not positive semi-definite (``bad_map_wall``, ``bad_map_to_odom``),
-and what the interpreter refuses.
+a map door without finite jambs (``bad_map_door``), and what the interpreter refuses.
 """
 from __future__ import annotations
 

@@ -159,9 +159,9 @@ def test_the_world_models_walls_explain_a_double_bounce(sonar_node):
     far behind one of them (here 2.5 m along the axis of a sensor facing a wall 1 m away, whose
     whole cone at that range lies behind it) came back by a mirror. Before the map the same reading
     is a chord patch; a map wall that is not finite, in another frame or with a covariance that is
-    not positive semi-definite is refused and counted."""
+    not positive semi-definite, and a door without finite jambs, are refused and counted."""
     from geometry_msgs.msg import TransformStamped
-    from mobi_interfaces.msg import FrameTransform, WorldModel
+    from mobi_interfaces.msg import FrameTransform, WorldModel, WorldObject
 
     with Probe("sonar_map_probe") as probe:
         probe.subscribe("sonar/features", SonarFeatures, LATCHED_QOS)
@@ -184,7 +184,8 @@ def test_the_world_models_walls_explain_a_double_bounce(sonar_node):
         wm.objects = [_wall(1, 2.0, 0.0, (2.0, -2.0), (2.0, 2.0)),
                       _wall(2, math.nan, 0.0, (0.0, 0.0), (1.0, 0.0)),
                       _wall(3, 1.0, 0.0, (1.0, 0.0), (1.0, 1.0), cov=(1e-4, 0.0, 0.0, -1e-6)),
-                      _wall(4, 1.0, 0.0, (1.0, 0.0), (1.0, 1.0), frame="F_0")]
+                      _wall(4, 1.0, 0.0, (1.0, 0.0), (1.0, 1.0), frame="F_0"),
+                      WorldObject(id=5, kind=WorldObject.KIND_DOOR, frame="map", geometry=[2.0, 0.0, math.inf, 0.0])]
         pm.publish(wm)
         m2o = TransformStamped()
         m2o.header.frame_id, m2o.child_frame_id = "map", "odom"
@@ -194,7 +195,7 @@ def test_the_world_models_walls_explain_a_double_bounce(sonar_node):
         pt.publish(m2o)
         probe.wait_for(lambda: sonar_node._map is not None and sonar_node._map_to_odom is not None, 10.0, "the map")
         assert len(sonar_node._map[0]) == 1
-        assert sonar_node.diag.counts == {"bad_map_wall": 2, "wrong_map_frame": 1}
+        assert sonar_node.diag.counts == {"bad_map_wall": 2, "wrong_map_frame": 1, "bad_map_door": 1}
         after = _passive_scan_of_one_echo(probe, sonar_node, pr, po, cli, 2_000_000_000, 0.5)
         assert len(after.specular) == 1 and len(after.patches) == 0
         assert sonar_node.diag.values["sonar.known_walls_from_map"] == "1"
