@@ -188,7 +188,7 @@ def test_a_vertex_on_a_known_walls_line_is_no_mirror_image(world_name, seed):
     corner of the hall, a door's recess), lies far past the wall along its axis but not across it.
     Only a vertex more than ``recess_max`` behind the wall across it is taken for a mirror image;
     the along-axis test alone had taken the whole region as specular (208 and 356 dihedral first
-    echoes flagged), and no true double bounce is lost."""
+    echoes flagged). The true double bounces flagged are the same 745 and 1136 as before."""
     from mobi_sonar.evaluation import CASES, random_stop, run_pair, second_stop, world_path
 
     world = load_world(world_path(world_name))
