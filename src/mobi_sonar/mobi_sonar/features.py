@@ -108,6 +108,8 @@ class InterpretSettings:
     map_mirror_reach: float = field(default=0.5, metadata={"description": "the same for a known wall (map_lines: seen from elsewhere) [m]"})
     multipath_gate: float = field(default=0.15, metadata={"description": "image-source test: a double bounce reads within this of a plane or corner seen in the mirror [m]"})
     min_fit_readings: int = field(default=4, metadata={"description": "fewest consistent readings to fit a region"})
+    cone_trim: bool = field(default=True, metadata={"description": "refit each wall to its plane echoes: the readings whose axis lies within h + cone_margin (+ 2 sigma of its alpha) of its normal"})
+    cone_margin: float = field(default=0.0, metadata={"description": "see cone_trim [rad]"})
     max_iterations: int = field(default=10, metadata={"description": "Gauss-Newton iterations of a fit"})
     curvature_chi2: float = field(default=6.0, metadata={"description": "|chi2(plane) - chi2(corner)| that decides a one-beam region by its ranges alone"})
     prior_gate: float = field(default=3.0, metadata={"description": "a fit whose direction the ranges pull more than this many sigma from the region's bearings is a mixture [sigma]"})
@@ -131,7 +133,7 @@ class InterpretSettings:
     def __post_init__(self):
         for f in fields(self):
             v = getattr(self, f.name)
-            if f.name == "mutual_support":
+            if f.name in ("mutual_support", "cone_trim"):
                 if not isinstance(v, bool):
                     raise ValueError(f"{f.name}: must be a bool, got {v!r}")
                 continue
@@ -479,6 +481,31 @@ def _robust(fit, scan, region, ring, s, **kw):
 def fit_plane(scan: ScanData, region: Region, ring: Ring, s: InterpretSettings) -> Line | None:
     """The plane hypothesis of a region, robustly (outliers dropped)."""
     return _robust(_fit_plane, scan, region, ring, s)
+
+
+def trim_to_cone(scan: ScanData, region: Region, line: Line, ring: Ring, s: InterpretSettings) -> Line:
+    """A wall refitted to the readings that can be its plane echoes: a plane echoes only while its
+    normal lies inside the cone, so a reading whose axis is more than h + ``cone_margin`` off the
+    fitted normal (plus 2 sigma of its alpha) came from something else at nearly the same range (a corner at the wall's end,
+    a rough face's diffuse echoes from the cone's edge, a jamb's edge). Twice, each time choosing
+    among the readings the wall was first fitted to, about the normal fitted last. The wall stays as it
+    was when fewer than ``min_fit_readings`` would be left, or when the refit's normal lies farther
+    from the region's bearings than before (``prior_z``): then the fitted normal it was trimmed
+    about was itself off (a trim about a wrong normal drops good echoes on one side and pulls it
+    farther off)."""
+    out, pool = line, line.used
+    for _ in range(2):
+        reach = ring.half_angle + s.cone_margin + 2.0 * math.sqrt(max(float(out.cov[1, 1]), 0.0))
+        keep = np.abs(_wrap(scan.bearing[pool] - out.alpha)) <= reach
+        if keep.sum() < s.min_fit_readings or np.array_equal(pool[keep], out.used):
+            break
+        sub = Region(groups=region.groups, readings=pool[keep], b_min=region.b_min, b_max=region.b_max,
+                     spacing=region.spacing, outer=region.outer)
+        nxt = _robust(_fit_plane, scan, sub, ring, s)
+        if nxt is None or abs(nxt.prior_z) > abs(out.prior_z):
+            break           # none, or pulled farther from the region's bearings: trimmed about a wrong normal
+        out = nxt
+    return out
 
 
 def fit_corner(scan: ScanData, region: Region, ring: Ring, s: InterpretSettings, host=None) -> Corner | None:
@@ -906,6 +933,10 @@ def interpret(scan: ScanData, ring: Ring, s: InterpretSettings | None = None,
     planes = [fit_plane(scan, r, ring, s) for r in regs]
     corners = [fit_corner(scan, r, ring, s) for r in regs]
     kinds, hosts = _classify(scan, regs, planes, corners, ring, s, known)
+    if s.cone_trim:
+        for q in range(len(regs)):                # a wall: its plane echoes only
+            if kinds[q] == "plane":
+                planes[q] = trim_to_cone(scan, regs[q], planes[q], ring, s)
     for q, host in hosts.items():                 # a corner of a wall: refit with the wall's prior
         c = fit_corner(scan, regs[q], ring, s, host=host)
         if c is not None:
@@ -1016,8 +1047,8 @@ def _free_space(scan, groups, regs, kinds, lines, corners, ring, free_reach: flo
     region between the robot and the segment it saw); for a corner, or a one-beam region that may
     be one, its vertex (an undecided one only within ``free_reach``: farther it may be a multipath
     image behind a wall); everywhere else the robot's body. Each vertex is pulled in by 3 sigma +
-    3 cm: a corner by its own, a wall's foot by the larger of the line's rho sigma and its
-    reading's range noise. A reading's axis point certifies nothing (a rough face echoes from the
+    3 cm: a corner by its own, a wall's foot by the larger of the line's sigma across itself at
+    the foot (from rho and alpha) and its reading's range noise. A reading's axis point certifies nothing (a rough face echoes from the
     cone's edge, past walls nearer along the axis)."""
     if not len(scan):
         return np.zeros((0, 2))
@@ -1044,11 +1075,18 @@ def _free_space(scan, groups, regs, kinds, lines, corners, ring, free_reach: flo
         t = feet @ np.array([-n[1], n[0]])
         order = np.argsort(t)
         pick = order[np.linspace(0, len(order) - 1, min(len(order), 7)).astype(int)]
-        # each foot pulled in by its own reading's range noise: a far wall and a panel recessed
-        # behind it lie within one reading's noise and can make one line, whose rho is known far
-        # better than where either face is
+        # each foot pulled in by where the line is known to lie there (rho and alpha: at u along
+        # the line, d(n.P - rho) / d(rho, alpha) = (-1, u)), and at least by its own reading's
+        # range noise: a far wall and a panel recessed behind it lie within one reading's noise
+        # and can make one line, whose rho is known far better than where either face is
         sg = scan.sigma[ps]
-        bs = [add(feet[k], 3.0 * max(sig, float(sg[k])) + 0.03) for k in pick]
+        cov = np.asarray(ln.cov, float)
+
+        def across(u: float) -> float:
+            j = np.array([-1.0, u])
+            return math.sqrt(max(float(j @ cov @ j), 0.0))
+
+        bs = [add(feet[k], 3.0 * max(across(float(t[k])), float(sg[k])) + 0.03) for k in pick]
         rel = [float(_wrap(b - bs[0])) for b in bs]          # around the first foot (no +-pi jump)
         spans.append((bs[0] + 0.5 * (min(rel) + max(rel)), 0.5 * (max(rel) - min(rel))))
     for c in corners:

@@ -80,6 +80,43 @@ def test_plane_fit_recovers_the_wall_and_its_covariance_is_consistent():
     assert ln.rho == pytest.approx(rho, abs=1e-6)
 
 
+def test_a_wall_is_refitted_to_its_plane_echoes():
+    """A rough wall's diffuse echoes from the cone's edge, at bearings up to 8 deg past the cone of
+    its normal, at ranges a little longer than its plane echoes: one region with them. Fitted to
+    all, the wall tilts towards them; refitted to the readings whose axis lies within h of its
+    normal, it keeps its plane echoes only and recovers the wall."""
+    from mobi_sonar.features import trim_to_cone
+    rho, alpha = 1.0, math.radians(80.0)
+    rng = np.random.default_rng(4)
+    sensor, bearing, pose = turn_in_place()
+    origin = pose[:, :2] + RING.mount_radius * np.column_stack([np.cos(bearing), np.sin(bearing)])
+    off = np.array([math.remainder(b - alpha, 2 * math.pi) for b in bearing])
+    foot = rho - (origin[:, 0] * math.cos(alpha) + origin[:, 1] * math.sin(alpha))
+    r = np.full(len(sensor), np.inf)
+    plane = np.abs(off) <= RING.half_angle
+    edge = (off > RING.half_angle) & (off <= RING.half_angle + math.radians(8.0))
+    r[plane] = foot[plane]
+    r[edge] = foot[edge] / np.cos(off[edge] - RING.half_angle)     # the cone's edge meets the face
+    fin = np.isfinite(r)
+    r[fin] *= 1 + 0.01 * rng.standard_normal(fin.sum())
+    scan = prepare(sensor, bearing, r, pose, None, RING, S)
+    reg = one_region(scan)
+    whole = fit_plane(scan, reg, RING, S)
+    trimmed = trim_to_cone(scan, reg, whole, RING, S)
+    kept = set(scan.index[trimmed.used].tolist())
+    assert kept and kept <= set(np.nonzero(plane)[0].tolist())          # plane echoes only
+    assert len(kept) >= 0.9 * plane.sum()
+    err = lambda ln: abs(math.remainder(ln.alpha - alpha, 2 * math.pi))
+    assert err(trimmed) < 0.5 * err(whole)
+    d = np.array([trimmed.rho - rho, math.remainder(trimmed.alpha - alpha, 2 * math.pi)])
+    assert float(d @ np.linalg.solve(trimmed.cov, d)) < 13.8
+    # a clean wall is left as it was
+    clean = synthetic(rho=rho, alpha=alpha, seed=5)
+    reg = one_region(clean)
+    ln = fit_plane(clean, reg, RING, S)
+    assert trim_to_cone(clean, reg, ln, RING, S) is ln
+
+
 def test_corner_fit_recovers_the_vertex_and_its_covariance_is_consistent():
     V = np.array([1.2, 0.9])
     nees = []

@@ -126,18 +126,51 @@ def test_a_mixture_of_faces_is_never_a_wall(world_name, seed):
     a jamb and the wall beside it (diffuse, seeds 42 and 84), a jamb's edge diffracting beside a
     wall's echo (seed 91). Fitted as one plane, its readings' reduced chi2 is 1.8-2.7 where every
     single face of seeds 1-100 stays at or below 1.6, and the line is off its wall by many sigma.
-    With the misfit gate it is no wall; every wall left matches its face within its covariance."""
+    With the misfit gate it is no wall; every wall left matches its face within its covariance.
+    (Without the gate, and without the refit to a wall's plane echoes, which by itself makes seed
+    42's region a clean wall: its jamb's diffuse echoes lie outside the cone of the wall's normal.)"""
     from mobi_sonar.evaluation import CASES, random_stop, run_scan, world_path
 
     world = load_world(world_path(world_name))
     stop = random_stop(world, CASES[world_name], np.random.default_rng(10_000 + seed))
     gate = InterpretSettings().misfit_chi2r
-    _, f_off, sc_off = run_scan(world, stop, ROBOT, seed, settings=InterpretSettings(misfit_chi2r=1e9))
+    _, f_off, sc_off = run_scan(world, stop, ROBOT, seed, settings=InterpretSettings(misfit_chi2r=1e9,
+                                                                                     cone_trim=False))
     assert any(ln.chi2r > gate for ln in f_off.lines if not ln.may_be_corner)
     _, f_on, sc_on = run_scan(world, stop, ROBOT, seed)
     assert not any(ln.chi2r > gate for ln in f_on.lines if not ln.may_be_corner)
     assert max((e[2] for e in sc_on.line_err), default=0.0) < max((e[2] for e in sc_off.line_err), default=0.0)
     assert max((e[2] for e in sc_on.line_err), default=0.0) < 20.0
+
+
+def test_a_wall_is_fitted_to_its_plane_echoes_only():
+    """default_hallway seed 85: a wall 0.71 m away and a door jamb's edge beside it echo at nearly
+    one range, and one region holds 356 plane echoes of the wall and 108 of the edge, whose
+    reduced chi2 (1.33) passes the misfit gate. Fitted to all of them the wall is 2.2 deg off, at
+    NEES 61. A plane echoes only while its normal lies inside the cone, and the edge's echoes come
+    from bearings more than h off the fitted normal: refitted to the rest, the wall keeps only its
+    own plane echoes and matches its face."""
+    from mobi_sonar.evaluation import CASES, _nearest_face, random_stop, run_scan, true_line, world_path
+
+    world = load_world(world_path("default_hallway"))
+    stop = random_stop(world, CASES["default_hallway"], np.random.default_rng(10_000 + 85))
+
+    def the_wall(settings):
+        """The nearest certain wall (0.71 m), its readings' true mechanisms, (d_rho, d_alpha, NEES)."""
+        sim, f, _ = run_scan(world, stop, ROBOT, 85, settings=settings)
+        ln = min((w for w in f.lines if not w.may_be_corner), key=lambda w: w.rho)
+        mech = [sim.truth[i].mechanism for i in ln.readings]
+        face = _nearest_face(world, stop, [sim.truth[i].hit for i in ln.readings if sim.truth[i].mechanism == "plane"])
+        rho, alpha = true_line(world.segments[face], stop)
+        d = np.array([ln.rho - rho, math.remainder(ln.alpha - alpha, 2 * math.pi)])
+        return ln, mech, (d[0], d[1], float(d @ np.linalg.solve(ln.cov, d)))
+
+    before, mech_b, err_b = the_wall(InterpretSettings(cone_trim=False))
+    after, mech_a, err_a = the_wall(InterpretSettings())
+    assert before.rho == pytest.approx(0.71, abs=0.02) and after.rho == pytest.approx(0.71, abs=0.02)
+    assert mech_b.count("edge") > 100 and err_b[2] > 30.0
+    assert set(mech_a) == {"plane"} and len(mech_a) >= 0.95 * mech_b.count("plane")
+    assert err_a[2] < 10.0 and abs(err_a[1]) < abs(err_b[1])
 
 
 def test_free_space_stops_short_of_a_wall_merged_with_the_panel_behind_it():
