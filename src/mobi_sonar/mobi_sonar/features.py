@@ -484,15 +484,16 @@ def fit_plane(scan: ScanData, region: Region, ring: Ring, s: InterpretSettings) 
 
 
 def trim_to_cone(scan: ScanData, region: Region, line: Line, ring: Ring, s: InterpretSettings) -> Line:
-    """A wall refitted to the readings that can be its plane echoes: a plane echoes only while its
-    normal lies inside the cone, so a reading whose axis is more than h + ``cone_margin`` off the
-    fitted normal (plus 2 sigma of its alpha) came from something else at nearly the same range (a corner at the wall's end,
-    a rough face's diffuse echoes from the cone's edge, a jamb's edge). Twice, each time choosing
-    among the readings the wall was first fitted to, about the normal fitted last. The wall stays as it
-    was when fewer than ``min_fit_readings`` would be left, or when the refit's normal lies farther
-    from the region's bearings than before (``prior_z``): then the fitted normal it was trimmed
-    about was itself off (a trim about a wrong normal drops good echoes on one side and pulls it
-    farther off)."""
+    """A wall refitted to the readings that can be its plane echoes.
+
+    A plane echoes only while its normal lies inside the cone, so a reading whose axis is more
+    than h + ``cone_margin`` (+ 2 sigma of the fitted alpha) off the fitted normal came from
+    something else at nearly the same range: a corner at the wall's end, a rough face's diffuse
+    echoes from the cone's edge, a jamb's edge. Twice, each time choosing among the readings the
+    wall was first fitted to, about the normal fitted last. The wall stays as it was when fewer
+    than ``min_fit_readings`` would be left, or when the refit's normal lies farther from the
+    region's bearings than before (``prior_z``): the normal it was trimmed about was itself off,
+    and a trim about a wrong normal drops good echoes on one side and pulls it farther off."""
     out, pool = line, line.used
     for _ in range(2):
         reach = ring.half_angle + s.cone_margin + 2.0 * math.sqrt(max(float(out.cov[1, 1]), 0.0))
@@ -1048,8 +1049,9 @@ def _free_space(scan, groups, regs, kinds, lines, corners, ring, free_reach: flo
     be one, its vertex (an undecided one only within ``free_reach``: farther it may be a multipath
     image behind a wall); everywhere else the robot's body. Each vertex is pulled in by 3 sigma +
     3 cm: a corner by its own, a wall's foot by the larger of the line's sigma across itself at
-    the foot (from rho and alpha) and its reading's range noise. A reading's axis point certifies nothing (a rough face echoes from the
-    cone's edge, past walls nearer along the axis)."""
+    the foot (from rho and alpha) and its reading's range noise. A reading's axis point
+    certifies nothing (a rough face echoes from the cone's edge, past walls nearer along the
+    axis)."""
     if not len(scan):
         return np.zeros((0, 2))
     C = np.mean(scan.pose[:, :2], axis=0)
@@ -1067,7 +1069,6 @@ def _free_space(scan, groups, regs, kinds, lines, corners, ring, free_reach: flo
         if ln.may_be_corner:              # either hypothesis puts an echo at the vertex: only that
             continue
         n = np.array([math.cos(ln.alpha), math.sin(ln.alpha)])
-        sig = math.sqrt(max(float(ln.cov[0, 0]), 0.0))
         ps = [pos[int(i)] for i in ln.readings if int(i) in pos]
         if not ps:
             continue
@@ -1080,13 +1081,10 @@ def _free_space(scan, groups, regs, kinds, lines, corners, ring, free_reach: flo
         # range noise: a far wall and a panel recessed behind it lie within one reading's noise
         # and can make one line, whose rho is known far better than where either face is
         sg = scan.sigma[ps]
-        cov = np.asarray(ln.cov, float)
-
-        def across(u: float) -> float:
-            j = np.array([-1.0, u])
-            return math.sqrt(max(float(j @ cov @ j), 0.0))
-
-        bs = [add(feet[k], 3.0 * max(across(float(t[k])), float(sg[k])) + 0.03) for k in pick]
+        c = np.asarray(ln.cov, float)
+        u = t[pick]
+        across = np.sqrt(np.maximum(c[0, 0] - 2.0 * u * c[0, 1] + u * u * c[1, 1], 0.0))
+        bs = [add(feet[k], 3.0 * max(float(a), float(sg[k])) + 0.03) for k, a in zip(pick, across)]
         rel = [float(_wrap(b - bs[0])) for b in bs]          # around the first foot (no +-pi jump)
         spans.append((bs[0] + 0.5 * (min(rel) + max(rel)), 0.5 * (max(rel) - min(rel))))
     for c in corners:
