@@ -83,8 +83,8 @@ def test_plane_fit_recovers_the_wall_and_its_covariance_is_consistent():
 def test_a_wall_is_refitted_to_its_plane_echoes():
     """A rough wall's diffuse echoes from the cone's edge, at bearings up to 8 deg past the cone of
     its normal, at ranges a little longer than its plane echoes: one region with them. Fitted to
-    all, the wall tilts towards them; refitted to the readings whose axis lies within h of its
-    normal, it keeps its plane echoes only and recovers the wall."""
+    all, the wall tilts towards them; refitted to the readings whose axis lies within h (+ 2 sigma
+    of its alpha) of its normal, it keeps its plane echoes only and recovers the wall."""
     from mobi_sonar.features import trim_to_cone
     rho, alpha = 1.0, math.radians(80.0)
     rng = np.random.default_rng(4)
@@ -115,6 +115,41 @@ def test_a_wall_is_refitted_to_its_plane_echoes():
     reg = one_region(clean)
     ln = fit_plane(clean, reg, RING, S)
     assert trim_to_cone(clean, reg, ln, RING, S) is ln
+
+
+def test_free_space_pulls_a_walls_feet_in_by_its_alpha_too():
+    """A wall's feet stand where the line is known to lie: at u along it the offset moves by
+    (-1, u) . (d rho, d alpha). With 20 deg more alpha sigma, the feet at the ends of the seen
+    extent (|u| about 8 cm: the sensors that face the wall) come in by 3 |u| sigma_alpha, the one
+    at the middle not at all (there the reading's own range noise still rules)."""
+    from dataclasses import replace
+    from mobi_sonar.features import _free_space, bearing_groups, regions
+    scan = synthetic(rho=1.0, alpha=math.radians(80.0), seed=3)
+    groups = bearing_groups(scan, S)
+    regs = regions(groups, scan, RING, S)
+    ln = interpret(scan, RING, S).lines[0]
+    extra = math.radians(20.0)
+    loose = replace(ln, cov=ln.cov + np.diag([0.0, extra ** 2]))
+
+    def feet(line):
+        poly = _free_space(scan, groups, regs, ["plane"], [line], [], RING)
+        r = np.hypot(*poly.T)
+        on = r > RING.mount_radius + 1e-9           # the body's vertices elsewhere
+        return r[on], np.arctan2(poly[on, 1], poly[on, 0])
+
+    r0, b0 = feet(ln)
+    r1, b1 = feet(loose)
+    assert len(r0) == len(r1) == 7 and np.allclose(b0, b1)
+    u = np.abs(r0 * np.sin(b0 - ln.alpha))          # along the line, from the robot's foot on it
+    shrink = r0 - r1
+    assert np.all(shrink >= -1e-9)
+    ends = u > 0.06
+    assert ends.sum() >= 2
+    # 3 u sigma_alpha in place of 3 x the reading's range noise (1 % of about 0.7 m)
+    assert np.all(shrink[ends] >= 3.0 * u[ends] * extra - 0.03)
+    assert np.all(shrink[ends] <= 3.0 * u[ends] * extra + 0.01)
+    assert np.all(shrink[ends] > 0.04)
+    assert shrink[np.argmin(u)] < 0.005
 
 
 def test_corner_fit_recovers_the_vertex_and_its_covariance_is_consistent():
