@@ -320,12 +320,16 @@ def test_play_republishes_bytes_with_recorded_qos(small_bag, msgs, probe, ns):
         it = iter(imgs)
         assert rx and all(any(same_cdr([d], [x]) for x in it) for d in rx)
         # timing: 0.56 s of bag (first to last chatter) at 2x -> about 0.28 s. The player never
-        # publishes early (its own send times); arrival times only bound it from above, since a
-        # loaded machine can deliver the first message late and so shorten the arrival span.
+        # publishes a message before it is due on its own playback clock (its send times); a
+        # loaded machine can publish the first one late, which shortens the first-to-last span
+        # (0.2744 s once under two busy loops), so the span is not the test. Arrival times only
+        # bound it from above, since the first message can also be delivered late.
         chat = [m[2] for m in msgs if m[0] == "/chatter"]
         bag_span = (chat[-1] - chat[0]) / 1e9
         assert len(sent) == len(chat)
-        assert sent[-1] - sent[0] >= bag_span / 2 - 0.005
+        due = [pl.node.pb.due(t) for t in chat]                       # monotonic ns
+        assert all(w * 1e9 >= d - 1e3 for w, d in zip(sent, due))    # never early (1 us of float slack)
+        assert (due[-1] - due[0]) / 1e9 == pytest.approx(bag_span / 2, abs=1e-6)
         assert got["/chatter"][-1][0] - got["/chatter"][0][0] <= bag_span / 2 + 0.5
         # transient local: a subscriber that comes after the end still gets the last odometry
         late = raw_collector(probe, Odometry, f"{ns}/odom",
